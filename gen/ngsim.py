@@ -1,0 +1,542 @@
+"""NGSIM formats: adapters from the public files onto the canonical table, and the raw-format writer.
+
+Readers (all return the canonical table of :mod:`gen.table`, SI units, plus a :class:`ReadSummary`):
+
+- the per-location raw text files: 18 whitespace-separated columns, no header, feet
+  (``trajectories-0400-0415.txt``, ``trajectories-0750am-0805am.txt``), plain, ``.gz`` or ``.zip``;
+- the data.transportation.gov export: one CSV with a header of 25 columns, all four locations
+  (``Location`` column), column names in either case, rows unsorted, exact duplicate rows;
+- the partial metric files (``local_x(m)``-style columns, metres, lanes dropped), as shipped in
+  ``shared/ngsim/us101_subset_metric.csv.gz``.
+
+Periods are told apart by ``Global_Time - 100 * Frame_ID`` (constant within a period): the
+recording's start, in Pacific daylight time (UTC-7 on both recording days), is matched to the
+NGSIM period that starts within 5 minutes of it.
+
+Bad input raises :class:`NgsimFormatError` naming the file, line and column; repairs (duplicates
+dropped, NaN rows dropped) are counted in the summary, never silent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import io
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gen.table import FRAME_DT_S, conform, derive_leaders
+from sumo_scenarios.periods import period_names
+
+FT = 0.3048  # m per ft
+PDT_OFFSET_MS = -7 * 3600 * 1000  # both recording days fall in daylight saving time
+
+RAW_COLUMNS = [
+    "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
+    "Global_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
+    "Following", "Space_Headway", "Time_Headway",
+]
+EXPORT_EXTRA = ["O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement", "Location"]
+LOCATIONS = {"i-80": "i80", "us-101": "us101", "i80": "i80", "us101": "us101"}
+NO_HEADWAY = 9999.99
+
+# Recording dates at local midnight, ms since epoch (UTC), for the raw-format export.
+RECORDING_DAY_MS = {"i80": 1113350400000, "us101": 1118793600000}  # 2005-04-13, 2005-06-15 (UTC 00:00)
+
+
+class NgsimFormatError(ValueError):
+    """Input that is not a valid NGSIM file; the message names file, line and column."""
+
+
+@dataclass
+class ReadSummary:
+    """What a read found and did."""
+
+    files: list[str] = field(default_factory=list)
+    rows_read: int = 0
+    rows_kept: int = 0
+    duplicates_dropped: int = 0
+    rows_rejected: dict[str, int] = field(default_factory=dict)
+    other_locations_skipped: int = 0
+    periods: dict[str, int] = field(default_factory=dict)
+    vehicles: int = 0
+    lanes_from_local_x: bool = False
+    smoothing: str = "none"
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# ---------------------------------------------------------------- period names
+
+
+def _period_from_start(location: str, start_ms: int) -> str | None:
+    """NGSIM period whose start is within 5 minutes of ``start_ms`` (epoch ms), 12-hour clock."""
+    local_min = ((start_ms + PDT_OFFSET_MS) // 60000) % (24 * 60)
+    for name in period_names(location):
+        hh, mm = int(name[:2]), int(name[2:4])
+        for h24 in (hh, hh + 12):
+            if abs(local_min - (h24 * 60 + mm)) <= 5:
+                return name
+    return None
+
+
+def period_start_ms(location: str, period: str) -> int:
+    """Epoch ms of frame 0 of an NGSIM period (pm for I-80, am for US-101), for the export."""
+    hh, mm = int(period[:2]), int(period[2:4])
+    if location == "i80":
+        hh += 12
+    return RECORDING_DAY_MS[location] - PDT_OFFSET_MS + (hh * 60 + mm) * 60000
+
+
+# ---------------------------------------------------------------- opening files
+
+
+def _open_text(path: Path) -> tuple[str, bytes]:
+    """(display name, raw bytes) of a plain, gzip or single-member zip file."""
+    if not path.exists():
+        raise NgsimFormatError(f"{path}: no such file")
+    data = path.read_bytes()
+    if data[:2] == b"\x1f\x8b":
+        try:
+            data = gzip.decompress(data)
+        except (OSError, EOFError) as e:
+            raise NgsimFormatError(f"{path}: truncated or corrupt gzip file ({e})") from None
+    elif data[:4] == b"PK\x03\x04":
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            names = [n for n in zf.namelist() if n.lower().endswith((".txt", ".csv"))]
+            if len(names) != 1:
+                raise NgsimFormatError(f"{path}: expected one .txt/.csv member, found {names}")
+            data = zf.read(names[0])
+            return f"{path}!{names[0]}", data
+    if not data.strip():
+        raise NgsimFormatError(f"{path}: empty file")
+    return str(path), data
+
+
+def _first_line(data: bytes) -> str:
+    end = data.find(b"\n")
+    return data[: end if end >= 0 else len(data)].decode("utf-8", "replace")
+
+
+# ---------------------------------------------------------------- parsing and checks
+
+
+def _check_numeric(df: pd.DataFrame, name: str, header_lines: int) -> pd.DataFrame:
+    """Every column numeric; the first bad cell named by line (1-based, in the file) and column."""
+    out = {}
+    for col in df.columns:
+        s = df[col]
+        if s.dtype.kind in "if":
+            out[col] = s
+            continue
+        num = pd.to_numeric(s, errors="coerce")
+        bad = num.isna() & s.notna() & (s.astype(str).str.strip() != "")
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            raise NgsimFormatError(
+                f"{name}: line {i + 1 + header_lines}, column {col!r}: not a number: {s.iloc[i]!r}"
+            )
+        out[col] = num
+    return pd.DataFrame(out)
+
+
+def _parse_raw(name: str, data: bytes) -> pd.DataFrame:
+    """The 18-column whitespace format; a short or long line is an error naming its line."""
+    text = data.decode("utf-8", "replace")
+    lines = text.splitlines()
+    while lines and not lines[-1].strip():
+        lines.pop()
+    counts = np.fromiter((len(ln.split()) for ln in lines), dtype=np.int32, count=len(lines))
+    wrong = np.flatnonzero(counts != len(RAW_COLUMNS))
+    if len(wrong):
+        i = int(wrong[0])
+        what = "truncated line" if counts[i] < len(RAW_COLUMNS) else "extra column"
+        raise NgsimFormatError(
+            f"{name}: line {i + 1}: {what}: {counts[i]} fields, expected {len(RAW_COLUMNS)} "
+            f"({' '.join(RAW_COLUMNS)})"
+        )
+    try:
+        df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c",
+                         dtype=np.float64)
+    except ValueError:
+        df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c",
+                         dtype=str)
+        df = _check_numeric(df, name, 0)
+    return df
+
+
+def _parse_csv(name: str, data: bytes) -> tuple[pd.DataFrame, str]:
+    """A CSV with a header: the 25-column export or the metric subset. Returns (frame, kind)."""
+    try:
+        df = pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False)
+    except pd.errors.ParserError as e:
+        raise NgsimFormatError(f"{name}: not a valid CSV: {e}") from None
+    cols = {c.strip().lower(): c for c in df.columns}
+    if "local_x(m)" in cols:
+        kind = "metric"
+        need = ["period", "vehicle_id", "frame_id", "global_time", "local_x(m)", "local_y(m)", "v_vel(m)", "v_acc(m)"]
+    else:
+        kind = "export"
+        need = [c.lower() for c in RAW_COLUMNS + EXPORT_EXTRA]
+    missing = [c for c in need if c not in cols]
+    if missing:
+        raise NgsimFormatError(f"{name}: line 1: missing column(s) {missing}")
+    if kind == "export":
+        extra = [c for c in cols if c not in need]
+        if extra:
+            raise NgsimFormatError(f"{name}: line 1: unexpected column(s) {extra}")
+    df = df.rename(columns={orig: low for low, orig in cols.items()})
+    # a last line cut short leaves empty cells in the trailing columns
+    if len(df):
+        last = df.iloc[-1]
+        if (last.astype(str).str.strip() == "").sum() > 0 and kind == "export":
+            numeric_cols = [c.lower() for c in RAW_COLUMNS]
+            if (last[numeric_cols].astype(str).str.strip() == "").any():
+                raise NgsimFormatError(f"{name}: line {len(df) + 1}: truncated line (empty fields)")
+    return df, kind
+
+
+def _check_units(df: pd.DataFrame, name: str, metres: bool, header_lines: int) -> None:
+    """Value ranges that tell feet from metres: a freeway section is < 700 m (2,300 ft) long and
+    < 35 m (115 ft) wide; speeds below 50 m/s (164 ft/s)."""
+    y = df["Local_Y"].to_numpy()
+    x = df["Local_X"].to_numpy()
+    v = df["v_Vel"].to_numpy()
+    limits = (800.0, 40.0, 60.0) if metres else (2700.0, 130.0, 200.0)
+    unit = "metres" if metres else "feet"
+    for arr, col, lim in ((y, "Local_Y", limits[0]), (x, "Local_X", limits[1]), (v, "v_Vel", limits[2])):
+        bad = np.flatnonzero(np.abs(arr) > lim)
+        if len(bad):
+            i = int(bad[0])
+            hint = " (feet given where metres are declared?)" if metres else ""
+            raise NgsimFormatError(
+                f"{name}: line {i + 1 + header_lines}, column {col!r}: {arr[i]} is out of range for "
+                f"{unit} (|value| <= {lim}){hint}"
+            )
+
+
+def _check_nan(df: pd.DataFrame, name: str, header_lines: int, cols: list[str]) -> None:
+    for col in cols:
+        bad = np.flatnonzero(~np.isfinite(df[col].to_numpy(np.float64)))
+        if len(bad):
+            i = int(bad[0])
+            raise NgsimFormatError(f"{name}: line {i + 1 + header_lines}, column {col!r}: missing or NaN value")
+
+
+def _check_frames(df: pd.DataFrame, name: str, header_lines: int) -> None:
+    """Within a vehicle and period the frames of the file's row order must not run backwards
+    (raw files are sorted by vehicle then frame); exports are unsorted and skip this check."""
+    key = df["_period_key"].to_numpy() * 10_000_000 + df["Vehicle_ID"].to_numpy(np.int64)
+    fr = df["Frame_ID"].to_numpy(np.int64)
+    same = key[1:] == key[:-1]
+    back = np.flatnonzero(same & (fr[1:] <= fr[:-1]))
+    if len(back):
+        i = int(back[0]) + 1
+        raise NgsimFormatError(
+            f"{name}: line {i + 1 + header_lines}, column 'Frame_ID': frame {fr[i]} of vehicle "
+            f"{int(df['Vehicle_ID'].iloc[i])} does not follow frame {fr[i - 1]} (sequence jumps backwards)"
+        )
+
+
+# ---------------------------------------------------------------- the adapter
+
+
+def _to_table(df: pd.DataFrame, location: str, periods: np.ndarray, metres: bool) -> pd.DataFrame:
+    """Raw NGSIM columns (feet unless ``metres``) -> canonical table."""
+    k = 1.0 if metres else FT
+    th = df["Time_Headway"].to_numpy(np.float64)
+    sh = df["Space_Headway"].to_numpy(np.float64) * k
+    pre = df["Preceding"].to_numpy(np.int64)
+    out = pd.DataFrame({
+        "location": location,
+        "period": periods,
+        "vehicle_id": df["Vehicle_ID"].to_numpy(np.int64),
+        "frame": df["Frame_ID"].to_numpy(np.int64),
+        "time_s": df["Frame_ID"].to_numpy(np.float64) * FRAME_DT_S,
+        "local_x_m": df["Local_X"].to_numpy(np.float64) * k,
+        "local_y_m": df["Local_Y"].to_numpy(np.float64) * k,
+        "speed_mps": df["v_Vel"].to_numpy(np.float64) * k,
+        "accel_mps2": df["v_Acc"].to_numpy(np.float64) * k,
+        "lane_id": df["Lane_ID"].to_numpy(np.int64),
+        "length_m": df["v_Length"].to_numpy(np.float64) * k,
+        "width_m": df["v_Width"].to_numpy(np.float64) * k,
+        "v_class": df["v_Class"].to_numpy(np.int64),
+        "preceding_id": pre,
+        "following_id": df["Following"].to_numpy(np.int64),
+        "space_headway_m": np.where(pre > 0, sh, np.nan),
+        "time_headway_s": np.where((th >= NO_HEADWAY - 0.01) | (pre <= 0), np.nan, th),
+        "flagged": False,
+    })
+    return out
+
+
+def _periods(df: pd.DataFrame, location: str, name: str, header_lines: int, period: str | None) -> np.ndarray:
+    const = df["Global_Time"].to_numpy(np.int64) - 100 * df["Frame_ID"].to_numpy(np.int64)
+    df["_period_key"] = 0
+    uniq, inv = np.unique(const, return_inverse=True)
+    names = []
+    for j, c in enumerate(uniq):
+        p = period or _period_from_start(location, int(c))
+        if p is None:
+            i = int(np.flatnonzero(inv == j)[0])
+            raise NgsimFormatError(
+                f"{name}: line {i + 1 + header_lines}, column 'Global_Time': period cannot be told "
+                f"(Global_Time - 100*Frame_ID = {c} starts at no NGSIM period of {location}); pass --period"
+            )
+        names.append(p)
+    df["_period_key"] = inv
+    return np.asarray(names, dtype=object)[inv]
+
+
+def read_raw(path: str | Path, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
+    """An 18-column raw text file (feet), plain, gzip or zip."""
+    path = Path(path)
+    name, data = _open_text(path)
+    first = _first_line(data).split()
+    if first and not first[0].replace(".", "").isdigit():
+        raise NgsimFormatError(f"{name}: line 1: a header line; raw NGSIM files have none (is this the CSV export?)")
+    location = location or _location_from_name(path)
+    df = _parse_raw(name, data)
+    summary = ReadSummary(files=[name], rows_read=len(df))
+    return _finish(df, name, location, period, metres=False, header_lines=0, summary=summary, sorted_input=True)
+
+
+def _location_from_name(path: Path) -> str:
+    s = str(path).lower().replace("_", "-")
+    for key in ("i-80", "us-101", "i80", "us101"):
+        if key in s:
+            return LOCATIONS[key]
+    if "0400" in s or "0500" in s or "0515" in s:
+        return "i80"
+    if "0750" in s or "0805" in s or "0820" in s:
+        return "us101"
+    raise NgsimFormatError(f"{path}: location cannot be told from the file name; pass --location")
+
+
+def _finish(df, name, location, period, metres, header_lines, summary, sorted_input):
+    if location not in ("i80", "us101"):
+        raise NgsimFormatError(f"{name}: unknown location {location!r}")
+    if len(df) == 0:
+        raise NgsimFormatError(f"{name}: no data rows")
+    _check_nan(df, name, header_lines, ["Vehicle_ID", "Frame_ID", "Global_Time", "Local_X", "Local_Y", "v_Vel", "Lane_ID"])
+    _check_units(df, name, metres, header_lines)
+    periods = _periods(df, location, name, header_lines, period)
+    n0 = len(df)
+    dup = df.duplicated(keep="first").to_numpy()
+    if dup.any():
+        df = df.loc[~dup].reset_index(drop=True)
+        periods = periods[~dup]
+    summary.duplicates_dropped += int(n0 - len(df))
+    key = pd.DataFrame({"p": periods, "v": df["Vehicle_ID"].to_numpy(), "f": df["Frame_ID"].to_numpy()})
+    clash = key.duplicated(keep=False).to_numpy()
+    if clash.any():
+        i = int(np.flatnonzero(clash)[0])
+        raise NgsimFormatError(
+            f"{name}: line {i + 1 + header_lines}: vehicle {int(df['Vehicle_ID'].iloc[i])} has two different "
+            f"rows for frame {int(df['Frame_ID'].iloc[i])}"
+        )
+    if sorted_input:
+        _check_frames(df, name, header_lines)
+    table = _to_table(df, location, periods, metres)
+    for p, n in pd.Series(periods).value_counts().sort_index().items():
+        summary.periods[str(p)] = summary.periods.get(str(p), 0) + int(n)
+    return table, summary
+
+
+def read_export(path: str | Path, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
+    """The data.transportation.gov CSV export (25 columns, feet). ``location`` picks one of the
+    freeway locations; without it every I-80 and US-101 row is read."""
+    path = Path(path)
+    name, data = _open_text(path)
+    raw, kind = _parse_csv(name, data)
+    if kind != "export":
+        raise NgsimFormatError(f"{name}: line 1: this is a metric subset file, not the 25-column export")
+    summary = ReadSummary(files=[name], rows_read=len(raw))
+    loc_col = raw["location"].str.strip().str.lower()
+    parts = []
+    for loc_name, loc in (("i-80", "i80"), ("us-101", "us101")):
+        if location and loc != location:
+            continue
+        sel = (loc_col == loc_name).to_numpy()
+        if not sel.any():
+            continue
+        sub = raw.loc[sel, [c.lower() for c in RAW_COLUMNS]]
+        sub.columns = RAW_COLUMNS
+        num = _check_numeric(sub.reset_index(drop=True).replace("", np.nan), name, 1)
+        try:
+            t, _ = _finish(num.reset_index(drop=True), name, loc, period, metres=False, header_lines=1,
+                           summary=summary, sorted_input=False)
+        except NgsimFormatError as e:
+            raise NgsimFormatError(str(e) + f" (line numbers count the {loc_name} rows only)") from None
+        parts.append(t)
+    known = loc_col.isin(["i-80", "us-101"]).sum()
+    summary.other_locations_skipped = int(len(raw) - known)
+    if not parts:
+        raise NgsimFormatError(f"{name}: no I-80 or US-101 rows (Location column)")
+    return pd.concat(parts, ignore_index=True), summary
+
+
+# US-101 lane centres (m from the left edge) of the metric subset: lanes are recovered from local_x
+US101_LANE_CENTRES_M = np.array([2.1, 5.7, 9.2, 12.6, 16.0])
+
+
+def lanes_from_local_x(local_x_m: np.ndarray, centres_m: np.ndarray) -> np.ndarray:
+    """Nearest lane centre -> NGSIM lane number (1 = leftmost); beyond the last lane by more than
+    half a lane gives the next number (the auxiliary lane)."""
+    d = np.abs(local_x_m[:, None] - centres_m[None, :])
+    lane = d.argmin(axis=1) + 1
+    width = np.diff(centres_m).mean()
+    lane = np.where(local_x_m > centres_m[-1] + width / 2, len(centres_m) + 1, lane)
+    return lane.astype(np.int64)
+
+
+def read_metric_subset(path: str | Path, location: str = "us101", period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
+    """The partial metric files (``local_x(m)`` columns, metres, no lane/class/length)."""
+    path = Path(path)
+    name, data = _open_text(path)
+    raw, kind = _parse_csv(name, data)
+    if kind != "metric":
+        raise NgsimFormatError(f"{name}: line 1: not a metric subset file (no 'local_x(m)' column)")
+    summary = ReadSummary(files=[name], rows_read=len(raw), lanes_from_local_x=True)
+    cols = {"vehicle_id": "Vehicle_ID", "frame_id": "Frame_ID", "global_time": "Global_Time",
+            "local_x(m)": "Local_X", "local_y(m)": "Local_Y", "v_vel(m)": "v_Vel", "v_acc(m)": "v_Acc",
+            "space_headway(m)": "Space_Headway", "time_headway": "Time_Headway"}
+    sub = raw[[c for c in cols if c in raw.columns]].rename(columns=cols)
+    num = _check_numeric(sub.replace("", np.nan), name, 1)
+    for c in ("Space_Headway", "Time_Headway"):
+        if c not in num:
+            num[c] = np.nan
+    num["Time_Headway"] = num["Time_Headway"].fillna(NO_HEADWAY)
+    num["Space_Headway"] = num["Space_Headway"].fillna(0.0)
+    num["Lane_ID"] = lanes_from_local_x(num["Local_X"].to_numpy(), US101_LANE_CENTRES_M)
+    # the publisher dropped class, size and neighbours: autos of NGSIM's mean size, leaders derived
+    num["v_Class"] = 2
+    num["v_Length"] = 4.57
+    num["v_Width"] = 1.83
+    num["Preceding"] = 0
+    num["Following"] = 0
+    num["Total_Frames"] = 0
+    num["Global_X"] = 0.0
+    num["Global_Y"] = 0.0
+    num = num[RAW_COLUMNS]
+    table, summary = _finish(num, name, location, period, metres=True, header_lines=1, summary=summary, sorted_input=True)
+    table = derive_leaders(conform(table))
+    return table, summary
+
+
+def detect_format(path: str | Path) -> str:
+    """``raw``, ``export`` or ``metric`` from the file's first line."""
+    name, data = _open_text(Path(path))
+    head = _first_line(data).strip()
+    if not head:
+        raise NgsimFormatError(f"{name}: line 1: empty line")
+    first = head.split(",")[0].split()[0]
+    if first.replace(".", "").replace("-", "").isdigit():
+        return "raw"
+    return "metric" if "local_x(m)" in head.lower() else "export"
+
+
+def read_ngsim(paths, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
+    """Read any mix of NGSIM files into one canonical table (format told from each file)."""
+    tables, total = [], ReadSummary()
+    readers = {"raw": read_raw, "export": read_export, "metric": read_metric_subset}
+    for p in paths:
+        kind = detect_format(p)
+        if kind == "metric":
+            t, s = read_metric_subset(p, location or "us101", period)
+        else:
+            t, s = readers[kind](p, location, period)
+        tables.append(t)
+        total.files += s.files
+        total.rows_read += s.rows_read
+        total.duplicates_dropped += s.duplicates_dropped
+        total.other_locations_skipped += s.other_locations_skipped
+        total.lanes_from_local_x |= s.lanes_from_local_x
+        for k, v in s.rows_rejected.items():
+            total.rows_rejected[k] = total.rows_rejected.get(k, 0) + v
+        for k, v in s.periods.items():
+            total.periods[k] = total.periods.get(k, 0) + v
+    table = conform(pd.concat(tables, ignore_index=True))
+    dupe = table.duplicated(["location", "period", "vehicle_id", "frame"]).to_numpy()
+    if dupe.any():  # the same rows given in two files
+        total.duplicates_dropped += int(dupe.sum())
+        table = table.loc[~dupe].reset_index(drop=True)
+    total.rows_kept = len(table)
+    total.vehicles = int(table.groupby(["location", "period"], observed=True)["vehicle_id"].nunique().sum())
+    return table, total
+
+
+# ---------------------------------------------------------------- smoothing
+
+
+def smooth_positions(table: pd.DataFrame, window_s: float = 1.0) -> tuple[pd.DataFrame, str]:
+    """Centred moving average of positions per vehicle (``window_s`` wide, shrinking at the track
+    ends), with speed and acceleration re-derived from the smoothed ``local_y`` by central
+    differences. Returns the table and a description for the metadata."""
+    w = int(round(window_s / FRAME_DT_S)) | 1
+    out = table.copy()
+    g = out.groupby(["location", "period", "vehicle_id"], observed=True, sort=False)
+    for col in ("local_x_m", "local_y_m"):
+        out[col] = g[col].transform(lambda s: s.rolling(w, center=True, min_periods=1).mean()).astype("float32")
+    y = out["local_y_m"].to_numpy(np.float64)
+    same_prev = np.r_[False, (out["vehicle_id"].to_numpy()[1:] == out["vehicle_id"].to_numpy()[:-1])]
+    v = np.gradient(y) / FRAME_DT_S
+    v_back = np.r_[np.nan, np.diff(y)] / FRAME_DT_S
+    same_next = np.r_[same_prev[1:], False]
+    v = np.where(same_prev & same_next, v, np.where(same_prev, v_back, np.r_[np.diff(y), np.nan] / FRAME_DT_S))
+    out["speed_mps"] = np.nan_to_num(v).astype("float32")
+    a = np.gradient(out["speed_mps"].to_numpy(np.float64)) / FRAME_DT_S
+    out["accel_mps2"] = np.where(same_prev & same_next, a, 0.0).astype("float32")
+    return out, f"moving-average of local_x/local_y over {w} frames ({w * FRAME_DT_S:.1f} s), centred; speed and acceleration by central differences"
+
+
+# ---------------------------------------------------------------- writer
+
+
+def write_raw(table: pd.DataFrame, path: str | Path) -> None:
+    """The canonical table in NGSIM's 18-column raw text format (feet), atomically.
+
+    ``Global_Time`` is the recording day's clock time of the period's start plus 100 ms per frame
+    (so ``Global_Time - 100*Frame_ID`` tells the period as in the real files); ``Global_X/Y`` carry
+    the local coordinates, since a simulated run has no state-plane position.
+    """
+    path = Path(path)
+    t = table.sort_values(["location", "period", "vehicle_id", "frame"], kind="stable")
+    loc = t["location"].astype(str).to_numpy()
+    per = t["period"].astype(str).to_numpy()
+    base = np.zeros(len(t), np.int64)
+    for (lo, pe) in set(zip(loc, per)):
+        sel = (loc == lo) & (per == pe)
+        try:
+            base[sel] = period_start_ms(lo, pe)
+        except ValueError:
+            base[sel] = RECORDING_DAY_MS.get(lo, 0)
+    frame = t["frame"].to_numpy(np.int64)
+    total = t.groupby(["location", "period", "vehicle_id"], observed=True)["frame"].transform("size").to_numpy()
+    pre = t["preceding_id"].to_numpy()
+    th = t["time_headway_s"].to_numpy(np.float64)
+    sh = t["space_headway_m"].to_numpy(np.float64)
+    cols = [
+        t["vehicle_id"].to_numpy(), frame, total, base + 100 * frame,
+        t["local_x_m"].to_numpy(np.float64) / FT, t["local_y_m"].to_numpy(np.float64) / FT,
+        t["local_x_m"].to_numpy(np.float64) / FT, t["local_y_m"].to_numpy(np.float64) / FT,
+        t["length_m"].to_numpy(np.float64) / FT, t["width_m"].to_numpy(np.float64) / FT,
+        t["v_class"].to_numpy(), t["speed_mps"].to_numpy(np.float64) / FT,
+        t["accel_mps2"].to_numpy(np.float64) / FT, t["lane_id"].to_numpy(), pre,
+        t["following_id"].to_numpy(), np.where(np.isfinite(sh), sh / FT, 0.0),
+        np.where(np.isfinite(th), th, NO_HEADWAY),
+    ]
+    fmt = ["%d", "%d", "%d", "%d", "%.3f", "%.3f", "%.3f", "%.3f", "%.2f", "%.2f", "%d", "%.2f", "%.2f",
+           "%d", "%d", "%d", "%.2f", "%.2f"]
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w") as fh:
+        block = 200_000
+        for s in range(0, len(t), block):
+            chunk = np.column_stack([np.asarray(c[s : s + block], dtype=np.float64) for c in cols])
+            np.savetxt(fh, chunk, fmt=fmt, delimiter=" ")
+    tmp.replace(path)

@@ -1,0 +1,326 @@
+"""Scenes: the one windowing path from a trajectory table to prediction windows, and the scene type.
+
+A scene is the paper's input unit: an 8 s window (3 s history + 5 s future at 5 Hz, so 15 + 25
+frames) centred on an ego vehicle, holding every vehicle within ``radius_m`` along the road in the
+ego's lane and the lanes beside it at the current frame (the last history frame). Vehicles that
+enter or leave the section inside the window are kept with a per-frame mask. The same code
+windows simulated and real tables, offline and live.
+
+:class:`Scenes` is the contract between ``gen``, ``model``, ``study`` and the live loop; it saves to
+and loads from one ``.npz`` file (written with fixed zip timestamps, so the same scenes give the
+same bytes).
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gen.table import FRAME_DT_S
+from sumo_scenarios.sites import SiteSpec, get_site
+
+
+@dataclass(frozen=True)
+class WindowConfig:
+    """How windows are cut from a table. Times are in seconds and converted to frames in one place."""
+
+    history_s: float = 3.0
+    """Observed history, s (the current frame is its last)."""
+    future_s: float = 5.0
+    """Predicted horizon, s."""
+    dt_s: float = 0.2
+    """Time step of the scenes, s (0.2 = 5 Hz, every second 10 Hz frame)."""
+    stride_s: float = 8.0
+    """Spacing of the current frames, s: every vehicle with a complete window at a multiple of
+    ``stride_s`` becomes an ego. 8 s gives each ego non-overlapping windows."""
+    radius_m: float = 30.0
+    """Longitudinal reach around the ego, metres (front to front)."""
+    max_agents: int = 32
+    """Agents per scene including the ego; the nearest are kept if more qualify."""
+
+    @property
+    def step(self) -> int:
+        """10 Hz frames per scene step."""
+        return _frames(self.dt_s, "dt_s")
+
+    @property
+    def history(self) -> int:
+        """History frames including the current one (15 at the defaults)."""
+        return int(round(self.history_s / self.dt_s))
+
+    @property
+    def future(self) -> int:
+        """Future frames (25 at the defaults)."""
+        return int(round(self.future_s / self.dt_s))
+
+    @property
+    def stride(self) -> int:
+        """Scene steps between current frames."""
+        return max(1, int(round(self.stride_s / self.dt_s)))
+
+    def __post_init__(self) -> None:
+        _frames(self.dt_s, "dt_s")
+        for name in ("history_s", "future_s", "dt_s", "stride_s", "radius_m"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"WindowConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.max_agents < 1:
+            raise ValueError("WindowConfig.max_agents must be >= 1")
+
+
+def _frames(seconds: float, name: str) -> int:
+    k = seconds / FRAME_DT_S
+    if abs(k - round(k)) > 1e-6 or round(k) < 1:
+        raise ValueError(f"{name}={seconds} s is not a whole number of 0.1 s frames")
+    return int(round(k))
+
+
+LABELS = ("source", "location", "period", "seed", "congestion")
+
+
+@dataclass
+class Scenes:
+    """A batch of scenes. Agent 0 of every scene is its ego; padding agents have ``agent_id`` 0."""
+
+    pos: np.ndarray
+    """(S, N, T, 2) float32: (local_x, local_y) in metres, NGSIM section coordinates."""
+    mask: np.ndarray
+    """(S, N, T) bool: the agent is observed at that frame."""
+    agent_id: np.ndarray
+    """(S, N) int32: vehicle ids, 0 for padding."""
+    lane: np.ndarray
+    """(S, N) int8: NGSIM lane at the current frame, 0 for padding."""
+    frame: np.ndarray
+    """(S,) int32: 10 Hz frame number of the current (last history) step."""
+    source: np.ndarray
+    """(S,) str: ``sumo`` or ``ngsim``."""
+    location: np.ndarray
+    """(S,) str: ``i80`` or ``us101``."""
+    period: np.ndarray
+    """(S,) str: NGSIM period name or ``congestion-<level>``."""
+    seed: np.ndarray
+    """(S,) int32: simulation seed, -1 for real data."""
+    congestion: np.ndarray
+    """(S,) float32: congestion level of a simulated period, NaN for real data."""
+    history: int = 15
+    """History frames (the current frame is the last of them)."""
+    dt_s: float = 0.2
+    """Time step, s."""
+
+    def __len__(self) -> int:
+        return int(self.pos.shape[0])
+
+    @property
+    def future(self) -> int:
+        return int(self.pos.shape[2]) - self.history
+
+    @property
+    def hist_pos(self) -> np.ndarray:
+        return self.pos[:, :, : self.history]  # (S, N, H, 2)
+
+    @property
+    def fut_pos(self) -> np.ndarray:
+        return self.pos[:, :, self.history :]  # (S, N, F, 2)
+
+    @property
+    def hist_mask(self) -> np.ndarray:
+        return self.mask[:, :, : self.history]
+
+    @property
+    def fut_mask(self) -> np.ndarray:
+        return self.mask[:, :, self.history :]
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.name not in ("history", "dt_s")}
+
+    def subset(self, idx) -> "Scenes":
+        return Scenes(**{k: v[idx] for k, v in self._arrays().items()}, history=self.history, dt_s=self.dt_s)
+
+    @staticmethod
+    def concat(parts: list["Scenes"]) -> "Scenes":
+        parts = [p for p in parts if p is not None]
+        if not parts:
+            raise ValueError("no scenes to concatenate")
+        h, dt = parts[0].history, parts[0].dt_s
+        if any(p.history != h or p.dt_s != dt or p.pos.shape[2] != parts[0].pos.shape[2] for p in parts):
+            raise ValueError("cannot concatenate scenes with different window settings")
+        n = max(p.pos.shape[1] for p in parts)
+        padded = [p.pad_agents(n) for p in parts]
+        keys = padded[0]._arrays().keys()
+        return Scenes(**{k: np.concatenate([getattr(p, k) for p in padded]) for k in keys}, history=h, dt_s=dt)
+
+    def pad_agents(self, n: int) -> "Scenes":
+        """The same scenes with agent axes padded to ``n``."""
+        extra = n - self.pos.shape[1]
+        if extra <= 0:
+            return self
+        out = {}
+        for k, v in self._arrays().items():
+            if k in ("pos", "mask", "agent_id", "lane"):
+                width = [(0, 0)] * v.ndim
+                width[1] = (0, extra)
+                out[k] = np.pad(v, width)
+            else:
+                out[k] = v
+        return Scenes(**out, history=self.history, dt_s=self.dt_s)
+
+    def save(self, path: str | Path) -> None:
+        """Write to ``path`` (``.npz``) atomically and byte-reproducibly."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        arrays = self._arrays()
+        arrays["history"] = np.array(self.history, np.int32)
+        arrays["dt_s"] = np.array(self.dt_s, np.float64)
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for name in sorted(arrays):
+                arr = arrays[name]
+                if arr.dtype.kind == "O":
+                    arr = arr.astype(str)
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, np.ascontiguousarray(arr), allow_pickle=False)
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(info, buf.getvalue())
+        tmp.replace(path)
+
+    @staticmethod
+    def load(path: str | Path) -> "Scenes":
+        with np.load(Path(path), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+        history = int(arrays.pop("history"))
+        dt_s = float(arrays.pop("dt_s"))
+        return Scenes(**arrays, history=history, dt_s=dt_s)
+
+
+def load_scenes(path: str | Path) -> Scenes:
+    """Load scenes from a ``scenes.npz`` file or from a run directory holding one."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "scenes.npz"
+    return Scenes.load(path)
+
+
+def extract_scenes(
+    table: pd.DataFrame,
+    cfg: WindowConfig = WindowConfig(),
+    source: str = "sumo",
+    seed: int = -1,
+    congestion: float = float("nan"),
+    site: SiteSpec | None = None,
+) -> Scenes:
+    """Cut scenes from a canonical trajectory table (any number of locations and periods)."""
+    parts = []
+    for (loc, per), grp in table.groupby(["location", "period"], observed=True, sort=True):
+        s = _extract_one(grp, cfg, site or get_site(str(loc)))
+        n = len(s["frame"])
+        parts.append(Scenes(
+            **s,
+            source=np.full(n, source, dtype="<U8"),
+            location=np.full(n, str(loc), dtype="<U8"),
+            period=np.full(n, str(per), dtype="<U24"),
+            seed=np.full(n, seed, np.int32),
+            congestion=np.full(n, congestion, np.float32),
+            history=cfg.history,
+            dt_s=cfg.dt_s,
+        ))
+    if not parts:
+        return _empty(cfg)
+    return Scenes.concat(parts)
+
+
+def _empty(cfg: WindowConfig) -> Scenes:
+    t = cfg.history + cfg.future
+    n = cfg.max_agents
+    return Scenes(
+        pos=np.zeros((0, n, t, 2), np.float32), mask=np.zeros((0, n, t), bool),
+        agent_id=np.zeros((0, n), np.int32), lane=np.zeros((0, n), np.int8), frame=np.zeros(0, np.int32),
+        source=np.zeros(0, "<U8"), location=np.zeros(0, "<U8"), period=np.zeros(0, "<U24"),
+        seed=np.zeros(0, np.int32), congestion=np.zeros(0, np.float32), history=cfg.history, dt_s=cfg.dt_s,
+    )
+
+
+def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec) -> dict[str, np.ndarray]:
+    """Windows of one location and period. Dense (vehicle x 5 Hz frame) arrays, then one
+    vectorised neighbour query per current frame."""
+    step, H, Fu, N = cfg.step, cfg.history, cfg.future, cfg.max_agents
+    T = H + Fu
+    frame = df["frame"].to_numpy(np.int64)
+    on = frame % step == 0
+    frame = frame[on]
+    empty = {k: v for k, v in _empty(cfg)._arrays().items() if k in ("pos", "mask", "agent_id", "lane", "frame")}
+    if len(frame) == 0:
+        return empty
+    vid_all = df["vehicle_id"].to_numpy()[on]
+    vids, vi = np.unique(vid_all, return_inverse=True)
+    f0 = frame.min()
+    fi = (frame - f0) // step
+    V, F = len(vids), int(fi.max()) + 1
+    X = np.zeros((V, F), np.float32)
+    Y = np.zeros((V, F), np.float32)
+    present = np.zeros((V, F), bool)
+    lane = np.zeros((V, F), np.int8)
+    flag = np.zeros((V, F), bool)
+    X[vi, fi] = df["local_x_m"].to_numpy(np.float32)[on]
+    Y[vi, fi] = df["local_y_m"].to_numpy(np.float32)[on]
+    present[vi, fi] = True
+    lane[vi, fi] = df["lane_id"].to_numpy(np.int8)[on]
+    flag[vi, fi] = df["flagged"].to_numpy(bool)[on]
+
+    rank_lut = np.zeros(128, np.int16)
+    for ln, r in site.lateral_rank.items():
+        rank_lut[ln] = r
+    rank = rank_lut[lane]  # (V, F); 0 = lane unknown to the site (e.g. shoulder): never a neighbour
+
+    # complete, unflagged windows: frames c-H+1 .. c+Fu all present
+    ok_row = present & ~flag
+    cs = np.zeros((V, F + 1), np.int32)
+    np.cumsum(ok_row, axis=1, out=cs[:, 1:])
+    cur = np.arange(H - 1, F - Fu)
+    if len(cur) == 0:
+        return empty
+    abs_step = (f0 // step) + cur
+    cur = cur[abs_step % cfg.stride == 0]
+    full = (cs[:, cur + Fu + 1] - cs[:, cur - H + 1]) == T  # (V, C)
+    full &= rank[:, cur] > 0
+
+    idx_rows, frames_out = [], []
+    for j, c in enumerate(cur):
+        egos = np.flatnonzero(full[:, j])
+        if len(egos) == 0:
+            continue
+        here = np.flatnonzero(present[:, c] & (rank[:, c] > 0))
+        dy = Y[here, c][None, :] - Y[egos, c][:, None]  # (E, P) m
+        dr = rank[here, c][None, :].astype(np.int16) - rank[egos, c][:, None]
+        near = (np.abs(dy) <= cfg.radius_m) & (np.abs(dr) <= 1) & (here[None, :] != egos[:, None])
+        # ego first, then neighbours by distance (ties by vehicle id: deterministic)
+        key = np.where(near, np.abs(dy), np.inf)
+        order = np.lexsort((np.broadcast_to(vids[here], key.shape), key), axis=1)[:, : N - 1]
+        chosen = np.take_along_axis(np.where(near, here[None, :], -1), order, axis=1)  # (E, N-1)
+        rows = np.concatenate([egos[:, None], chosen], axis=1)
+        if rows.shape[1] < N:
+            rows = np.pad(rows, ((0, 0), (0, N - rows.shape[1])), constant_values=-1)
+        idx_rows.append(rows)
+        frames_out.append(np.full(len(egos), c))
+    if not idx_rows:
+        return empty
+    idx = np.concatenate(idx_rows)  # (S, N) vehicle rows, -1 = padding
+    cfr = np.concatenate(frames_out)  # (S,) current 5 Hz frame index
+    tfr = cfr[:, None] + np.arange(-H + 1, Fu + 1)[None, :]  # (S, T)
+    valid = idx >= 0
+    safe = np.where(valid, idx, 0)
+    m = present[safe[:, :, None], tfr[:, None, :]] & valid[:, :, None]  # (S, N, T)
+    bad = (flag[safe[:, :, None], tfr[:, None, :]] & m).any(axis=(1, 2))
+    pos = np.stack([X[safe[:, :, None], tfr[:, None, :]], Y[safe[:, :, None], tfr[:, None, :]]], axis=-1)
+    pos = np.where(m[..., None], pos, 0.0).astype(np.float32)  # (S, N, T, 2) m
+    keep = ~bad
+    return {
+        "pos": pos[keep],
+        "mask": m[keep],
+        "agent_id": np.where(valid, vids[safe], 0).astype(np.int32)[keep],
+        "lane": np.where(valid, lane[safe, cfr[:, None]], 0).astype(np.int8)[keep],
+        "frame": (f0 + cfr * step).astype(np.int32)[keep],
+    }

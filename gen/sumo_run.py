@@ -1,0 +1,196 @@
+"""Run a built scenario with libsumo and turn the recording into the canonical trajectory table.
+
+SUMO itself writes the floating-car data (parquet, restricted to the section's edges and junctions)
+while libsumo steps the simulation at 0.1 s and notes every vehicle that teleports or collides;
+:func:`fcd_to_table` is the adapter from SUMO's frame (straight network along +x, left road edge at
+y = 0) to NGSIM's coordinates. Letting SUMO write the rows keeps the per-step Python work to two
+calls, which is what lets a run cost little more than bare ``sumo``.
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gen.table import FRAME_DT_S, V_CLASS, conform, derive_leaders
+from sumo_scenarios.build import Scenario, driver_types, find_binary
+
+FCD_ATTRIBUTES = "x,y,speed,acceleration,lane,type"
+
+
+@dataclass
+class RunStats:
+    """Counts from one simulation run."""
+
+    teleported: set[str] = field(default_factory=set)
+    collided: set[str] = field(default_factory=set)
+    inserted: int = 0
+    teleports: int = 0
+    collisions: int = 0
+    emergency_braking: int = 0
+    waiting_to_insert: int = 0
+
+    def to_dict(self) -> dict:
+        return {
+            "vehicles_inserted": self.inserted,
+            "teleports": self.teleports,
+            "collisions": self.collisions,
+            "emergency_braking": self.emergency_braking,
+            "waiting_to_insert_at_end": self.waiting_to_insert,
+            "vehicles_teleported": len(self.teleported),
+            "vehicles_collided": len(self.collided),
+        }
+
+
+def _internal_edges(net_file: Path) -> list[str]:
+    text = net_file.read_text()
+    return sorted(set(re.findall(r'<edge id="(:[^"]+)" function="internal"', text)))
+
+
+def sumo_command(scenario: Scenario, fcd_file: Path | None, stats_file: Path | None) -> list[str]:
+    """The sumo command line of a recorded run (the same for libsumo and the bare binary)."""
+    cmd = [find_binary("sumo"), *scenario.sumo_args()]
+    if fcd_file is not None:
+        cmd += [
+            "--fcd-output", str(fcd_file),
+            "--fcd-output.acceleration", "true",
+            "--fcd-output.attributes", FCD_ATTRIBUTES,
+            "--fcd-output.filter-edges.input-file", str(scenario.section_edges_file),
+            "--device.fcd.begin", f"{scenario.settings.warmup_s:.1f}",
+        ]
+    if stats_file is not None:
+        cmd += ["--statistic-output", str(stats_file)]
+    return cmd
+
+
+def write_selection(scenario: Scenario) -> None:
+    """Section edges plus every junction-internal edge, so tracks have no gap at segment joints."""
+    sel = [f"edge:{e}" for e in scenario.site.section_edges()] + [f"edge:{e}" for e in _internal_edges(scenario.net_file)]
+    scenario.section_edges_file.write_text("\n".join(sel) + "\n")
+
+
+def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> RunStats:
+    """Step ``scenario`` with libsumo to its end, writing FCD to ``fcd_file``; return its counts."""
+    import libsumo
+
+    write_selection(scenario)
+    stats = RunStats()
+    with tempfile.TemporaryDirectory() as td:
+        stats_file = Path(td) / "stats.xml"
+        libsumo.start(sumo_command(scenario, fcd_file, stats_file))
+        try:
+            bar = None
+            if progress:
+                from tqdm import tqdm
+
+                bar = tqdm(total=int(scenario.end_s), unit="sim s", desc=f"{scenario.site.name} {scenario.settings.period} s{scenario.seed}", leave=False)
+            steps = int(round(scenario.end_s / 0.1))
+            sim = libsumo.simulation
+            for k in range(steps):
+                sim.step()
+                tp = sim.getStartingTeleportIDList()
+                if tp:
+                    stats.teleported.update(tp)
+                co = sim.getCollidingVehiclesIDList()
+                if co:
+                    stats.collided.update(co)
+                if bar is not None and k % 100 == 99:
+                    bar.update(10)
+            if bar is not None:
+                bar.close()
+        finally:
+            libsumo.close()
+        _read_statistics(stats_file, stats)
+    return stats
+
+
+def _read_statistics(path: Path, stats: RunStats) -> None:
+    root = ET.parse(path).getroot()
+    veh = root.find("vehicles")
+    tel = root.find("teleports")
+    saf = root.find("safety")
+    stats.inserted = int(veh.get("inserted", 0)) if veh is not None else 0
+    stats.waiting_to_insert = int(veh.get("waiting", 0)) if veh is not None else 0
+    stats.teleports = int(tel.get("total", 0)) if tel is not None else 0
+    if saf is not None:
+        stats.collisions = int(saf.get("collisions", 0))
+        stats.emergency_braking = int(saf.get("emergencyBraking", 0))
+
+
+def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd.DataFrame:
+    """Adapter: SUMO FCD rows -> canonical trajectory table (NGSIM coordinates, SI units).
+
+    Vehicle ids become integers numbered by first appearance in the section (ties by SUMO id), as
+    NGSIM numbers them; rows on junction-internal lanes take the vehicle's last mainline lane.
+    """
+    site = scenario.site
+    warm = scenario.settings.warmup_s
+    x = fcd["vehicle_x"].to_numpy(np.float64)
+    local_y = x - site.origin_x_m
+    keep = (local_y >= 0.0) & (local_y <= site.section_length_m)
+    fcd = fcd.loc[keep]
+    local_y = local_y[keep]
+    t = fcd["timestep_time"].to_numpy(np.float64) - warm
+    frame = np.rint(t / FRAME_DT_S).astype(np.int64)
+    sid = fcd["vehicle_id"].astype(str).to_numpy()
+
+    first = pd.DataFrame({"sid": sid, "frame": frame}).groupby("sid", sort=True)["frame"].min()
+    order = first.reset_index().sort_values(["frame", "sid"], kind="stable")["sid"].to_numpy()
+    num = pd.Series(np.arange(1, len(order) + 1, dtype=np.int32), index=order)
+    vehicle_id = num.reindex(sid).to_numpy()
+
+    lane_map = site.lane_map()
+    lane = pd.Series(fcd["vehicle_lane"].astype(str).map(lane_map).to_numpy(), dtype="float64")
+    types = {t["id"]: t for t in driver_types(scenario.settings, scenario.seed)}
+    vtype = fcd["vehicle_type"].astype(str).to_numpy()
+    tcat = pd.Categorical(vtype)
+    length = np.array([float(types[c]["length"]) for c in tcat.categories], np.float32)[tcat.codes]
+    width = np.array([float(types[c]["width"]) for c in tcat.categories], np.float32)[tcat.codes]
+    vclass = np.array([V_CLASS[c.split("_")[0].replace("moto", "motorcycle")] for c in tcat.categories], np.int8)[tcat.codes]
+
+    df = pd.DataFrame({
+        "location": site.name,
+        "period": scenario.settings.period,
+        "vehicle_id": vehicle_id,
+        "frame": frame,
+        "time_s": frame * FRAME_DT_S,
+        "local_x_m": -fcd["vehicle_y"].to_numpy(np.float64),
+        "local_y_m": local_y,
+        "speed_mps": fcd["vehicle_speed"].to_numpy(np.float64),
+        "accel_mps2": fcd["vehicle_acceleration"].to_numpy(np.float64),
+        "lane_id": lane.to_numpy(),
+        "length_m": length,
+        "width_m": width,
+        "v_class": vclass,
+        "preceding_id": 0,
+        "following_id": 0,
+        "space_headway_m": np.nan,
+        "time_headway_s": np.nan,
+        "flagged": np.isin(sid, np.array(sorted(flagged), dtype=object)) if flagged else False,
+    })
+    df = df.sort_values(["vehicle_id", "frame"], kind="stable", ignore_index=True)
+    # junction-internal lanes: carry the vehicle's lane forward (then backward for a first row)
+    df["lane_id"] = df.groupby("vehicle_id")["lane_id"].ffill()
+    df["lane_id"] = df.groupby("vehicle_id")["lane_id"].bfill()
+    df = df.dropna(subset=["lane_id"])
+    table = conform(df)
+    return derive_leaders(table)
+
+
+def record(scenario: Scenario, progress: bool = True) -> tuple[pd.DataFrame, RunStats]:
+    """Run ``scenario`` with libsumo and return its canonical trajectory table and counts."""
+    with tempfile.TemporaryDirectory() as td:
+        fcd_file = Path(td) / "fcd.parquet"
+        stats = run_libsumo(scenario, fcd_file, progress=progress)
+        fcd = pd.read_parquet(fcd_file) if fcd_file.exists() and fcd_file.stat().st_size > 0 else None
+    if fcd is None or len(fcd) == 0:
+        from gen.table import empty_table
+
+        return empty_table(), stats
+    return fcd_to_table(fcd, scenario, stats.teleported | stats.collided), stats

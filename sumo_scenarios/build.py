@@ -1,0 +1,290 @@
+"""Write a site and a period to SUMO input files and build the network with ``netconvert``.
+
+The site (:mod:`sumo_scenarios.sites`) becomes plain ``.nod.xml``/``.edg.xml``/``.con.xml`` files,
+built by ``netconvert`` (found through ``sumolib.checkBinary`` inside the ``eclipse-sumo`` wheel, so
+``SUMO_HOME`` need not be set). The period (:mod:`sumo_scenarios.periods`) becomes a route file of
+driver types drawn with the run's seed and Poisson flows per lane and ramp, and a ``.sumocfg`` ties
+them together. The same site, period and seed always give the same files.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from sumo_scenarios.periods import PeriodSettings
+from sumo_scenarios.sites import Ramp, Segment, SiteSpec
+
+STEP_LENGTH_S = 0.1  # SUMO step, s: NGSIM's 10 Hz
+LANE_CHANGE_DURATION_S = 3.0  # continuous lane changes instead of SUMO's instant jump
+
+
+def find_binary(name: str) -> str:
+    """Path of a SUMO binary (``sumo``, ``netconvert``, ``sumo-gui``) from the eclipse-sumo wheel."""
+    if "SUMO_HOME" not in os.environ:
+        try:
+            import sumo  # the eclipse-sumo wheel exposes its own SUMO_HOME
+
+            os.environ["SUMO_HOME"] = sumo.SUMO_HOME
+        except (ImportError, AttributeError):
+            pass
+    import sumolib
+
+    path = sumolib.checkBinary(name)
+    if not Path(path).exists() and not any(
+        (Path(d) / path).exists() for d in os.environ.get("PATH", "").split(os.pathsep)
+    ):
+        raise FileNotFoundError(f"SUMO binary {name!r} not found; install the eclipse-sumo wheel")
+    return path
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """The files of one built scenario."""
+
+    site: SiteSpec
+    settings: PeriodSettings
+    seed: int
+    end_s: float
+    """Simulation end time, s (warm-up plus the recorded minutes)."""
+    directory: Path
+    net_file: Path
+    route_file: Path
+    config_file: Path
+    section_edges_file: Path
+
+    def sumo_args(self) -> list[str]:
+        """Arguments for ``sumo``/libsumo that run this scenario headless."""
+        return ["-c", str(self.config_file)]
+
+
+def _xml(path: Path, root: str, rows: list[str]) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(f"<{root}>\n" + "\n".join(rows) + f"\n</{root}>\n")
+    tmp.replace(path)
+
+
+def _attrs(**kw) -> str:
+    return " ".join(f"{k}={quoteattr(str(v))}" for k, v in kw.items())
+
+
+def _bottlenecked(site: SiteSpec, settings: PeriodSettings) -> list[Segment]:
+    """Segments with the period's bottleneck applied: the bottleneck and everything after it keep
+    only their leftmost ``bottleneck_lanes`` lanes and take the bottleneck speed."""
+    out, after = [], False
+    for seg in site.segments:
+        if seg.bottleneck:
+            after = True
+            n = max(1, min(settings.bottleneck_lanes, len(seg.lanes)))
+            seg = dataclasses.replace(seg, lanes=seg.lanes[-n:], speed_mps=settings.bottleneck_speed_mps)
+        elif after:
+            n = max(1, min(settings.bottleneck_lanes, len(seg.lanes)))
+            seg = dataclasses.replace(seg, lanes=seg.lanes[-n:])
+        out.append(seg)
+    return out
+
+
+def write_network(site: SiteSpec, settings: PeriodSettings, directory: Path) -> Path:
+    """Write node/edge/connection XML for ``site`` and build ``site.net.xml`` with netconvert."""
+    directory.mkdir(parents=True, exist_ok=True)
+    segs = _bottlenecked(site, settings)
+    w = site.lane_width_m
+    x0 = site.origin_x_m
+    nodes = [f'  <node {_attrs(id="n0", x=f"{segs[0].start_m + x0:.2f}", y="0.00")}/>']
+    for i, seg in enumerate(segs):
+        nodes.append(f'  <node {_attrs(id=f"n{i + 1}", x=f"{seg.end_m + x0:.2f}", y="0.00")}/>')
+    node_of_start = {seg.name: f"n{i}" for i, seg in enumerate(segs)}
+    node_of_end = {seg.name: f"n{i + 1}" for i, seg in enumerate(segs)}
+    by_name = {s.name: s for s in segs}
+
+    edges = [
+        f'  <edge {_attrs(id=s.name, **{"from": node_of_start[s.name]}, to=node_of_end[s.name], numLanes=len(s.lanes), speed=f"{s.speed_mps:.2f}", width=w, spreadType="right")}/>'
+        for s in segs
+    ]
+    cons: list[str] = []
+    for a, b in zip(segs, segs[1:]):
+        for i, lane in enumerate(a.lanes):
+            if lane in b.lanes:
+                cons.append(f'  <connection {_attrs(**{"from": a.name}, to=b.name, fromLane=i, toLane=b.lanes.index(lane))}/>')
+    for ramp in site.ramps:
+        seg = by_name[ramp.at_segment]
+        if ramp.kind == "on":
+            x_end = seg.start_m + x0
+            y = -(len(seg.lanes) - 1) * w  # left edge of the segment's new rightmost lane
+            start = (x_end - ramp.length_m, y - w)
+            shape = f"{start[0]:.2f},{start[1]:.2f} {x_end - 0.5 * ramp.length_m:.2f},{y:.2f} {x_end:.2f},{y:.2f}"
+            nodes.append(f'  <node {_attrs(id=f"{ramp.name}_start", x=f"{start[0]:.2f}", y=f"{start[1]:.2f}")}/>')
+            edges.append(f'  <edge {_attrs(id=ramp.name, **{"from": f"{ramp.name}_start"}, to=node_of_start[seg.name], numLanes=1, speed=f"{ramp.speed_mps:.2f}", width=w, spreadType="right", shape=shape)}/>')
+            cons.append(f'  <connection {_attrs(**{"from": ramp.name}, to=seg.name, fromLane=0, toLane=0)}/>')
+        else:
+            x_start = seg.end_m + x0
+            y = -(len(seg.lanes) - 1) * w  # left edge of the segment's rightmost lane
+            end = (x_start + ramp.length_m, y - w)
+            shape = f"{x_start:.2f},{y:.2f} {x_start + 0.5 * ramp.length_m:.2f},{y:.2f} {end[0]:.2f},{end[1]:.2f}"
+            nodes.append(f'  <node {_attrs(id=f"{ramp.name}_end", x=f"{end[0]:.2f}", y=f"{end[1]:.2f}")}/>')
+            edges.append(f'  <edge {_attrs(id=ramp.name, **{"from": node_of_end[seg.name]}, to=f"{ramp.name}_end", numLanes=1, speed=f"{ramp.speed_mps:.2f}", width=w, spreadType="right", shape=shape)}/>')
+            cons.append(f'  <connection {_attrs(**{"from": seg.name}, to=ramp.name, fromLane=0, toLane=0)}/>')
+    _xml(directory / "site.nod.xml", "nodes", nodes)
+    _xml(directory / "site.edg.xml", "edges", edges)
+    _xml(directory / "site.con.xml", "connections", cons)
+    net = directory / "site.net.xml"
+    tmp = directory / "site.net.xml.tmp"
+    cmd = [
+        find_binary("netconvert"),
+        "--node-files", str(directory / "site.nod.xml"),
+        "--edge-files", str(directory / "site.edg.xml"),
+        "--connection-files", str(directory / "site.con.xml"),
+        "--offset.disable-normalization", "true",
+        "--no-turnarounds", "true",
+        "--junctions.corner-detail", "0",
+        "--no-internal-links", "false",
+        "--output-file", str(tmp),
+        "--no-warnings", "true",
+    ]
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    if res.returncode != 0:
+        raise RuntimeError(f"netconvert failed for site {site.name!r}:\n{res.stderr.strip()}")
+    tmp.replace(net)
+    return net
+
+
+def _lognormal(rng: np.random.Generator, spec: tuple[float, float, float, float]) -> float:
+    median, sd, lo, hi = spec
+    return float(np.clip(median * np.exp(sd * rng.standard_normal()), lo, hi))
+
+
+def driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
+    """vType attribute dicts drawn from the period's driver distribution with ``seed``.
+
+    Type ids start with the NGSIM class name (``auto``, ``truck``, ``moto``), which the recorder
+    maps to NGSIM's ``v_Class`` codes 2, 3 and 1.
+    """
+    rng = np.random.default_rng([seed, 7919])
+    d = settings.drivers
+    sf_mean, sf_sd = d.speed_factor
+    auto_share = 1.0 - settings.truck_share - settings.moto_share
+    types = []
+    for k in range(d.n_types):
+        types.append({
+            "id": f"auto_{k:02d}", "vClass": "passenger",
+            "length": f"{np.clip(rng.normal(4.57, 0.64), 3.4, 6.2):.2f}", "width": "1.80",
+            "minGap": f"{_lognormal(rng, d.min_gap_m):.2f}", "tau": f"{_lognormal(rng, d.tau_s):.2f}",
+            "accel": f"{_lognormal(rng, d.accel_mps2):.2f}", "decel": f"{_lognormal(rng, d.decel_mps2):.2f}",
+            "lcSpeedGain": f"{np.exp(np.log(d.lc_speed_gain[0]) + d.lc_speed_gain[1] * rng.standard_normal()):.2f}",
+            "lcCooperative": f"{rng.uniform(*d.lc_cooperative):.2f}",
+            "speedFactor": f"normc({sf_mean},{sf_sd},0.5,1.5)",
+            "probability": f"{auto_share / d.n_types:.6f}",
+        })
+    for k in range(3):
+        types.append({
+            "id": f"truck_{k}", "vClass": "truck", "length": f"{rng.uniform(12.0, 20.0):.2f}", "width": "2.50",
+            "minGap": "2.50", "tau": f"{rng.uniform(1.2, 1.8):.2f}", "accel": "1.00", "decel": "2.50",
+            "maxSpeed": "25.0", "lcSpeedGain": "0.30", "lcCooperative": "1.00",
+            "speedFactor": "normc(0.95,0.05,0.5,1.2)", "probability": f"{settings.truck_share / 3:.6f}",
+        })
+    types.append({
+        "id": "moto_0", "vClass": "motorcycle", "length": "2.20", "width": "0.80", "minGap": "1.50",
+        "tau": "0.90", "accel": "3.50", "decel": "4.00", "lcSpeedGain": "2.00", "lcCooperative": "0.50",
+        "speedFactor": "normc(1.1,0.1,0.5,1.5)", "probability": f"{settings.moto_share:.6f}",
+    })
+    for t in types:
+        t.update({"carFollowModel": "IDM", "delta": "4", "emergencyDecel": "9.0", "laneChangeModel": "LC2013"})
+    return types
+
+
+def write_routes(site: SiteSpec, settings: PeriodSettings, seed: int, end_s: float, path: Path) -> Path:
+    """Driver types and Poisson flows per through lane and per ramp, to ``path``."""
+    rows = ['  <vTypeDistribution id="mix">']
+    rows += [f"    <vType {_attrs(**t)}/>" for t in driver_types(settings, seed)]
+    rows.append("  </vTypeDistribution>")
+    first, last = site.segments[0], site.segments[-1]
+    off = [r for r in site.ramps if r.kind == "off"]
+    on = [r for r in site.ramps if r.kind == "on"]
+    share = np.asarray(settings.lane_share, float)
+    share = share / share.sum()
+    n = len(first.lanes)
+    for lane_no, s in zip(site.main_lanes, share):
+        idx = first.lanes.index(lane_no)
+        vph = settings.main_vph * s
+        # the two right lanes send offramp_share of their vehicles to the off-ramp
+        to_off = settings.offramp_share * vph if off and idx < 2 else 0.0
+        rows.append(_flow(f"main_L{lane_no}", first.name, last.name, vph - to_off, idx, end_s))
+        if to_off > 0:
+            rows.append(_flow(f"main_L{lane_no}_off", first.name, off[0].name, to_off, idx, end_s))
+    for ramp in on:
+        weave = 0.2 if off else 0.0
+        rows.append(_flow(f"{ramp.name}_main", ramp.name, last.name, settings.onramp_vph * (1 - weave), 0, end_s))
+        if weave:
+            rows.append(_flow(f"{ramp.name}_off", ramp.name, off[0].name, settings.onramp_vph * weave, 0, end_s))
+    del n
+    _xml(path, "routes", rows)
+    return path
+
+
+def _flow(fid: str, src: str, dst: str, vph: float, lane: int, end_s: float) -> str:
+    rate = max(vph, 1e-6) / 3600.0  # vehicles per second
+    return "  <flow " + _attrs(
+        id=fid, type="mix", begin="0", end=f"{end_s:.1f}", period=f"exp({rate:.6f})",
+        **{"from": src}, to=dst, departLane=lane, departSpeed="max", departPos="base",
+    ) + "/>"
+
+
+def scenario_key(site: SiteSpec, settings: PeriodSettings, seed: int, end_s: float) -> str:
+    """A short hash of everything the scenario files depend on."""
+    blob = json.dumps(
+        {"site": dataclasses.asdict(site), "settings": settings.to_dict(), "seed": seed, "end_s": end_s},
+        sort_keys=True, default=str,
+    )
+    return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+
+def build_scenario(
+    site: SiteSpec, settings: PeriodSettings, seed: int, minutes: float, directory: Path
+) -> Scenario:
+    """Write network, routes and configuration for one run into ``directory``."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    end_s = settings.warmup_s + minutes * 60.0
+    net = write_network(site, settings, directory)
+    routes = write_routes(site, settings, seed, end_s, directory / "site.rou.xml")
+    sel = directory / "section_edges.txt"
+    sel.write_text("".join(f"edge:{e}\n" for e in site.section_edges()))
+    cfg = directory / "site.sumocfg"
+    body = f"""<configuration>
+  <input>
+    <net-file value="{net.name}"/>
+    <route-files value="{routes.name}"/>
+  </input>
+  <time>
+    <begin value="0"/>
+    <end value="{end_s:.1f}"/>
+    <step-length value="{STEP_LENGTH_S}"/>
+  </time>
+  <processing>
+    <lanechange.duration value="{LANE_CHANGE_DURATION_S}"/>
+    <collision.action value="warn"/>
+    <collision.mingap-factor value="0"/>
+    <time-to-teleport value="120"/>
+  </processing>
+  <random_number>
+    <seed value="{seed}"/>
+  </random_number>
+  <report>
+    <no-step-log value="true"/>
+    <no-warnings value="true"/>
+    <duration-log.disable value="true"/>
+  </report>
+</configuration>
+"""
+    tmp = cfg.with_suffix(".sumocfg.tmp")
+    tmp.write_text(body)
+    tmp.replace(cfg)
+    return Scenario(site, settings, seed, end_s, directory, net, routes, cfg, sel)

@@ -1,0 +1,189 @@
+"""Traffic settings for the six recorded NGSIM periods, named as NGSIM names them.
+
+A :class:`PeriodSettings` is everything about a run that is not geometry: demand per lane and ramp,
+vehicle mix, the distribution of driver types for car following (IDM) and lane changing (LC2013),
+and the downstream bottleneck that makes the queue that spills back into the section.
+
+These are *first settings* taken from the facts in ``shared/ngsim/README.md`` (flows, the IDM fit
+on the I-80 car-following pairs, vehicle mix); they are not yet fitted to the macroscopic fields
+(that calibration is a separate step). ``REAL_TARGETS`` holds the real section figures per period
+so reports can put simulation beside reality.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class DriverDistribution:
+    """Log-normal distribution of per-driver IDM and lane-change parameters.
+
+    Medians and log-spreads of the IDM terms start from the per-follower IDM fit on the real I-80
+    car-following pairs (median T 1.09 s, IQR 0.69-1.49; s0 1.70 m; a 2.79 m/s2; b 3.27 m/s2);
+    each field is clipped to a range SUMO runs stably with.
+    """
+
+    n_types: int = 24
+    """Number of distinct driver types drawn per run (each a SUMO vType)."""
+    tau_s: tuple[float, float, float, float] = (1.09, 0.57, 0.6, 2.2)
+    """Desired time headway T: (median s, log-sd, min, max)."""
+    min_gap_m: tuple[float, float, float, float] = (1.70, 0.6, 0.8, 4.0)
+    """Jam distance s0: (median m, log-sd, min, max)."""
+    accel_mps2: tuple[float, float, float, float] = (2.79, 0.4, 1.0, 4.0)
+    """Maximum acceleration a: (median m/s2, log-sd, min, max)."""
+    decel_mps2: tuple[float, float, float, float] = (3.27, 0.4, 2.0, 6.0)
+    """Comfortable deceleration b: (median m/s2, log-sd, min, max)."""
+    speed_factor: tuple[float, float] = (1.0, 0.1)
+    """Desired speed as a factor of the limit: (mean, sd) of SUMO's ``normc`` distribution."""
+    lc_speed_gain: tuple[float, float] = (1.0, 0.5)
+    """LC2013 ``lcSpeedGain`` eagerness: (median, log-sd)."""
+    lc_cooperative: tuple[float, float] = (0.5, 1.0)
+    """LC2013 ``lcCooperative``: (min, max) of a uniform draw."""
+
+
+@dataclass(frozen=True)
+class PeriodSettings:
+    """The traffic of one period at one site."""
+
+    location: str
+    """Site name (``i80`` or ``us101``)."""
+    period: str
+    """NGSIM period name (``0400-0415``, ...) or ``congestion-<level>`` for the congestion knob."""
+    label: str
+    """Human-readable time of day."""
+    congestion: float
+    """Congestion level in [0, 1]: 0 free flow, 1 jammed. Recorded periods carry the level the
+    interpolation gives them."""
+    main_vph: float
+    """Mainline demand entering upstream, vehicles per hour, all lanes together."""
+    lane_share: tuple[float, ...]
+    """Share of the mainline demand per through lane, NGSIM lane order (1 first)."""
+    onramp_vph: float
+    """Demand on the on-ramp, vehicles per hour."""
+    offramp_share: float = 0.0
+    """Share of mainline vehicles in the right lanes that take the off-ramp (US-101)."""
+    truck_share: float = 0.02
+    """Share of trucks (NGSIM class 3)."""
+    moto_share: float = 0.007
+    """Share of motorcycles (NGSIM class 1)."""
+    bottleneck_lanes: int = 6
+    """Lanes open in the downstream bottleneck segment (fewer than the mainline = a lane drop)."""
+    bottleneck_speed_mps: float = 29.06
+    """Speed limit in the bottleneck segment, m/s."""
+    warmup_s: float = 300.0
+    """Simulated time before recording starts, seconds."""
+    drivers: DriverDistribution = dataclasses.field(default_factory=DriverDistribution)
+    """Driver-type distribution."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+# Real section figures per period (space-mean speed km/h, flow veh/h all lanes, density veh/km
+# all lanes), from shared/ngsim/macro via Edie's definitions; see shared/ngsim/README.md.
+REAL_TARGETS: dict[tuple[str, str], dict[str, float]] = {
+    ("i80", "0400-0415"): {"speed_kmh": 29.0, "flow_vph": 7660.0, "density_vpkm": 277.0},
+    ("i80", "0500-0515"): {"speed_kmh": 22.0, "flow_vph": 7070.0, "density_vpkm": 346.0},
+    ("i80", "0515-0530"): {"speed_kmh": 19.0, "flow_vph": 6730.0, "density_vpkm": 381.0},
+    ("us101", "0750-0805"): {"speed_kmh": 43.0, "flow_vph": 8400.0, "density_vpkm": 203.0},
+    ("us101", "0805-0820"): {"speed_kmh": 33.5, "flow_vph": 7720.0, "density_vpkm": 239.0},
+    ("us101", "0820-0835"): {"speed_kmh": 29.5, "flow_vph": 7320.0, "density_vpkm": 259.0},
+}
+
+_I80_SHARE = (0.19, 0.17, 0.16, 0.16, 0.16, 0.16)
+_US101_SHARE = (0.21, 0.21, 0.2, 0.19, 0.19)
+
+PERIODS: dict[tuple[str, str], PeriodSettings] = {
+    ("i80", "0400-0415"): PeriodSettings(
+        "i80", "0400-0415", "4:00-4:15 pm", 0.45, 7100.0, _I80_SHARE, 800.0,
+        bottleneck_lanes=4, bottleneck_speed_mps=14.0,
+    ),
+    ("i80", "0500-0515"): PeriodSettings(
+        "i80", "0500-0515", "5:00-5:15 pm", 0.7, 7200.0, _I80_SHARE, 850.0,
+        bottleneck_lanes=4, bottleneck_speed_mps=10.0,
+    ),
+    ("i80", "0515-0530"): PeriodSettings(
+        "i80", "0515-0530", "5:15-5:30 pm", 0.8, 7200.0, _I80_SHARE, 850.0,
+        bottleneck_lanes=4, bottleneck_speed_mps=8.0,
+    ),
+    ("us101", "0750-0805"): PeriodSettings(
+        "us101", "0750-0805", "7:50-8:05 am", 0.3, 7800.0, _US101_SHARE, 900.0,
+        offramp_share=0.1, bottleneck_lanes=4, bottleneck_speed_mps=22.0,
+    ),
+    ("us101", "0805-0820"): PeriodSettings(
+        "us101", "0805-0820", "8:05-8:20 am", 0.5, 7800.0, _US101_SHARE, 900.0,
+        offramp_share=0.1, bottleneck_lanes=4, bottleneck_speed_mps=15.0,
+    ),
+    ("us101", "0820-0835"): PeriodSettings(
+        "us101", "0820-0835", "8:20-8:35 am", 0.6, 7800.0, _US101_SHARE, 900.0,
+        offramp_share=0.1, bottleneck_lanes=4, bottleneck_speed_mps=12.0,
+    ),
+}
+
+ALIASES: dict[str, dict[str, str]] = {
+    "uncongested": {"i80": "0400-0415", "us101": "0750-0805"},
+    "congested": {"i80": "0500-0515", "us101": "0820-0835"},
+}
+
+
+def period_names(location: str) -> list[str]:
+    return sorted(p for (loc, p) in PERIODS if loc == location)
+
+
+def resolve_period(location: str, name: str) -> PeriodSettings:
+    """Settings for ``name`` (an NGSIM period or an alias) at ``location``; clear error otherwise."""
+    if name in ALIASES:
+        name = ALIASES[name][location]
+    try:
+        return PERIODS[(location, name)]
+    except KeyError:
+        known = period_names(location) + sorted(ALIASES)
+        raise ValueError(
+            f"unknown period {name!r} for location {location!r}; choose one of {known}"
+        ) from None
+
+
+def congestion_settings(location: str, level: float) -> PeriodSettings:
+    """Settings at congestion ``level`` in [0, 1] on ``location``.
+
+    Level 0 is free flow: the bottleneck is removed (all lanes open at the limit) and demand is
+    55 % of the calibrated periods'. Between 0 and 1 the demand, bottleneck speed and bottleneck
+    lane count are interpolated piecewise-linearly through the recorded periods placed at their
+    ``congestion`` level; level 1 is a jam: demand of the most congested period with the
+    bottleneck at 4 m/s and one lane fewer.
+    """
+    if not 0.0 <= level <= 1.0:
+        raise ValueError(f"--congestion must be in [0, 1], got {level}")
+    recorded = sorted((p for (loc, _), p in PERIODS.items() if loc == location), key=lambda p: p.congestion)
+    if not recorded:
+        raise ValueError(f"unknown location {location!r}")
+    first, last = recorded[0], recorded[-1]
+    n_main = len(first.lane_share)
+    free = dataclasses.replace(
+        first, congestion=0.0, main_vph=first.main_vph * 0.55, onramp_vph=first.onramp_vph * 0.55,
+        bottleneck_lanes=n_main, bottleneck_speed_mps=29.06,
+    )
+    jam = dataclasses.replace(
+        last, congestion=1.0, bottleneck_lanes=max(1, last.bottleneck_lanes - 1), bottleneck_speed_mps=4.0,
+    )
+    knots = [free] + recorded + [jam]
+    for lo, hi in zip(knots, knots[1:]):
+        if lo.congestion <= level <= hi.congestion:
+            w = 0.0 if hi.congestion == lo.congestion else (level - lo.congestion) / (hi.congestion - lo.congestion)
+            break
+
+    def mix(a: float, b: float) -> float:
+        return (1 - w) * a + w * b
+
+    return dataclasses.replace(
+        lo,
+        period=f"congestion-{level:.2f}",
+        label=f"congestion level {level:.2f}",
+        congestion=level,
+        main_vph=mix(lo.main_vph, hi.main_vph),
+        onramp_vph=mix(lo.onramp_vph, hi.onramp_vph),
+        bottleneck_lanes=int(round(mix(lo.bottleneck_lanes, hi.bottleneck_lanes))),
+        bottleneck_speed_mps=mix(lo.bottleneck_speed_mps, hi.bottleneck_speed_mps),
+    )
