@@ -1,0 +1,109 @@
+"""From :class:`gen.Scenes` to model tensors: ego-relative, normalised to [-1, 1], typed batches.
+
+Positions are made relative to the ego's current position (agent 0, last history frame) and
+divided per axis by a scale fitted on the training scenes, so inputs lie in [-1, 1] (clipped) as
+in the paper. Predictions are turned back into metres with the same :class:`Normalizer`, which
+every checkpoint carries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from gen.scenes import Scenes
+
+
+@dataclass(frozen=True)
+class Normalizer:
+    """Per-axis scale of ego-relative positions, metres per unit."""
+
+    scale_x_m: float = 15.0
+    """Lateral scale, m."""
+    scale_y_m: float = 200.0
+    """Longitudinal scale, m."""
+
+    @staticmethod
+    def fit(scenes: Scenes) -> "Normalizer":
+        """Largest ego-relative offset per axis over the observed positions of ``scenes``."""
+        if len(scenes) == 0:
+            return Normalizer()
+        rel = scenes.pos - scenes.pos[:, :1, scenes.history - 1 : scenes.history, :]  # (S, N, T, 2)
+        m = scenes.mask
+        ax = np.abs(rel[..., 0][m]).max(initial=1.0)
+        ay = np.abs(rel[..., 1][m]).max(initial=1.0)
+        return Normalizer(float(np.ceil(ax)), float(np.ceil(ay)))
+
+    def scale(self, device=None) -> torch.Tensor:
+        return torch.tensor([self.scale_x_m, self.scale_y_m], dtype=torch.float32, device=device)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Batch:
+    """A batch of scenes as tensors. Units: normalised ego-relative positions unless noted."""
+
+    hist: torch.Tensor
+    """(B, N, H, 2) history positions, zero where masked."""
+    hist_mask: torch.Tensor
+    """(B, N, H) bool."""
+    fut: torch.Tensor
+    """(B, N, F, 2) future positions (targets), zero where masked."""
+    fut_mask: torch.Tensor
+    """(B, N, F) bool."""
+    origin_m: torch.Tensor
+    """(B, 2) ego's current position in section coordinates, metres."""
+    domain: torch.Tensor
+    """(B,) float: 0 source, 1 target."""
+    labelled: torch.Tensor
+    """(B,) bool: the scene's future may be used for the regression loss."""
+    scale_m: torch.Tensor
+    """(2,) metres per normalised unit (x, y), from the :class:`Normalizer`."""
+
+    @property
+    def agent_mask(self) -> torch.Tensor:
+        """(B, N) bool: agents observed at the current frame; these are predicted and scored."""
+        return self.hist_mask[:, :, -1]
+
+    @property
+    def target_mask(self) -> torch.Tensor:
+        """(B, N, F) bool: future frames that are scored (agent present now and then)."""
+        return self.fut_mask & self.agent_mask[:, :, None]
+
+    def to(self, device) -> "Batch":
+        return Batch(**{k: v.to(device, non_blocking=True) for k, v in self.__dict__.items()})
+
+    def __len__(self) -> int:
+        return int(self.hist.shape[0])
+
+
+def make_batch(scenes: Scenes, norm: Normalizer, domain: np.ndarray | None = None,
+               labelled: np.ndarray | None = None) -> Batch:
+    """All of ``scenes`` as one :class:`Batch` (index a :class:`Scenes` first to batch a part)."""
+    H = scenes.history
+    origin = scenes.pos[:, 0, H - 1, :]  # (B, 2) m
+    rel = (scenes.pos - origin[:, None, None, :]) / np.array([norm.scale_x_m, norm.scale_y_m], np.float32)
+    rel = np.where(scenes.mask[..., None], rel, 0.0).astype(np.float32)
+    hist = np.clip(rel[:, :, :H], -1.0, 1.0)  # inputs in [-1, 1]; targets are left unclipped
+    B = len(scenes)
+    dom = np.zeros(B, np.float32) if domain is None else np.asarray(domain, np.float32)
+    lab = np.ones(B, bool) if labelled is None else np.asarray(labelled, bool)
+    return Batch(
+        hist=torch.from_numpy(np.ascontiguousarray(hist)),
+        hist_mask=torch.from_numpy(np.ascontiguousarray(scenes.mask[:, :, :H])),
+        fut=torch.from_numpy(np.ascontiguousarray(rel[:, :, H:])),
+        fut_mask=torch.from_numpy(np.ascontiguousarray(scenes.mask[:, :, H:])),
+        origin_m=torch.from_numpy(origin.astype(np.float32)),
+        domain=torch.from_numpy(dom),
+        labelled=torch.from_numpy(lab),
+        scale_m=norm.scale(),
+    )
+
+
+def to_metres(pred: torch.Tensor, batch: Batch, norm: Normalizer) -> torch.Tensor:
+    """(B, N, F, 2) normalised ego-relative predictions -> section coordinates, metres."""
+    return pred * norm.scale(pred.device) + batch.origin_m[:, None, None, :]

@@ -1,0 +1,87 @@
+"""Graph Embedded Transformer (the paper's model), with and without domain-adversarial training.
+
+A graph convolution network builds each time step's input embeddings from the scene graph (the
+scene's vehicles as nodes, linked within ``radius_m``), then the Transformer of
+:mod:`model.transformer` models time. With ``adversarial=True`` the encoder's latent (mean over
+history frames per vehicle, then over the scene's vehicles) passes a gradient-reversal layer into
+an MLP domain classifier trained with binary cross-entropy beside the MSE regression (Ganin et al.),
+so the encoder learns features the classifier cannot tell apart between domains.
+
+Tokens are one per vehicle and time step, attention along time within a vehicle, rather than one
+per scene and time step (a frame's embeddings of all vehicles concatenated): the GCN has already
+mixed the vehicles spatially at every frame, per-vehicle tokens keep the model equivariant to the
+order of the vehicles and independent of how many a scene holds, masks stay per vehicle, and the
+decoder predicts every vehicle with the same weights. A scene token would need a fixed vehicle
+count and slot order and could not skip padding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from model.base import Prediction, Predictor, agent_inputs, last_observed, metres
+from model.batch import Batch
+from model.layers import (DomainClassifier, GraphConv, Seq2SeqTransformer, adjacency, grad_reverse,
+                          init_weights, pack_agents, scene_pool, unpack_agents)
+
+
+@dataclass
+class GCNTransformerConfig:
+    """Graph Embedded Transformer settings (paper: 4 heads, FF 2048, 2 + 2 layers)."""
+
+    d_model: int = 128
+    """Token width (not given in the paper; our choice)."""
+    heads: int = 4
+    """Attention heads."""
+    d_ff: int = 2048
+    """Feed-forward size."""
+    enc_layers: int = 2
+    """Encoder layers."""
+    dec_layers: int = 2
+    """Decoder layers."""
+    dropout: float = 0.1
+    """Dropout."""
+    gcn_hidden: int = 64
+    """Width of the first graph convolution."""
+    radius_m: float = 30.0
+    """Link distance of the scene graph, m."""
+    adversarial: bool = False
+    """Add the gradient-reversal domain classifier on the encoder latent."""
+    disc_hidden: int = 128
+    """Hidden size of the domain classifier MLP."""
+
+
+class GCNTransformer(Predictor):
+    def __init__(self, cfg: GCNTransformerConfig = GCNTransformerConfig(), future: int = 25):
+        super().__init__()
+        self.cfg, self.future = cfg, future
+        self.adversarial = cfg.adversarial
+        self.gc1 = GraphConv(3, cfg.gcn_hidden)
+        self.gc2 = GraphConv(cfg.gcn_hidden, cfg.d_model, act=False)
+        self.core = Seq2SeqTransformer(cfg.d_model, cfg.heads, cfg.d_ff, cfg.enc_layers, cfg.dec_layers, cfg.dropout)
+        self.disc = DomainClassifier(cfg.d_model, cfg.disc_hidden) if cfg.adversarial else None
+        init_weights(self)
+
+    def tokens(self, batch: Batch) -> torch.Tensor:
+        """GCN embeddings per vehicle and history frame, packed to real agents: (M, H, d)."""
+        a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
+        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, 3)
+        h = self.gc2(self.gc1(x, a), a).permute(0, 2, 1, 3)  # (B, N, H, d)
+        return pack_agents(h, batch.agent_mask)
+
+    def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
+        am = batch.agent_mask
+        mem = self.core.encode(self.tokens(batch))  # (M, H, d) encoder latent
+        last = pack_agents(last_observed(batch), am)
+        if teacher_forcing:
+            y = self.core.decode_teacher(mem, last, pack_agents(batch.fut, am))
+        else:
+            y = self.core.decode_iterative(mem, last, self.future)
+        logit = None
+        if self.disc is not None:
+            z = scene_pool(unpack_agents(mem.mean(1), am), am)  # (B, d)
+            logit = self.disc(grad_reverse(z, grl_lambda))
+        return Prediction(unpack_agents(y, am), logit)

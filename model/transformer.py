@@ -1,0 +1,59 @@
+"""Transformer: sequence-to-sequence with multi-head self-attention in encoder and decoder
+(Vaswani et al., 2017), one token per vehicle and history frame.
+
+Tokens: each agent's (x, y, observed) at a frame is linearly embedded; attention runs along time
+within each agent. Training feeds the decoder the last observed position followed by the
+right-shifted future; inference decodes the 25 frames iteratively from its own predictions, with
+cached keys and values so each step costs one token.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from model.base import Prediction, Predictor, agent_inputs, last_observed
+from model.batch import Batch
+from model.layers import Seq2SeqTransformer, init_weights, pack_agents, unpack_agents
+
+
+@dataclass
+class TransformerConfig:
+    """The paper's Transformer settings (d_model is not given there; 128 is our choice)."""
+
+    d_model: int = 128
+    """Token width."""
+    heads: int = 4
+    """Attention heads (paper: 4)."""
+    d_ff: int = 2048
+    """Feed-forward size (paper: 2048)."""
+    enc_layers: int = 2
+    """Encoder layers (paper: 2)."""
+    dec_layers: int = 2
+    """Decoder layers (paper: 2)."""
+    dropout: float = 0.1
+    """Dropout."""
+
+
+class Transformer(Predictor):
+    def __init__(self, cfg: TransformerConfig = TransformerConfig(), future: int = 25):
+        super().__init__()
+        self.cfg, self.future = cfg, future
+        self.embed = nn.Linear(3, cfg.d_model)
+        self.core = Seq2SeqTransformer(cfg.d_model, cfg.heads, cfg.d_ff, cfg.enc_layers, cfg.dec_layers, cfg.dropout)
+        init_weights(self)
+
+    def tokens(self, batch: Batch) -> torch.Tensor:
+        return pack_agents(self.embed(agent_inputs(batch)), batch.agent_mask)  # (M, H, d)
+
+    def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
+        am = batch.agent_mask
+        mem = self.core.encode(self.tokens(batch))
+        last = pack_agents(last_observed(batch), am)
+        if teacher_forcing:
+            y = self.core.decode_teacher(mem, last, pack_agents(batch.fut, am))
+        else:
+            y = self.core.decode_iterative(mem, last, self.future)
+        return Prediction(unpack_agents(y, am))
