@@ -12,6 +12,7 @@ the same settings is skipped, so an interrupted ``--replications`` run resumes w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import multiprocessing as mp
@@ -39,11 +40,14 @@ class RunSpec:
     ngsim_txt: bool = False
     window: WindowConfig = WindowConfig()
     progress: bool = True
+    warmup_s: float | None = None
 
     def settings(self):
         if self.congestion is not None:
-            return congestion_settings(self.location, self.congestion)
-        return resolve_period(self.location, self.period)
+            s = congestion_settings(self.location, self.congestion)
+        else:
+            s = resolve_period(self.location, self.period)
+        return s if self.warmup_s is None else dataclasses.replace(s, warmup_s=self.warmup_s)
 
     def key(self) -> str:
         blob = json.dumps({"settings": self.settings().to_dict(), "minutes": self.minutes, "seed": self.seed,
@@ -120,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--period", default=None, help="NGSIM period (e.g. 0500-0515) or alias congested/uncongested (default congested)")
     g.add_argument("--congestion", type=float, default=None, help="congestion level in [0, 1] instead of a recorded period")
     p.add_argument("--minutes", type=float, default=15.0, help="recorded minutes after warm-up (default 15)")
+    p.add_argument("--warmup-s", type=float, default=None, help="simulated seconds before recording (default: the period's, 300)")
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--replications", type=int, default=1, help="independent seeds seed..seed+R-1 (default 1)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes for replications (default 1)")
@@ -141,6 +146,8 @@ def main(argv: list[str] | None = None) -> int:
             settings = resolve_period(args.location, args.period or "congested")
         if not args.minutes > 0:
             raise ValueError(f"--minutes must be > 0, got {args.minutes}")
+        if args.warmup_s is not None and args.warmup_s < 0:
+            raise ValueError(f"--warmup-s must be >= 0, got {args.warmup_s}")
         if args.replications < 1:
             raise ValueError(f"--replications must be >= 1, got {args.replications}")
         if args.workers < 1:
@@ -161,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     specs = [
         RunSpec(args.location, None if args.congestion is not None else (args.period or "congested"),
                 args.congestion, args.minutes, s, o, args.ngsim_txt, window,
-                progress=not args.no_progress and args.workers == 1)
+                progress=not args.no_progress and args.workers == 1, warmup_s=args.warmup_s)
         for s, o in zip(seeds, outs)
     ]
     try:

@@ -8,6 +8,7 @@ import os
 import platform
 import shutil
 import sys
+import tempfile
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
@@ -33,14 +34,20 @@ def versions() -> dict[str, str]:
 
 def check_writable(out: Path) -> None:
     """Fail early, before any work, if ``out``'s parent cannot take a new directory."""
-    parent = out.parent
-    probe_base = parent
-    while not probe_base.exists():
-        probe_base = probe_base.parent
-    if not os.access(probe_base, os.W_OK | os.X_OK):
-        raise OutputError(f"--out {out}: {probe_base} is not writable")
+    out = Path(out).absolute()
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out}: exists and is not a directory")
+    base = out.parent
+    while not base.exists():
+        base = base.parent
+    if not base.is_dir():
+        raise OutputError(f"--out {out}: {base} is a file, not a directory")
+    try:  # a real probe: permission bits say little to root or on read-only mounts
+        fd, probe = tempfile.mkstemp(prefix=".trajadapt-probe-", dir=base)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        raise OutputError(f"--out {out}: {base} is not writable ({e.strerror})") from None
 
 
 @contextmanager

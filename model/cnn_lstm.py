@@ -84,7 +84,7 @@ class CNNLSTM(Predictor):
         s = self.pool(s).flatten(1)  # (M, soc)
         ctx = torch.cat([s, torch.relu(self.dyn(enc))], -1)
         prev = pack_agents(last_observed(batch), am)
-        fut = pack_agents(batch.fut, am) if teacher_forcing else None
+        fut = None  # free-running in training too: no exposure bias (see model.lstm)
         hc = None
         outs = []
         for t in range(self.future):

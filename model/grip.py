@@ -75,7 +75,7 @@ class GRIP(Predictor):
         feats = pack_agents(x.permute(0, 2, 1, 3), am)  # (M, H, C)
         _, h = self.enc(feats)
         prev = pack_agents(last_observed(batch), am)  # (M, 2)
-        fut = pack_agents(batch.fut, am) if teacher_forcing else None
+        fut = None  # free-running in training too: no exposure bias (see model.lstm)
         outs = []
         for t in range(self.future):
             y, h = self.dec(prev[:, None], h)

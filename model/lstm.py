@@ -1,5 +1,9 @@
 """LSTM encoder-decoder: the encoder reads each agent's history; the decoder is fed its hidden
-state and the previous position and rolls out the future frame by frame. No interaction."""
+state and the previous position and rolls out the future frame by frame. No interaction.
+
+The recurrent models (this, CNN-LSTM, GRIP) are trained free-running, feeding back their own
+predictions as at inference, which avoids the drift of teacher-forced rollouts (exposure bias);
+the Transformers train with teacher forcing as the paper describes."""
 
 from __future__ import annotations
 
@@ -56,5 +60,5 @@ class LSTMEncDec(Predictor):
         x = pack_agents(agent_inputs(batch), am)  # (M, H, 3)
         last = pack_agents(last_observed(batch), am)  # (M, 2)
         ctx, state = self.encode(x)
-        fut = pack_agents(batch.fut, am) if teacher_forcing else None
+        fut = None  # free-running in training too: no exposure bias (see module docstring)
         return Prediction(unpack_agents(self.rollout(ctx, state, last, fut), am))

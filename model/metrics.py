@@ -1,0 +1,90 @@
+"""Metrics on predictions in metres, as small update/compute objects; the tables never re-implement
+them.
+
+Which positions count: every agent observed at the current frame (the last history frame), at
+every future frame where it is observed. Errors are Euclidean distances in metres between the
+predicted and true (local_x, local_y).
+
+- ``rmse_at(k)``: sqrt(mean over counted agents of the squared error at future frame k) -- the
+  CS-LSTM definition (per horizon over all predicted vehicle positions). Horizons h = 1..5 s are
+  future frame h/dt (frame 5h at 5 Hz); the paper's horizon "0" is taken as the first predicted
+  frame (0.2 s).
+- ``average``: the mean of the six horizon RMSEs (0..5 s), which is how the paper's "Average" row
+  follows from its six rows.
+- ADE: mean error over all counted (agent, frame); FDE: mean error at the last future frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+HORIZONS_S = (0, 1, 2, 3, 4, 5)
+
+
+def horizon_frames(dt_s: float, future: int) -> dict[int, int]:
+    """Horizon in seconds -> 0-based future frame index (0 s = first predicted frame)."""
+    out = {}
+    for h in HORIZONS_S:
+        k = 0 if h == 0 else int(round(h / dt_s)) - 1
+        if k < future:
+            out[h] = k
+    return out
+
+
+@dataclass
+class TrajectoryMetrics:
+    """Accumulates squared and plain errors per future frame over batches."""
+
+    future: int
+    dt_s: float = 0.2
+    sq: np.ndarray = field(init=False)
+    err: np.ndarray = field(init=False)
+    n: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        self.sq = np.zeros(self.future)
+        self.err = np.zeros(self.future)
+        self.n = np.zeros(self.future, np.int64)
+
+    def update(self, pred_m: np.ndarray, true_m: np.ndarray, mask: np.ndarray) -> None:
+        """pred_m, true_m (B, N, F, 2) metres; mask (B, N, F) positions that count."""
+        d2 = ((pred_m - true_m) ** 2).sum(-1)  # (B, N, F) m^2
+        d2 = np.where(mask, d2, 0.0)
+        self.sq += d2.sum(axis=(0, 1))
+        self.err += np.sqrt(d2).sum(axis=(0, 1))
+        self.n += mask.sum(axis=(0, 1))
+
+    def rmse_per_frame(self) -> np.ndarray:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.sqrt(self.sq / self.n)
+
+    def compute(self) -> dict:
+        r = self.rmse_per_frame()
+        hz = horizon_frames(self.dt_s, self.future)
+        rmse = {f"{h}s": float(r[k]) for h, k in hz.items()}
+        vals = [v for v in rmse.values() if np.isfinite(v)]
+        n_tot = self.n.sum()
+        return {
+            "rmse": rmse,
+            "rmse_average": float(np.mean(vals)) if vals else float("nan"),
+            "ade": float(self.err.sum() / n_tot) if n_tot else float("nan"),
+            "fde": float(self.err[-1] / self.n[-1]) if self.n[-1] else float("nan"),
+            "count": {f"{h}s": int(self.n[k]) for h, k in hz.items()},
+        }
+
+
+@dataclass
+class DomainAccuracy:
+    """Accuracy of the domain classifier (logit > 0 means target)."""
+
+    correct: int = 0
+    total: int = 0
+
+    def update(self, logit: np.ndarray, domain: np.ndarray) -> None:
+        self.correct += int(((logit > 0) == (domain > 0.5)).sum())
+        self.total += int(len(logit))
+
+    def compute(self) -> float:
+        return self.correct / self.total if self.total else float("nan")

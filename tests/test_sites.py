@@ -1,0 +1,76 @@
+"""The site descriptions against the CAD geometry, and the networks netconvert builds from them."""
+
+import re
+
+import numpy as np
+import pytest
+
+from sumo_scenarios.build import build_scenario, write_network
+from sumo_scenarios.geometry import lateral_offsets_m, read_polylines
+from sumo_scenarios.periods import ALIASES, PERIODS, congestion_settings, resolve_period
+from sumo_scenarios.sites import I80, SITES, US101, get_site, tiny_site
+from tests.conftest import need_shared, tiny_settings
+
+
+def test_lane_spacing_matches_cad():
+    c80 = read_polylines(need_shared("ngsim", "geometry", "centerlines80.txt"))
+    off = lateral_offsets_m(c80, [f"centerline{i}" for i in range(1, 7)])
+    assert np.diff(off)[:4] == pytest.approx([I80.lane_width_m] * 4, abs=0.15)
+    c101 = read_polylines(need_shared("ngsim", "geometry", "centerlines101.txt"))
+    off = lateral_offsets_m(c101, [f"centerline{i}" for i in range(1, 6)])
+    assert np.diff(off).mean() == pytest.approx(US101.lane_width_m, abs=0.15)
+
+
+def test_sites_lanes_and_ramps():
+    assert I80.section_length_m == pytest.approx(502.9, abs=1)
+    assert US101.section_length_m == pytest.approx(640.1, abs=1)
+    assert set(I80.lane_map().values()) == {1, 2, 3, 4, 5, 6, 7}
+    assert set(US101.lane_map().values()) == {1, 2, 3, 4, 5, 6, 7, 8}
+    assert I80.segment("s1").start_m == pytest.approx(180.0)  # Powell St ramp reaches lane 6
+    with pytest.raises(ValueError, match="unknown location"):
+        get_site("lankershim")
+
+
+def test_periods_and_aliases():
+    assert len(PERIODS) == 6
+    for alias, locs in ALIASES.items():
+        for loc, per in locs.items():
+            assert resolve_period(loc, alias).period == per
+    with pytest.raises(ValueError, match="unknown period"):
+        resolve_period("i80", "0750-0805")
+
+
+def test_congestion_knob_ends_and_monotone():
+    free, jam = congestion_settings("i80", 0.0), congestion_settings("i80", 1.0)
+    assert free.bottleneck_lanes == 6 and free.bottleneck_speed_mps > jam.bottleneck_speed_mps
+    speeds = [congestion_settings("us101", x).bottleneck_speed_mps for x in np.linspace(0, 1, 11)]
+    assert all(a >= b for a, b in zip(speeds, speeds[1:]))
+    with pytest.raises(ValueError):
+        congestion_settings("i80", 1.5)
+
+
+def _lanes(net_text: str, edge: str):
+    return re.findall(rf'<lane id="{edge}_(\d+)" index="\d+"[^>]*width="([\d.]+)"[^>]*shape="([^"]+)"', net_text)
+
+
+@pytest.mark.parametrize("site", list(SITES.values()), ids=list(SITES))
+def test_real_site_networks_build(tmp_path, site):
+    per = resolve_period(site.name, "congested")
+    net = write_network(site, per, tmp_path).read_text()
+    for seg in site.segments[:4]:
+        lanes = _lanes(net, seg.name)
+        assert len(lanes) == len(seg.lanes), seg.name
+        # lane i's centre lies at local_x = (lanes - i - 0.5) * width from the left edge (y = 0)
+        for i, w, shape in lanes:
+            y = float(shape.split()[0].split(",")[1])
+            assert -y == pytest.approx((len(seg.lanes) - int(i) - 0.5) * float(w), abs=0.05)
+
+
+def test_tiny_scenario_files(tmp_path):
+    sc = build_scenario(tiny_site(with_ramp=True), tiny_settings(), 1, 0.5, tmp_path)
+    assert sc.net_file.exists() and sc.route_file.exists() and sc.config_file.exists()
+    a = sc.route_file.read_bytes()
+    sc2 = build_scenario(tiny_site(with_ramp=True), tiny_settings(), 1, 0.5, tmp_path / "again")
+    assert sc2.route_file.read_bytes() == a  # same seed, same driver types and flows
+    sc3 = build_scenario(tiny_site(with_ramp=True), tiny_settings(), 2, 0.5, tmp_path / "other")
+    assert sc3.route_file.read_bytes() != a
