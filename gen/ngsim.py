@@ -475,24 +475,34 @@ def read_ngsim(paths, location: str | None = None, period: str | None = None) ->
 
 
 def smooth_positions(table: pd.DataFrame, window_s: float = 1.0) -> tuple[pd.DataFrame, str]:
-    """Centred moving average of positions per vehicle (``window_s`` wide, shrinking at the track
-    ends), with speed and acceleration re-derived from the smoothed ``local_y`` by central
-    differences. Returns the table and a description for the metadata."""
-    w = int(round(window_s / FRAME_DT_S)) | 1
-    out = table.copy()
-    g = out.groupby(["location", "period", "vehicle_id"], observed=True, sort=False)
+    """Symmetric moving average of positions per vehicle: ``window_s`` wide, narrowing
+    symmetrically at the track ends (so straight tracks are kept exactly), vectorised with one
+    cumulative sum. Speed and acceleration are re-derived from the smoothed ``local_y`` by central
+    differences (one-sided at the ends). Returns the table and a description for the metadata."""
+    half = int(round(window_s / FRAME_DT_S)) // 2
+    w = 2 * half + 1
+    out = conform(table)  # sorted by vehicle and frame
+    key = out.groupby(["location", "period", "vehicle_id"], observed=True, sort=False).ngroup().to_numpy()
+    n = len(out)
+    start = np.r_[0, np.flatnonzero(key[1:] != key[:-1]) + 1]
+    size = np.diff(np.r_[start, n])
+    first = np.repeat(start, size)
+    last = first + np.repeat(size, size) - 1
+    i = np.arange(n)
+    k = np.minimum(half, np.minimum(i - first, last - i))
     for col in ("local_x_m", "local_y_m"):
-        out[col] = g[col].transform(lambda s: s.rolling(w, center=True, min_periods=1).mean()).astype("float32")
+        v = out[col].to_numpy(np.float64)
+        cs = np.r_[0.0, np.cumsum(v)]
+        out[col] = ((cs[i + k + 1] - cs[i - k]) / (2 * k + 1)).astype("float32")
     y = out["local_y_m"].to_numpy(np.float64)
-    same_prev = np.r_[False, (out["vehicle_id"].to_numpy()[1:] == out["vehicle_id"].to_numpy()[:-1])]
-    v = np.gradient(y) / FRAME_DT_S
-    v_back = np.r_[np.nan, np.diff(y)] / FRAME_DT_S
-    same_next = np.r_[same_prev[1:], False]
-    v = np.where(same_prev & same_next, v, np.where(same_prev, v_back, np.r_[np.diff(y), np.nan] / FRAME_DT_S))
-    out["speed_mps"] = np.nan_to_num(v).astype("float32")
-    a = np.gradient(out["speed_mps"].to_numpy(np.float64)) / FRAME_DT_S
-    out["accel_mps2"] = np.where(same_prev & same_next, a, 0.0).astype("float32")
-    return out, f"moving-average of local_x/local_y over {w} frames ({w * FRAME_DT_S:.1f} s), centred; speed and acceleration by central differences"
+    lo, hi = np.maximum(i - 1, first), np.minimum(i + 1, last)
+    span = np.maximum(hi - lo, 1) * FRAME_DT_S
+    v = (y[hi] - y[lo]) / span
+    a = (v[hi] - v[lo]) / span
+    out["speed_mps"] = np.where(hi > lo, v, 0.0).astype("float32")
+    out["accel_mps2"] = np.where(hi > lo, a, 0.0).astype("float32")
+    return out, (f"symmetric moving average of local_x/local_y over {w} frames ({w * FRAME_DT_S:.1f} s), "
+                 f"narrowing at track ends; speed and acceleration by central differences")
 
 
 # ---------------------------------------------------------------- writer
