@@ -135,7 +135,8 @@ def _check_numeric(df: pd.DataFrame, name: str, header_lines: int) -> pd.DataFra
             out[col] = s
             continue
         num = pd.to_numeric(s, errors="coerce")
-        bad = num.isna() & s.notna() & (s.astype(str).str.strip() != "")
+        txt = s.astype(str).str.strip()
+        bad = num.isna() & s.notna() & (txt != "") & ~txt.str.lower().isin(["nan", "na", "null"])
         if bad.any():
             i = int(np.flatnonzero(bad.to_numpy())[0])
             raise NgsimFormatError(
@@ -146,9 +147,17 @@ def _check_numeric(df: pd.DataFrame, name: str, header_lines: int) -> pd.DataFra
 
 
 def _parse_raw(name: str, data: bytes) -> pd.DataFrame:
-    """The 18-column whitespace format; a short or long line is an error naming its line."""
-    text = data.decode("utf-8", "replace")
-    lines = text.splitlines()
+    """The 18-column whitespace format. The C parser reads the whole file at once; only when it
+    reports a problem (a long line, or empty trailing cells from a short one, or text) is the file
+    scanned line by line to name the line."""
+    try:
+        df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c",
+                         dtype=np.float64)
+        if not df.isna().to_numpy().any():
+            return df
+    except (ValueError, pd.errors.ParserError):
+        pass
+    lines = data.decode("utf-8", "replace").splitlines()
     while lines and not lines[-1].strip():
         lines.pop()
     counts = np.fromiter((len(ln.split()) for ln in lines), dtype=np.int32, count=len(lines))
@@ -160,14 +169,8 @@ def _parse_raw(name: str, data: bytes) -> pd.DataFrame:
             f"{name}: line {i + 1}: {what}: {counts[i]} fields, expected {len(RAW_COLUMNS)} "
             f"({' '.join(RAW_COLUMNS)})"
         )
-    try:
-        df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c",
-                         dtype=np.float64)
-    except ValueError:
-        df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c",
-                         dtype=str)
-        df = _check_numeric(df, name, 0)
-    return df
+    df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c", dtype=str)
+    return _check_numeric(df, name, 0)
 
 
 def _parse_csv(name: str, data: bytes) -> tuple[pd.DataFrame, str]:

@@ -184,7 +184,7 @@ class Scenes:
                 np.lib.format.write_array(buf, np.ascontiguousarray(arr) if arr.ndim else arr, allow_pickle=False)
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
                 info.compress_type = zipfile.ZIP_DEFLATED
-                zf.writestr(info, buf.getvalue())
+                zf.writestr(info, buf.getvalue(), compresslevel=1)
         tmp.replace(path)
 
     @staticmethod
@@ -317,6 +317,9 @@ def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec) -> dict[st
     pos = np.stack([X[safe[:, :, None], tfr[:, None, :]], Y[safe[:, :, None], tfr[:, None, :]]], axis=-1)
     pos = np.where(m[..., None], pos, 0.0).astype(np.float32)  # (S, N, T, 2) m
     keep = ~bad
+    n_used = max(1, int(valid[keep].sum(axis=1).max(initial=1)))  # agent slots actually used
+    idx, valid, m, pos = idx[:, :n_used], valid[:, :n_used], m[:, :n_used], pos[:, :n_used]
+    safe = safe[:, :n_used]
     return {
         "pos": pos[keep],
         "mask": m[keep],

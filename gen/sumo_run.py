@@ -138,21 +138,25 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd
     local_y = local_y[keep]
     t = fcd["timestep_time"].to_numpy(np.float64) - warm
     frame = np.rint(t / FRAME_DT_S).astype(np.int64)
-    sid = fcd["vehicle_id"].astype(str).to_numpy()
 
-    first = pd.DataFrame({"sid": sid, "frame": frame}).groupby("sid", sort=True)["frame"].min()
-    order = first.reset_index().sort_values(["frame", "sid"], kind="stable")["sid"].to_numpy()
-    num = pd.Series(np.arange(1, len(order) + 1, dtype=np.int32), index=order)
-    vehicle_id = num.reindex(sid).to_numpy()
+    # strings are factorised once; everything after works on integer codes
+    codes, names = pd.factorize(fcd["vehicle_id"].to_numpy(), sort=True)
+    first = np.full(len(names), np.iinfo(np.int64).max)
+    np.minimum.at(first, codes, frame)
+    order = np.lexsort((np.arange(len(names)), first))  # by first frame, ties by SUMO id
+    num = np.empty(len(names), np.int32)
+    num[order] = np.arange(1, len(names) + 1)
+    vehicle_id = num[codes]
 
     lane_map = site.lane_map()
-    lane = pd.Series(fcd["vehicle_lane"].astype(str).map(lane_map).to_numpy(), dtype="float64")
+    lcodes, lnames = pd.factorize(fcd["vehicle_lane"].to_numpy())
+    lane = np.array([lane_map.get(str(n), np.nan) for n in lnames], np.float64)[lcodes]
     types = {t["id"]: t for t in driver_types(scenario.settings, scenario.seed)}
-    vtype = fcd["vehicle_type"].astype(str).to_numpy()
-    tcat = pd.Categorical(vtype)
-    length = np.array([float(types[c]["length"]) for c in tcat.categories], np.float32)[tcat.codes]
-    width = np.array([float(types[c]["width"]) for c in tcat.categories], np.float32)[tcat.codes]
-    vclass = np.array([V_CLASS[c.split("_")[0].replace("moto", "motorcycle")] for c in tcat.categories], np.int8)[tcat.codes]
+    tcodes, tnames = pd.factorize(fcd["vehicle_type"].to_numpy())
+    length = np.array([float(types[c]["length"]) for c in tnames], np.float32)[tcodes]
+    width = np.array([float(types[c]["width"]) for c in tnames], np.float32)[tcodes]
+    vclass = np.array([V_CLASS[c.split("_")[0].replace("moto", "motorcycle")] for c in tnames], np.int8)[tcodes]
+    is_flagged = np.isin(names, np.array(sorted(flagged), dtype=object)) if flagged else np.zeros(len(names), bool)
 
     df = pd.DataFrame({
         "location": site.name,
@@ -164,7 +168,7 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd
         "local_y_m": local_y,
         "speed_mps": fcd["vehicle_speed"].to_numpy(np.float64),
         "accel_mps2": fcd["vehicle_acceleration"].to_numpy(np.float64),
-        "lane_id": lane.to_numpy(),
+        "lane_id": lane,
         "length_m": length,
         "width_m": width,
         "v_class": vclass,
@@ -172,7 +176,7 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd
         "following_id": 0,
         "space_headway_m": np.nan,
         "time_headway_s": np.nan,
-        "flagged": np.isin(sid, np.array(sorted(flagged), dtype=object)) if flagged else False,
+        "flagged": is_flagged[codes],
     })
     df = df.sort_values(["vehicle_id", "frame"], kind="stable", ignore_index=True)
     # junction-internal lanes: carry the vehicle's lane forward (then backward for a first row)

@@ -1,0 +1,55 @@
+"""Generation benchmark: wall time of one ``gen-scenes`` run (build, libsumo, table, scenes,
+files) against bare ``sumo`` on the same configuration without outputs, and against
+``sumo --fcd-output`` to a file, in one script, printed as ratios. Target: <= 1.5 x bare sumo.
+
+    python bench/gen_bench.py [--location i80] [--period congested] [--minutes 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--location", default="i80")
+    p.add_argument("--period", default="congested")
+    p.add_argument("--minutes", type=float, default=15.0)
+    a = p.parse_args(argv)
+    from gen.cli import main as gen_main
+    from gen.sumo_run import sumo_command, write_selection
+    from sumo_scenarios import build_scenario, get_site, resolve_period
+
+    with tempfile.TemporaryDirectory() as td:
+        td = Path(td)
+        sc = build_scenario(get_site(a.location), resolve_period(a.location, a.period), 0, a.minutes, td / "scn")
+        write_selection(sc)
+        t = time.perf_counter()
+        subprocess.run(sumo_command(sc, None, None), check=True)
+        bare = time.perf_counter() - t
+        t = time.perf_counter()
+        subprocess.run(sumo_command(sc, td / "fcd.xml", None), check=True)
+        fcd_xml = time.perf_counter() - t
+        t = time.perf_counter()
+        subprocess.run(sumo_command(sc, td / "fcd.parquet", None), check=True)
+        fcd_pq = time.perf_counter() - t
+        t = time.perf_counter()
+        rc = gen_main(["--location", a.location, "--period", a.period, "--minutes", str(a.minutes),
+                       "--no-progress", "--out", str(td / "run")])
+        gen = time.perf_counter() - t
+        assert rc == 0
+    print(f"{a.location} {a.period}, {a.minutes:g} min after warm-up, one process each:")
+    print(f"  bare sumo (no outputs)        {bare:7.2f} s   1.00 x")
+    print(f"  sumo --fcd-output (XML)       {fcd_xml:7.2f} s   {fcd_xml / bare:.2f} x")
+    print(f"  sumo --fcd-output (parquet)   {fcd_pq:7.2f} s   {fcd_pq / bare:.2f} x")
+    print(f"  gen-scenes (everything)       {gen:7.2f} s   {gen / bare:.2f} x   (target <= 1.50 x)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

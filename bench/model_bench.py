@@ -1,0 +1,96 @@
+"""Model benchmark at the paper's sizes on this machine: training scenes/s (batch 128) and
+inference latency for a batch of 300 scenes (a congested section's worth), with each model's
+achieved GFLOP/s (counted by ``torch.utils.flop_counter``) against a plain fp32 matmul timed in the
+same script. Constant velocity is the baseline row.
+
+    python bench/model_bench.py [RUN_DIR] [--steps 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.flop_counter import FlopCounterMode
+
+
+def matmul_gflops(n: int = 2048, reps: int = 10) -> float:
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    a @ b
+    t = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
+
+
+def flops(fn) -> int:
+    with FlopCounterMode(display=False) as fc:
+        fn()
+    return fc.get_total_flops()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("run", nargs="?", default="data/sumo/i80-0500-0515-s0")
+    p.add_argument("--steps", type=int, default=3)
+    p.add_argument("--models", default="const_vel,lstm,grip,cnn_lstm,transformer,gcn_transformer,gcn_transformer_da")
+    a = p.parse_args(argv)
+    from gen import load_scenes
+    from model import registry
+    from model.batch import Normalizer, make_batch
+    from model.losses import domain_bce, masked_mse
+
+    sc = load_scenes(Path(a.run))
+    norm = Normalizer.fit(sc)
+    rng = np.random.default_rng(0)
+    train_b = make_batch(sc.subset(rng.choice(len(sc), 128, replace=False)), norm, domain=rng.integers(0, 2, 128))
+    inf_b = make_batch(sc.subset(rng.choice(len(sc), 300, replace=False)), norm)
+    agents = float(train_b.agent_mask.sum(1).float().mean())
+    peak = matmul_gflops()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; scenes from {a.run} ({agents:.1f} agents per scene)")
+    print(f"plain fp32 matmul 2048^3: {peak:.1f} GFLOP/s")
+    print(f"{'model':22s} {'params':>9s} {'train scenes/s':>15s} {'train GFLOP/s':>14s} {'% matmul':>9s} {'infer 300 (s)':>14s} {'infer GFLOP/s':>14s} {'% matmul':>9s}")
+    for name in a.models.split(","):
+        torch.manual_seed(0)
+        m = registry.build(name)
+        nparam = sum(q.numel() for q in m.parameters())
+        if m.trainable:
+            opt = torch.optim.Adam(m.parameters(), lr=1e-4)
+
+            def step():
+                out = m(train_b, teacher_forcing=True, grl_lambda=0.5)
+                loss = masked_mse(out.pred, train_b)
+                if out.domain_logit is not None:
+                    loss = loss + domain_bce(out.domain_logit, train_b)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+
+            m.train()
+            step()
+            f_train = flops(step)
+            t = time.perf_counter()
+            for _ in range(a.steps):
+                step()
+            dt = (time.perf_counter() - t) / a.steps
+            tr = f"{128 / dt:15.1f} {f_train / dt / 1e9:14.1f} {100 * f_train / dt / 1e9 / peak:8.0f}%"
+        else:
+            tr = f"{'-':>15s} {'-':>14s} {'-':>9s}"
+        m.eval()
+        with torch.no_grad():
+            m(inf_b)
+            f_inf = flops(lambda: m(inf_b))
+            t = time.perf_counter()
+            for _ in range(a.steps):
+                m(inf_b)
+            di = (time.perf_counter() - t) / a.steps
+        print(f"{name:22s} {nparam:9d} {tr} {di:14.3f} {f_inf / di / 1e9:14.1f} {100 * f_inf / di / 1e9 / peak:8.0f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,65 @@
+"""Windowing and NGSIM-reader benchmarks.
+
+1. Scene extraction rows/s from a period's canonical table (target >= 1 M rows/s).
+2. Read-and-window of a full-size raw NGSIM file (~1.2 M rows, made with the ``--ngsim-txt``
+   export of a simulated period, repeated with new vehicle ids until large enough) against
+   ``pandas.read_csv`` of the same file alone. Targets: <= 3 x the bare parse, < 15 s, < 2 GB peak.
+
+    python bench/window_bench.py RUN_DIR   (a gen-scenes output, e.g. data/sumo/i80-0500-0515-s0)
+"""
+
+from __future__ import annotations
+
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    run = Path(argv[0] if argv else "data/sumo/i80-0500-0515-s0")
+    from gen.ngsim import RAW_COLUMNS, read_raw, write_raw
+    from gen.scenes import extract_scenes
+    from gen.table import conform
+
+    table = pd.read_parquet(run / "trajectories.parquet")
+    extract_scenes(table.head(1000))  # warm caches
+    t = time.perf_counter()
+    sc = extract_scenes(table)
+    dt = time.perf_counter() - t
+    print(f"windowing: {len(table):,} rows -> {len(sc):,} scenes in {dt:.2f} s = {len(table) / dt / 1e6:.2f} M rows/s (target >= 1 M rows/s)")
+
+    reps = int(np.ceil(1_200_000 / len(table)))
+    parts = []
+    for k in range(reps):
+        t2 = table.copy()
+        t2["vehicle_id"] = t2["vehicle_id"] + k * 100_000
+        parts.append(t2)
+    big = conform(pd.concat(parts, ignore_index=True).head(1_200_000))
+    big["location"], big["period"] = "i80", "0500-0515"
+    big = conform(big)
+    with tempfile.TemporaryDirectory() as td:
+        path = Path(td) / "trajectories-0500-0515.txt"
+        write_raw(big, path)
+        base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        t = time.perf_counter()
+        pd.read_csv(path, sep=r"\s+", header=None, names=RAW_COLUMNS)
+        bare = time.perf_counter() - t
+        t = time.perf_counter()
+        tab, _ = read_raw(path)
+        scenes = extract_scenes(tab)
+        ours = time.perf_counter() - t
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"NGSIM read+window: {len(big):,} rows, pandas.read_csv alone {bare:.2f} s; read_raw + windowing {ours:.2f} s "
+          f"= {ours / bare:.2f} x (target <= 3 x, < 15 s); {len(big) / ours / 1e6:.2f} M rows/s; {len(scenes):,} scenes; "
+          f"peak RSS {peak:.0f} MB (process, before the timed part {base_rss:.0f} MB; target < 2048 MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,171 @@
+"""Every registered model on a tiny config, the gradient-reversal layer, checkpoints, metrics."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gen.scenes import Scenes, WindowConfig, extract_scenes
+from model import registry
+from model.batch import Normalizer, make_batch
+from model.layers import grad_reverse
+from model.losses import grl_schedule, masked_mse
+from model.metrics import TrajectoryMetrics, horizon_frames
+from model.train import TrainConfig, evaluate, load_checkpoint, predict, train
+from tests.conftest import make_table, straight
+
+NAMES = list(REGISTRY := registry.REGISTRY)
+
+
+def scenes_fixture(n_veh=8, curved=False) -> Scenes:
+    rng = np.random.default_rng(0)
+    spec = [(i + 1, 1 + i % 3, 10.0 + 9 * i, 8 + 2 * rng.random()) for i in range(n_veh)]
+    tracks = straight(spec, range(0, 400))
+    if curved:  # a lane change and braking make the futures non-trivial
+        tracks[2] = [(f, 1.83 + 3.66 * min(1, max(0, (f - 150) / 40)), 28 + 9 * f / 10 - 0.002 * f * f / 10, 1) for f in range(0, 400)]
+    return extract_scenes(make_table(tracks), dataclasses.replace(WindowConfig(), stride_s=0.4, max_agents=6))
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return scenes_fixture(curved=True)
+
+
+def tiny(name):
+    return registry.build(name, registry.make_config(name, registry.TINY[name]))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_shapes_finite_backward(name, sc):
+    torch.manual_seed(0)
+    m = tiny(name)
+    norm = Normalizer.fit(sc)
+    b = make_batch(sc.subset(slice(0, 8)), norm, domain=np.r_[np.zeros(4), np.ones(4)])
+    for tf in (True, False):
+        out = m(b, teacher_forcing=tf, grl_lambda=0.3)
+        assert out.pred.shape == b.fut.shape
+        assert torch.isfinite(out.pred).all()
+        assert (out.domain_logit is not None) == m.adversarial
+    if m.trainable:
+        loss = masked_mse(m(b, teacher_forcing=True).pred, b)
+        loss.backward()
+        assert all(p.grad is None or torch.isfinite(p.grad).all() for p in m.parameters())
+        assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.parameters())
+
+
+@pytest.mark.parametrize("name", [n for n in NAMES if n != "const_vel"])
+def test_overfits_one_batch(name, sc):
+    torch.manual_seed(0)
+    m = tiny(name)
+    norm = Normalizer.fit(sc)
+    b = make_batch(sc.subset(slice(0, 8)), norm)
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    m.train()
+    first = None
+    for _ in range(300):
+        loss = masked_mse(m(b, teacher_forcing=True).pred, b)
+        first = first if first is not None else float(loss.detach())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert float(loss) < 0.1 * first, (float(loss), first)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_masked_values_do_not_change_real_outputs(name, sc):
+    torch.manual_seed(0)
+    m = tiny(name).eval()
+    norm = Normalizer.fit(sc)
+    b = make_batch(sc.subset(slice(0, 8)), norm)
+    noisy = dataclasses.replace(b, hist=torch.where(b.hist_mask[..., None], b.hist, torch.randn_like(b.hist) * 5),
+                                fut=torch.where(b.fut_mask[..., None], b.fut, torch.randn_like(b.fut) * 5))
+    with torch.no_grad():
+        a, c = m(b).pred, m(noisy).pred
+    am = b.agent_mask
+    assert torch.allclose(a[am], c[am], atol=1e-5)
+
+
+def test_gradient_reversal_flips_and_scales():
+    x = torch.randn(5, 3, requires_grad=True, dtype=torch.float64)
+    w = torch.randn(5, 3, dtype=torch.float64)
+    (grad_reverse(x, 0.7) * w).sum().backward()
+    assert torch.allclose(x.grad, -0.7 * w)
+    # numerically: the forward is the identity
+    assert torch.equal(grad_reverse(x, 0.7), x)
+    assert grl_schedule(0.0) == 0.0 and grl_schedule(1.0) == pytest.approx(2 / (1 + np.exp(-10)) - 1)
+
+
+def test_constant_velocity_exact_on_straight_tracks():
+    spec = [(1, 2, 0.0, 12.0), (2, 2, 15.0, 9.5), (3, 3, 5.0, 14.0)]
+    s = extract_scenes(make_table(straight(spec, range(0, 300))), dataclasses.replace(WindowConfig(), stride_s=0.4))
+    m = registry.build("const_vel")
+    pred = predict(m, s, Normalizer.fit(s))
+    mask = s.fut_mask & s.hist_mask[:, :, -1:]
+    assert np.abs(pred - s.fut_pos)[mask].max() < 1e-3
+    ev = evaluate(m, s, Normalizer.fit(s))
+    assert ev["ade"] < 1e-3 and ev["rmse"]["5s"] < 1e-3
+
+
+@pytest.mark.parametrize("name", ["gcn_transformer_da", "lstm", "const_vel"])
+def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
+    src, tgt = sc.subset(slice(0, len(sc) // 2)), sc.subset(slice(len(sc) // 2, None))
+    cfg = registry.make_config(name, registry.TINY[name])
+    tc = TrainConfig(epochs=3, batch_size=16, lr=1e-3, progress=False, target_labelled_fraction=0.5)
+    r = train(name, cfg, src, tgt, tc, tmp_path / "a.pt", data={"what": "test"})
+    m, norm, ck = load_checkpoint(tmp_path / "a.pt")
+    assert ck["model"] == name and ck["data"]["what"] == "test" and ck["history"] == 15
+    p1 = predict(m, tgt, norm)
+    m2, norm2, _ = load_checkpoint(tmp_path / "a.pt")
+    assert np.array_equal(p1, predict(m2, tgt, norm2))
+    if name == "const_vel":
+        return
+    assert len(r.history) == 3
+    if name == "gcn_transformer_da":
+        assert 0.0 <= r.history[-1]["domain_acc"] <= 1.0
+    # killed during epoch 2, resumed: the same final weights as the uninterrupted run
+    import model.train as mt
+
+    real_val, calls = mt._val_ade, []
+
+    def dying_val(*a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_val(*a, **k)
+
+    monkeypatch.setattr(mt, "_val_ade", dying_val)
+    with pytest.raises(KeyboardInterrupt):
+        train(name, cfg, src, tgt, tc, tmp_path / "b.pt")
+    assert torch.load(tmp_path / "b.pt", weights_only=False)["train_state"]["epoch"] == 1
+    monkeypatch.setattr(mt, "_val_ade", real_val)
+    train(name, cfg, src, tgt, tc, tmp_path / "b.pt")
+    mb, nb, _ = load_checkpoint(tmp_path / "b.pt")
+    assert np.allclose(predict(mb, tgt, nb), p1, atol=1e-5)
+
+
+def test_metrics_hand_computed():
+    m = TrajectoryMetrics(future=25, dt_s=0.2)
+    pred = np.zeros((1, 2, 25, 2))
+    true = np.zeros((1, 2, 25, 2))
+    true[0, 0, :, 0] = 3.0  # agent 0: 3 m off everywhere
+    true[0, 1, :, 1] = 4.0  # agent 1: 4 m off, but only scored for the first 10 frames
+    mask = np.ones((1, 2, 25), bool)
+    mask[0, 1, 10:] = False
+    m.update(pred, true, mask)
+    out = m.compute()
+    assert out["rmse"]["0s"] == pytest.approx(np.sqrt((9 + 16) / 2))
+    assert out["rmse"]["1s"] == pytest.approx(np.sqrt((9 + 16) / 2))  # frame 4: both counted
+    assert out["rmse"]["3s"] == pytest.approx(3.0) and out["count"]["3s"] == 1
+    assert out["fde"] == pytest.approx(3.0)
+    assert out["ade"] == pytest.approx((25 * 3 + 10 * 4) / 35)
+    r = [out["rmse"][f"{h}s"] for h in range(6)]
+    assert out["rmse_average"] == pytest.approx(np.mean(r))
+    assert horizon_frames(0.2, 25) == {0: 0, 1: 4, 2: 9, 3: 14, 4: 19, 5: 24}
+
+
+def test_unknown_model_and_setting():
+    with pytest.raises(ValueError, match="unknown model"):
+        registry.build("cnn")
+    with pytest.raises(ValueError, match="no setting"):
+        registry.make_config("lstm", {"heads": 3})
