@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.table import FRAME_DT_S, conform, derive_leaders
+from gen.table import FRAME_DT_S, categorical, conform, derive_leaders
 from sumo_scenarios.periods import period_names
 
 FT = 0.3048  # m per ft
@@ -231,10 +231,10 @@ def _check_nan(df: pd.DataFrame, name: str, header_lines: int, cols: list[str]) 
             raise NgsimFormatError(f"{name}: line {i + 1 + header_lines}, column {col!r}: missing or NaN value")
 
 
-def _check_frames(df: pd.DataFrame, name: str, header_lines: int) -> None:
+def _check_frames(df: pd.DataFrame, pcode: np.ndarray, name: str, header_lines: int) -> None:
     """Within a vehicle and period the frames of the file's row order must not run backwards
     (raw files are sorted by vehicle then frame); exports are unsorted and skip this check."""
-    key = df["_period_key"].to_numpy() * 10_000_000 + df["Vehicle_ID"].to_numpy(np.int64)
+    key = pcode.astype(np.int64) * 10_000_000 + df["Vehicle_ID"].to_numpy(np.int64)
     fr = df["Frame_ID"].to_numpy(np.int64)
     same = key[1:] == key[:-1]
     back = np.flatnonzero(same & (fr[1:] <= fr[:-1]))
@@ -249,14 +249,14 @@ def _check_frames(df: pd.DataFrame, name: str, header_lines: int) -> None:
 # ---------------------------------------------------------------- the adapter
 
 
-def _to_table(df: pd.DataFrame, location: str, periods: np.ndarray, metres: bool) -> pd.DataFrame:
+def _to_table(df: pd.DataFrame, location: str, periods, metres: bool) -> pd.DataFrame:
     """Raw NGSIM columns (feet unless ``metres``) -> canonical table."""
     k = 1.0 if metres else FT
     th = df["Time_Headway"].to_numpy(np.float64)
     sh = df["Space_Headway"].to_numpy(np.float64) * k
     pre = df["Preceding"].to_numpy(np.int64)
     out = pd.DataFrame({
-        "location": location,
+        "location": categorical(location, len(df)),
         "period": periods,
         "vehicle_id": df["Vehicle_ID"].to_numpy(np.int64),
         "frame": df["Frame_ID"].to_numpy(np.int64),
@@ -278,11 +278,11 @@ def _to_table(df: pd.DataFrame, location: str, periods: np.ndarray, metres: bool
     return out
 
 
-def _periods(df: pd.DataFrame, location: str, name: str, header_lines: int, period: str | None) -> np.ndarray:
+def _periods(df: pd.DataFrame, location: str, name: str, header_lines: int, period: str | None):
+    """(codes, names): each row's period as an index into ``names`` (sorted, so chronological)."""
     const = df["Global_Time"].to_numpy(np.int64) - 100 * df["Frame_ID"].to_numpy(np.int64)
-    df["_period_key"] = 0
-    uniq, inv = np.unique(const, return_inverse=True)
-    names = []
+    inv, uniq = pd.factorize(const)
+    per_const = []
     for j, c in enumerate(uniq):
         p = period or _period_from_start(location, int(c))
         if p is None:
@@ -291,9 +291,10 @@ def _periods(df: pd.DataFrame, location: str, name: str, header_lines: int, peri
                 f"{name}: line {i + 1 + header_lines}, column 'Global_Time': period cannot be told "
                 f"(Global_Time - 100*Frame_ID = {c} starts at no NGSIM period of {location}); pass --period"
             )
-        names.append(p)
-    df["_period_key"] = inv
-    return np.asarray(names, dtype=object)[inv]
+        per_const.append(p)
+    names = sorted(set(per_const))
+    lut = np.array([names.index(p) for p in per_const], np.int64)
+    return lut[inv], names
 
 
 def read_raw(path: str | Path, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
@@ -322,32 +323,41 @@ def _location_from_name(path: Path) -> str:
 
 
 def _finish(df, name, location, period, metres, header_lines, summary, sorted_input):
+    """Checks, period labels, duplicate handling and sorting in one pass over a sort key."""
     if location not in ("i80", "us101"):
         raise NgsimFormatError(f"{name}: unknown location {location!r}")
     if len(df) == 0:
         raise NgsimFormatError(f"{name}: no data rows")
     _check_nan(df, name, header_lines, ["Vehicle_ID", "Frame_ID", "Global_Time", "Local_X", "Local_Y", "v_Vel", "Lane_ID"])
     _check_units(df, name, metres, header_lines)
-    periods = _periods(df, location, name, header_lines, period)
-    n0 = len(df)
-    dup = df.duplicated(keep="first").to_numpy()
-    if dup.any():
-        df = df.loc[~dup].reset_index(drop=True)
-        periods = periods[~dup]
-    summary.duplicates_dropped += int(n0 - len(df))
-    key = pd.DataFrame({"p": periods, "v": df["Vehicle_ID"].to_numpy(), "f": df["Frame_ID"].to_numpy()})
-    clash = key.duplicated(keep=False).to_numpy()
-    if clash.any():
-        i = int(np.flatnonzero(clash)[0])
-        raise NgsimFormatError(
-            f"{name}: line {i + 1 + header_lines}: vehicle {int(df['Vehicle_ID'].iloc[i])} has two different "
-            f"rows for frame {int(df['Frame_ID'].iloc[i])}"
-        )
+    pcode, pnames = _periods(df, location, name, header_lines, period)
     if sorted_input:
-        _check_frames(df, name, header_lines)
-    table = _to_table(df, location, periods, metres)
-    for p, n in pd.Series(periods).value_counts().sort_index().items():
-        summary.periods[str(p)] = summary.periods.get(str(p), 0) + int(n)
+        _check_frames(df, pcode, name, header_lines)
+    vid = df["Vehicle_ID"].to_numpy(np.int64)
+    fr = df["Frame_ID"].to_numpy(np.int64)
+    key = (pcode * (int(vid.max()) + 1) + vid) * (int(fr.max()) + 1) + fr
+    order = np.argsort(key, kind="stable")  # file order kept among equal keys
+    ks = key[order]
+    again = np.zeros(len(ks), bool)
+    again[1:] = ks[1:] == ks[:-1]  # the same (period, vehicle, frame) as the row before it
+    if again.any():
+        later, earlier = order[again], order[np.flatnonzero(again) - 1]
+        a = df.iloc[later].to_numpy(np.float64)
+        b = df.iloc[earlier].to_numpy(np.float64)
+        same = ((a == b) | (np.isnan(a) & np.isnan(b))).all(axis=1)
+        if not same.all():
+            i = int(later[~same].min())
+            raise NgsimFormatError(
+                f"{name}: line {i + 1 + header_lines}: vehicle {int(vid[i])} has two different rows for frame {int(fr[i])}"
+            )
+        summary.duplicates_dropped += int(again.sum())
+    sel = order[~again]
+    codes = pcode[sel]
+    periods = pd.Categorical.from_codes(codes, pnames)
+    table = _to_table(df.iloc[sel].reset_index(drop=True), location, periods, metres)
+    for j, n in enumerate(np.bincount(codes, minlength=len(pnames))):
+        if n:
+            summary.periods[pnames[j]] = summary.periods.get(pnames[j], 0) + int(n)
     return table, summary
 
 

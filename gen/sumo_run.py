@@ -178,13 +178,27 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd
         "time_headway_s": np.nan,
         "flagged": is_flagged[codes],
     })
-    df = df.sort_values(["vehicle_id", "frame"], kind="stable", ignore_index=True)
-    # junction-internal lanes: carry the vehicle's lane forward (then backward for a first row)
-    df["lane_id"] = df.groupby("vehicle_id")["lane_id"].ffill()
-    df["lane_id"] = df.groupby("vehicle_id")["lane_id"].bfill()
+    order = np.argsort(vehicle_id.astype(np.int64) * (int(frame.max(initial=0)) + 1) + frame, kind="stable")
+    df = df.iloc[order].reset_index(drop=True)
+    df["lane_id"] = _fill_within(df["lane_id"].to_numpy(), df["vehicle_id"].to_numpy())
     df = df.dropna(subset=["lane_id"])
     table = conform(df)
     return derive_leaders(table)
+
+
+def _fill_within(values: np.ndarray, group: np.ndarray) -> np.ndarray:
+    """Junction-internal lanes have no NGSIM lane: carry each vehicle's last lane forward (and its
+    next lane backward for a first row), never across vehicles. Rows sorted by group."""
+    n = len(values)
+    ok = ~np.isnan(values)
+    idx = np.where(ok, np.arange(n), -1)
+    last = np.maximum.accumulate(idx)
+    fwd = np.where((last >= 0) & (group[np.maximum(last, 0)] == group), values[np.maximum(last, 0)], np.nan)
+    idx_b = np.where(ok, np.arange(n), n)
+    nxt = np.minimum.accumulate(idx_b[::-1])[::-1]
+    nb = np.minimum(nxt, n - 1)
+    bwd = np.where((nxt < n) & (group[nb] == group), values[nb], np.nan)
+    return np.where(ok, values, np.where(np.isnan(fwd), bwd, fwd))
 
 
 def record(scenario: Scenario, progress: bool = True) -> tuple[pd.DataFrame, RunStats]:

@@ -53,37 +53,62 @@ def conform(df: pd.DataFrame) -> pd.DataFrame:
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:
         raise ValueError(f"trajectory table lacks columns {missing}")
-    out = pd.DataFrame(
-        {c: df[c].astype(str).astype("category") if t == "category" else df[c].astype(t) for c, t in COLUMNS.items()}
-    )
-    out = out.sort_values(["location", "period", "vehicle_id", "frame"], kind="stable", ignore_index=True)
+    out = pd.DataFrame({c: _as_category(df[c]) if t == "category" else df[c].astype(t) for c, t in COLUMNS.items()})
+    key = _group_key(out, ["location", "period", "vehicle_id", "frame"])
+    if len(key) > 1 and not (key[1:] >= key[:-1]).all():
+        out = out.iloc[np.argsort(key, kind="stable")].reset_index(drop=True)
     return out
+
+
+def _group_key(df: pd.DataFrame, cols: list[str]) -> np.ndarray:
+    """One int64 per row that orders and groups like the columns ``cols`` together."""
+    key = np.zeros(len(df), np.int64)
+    for c in cols:
+        col = df[c]
+        v = col.cat.codes.to_numpy().astype(np.int64) if isinstance(col.dtype, pd.CategoricalDtype) else col.to_numpy().astype(np.int64)
+        lo = v.min(initial=0)
+        span = int(v.max(initial=0) - lo) + 1
+        key = key * span + (v - lo)
+    return key
+
+
+def _as_category(col) -> pd.Categorical:
+    """String categories with sorted category order (so codes order like the strings)."""
+    if isinstance(getattr(col, "dtype", None), pd.CategoricalDtype):
+        cats = [str(c) for c in col.cat.categories]
+        if cats == sorted(cats) and all(isinstance(c, str) for c in col.cat.categories):
+            return col
+        return col.astype(str).astype("category")
+    codes, uniq = pd.factorize(np.asarray(col), sort=True)
+    return pd.Series(pd.Categorical.from_codes(codes, [str(u) for u in uniq]), index=getattr(col, "index", None))
+
+
+def categorical(values: np.ndarray | str, n: int | None = None) -> pd.Categorical:
+    """A categorical column from per-row strings or one string repeated ``n`` times."""
+    if isinstance(values, str):
+        return pd.Categorical.from_codes(np.zeros(n, np.int8), [values])
+    codes, uniq = pd.factorize(values, sort=True)
+    return pd.Categorical.from_codes(codes, [str(u) for u in uniq])
 
 
 def derive_leaders(df: pd.DataFrame) -> pd.DataFrame:
     """Fill preceding/following ids and headways from positions: per (location, period, frame,
-    lane), the next vehicle ahead by ``local_y_m`` is the leader. Vectorised (one sort)."""
-    keys = ["location", "period", "frame", "lane_id"]
-    order = np.lexsort(
-        (df["local_y_m"].to_numpy(), df["lane_id"].to_numpy(), df["frame"].to_numpy(),
-         df["period"].cat.codes.to_numpy(), df["location"].cat.codes.to_numpy())
-    )
-    s = df.iloc[order]
-    grp = np.zeros(len(s), dtype=np.int64)
-    for k in keys:
-        col = s[k].cat.codes.to_numpy() if isinstance(s[k].dtype, pd.CategoricalDtype) else s[k].to_numpy()
-        grp[1:] |= (col[1:] != col[:-1])
-    same_next = np.zeros(len(s), bool)
-    same_next[:-1] = grp[1:] == 0
-    vid = s["vehicle_id"].to_numpy()
-    y = s["local_y_m"].to_numpy(np.float64)
-    v = s["speed_mps"].to_numpy(np.float64)
-    pre = np.zeros(len(s), np.int32)
-    fol = np.zeros(len(s), np.int32)
+    lane), the next vehicle ahead by ``local_y_m`` is the leader. Vectorised: one two-key sort."""
+    g = _group_key(df, ["location", "period", "frame", "lane_id"])
+    y_all = df["local_y_m"].to_numpy(np.float64)
+    order = np.lexsort((y_all, g))
+    gs = g[order]
+    same_next = np.zeros(len(df), bool)
+    same_next[:-1] = gs[1:] == gs[:-1]
+    vid = df["vehicle_id"].to_numpy()[order]
+    y = y_all[order]
+    v = df["speed_mps"].to_numpy(np.float64)[order]
+    pre = np.zeros(len(df), np.int32)
+    fol = np.zeros(len(df), np.int32)
     pre[:-1] = np.where(same_next[:-1], vid[1:], 0)
     fol[1:] = np.where(same_next[:-1], vid[:-1], 0)
     # NGSIM space headway: front of leader minus front of follower (ft there, m here)
-    sh = np.full(len(s), np.nan)
+    sh = np.full(len(df), np.nan)
     sh[:-1] = np.where(same_next[:-1], y[1:] - y[:-1], np.nan)
     with np.errstate(divide="ignore", invalid="ignore"):
         th = np.where(v > 0.1, sh / v, np.nan)

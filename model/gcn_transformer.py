@@ -32,8 +32,9 @@ from model.layers import (DomainClassifier, GraphConv, Seq2SeqTransformer, adjac
 class GCNTransformerConfig:
     """Graph Embedded Transformer settings (paper: 4 heads, FF 2048, 2 + 2 layers)."""
 
-    d_model: int = 128
-    """Token width (not given in the paper; our choice)."""
+    d_model: int = 512
+    """Token width (not given in the paper: torch.nn.Transformer's default, whose default
+    feed-forward of 2048 the paper quotes)."""
     heads: int = 4
     """Attention heads."""
     d_ff: int = 2048

@@ -110,13 +110,18 @@ class Attention(nn.Module):
 
 
 class FeedForward(nn.Module):
+    """Linear -> ReLU -> Linear. Dropout is applied by the caller on the d-wide output (as in
+    nanoGPT), not on the 2048-wide hidden layer: there it cost more CPU time than the matmuls."""
+
     def __init__(self, d: int, d_ff: int, dropout: float):
         super().__init__()
         self.l1, self.l2 = nn.Linear(d, d_ff), nn.Linear(d_ff, d)
-        self.drop = nn.Dropout(dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.l2(self.drop(F.relu(self.l1(x))))
+        shape = x.shape
+        x2 = x.reshape(-1, shape[-1])  # (M*L, d): plain 2-D GEMMs, no reshape copies in backward
+        h = F.relu(F.linear(x2, self.l1.weight, self.l1.bias), inplace=True)  # (M*L, d_ff)
+        return F.linear(h, self.l2.weight, self.l2.bias).view(shape)
 
 
 class EncoderLayer(nn.Module):

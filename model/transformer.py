@@ -21,10 +21,11 @@ from model.layers import Seq2SeqTransformer, init_weights, pack_agents, unpack_a
 
 @dataclass
 class TransformerConfig:
-    """The paper's Transformer settings (d_model is not given there; 128 is our choice)."""
+    """The paper's Transformer settings (d_model is not given there; 512 as in torch.nn.Transformer)."""
 
-    d_model: int = 128
-    """Token width."""
+    d_model: int = 512
+    """Token width. The paper gives 4 heads and a 2048 feed-forward, which are torch.nn.Transformer's
+    ``nhead=4`` with its default ``dim_feedforward=2048``; we take its default ``d_model=512`` too."""
     heads: int = 4
     """Attention heads (paper: 4)."""
     d_ff: int = 2048
