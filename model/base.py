@@ -33,11 +33,34 @@ def metres(x: torch.Tensor, batch: Batch) -> torch.Tensor:
     return x * batch.scale_m
 
 
+N_FEATURES = 5  # x, y, dx, dy, observed
+
+
 def agent_inputs(batch: Batch) -> torch.Tensor:
-    """(B, N, H, 3): (x, y, observed) per agent and history frame, zero where not observed, so the
-    values behind a mask can never reach the output."""
+    """(B, N, H, 5): (x, y, dx, dy, observed) per agent and history frame, zero where not observed,
+    so the values behind a mask can never reach the output. x, y are the paper's normalised
+    positions; dx, dy the per-frame displacement normalised by the training set's largest step
+    (also in [-1, 1]), which at the positions' scale would be ~1e-3 and hard to learn from."""
     m = batch.hist_mask.float()[..., None]
-    return torch.cat([batch.hist * m, m], dim=-1)
+    h = batch.hist * m
+    both = (batch.hist_mask[:, :, 1:] & batch.hist_mask[:, :, :-1]).float()[..., None]
+    d = torch.zeros_like(h)
+    d[:, :, 1:] = (h[:, :, 1:] - h[:, :, :-1]) * both * (batch.scale_m / batch.step_m)
+    return torch.cat([h, d.clamp(-1.0, 1.0), m], dim=-1)
+
+
+def last_velocity(batch: Batch) -> torch.Tensor:
+    """(B, N, 2) displacement per frame between the last two history frames (zero where either is
+    unobserved). Every learned model predicts its per-frame step as this plus a learned
+    correction, with the correction layer zero-initialised: training starts from constant
+    velocity and learns what differs from it."""
+    m = (batch.hist_mask[:, :, -1] & batch.hist_mask[:, :, -2]).float()[..., None]
+    return (batch.hist[:, :, -1] - batch.hist[:, :, -2]) * m
+
+
+def zero_init(layer) -> None:
+    torch.nn.init.zeros_(layer.weight)
+    torch.nn.init.zeros_(layer.bias)
 
 
 def last_observed(batch: Batch) -> torch.Tensor:

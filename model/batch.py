@@ -24,6 +24,10 @@ class Normalizer:
     """Lateral scale, m."""
     scale_y_m: float = 200.0
     """Longitudinal scale, m."""
+    step_x_m: float = 0.5
+    """Largest lateral displacement per scene frame, m (scale of the velocity features)."""
+    step_y_m: float = 8.0
+    """Largest longitudinal displacement per scene frame, m."""
 
     @staticmethod
     def fit(scenes: Scenes) -> "Normalizer":
@@ -34,10 +38,17 @@ class Normalizer:
         m = scenes.mask
         ax = np.abs(rel[..., 0][m]).max(initial=1.0)
         ay = np.abs(rel[..., 1][m]).max(initial=1.0)
-        return Normalizer(float(np.ceil(ax)), float(np.ceil(ay)))
+        both = m[:, :, 1:] & m[:, :, :-1]
+        step = np.abs(np.diff(scenes.pos, axis=2))  # (S, N, T-1, 2) m per frame
+        sx = step[..., 0][both].max(initial=0.1)
+        sy = step[..., 1][both].max(initial=0.5)
+        return Normalizer(float(np.ceil(ax)), float(np.ceil(ay)), float(np.ceil(sx * 10) / 10), float(np.ceil(sy * 10) / 10))
 
     def scale(self, device=None) -> torch.Tensor:
         return torch.tensor([self.scale_x_m, self.scale_y_m], dtype=torch.float32, device=device)
+
+    def step(self, device=None) -> torch.Tensor:
+        return torch.tensor([self.step_x_m, self.step_y_m], dtype=torch.float32, device=device)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -62,7 +73,9 @@ class Batch:
     labelled: torch.Tensor
     """(B,) bool: the scene's future may be used for the regression loss."""
     scale_m: torch.Tensor
-    """(2,) metres per normalised unit (x, y), from the :class:`Normalizer`."""
+    """(2,) metres per normalised position unit (x, y), from the :class:`Normalizer`."""
+    step_m: torch.Tensor
+    """(2,) metres per normalised step unit (the velocity features and the correction heads)."""
 
     @property
     def agent_mask(self) -> torch.Tensor:
@@ -101,6 +114,7 @@ def make_batch(scenes: Scenes, norm: Normalizer, domain: np.ndarray | None = Non
         domain=torch.from_numpy(dom),
         labelled=torch.from_numpy(lab),
         scale_m=norm.scale(),
+        step_m=norm.step(),
     )
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from model.base import Prediction, Predictor, agent_inputs, last_observed, metres
+from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, last_observed, last_velocity, metres, zero_init
 from model.batch import Batch
 from model.layers import pack_agents, unpack_agents
 
@@ -45,7 +45,7 @@ class CNNLSTM(Predictor):
     def __init__(self, cfg: CNNLSTMConfig = CNNLSTMConfig(), future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future
-        self.embed = nn.Linear(3, cfg.embed)
+        self.embed = nn.Linear(N_FEATURES, cfg.embed)
         self.enc = nn.LSTM(cfg.embed, cfg.enc_hidden, batch_first=True)
         self.conv1 = nn.Conv2d(cfg.enc_hidden, cfg.conv1, 3)
         self.conv2 = nn.Conv2d(cfg.conv1, cfg.conv2, (3, 1))
@@ -56,6 +56,7 @@ class CNNLSTM(Predictor):
         self.dec_in = nn.Linear(2 + soc + 32, cfg.dec_hidden)
         self.dec = nn.LSTMCell(cfg.dec_hidden, cfg.dec_hidden)
         self.out = nn.Linear(cfg.dec_hidden, 2)
+        zero_init(self.out)
 
     def social_grid(self, enc: torch.Tensor, batch: Batch) -> torch.Tensor:
         """enc (B, N, C) -> (B, N, C, 13, 3) grid of neighbour encodings around each agent."""
@@ -76,7 +77,7 @@ class CNNLSTM(Predictor):
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         am = batch.agent_mask
-        x = pack_agents(agent_inputs(batch), am)  # (M, H, 3)
+        x = pack_agents(agent_inputs(batch), am)  # (M, H, F)
         _, (h, _) = self.enc(torch.relu(self.embed(x)))
         enc = h[-1]  # (M, C)
         grid = pack_agents(self.social_grid(unpack_agents(enc, am), batch), am)  # (M, C, 13, 3)
@@ -84,13 +85,14 @@ class CNNLSTM(Predictor):
         s = self.pool(s).flatten(1)  # (M, soc)
         ctx = torch.cat([s, torch.relu(self.dyn(enc))], -1)
         prev = pack_agents(last_observed(batch), am)
+        vel = pack_agents(last_velocity(batch), am)
         fut = None  # free-running in training too: no exposure bias (see model.lstm)
         hc = None
         outs = []
         for t in range(self.future):
             inp = torch.relu(self.dec_in(torch.cat([prev, ctx], -1)))
             hc = self.dec(inp, hc)
-            p = prev + self.out(hc[0])
+            p = prev + vel + self.out(hc[0]) * batch.step_m / batch.scale_m
             outs.append(p)
             prev = fut[:, t] if fut is not None else p
         return Prediction(unpack_agents(torch.stack(outs, 1), am))

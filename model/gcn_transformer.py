@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from model.base import Prediction, Predictor, agent_inputs, last_observed, metres
+from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, last_observed, last_velocity, metres
 from model.batch import Batch
 from model.layers import (DomainClassifier, GraphConv, Seq2SeqTransformer, adjacency, grad_reverse,
                           init_weights, pack_agents, scene_pool, unpack_agents)
@@ -60,16 +60,17 @@ class GCNTransformer(Predictor):
         super().__init__()
         self.cfg, self.future = cfg, future
         self.adversarial = cfg.adversarial
-        self.gc1 = GraphConv(3, cfg.gcn_hidden)
+        self.gc1 = GraphConv(N_FEATURES, cfg.gcn_hidden)
         self.gc2 = GraphConv(cfg.gcn_hidden, cfg.d_model, act=False)
         self.core = Seq2SeqTransformer(cfg.d_model, cfg.heads, cfg.d_ff, cfg.enc_layers, cfg.dec_layers, cfg.dropout)
         self.disc = DomainClassifier(cfg.d_model, cfg.disc_hidden) if cfg.adversarial else None
         init_weights(self)
+        self.core.zero_output()
 
     def tokens(self, batch: Batch) -> torch.Tensor:
         """GCN embeddings per vehicle and history frame, packed to real agents: (M, H, d)."""
         a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
-        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, 3)
+        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, F)
         h = self.gc2(self.gc1(x, a), a).permute(0, 2, 1, 3)  # (B, N, H, d)
         return pack_agents(h, batch.agent_mask)
 
@@ -77,10 +78,11 @@ class GCNTransformer(Predictor):
         am = batch.agent_mask
         mem = self.core.encode(self.tokens(batch))  # (M, H, d) encoder latent
         last = pack_agents(last_observed(batch), am)
+        vel = pack_agents(last_velocity(batch), am)
         if teacher_forcing:
-            y = self.core.decode_teacher(mem, last, pack_agents(batch.fut, am))
+            y = self.core.decode_teacher(mem, last, vel, pack_agents(batch.fut, am), batch.step_m / batch.scale_m)
         else:
-            y = self.core.decode_iterative(mem, last, self.future)
+            y = self.core.decode_iterative(mem, last, vel, self.future, batch.step_m / batch.scale_m)
         logit = None
         if self.disc is not None:
             z = scene_pool(unpack_agents(mem.mean(1), am), am)  # (B, d)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from model.base import Prediction, Predictor, agent_inputs, last_observed, metres
+from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, last_observed, last_velocity, metres, zero_init
 from model.batch import Batch
 from model.layers import adjacency, pack_agents, unpack_agents
 
@@ -58,14 +58,15 @@ class GRIP(Predictor):
     def __init__(self, cfg: GRIPConfig = GRIPConfig(), future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future
-        chans = [3] + [cfg.channels] * cfg.blocks
+        chans = [N_FEATURES] + [cfg.channels] * cfg.blocks
         self.blocks = nn.ModuleList(GraphBlock(a, b, cfg.dropout) for a, b in zip(chans, chans[1:]))
         self.enc = nn.GRU(cfg.channels, cfg.hidden, cfg.gru_layers, batch_first=True)
         self.dec = nn.GRU(2, cfg.hidden, cfg.gru_layers, batch_first=True)
         self.out = nn.Linear(cfg.hidden, 2)
+        zero_init(self.out)
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
-        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, 3)
+        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, F)
         m = batch.hist_mask.permute(0, 2, 1).float()[..., None]  # (B, H, N, 1)
         a1 = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
         a2 = a1 @ a1
@@ -74,12 +75,13 @@ class GRIP(Predictor):
         am = batch.agent_mask
         feats = pack_agents(x.permute(0, 2, 1, 3), am)  # (M, H, C)
         _, h = self.enc(feats)
-        prev = pack_agents(last_observed(batch), am)  # (M, 2)
+        prev = pack_agents(last_observed(batch), am)
+        vel = pack_agents(last_velocity(batch), am)  # (M, 2)
         fut = None  # free-running in training too: no exposure bias (see model.lstm)
         outs = []
         for t in range(self.future):
             y, h = self.dec(prev[:, None], h)
-            p = prev + self.out(y[:, 0])
+            p = prev + vel + self.out(y[:, 0]) * batch.step_m / batch.scale_m
             outs.append(p)
             prev = fut[:, t] if fut is not None else p
         return Prediction(unpack_agents(torch.stack(outs, 1), am))

@@ -170,10 +170,15 @@ class Seq2SeqTransformer(nn.Module):
         super().__init__()
         self.enc = nn.ModuleList(EncoderLayer(d, heads, d_ff, dropout) for _ in range(n_enc))
         self.dec = nn.ModuleList(DecoderLayer(d, heads, d_ff, dropout) for _ in range(n_dec))
-        self.in_dec = nn.Linear(2, d)
+        self.in_dec = nn.Linear(4, d)  # previous position and its step (in step units)
         self.out = nn.Linear(d, 2)
         self.register_buffer("pe", sinusoid(max_len, d), persistent=False)
         self.d = d
+
+    def zero_output(self) -> None:
+        """Zero the correction head (call after any re-initialisation)."""
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
 
     def encode(self, tokens: torch.Tensor) -> torch.Tensor:
         x = tokens + self.pe[: tokens.shape[1]]
@@ -181,22 +186,28 @@ class Seq2SeqTransformer(nn.Module):
             x = layer(x)
         return x  # (M, H, d) latent
 
-    def decode_teacher(self, mem: torch.Tensor, last: torch.Tensor, fut: torch.Tensor) -> torch.Tensor:
-        """last (M, 2), fut (M, F, 2) -> predictions (M, F, 2)."""
+    def decode_teacher(self, mem: torch.Tensor, last: torch.Tensor, vel: torch.Tensor, fut: torch.Tensor,
+                       ratio: torch.Tensor) -> torch.Tensor:
+        """last, vel (M, 2), fut (M, F, 2) -> predictions (M, F, 2); ``ratio`` (2,) turns the
+        correction head's step units into position units."""
         inp = torch.cat([last[:, None], fut[:, :-1]], dim=1)  # (M, F, 2) right-shifted targets
-        x = self.in_dec(inp) + self.pe[: inp.shape[1]]
+        before = torch.cat([(last - vel)[:, None], inp[:, :-1]], dim=1)
+        x = self.in_dec(torch.cat([inp, ((inp - before) / ratio).clamp(-2, 2)], -1)) + self.pe[: inp.shape[1]]
         for layer in self.dec:
             x = layer(x, mem)
-        return inp + self.out(x)  # each token predicts the step from its own position
+        return inp + vel[:, None] + self.out(x) * ratio  # step from its own position: velocity + correction
 
-    def decode_iterative(self, mem: torch.Tensor, last: torch.Tensor, steps: int) -> torch.Tensor:
+    def decode_iterative(self, mem: torch.Tensor, last: torch.Tensor, vel: torch.Tensor, steps: int,
+                         ratio: torch.Tensor) -> torch.Tensor:
         caches = [dict() for _ in self.dec]
-        prev, outs = last, []
+        prev, before, outs = last, last - vel, []
         for t in range(steps):
-            x = self.in_dec(prev[:, None]) + self.pe[t : t + 1]  # (M, 1, d)
+            tok = torch.cat([prev, ((prev - before) / ratio).clamp(-2, 2)], -1)[:, None]  # (M, 1, 4)
+            x = self.in_dec(tok) + self.pe[t : t + 1]  # (M, 1, d)
+            before = prev
             for layer, c in zip(self.dec, caches):
                 x = layer(x, mem, cache=c)
-            prev = prev + self.out(x[:, 0])  # (M, 2)
+            prev = prev + vel + self.out(x[:, 0]) * ratio  # (M, 2)
             outs.append(prev)
         return torch.stack(outs, dim=1)  # (M, F, 2)
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from model.base import Prediction, Predictor, agent_inputs, last_observed
+from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, last_observed, last_velocity, zero_init
 from model.batch import Batch
 from model.layers import pack_agents, unpack_agents
 
@@ -33,32 +33,35 @@ class LSTMEncDec(Predictor):
     def __init__(self, cfg: LSTMConfig = LSTMConfig(), future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future
-        self.embed = nn.Linear(3, cfg.embed)
+        self.embed = nn.Linear(N_FEATURES, cfg.embed)
         self.enc = nn.LSTM(cfg.embed, cfg.hidden, cfg.layers, batch_first=True)
         self.dec_in = nn.Linear(2 + cfg.hidden, cfg.embed)
         self.dec = nn.LSTM(cfg.embed, cfg.hidden, cfg.layers, batch_first=True)
         self.out = nn.Linear(cfg.hidden, 2)
+        zero_init(self.out)
 
     def encode(self, x: torch.Tensor):
         """x (M, H, 3) -> context (M, hidden) and the encoder state."""
         _, (h, c) = self.enc(torch.relu(self.embed(x)))
         return h[-1], (h, c)
 
-    def rollout(self, ctx: torch.Tensor, state, last: torch.Tensor, fut: torch.Tensor | None) -> torch.Tensor:
+    def rollout(self, ctx: torch.Tensor, state, last: torch.Tensor, vel: torch.Tensor, fut: torch.Tensor | None,
+                ratio: torch.Tensor) -> torch.Tensor:
         """Decode F frames; with ``fut`` given, feed true previous positions (teacher forcing)."""
         prev, outs = last, []
         for t in range(self.future):
             inp = torch.relu(self.dec_in(torch.cat([prev, ctx], -1)))[:, None]  # (M, 1, E)
             y, state = self.dec(inp, state)
-            p = prev + self.out(y[:, 0])  # predict the step from the previous position
+            p = prev + vel + self.out(y[:, 0]) * ratio  # step = last velocity + correction (step units)
             outs.append(p)
             prev = fut[:, t] if fut is not None else p
         return torch.stack(outs, 1)  # (M, F, 2)
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         am = batch.agent_mask
-        x = pack_agents(agent_inputs(batch), am)  # (M, H, 3)
+        x = pack_agents(agent_inputs(batch), am)  # (M, H, F)
         last = pack_agents(last_observed(batch), am)  # (M, 2)
         ctx, state = self.encode(x)
         fut = None  # free-running in training too: no exposure bias (see module docstring)
-        return Prediction(unpack_agents(self.rollout(ctx, state, last, fut), am))
+        vel = pack_agents(last_velocity(batch), am)
+        return Prediction(unpack_agents(self.rollout(ctx, state, last, vel, fut, batch.step_m / batch.scale_m), am))

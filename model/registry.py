@@ -39,12 +39,12 @@ REGISTRY: dict[str, Entry] = {
 # shrunken sizes for tests and --quick runs
 TINY: dict[str, dict] = {
     "const_vel": {},
-    "lstm": {"hidden": 16, "embed": 8},
+    "lstm": {"hidden": 32, "embed": 16},
     "grip": {"channels": 8, "blocks": 2, "hidden": 16, "gru_layers": 1},
-    "cnn_lstm": {"enc_hidden": 8, "dec_hidden": 16, "embed": 8, "conv1": 8, "conv2": 4},
-    "transformer": {"d_model": 16, "heads": 2, "d_ff": 32, "enc_layers": 1, "dec_layers": 1, "dropout": 0.0},
-    "gcn_transformer": {"d_model": 16, "heads": 2, "d_ff": 32, "enc_layers": 1, "dec_layers": 1, "dropout": 0.0, "gcn_hidden": 8},
-    "gcn_transformer_da": {"d_model": 16, "heads": 2, "d_ff": 32, "enc_layers": 1, "dec_layers": 1, "dropout": 0.0, "gcn_hidden": 8, "disc_hidden": 16},
+    "cnn_lstm": {"enc_hidden": 16, "dec_hidden": 32, "embed": 16, "conv1": 8, "conv2": 4},
+    "transformer": {"d_model": 32, "heads": 2, "d_ff": 32, "enc_layers": 1, "dec_layers": 1, "dropout": 0.0},
+    "gcn_transformer": {"d_model": 32, "heads": 2, "d_ff": 32, "enc_layers": 1, "dec_layers": 1, "dropout": 0.0, "gcn_hidden": 8},
+    "gcn_transformer_da": {"d_model": 32, "heads": 2, "d_ff": 32, "enc_layers": 1, "dec_layers": 1, "dropout": 0.0, "gcn_hidden": 8, "disc_hidden": 16},
 }
 
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from model.base import Prediction, Predictor, agent_inputs, last_observed
+from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, last_observed, last_velocity
 from model.batch import Batch
 from model.layers import Seq2SeqTransformer, init_weights, pack_agents, unpack_agents
 
@@ -42,9 +42,10 @@ class Transformer(Predictor):
     def __init__(self, cfg: TransformerConfig = TransformerConfig(), future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future
-        self.embed = nn.Linear(3, cfg.d_model)
+        self.embed = nn.Linear(N_FEATURES, cfg.d_model)
         self.core = Seq2SeqTransformer(cfg.d_model, cfg.heads, cfg.d_ff, cfg.enc_layers, cfg.dec_layers, cfg.dropout)
         init_weights(self)
+        self.core.zero_output()
 
     def tokens(self, batch: Batch) -> torch.Tensor:
         return pack_agents(self.embed(agent_inputs(batch)), batch.agent_mask)  # (M, H, d)
@@ -53,8 +54,9 @@ class Transformer(Predictor):
         am = batch.agent_mask
         mem = self.core.encode(self.tokens(batch))
         last = pack_agents(last_observed(batch), am)
+        vel = pack_agents(last_velocity(batch), am)
         if teacher_forcing:
-            y = self.core.decode_teacher(mem, last, pack_agents(batch.fut, am))
+            y = self.core.decode_teacher(mem, last, vel, pack_agents(batch.fut, am), batch.step_m / batch.scale_m)
         else:
-            y = self.core.decode_iterative(mem, last, self.future)
+            y = self.core.decode_iterative(mem, last, vel, self.future, batch.step_m / batch.scale_m)
         return Prediction(unpack_agents(y, am))

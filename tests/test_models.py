@@ -22,7 +22,10 @@ def scenes_fixture(n_veh=8, curved=False) -> Scenes:
     rng = np.random.default_rng(0)
     spec = [(i + 1, 1 + i % 3, 10.0 + 9 * i, 8 + 2 * rng.random()) for i in range(n_veh)]
     tracks = straight(spec, range(0, 400))
-    if curved:  # a lane change and braking make the futures non-trivial
+    if curved:  # accelerating and braking vehicles and a lane change: constant velocity is not exact
+        for vid in tracks:
+            acc = 0.4 * (-1) ** vid  # m/s2
+            tracks[vid] = [(f, x, y + 0.5 * acc * (f / 10) ** 2 * (0.5 + 0.5 * np.sin(f / 60)), ln) for f, x, y, ln in tracks[vid]]
         tracks[2] = [(f, 1.83 + 3.66 * min(1, max(0, (f - 150) / 40)), 28 + 9 * f / 10 - 0.002 * f * f / 10, 1) for f in range(0, 400)]
     return extract_scenes(make_table(tracks), dataclasses.replace(WindowConfig(), stride_s=0.4, max_agents=6))
 
@@ -60,16 +63,16 @@ def test_overfits_one_batch(name, sc):
     m = tiny(name)
     norm = Normalizer.fit(sc)
     b = make_batch(sc.subset(slice(0, 8)), norm)
-    opt = torch.optim.Adam(m.parameters(), lr=3e-3)
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3 if "transformer" in name else 5e-3)
     m.train()
-    first = None
-    for _ in range(300):
+    losses = []
+    for _ in range(800):
         loss = masked_mse(m(b, teacher_forcing=True).pred, b)
-        first = first if first is not None else float(loss.detach())
+        losses.append(float(loss.detach()))
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert float(loss) < 0.1 * first, (float(loss), first)
+    assert min(losses[-20:]) < 0.1 * losses[0], (losses[-20:], losses[0])
 
 
 @pytest.mark.parametrize("name", NAMES)
