@@ -215,7 +215,7 @@ def train(
         state["log"].append(entry)
         if cfg.progress:
             print(f"{model_name} epoch {ep + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in entry.items() if k != "epoch"), file=sys.stderr)
-        if val < state["best_val"] - 1e-6:
+        if not math.isfinite(val) or val < state["best_val"] - 1e-6:  # no validation data: keep the latest
             state["best_val"], state["bad_epochs"] = val, 0
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         else:

@@ -64,7 +64,7 @@ class Preset:
 
 PRESETS = {
     "full": Preset(),
-    "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=2, max_batches_per_epoch=6, tiny_models=True,
+    "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, max_batches_per_epoch=12, tiny_models=True,
                     augment_minutes=0.5),
 }
 
