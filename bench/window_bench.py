@@ -28,11 +28,14 @@ def main(argv=None) -> int:
     from gen.table import conform
 
     table = pd.read_parquet(run / "trajectories.parquet")
-    extract_scenes(table.head(1000))  # warm caches
-    t = time.perf_counter()
-    sc = extract_scenes(table)
-    dt = time.perf_counter() - t
-    print(f"windowing: {len(table):,} rows -> {len(sc):,} scenes in {dt:.2f} s = {len(table) / dt / 1e6:.2f} M rows/s (target >= 1 M rows/s)")
+    extract_scenes(table.head(1000))  # import and first-call costs
+    for label in ("first call", "repeated"):
+        t = time.perf_counter()
+        sc = extract_scenes(table)
+        dt = time.perf_counter() - t
+        print(f"windowing ({label}): {len(table):,} rows -> {len(sc):,} scenes in {dt:.2f} s = "
+              f"{len(table) / dt / 1e6:.2f} M rows/s (target >= 1 M rows/s)")
+        del sc
 
     reps = int(np.ceil(1_200_000 / len(table)))
     parts = []

@@ -211,11 +211,19 @@ def extract_scenes(
     seed: int = -1,
     congestion: float = float("nan"),
     site: SiteSpec | None = None,
+    require_future: bool = True,
+    current_frames: np.ndarray | None = None,
 ) -> Scenes:
-    """Cut scenes from a canonical trajectory table (any number of locations and periods)."""
+    """Cut scenes from a canonical trajectory table (any number of locations and periods).
+
+    ``require_future=False`` makes every vehicle with a complete history an ego, whether or not
+    its future is (yet) known: the live loop cuts its scenes this way from a rolling buffer, and
+    the offline evaluation of a live run does the same on the recorded table. ``current_frames``
+    (10 Hz frame numbers) replaces the ``stride_s`` grid of current frames.
+    """
     parts = []
     for (loc, per), grp in table.groupby(["location", "period"], observed=True, sort=True):
-        s = _extract_one(grp, cfg, site or get_site(str(loc)))
+        s = _extract_one(grp, cfg, site or get_site(str(loc)), require_future, current_frames)
         n = len(s["frame"])
         parts.append(Scenes(
             **s,
@@ -243,7 +251,8 @@ def _empty(cfg: WindowConfig) -> Scenes:
     )
 
 
-def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec) -> dict[str, np.ndarray]:
+def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec, require_future: bool = True,
+                 current_frames: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Windows of one location and period. Dense (vehicle x 5 Hz frame) arrays, then one
     vectorised neighbour query per current frame."""
     step, H, Fu, N = cfg.step, cfg.history, cfg.future, cfg.max_agents
@@ -258,7 +267,8 @@ def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec) -> dict[st
     vids, vi = np.unique(vid_all, return_inverse=True)
     f0 = frame.min()
     fi = (frame - f0) // step
-    V, F = len(vids), int(fi.max()) + 1
+    V, F_seen = len(vids), int(fi.max()) + 1
+    F = F_seen if require_future else F_seen + Fu  # unknown futures are padding, masked out
     X = np.zeros((V, F), np.float32)
     Y = np.zeros((V, F), np.float32)
     present = np.zeros((V, F), bool)
@@ -280,11 +290,16 @@ def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec) -> dict[st
     cs = np.zeros((V, F + 1), np.int32)
     np.cumsum(ok_row, axis=1, out=cs[:, 1:])
     cur = np.arange(H - 1, F - Fu)
+    if current_frames is not None:
+        want = (np.asarray(current_frames, np.int64) - f0) // step
+        cur = cur[np.isin(cur, want[(np.asarray(current_frames) - f0) % step == 0])]
+    else:
+        abs_step = (f0 // step) + cur
+        cur = cur[abs_step % cfg.stride == 0]
     if len(cur) == 0:
         return empty
-    abs_step = (f0 // step) + cur
-    cur = cur[abs_step % cfg.stride == 0]
-    full = (cs[:, cur + Fu + 1] - cs[:, cur - H + 1]) == T  # (V, C)
+    need = T if require_future else H
+    full = (cs[:, cur + 1 + (Fu if require_future else 0)] - cs[:, cur - H + 1]) == need  # (V, C)
     full &= rank[:, cur] > 0
 
     idx_rows, frames_out = [], []
@@ -293,13 +308,26 @@ def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec) -> dict[st
         if len(egos) == 0:
             continue
         here = np.flatnonzero(present[:, c] & (rank[:, c] > 0))
-        dy = Y[here, c][None, :] - Y[egos, c][:, None]  # (E, P) m
-        dr = rank[here, c][None, :].astype(np.int16) - rank[egos, c][:, None]
-        near = (np.abs(dy) <= cfg.radius_m) & (np.abs(dr) <= 1) & (here[None, :] != egos[:, None])
-        # ego first, then neighbours by distance (ties by vehicle id: deterministic)
-        key = np.where(near, np.abs(dy), np.inf)
-        order = np.lexsort((np.broadcast_to(vids[here], key.shape), key), axis=1)[:, : N - 1]
-        chosen = np.take_along_axis(np.where(near, here[None, :], -1), order, axis=1)  # (E, N-1)
+        # vehicles present now, in increasing longitudinal position: the 30 m reach of each ego is
+        # a contiguous run found by binary search, so only (E, window) pairs are compared
+        yh = Y[here, c]
+        srt = np.argsort(yh, kind="stable")
+        here, yh = here[srt], yh[srt]
+        rh = rank[here, c]
+        lo = np.searchsorted(yh, Y[egos, c] - cfg.radius_m, side="left")
+        hi = np.searchsorted(yh, Y[egos, c] + cfg.radius_m, side="right")
+        width = int((hi - lo).max(initial=1))
+        cand = lo[:, None] + np.arange(width)[None, :]  # (E, W) indices into here
+        inside = cand < hi[:, None]
+        cand = np.minimum(cand, len(here) - 1)
+        cv = here[cand]  # (E, W) vehicle rows
+        dy = np.abs(yh[cand] - Y[egos, c][:, None])  # (E, W) m
+        near = inside & (np.abs(rh[cand] - rank[egos, c][:, None]) <= 1) & (cv != egos[:, None])
+        # ego first, then neighbours by distance, ties by vehicle id (rows are in id order)
+        key = np.where(near, dy, np.inf) + 0.0
+        key2 = np.where(near, cv, np.iinfo(np.int64).max)
+        order = np.lexsort((key2, key), axis=1)[:, : N - 1] if width > 0 else np.zeros((len(egos), 0), np.int64)
+        chosen = np.take_along_axis(np.where(near, cv, -1), order, axis=1)  # (E, <=N-1)
         rows = np.concatenate([egos[:, None], chosen], axis=1)
         if rows.shape[1] < N:
             rows = np.pad(rows, ((0, 0), (0, N - rows.shape[1])), constant_values=-1)
@@ -307,23 +335,27 @@ def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec) -> dict[st
         frames_out.append(np.full(len(egos), c))
     if not idx_rows:
         return empty
-    idx = np.concatenate(idx_rows)  # (S, N) vehicle rows, -1 = padding
+    idx = np.concatenate(idx_rows)  # (S, N) vehicle rows, -1 = padding (always after the real ones)
+    idx = idx[:, : max(1, int((idx >= 0).sum(axis=1).max()))]  # only the agent slots used
     cfr = np.concatenate(frames_out)  # (S,) current 5 Hz frame index
-    tfr = cfr[:, None] + np.arange(-H + 1, Fu + 1)[None, :]  # (S, T)
     valid = idx >= 0
     safe = np.where(valid, idx, 0)
-    m = present[safe[:, :, None], tfr[:, None, :]] & valid[:, :, None]  # (S, N, T)
-    bad = (flag[safe[:, :, None], tfr[:, None, :]] & m).any(axis=(1, 2))
-    pos = np.stack([X[safe[:, :, None], tfr[:, None, :]], Y[safe[:, :, None], tfr[:, None, :]]], axis=-1)
-    pos = np.where(m[..., None], pos, 0.0).astype(np.float32)  # (S, N, T, 2) m
+    start = (cfr - H + 1)[:, None]  # (S, 1) first window frame
+    # each agent's window is a contiguous run of T frames: gather blocks from sliding views
+    from numpy.lib.stride_tricks import sliding_window_view as windows
+
+    m = windows(present, T, axis=1)[safe, start] & valid[:, :, None]  # (S, N, T)
+    bad = (windows(flag, T, axis=1)[safe, start] & m).any(axis=(1, 2))
     keep = ~bad
-    n_used = max(1, int(valid[keep].sum(axis=1).max(initial=1)))  # agent slots actually used
-    idx, valid, m, pos = idx[:, :n_used], valid[:, :n_used], m[:, :n_used], pos[:, :n_used]
-    safe = safe[:, :n_used]
+    m, safe, valid, start, cfr = m[keep], safe[keep], valid[keep], start[keep], cfr[keep]
+    pos = np.empty(m.shape + (2,), np.float32)  # (S, N, T, 2) m
+    pos[..., 0] = windows(X, T, axis=1)[safe, start]
+    pos[..., 1] = windows(Y, T, axis=1)[safe, start]
+    pos *= m[..., None]
     return {
-        "pos": pos[keep],
-        "mask": m[keep],
-        "agent_id": np.where(valid, vids[safe], 0).astype(np.int32)[keep],
-        "lane": np.where(valid, lane[safe, cfr[:, None]], 0).astype(np.int8)[keep],
-        "frame": (f0 + cfr * step).astype(np.int32)[keep],
+        "pos": pos,
+        "mask": m,
+        "agent_id": np.where(valid, vids[safe], 0).astype(np.int32),
+        "lane": np.where(valid, lane[safe, cfr[:, None]], 0).astype(np.int8),
+        "frame": (f0 + cfr * step).astype(np.int32),
     }

@@ -123,17 +123,28 @@ def _read_statistics(path: Path, stats: RunStats) -> None:
         stats.emergency_braking = int(saf.get("emergencyBraking", 0))
 
 
-def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd.DataFrame:
+@dataclass
+class IdState:
+    """Numbering kept across calls of :func:`fcd_to_table` (the live loop adapts a rolling buffer
+    frame after frame): SUMO id -> NGSIM-style integer, and each vehicle's last mainline lane."""
+
+    ids: dict[str, int] = field(default_factory=dict)
+    last_lane: dict[int, float] = field(default_factory=dict)
+
+
+def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state: IdState | None = None,
+                 leaders: bool = True) -> pd.DataFrame:
     """Adapter: SUMO FCD rows -> canonical trajectory table (NGSIM coordinates, SI units).
 
     Vehicle ids become integers numbered by first appearance in the section (ties by SUMO id), as
     NGSIM numbers them; rows on junction-internal lanes take the vehicle's last mainline lane.
+    With ``state`` the numbering and last lanes carry over from earlier calls (and are updated).
     """
     site = scenario.site
     warm = scenario.settings.warmup_s
     x = fcd["vehicle_x"].to_numpy(np.float64)
     local_y = x - site.origin_x_m
-    keep = (local_y >= 0.0) & (local_y <= site.section_length_m)
+    keep = (local_y > 0.0) & (local_y <= site.section_length_m)  # the upstream edge itself is outside
     fcd = fcd.loc[keep]
     local_y = local_y[keep]
     t = fcd["timestep_time"].to_numpy(np.float64) - warm
@@ -145,7 +156,14 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd
     np.minimum.at(first, codes, frame)
     order = np.lexsort((np.arange(len(names)), first))  # by first frame, ties by SUMO id
     num = np.empty(len(names), np.int32)
-    num[order] = np.arange(1, len(names) + 1)
+    if state is None:
+        num[order] = np.arange(1, len(names) + 1)
+    else:
+        for j in order:
+            sid = str(names[j])
+            if sid not in state.ids:
+                state.ids[sid] = len(state.ids) + 1
+            num[j] = state.ids[sid]
     vehicle_id = num[codes]
 
     lane_map = site.lane_map()
@@ -180,10 +198,23 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str]) -> pd
     })
     order = np.argsort(vehicle_id.astype(np.int64) * (int(frame.max(initial=0)) + 1) + frame, kind="stable")
     df = df.iloc[order].reset_index(drop=True)
-    df["lane_id"] = _fill_within(df["lane_id"].to_numpy(), df["vehicle_id"].to_numpy())
+    lanes = df["lane_id"].to_numpy()
+    vids = df["vehicle_id"].to_numpy()
+    if state is not None and state.last_lane:
+        # a vehicle's first buffered rows on a junction take its lane from before the buffer
+        first_row = np.r_[True, vids[1:] != vids[:-1]]
+        fill = first_row & np.isnan(lanes)
+        lanes = lanes.copy()
+        lanes[fill] = [state.last_lane.get(int(v), np.nan) for v in vids[fill]]
+    lanes = _fill_within(lanes, vids)
+    df["lane_id"] = lanes
+    if state is not None:
+        last_row = np.r_[vids[1:] != vids[:-1], True]
+        ok = last_row & ~np.isnan(lanes)
+        state.last_lane.update(zip(vids[ok].tolist(), lanes[ok].tolist()))
     df = df.dropna(subset=["lane_id"])
     table = conform(df)
-    return derive_leaders(table)
+    return derive_leaders(table) if leaders else table
 
 
 def _fill_within(values: np.ndarray, group: np.ndarray) -> np.ndarray:
@@ -212,3 +243,24 @@ def record(scenario: Scenario, progress: bool = True) -> tuple[pd.DataFrame, Run
 
         return empty_table(), stats
     return fcd_to_table(fcd, scenario, stats.teleported | stats.collided), stats
+
+
+def record_with_ids(location: str, period: str, seed: int, minutes: float, warmup_s: float | None = None):
+    """A SUMO-only recording of a period and its SUMO id -> vehicle id map (closed-loop baseline)."""
+    import dataclasses
+
+    from sumo_scenarios.build import build_scenario
+    from sumo_scenarios.periods import resolve_period
+    from sumo_scenarios.sites import get_site
+
+    settings = resolve_period(location, period)
+    if warmup_s is not None:
+        settings = dataclasses.replace(settings, warmup_s=warmup_s)
+    with tempfile.TemporaryDirectory() as td:
+        sc = build_scenario(get_site(location), settings, seed, minutes, Path(td))
+        fcd_file = Path(td) / "fcd.parquet"
+        stats = run_libsumo(sc, fcd_file, progress=False)
+        fcd = pd.read_parquet(fcd_file)
+        state = IdState()
+        table = fcd_to_table(fcd, sc, stats.teleported | stats.collided, state)
+    return table, state.ids

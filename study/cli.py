@@ -2,6 +2,7 @@
 
     study cross-period|cross-city|sim-to-real [--ngsim PATH...] [--augment-source sumo[:L1,L2,...]]
           [--models a,b] [--seeds 3] [--quick] [--out DIR]
+    study live --checkpoint CKPT [--location] [--period] [--minutes] [--drive N] [--gui] [--out DIR]
 
 Without ``--ngsim`` the domains are simulated periods of ``gen-scenes`` (said in every output).
 Each cell (setting x model x seed) writes ``cells/<setting>/<model>/seed<k>/{model.pt,result.json}``;
@@ -11,6 +12,7 @@ an interrupted study resumes at the first missing cell; tables render from the r
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -30,9 +32,57 @@ def _augment(text: str | None) -> list[float]:
     return vals
 
 
+def live_main(argv: list[str]) -> int:
+    """``study live --checkpoint CKPT [--location] [--period] [--minutes M] [--seed S] [--drive N]
+    [--predict-every S] [--overlay-s S] [--gui] [--out DIR]``"""
+    from study.live import LiveConfig, closed_loop_report, offline_metrics, run_live, write_outputs
+
+    p = argparse.ArgumentParser(prog="study live", description="a checkpoint predicting inside a live libsumo run")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--location", default="i80")
+    p.add_argument("--period", default="congested")
+    p.add_argument("--minutes", type=float, default=5.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--warmup-s", type=float, default=None)
+    p.add_argument("--predict-every", type=float, default=0.2, help="seconds between predictions (multiple of 0.2)")
+    p.add_argument("--drive", type=int, default=0, help="hand this many vehicles to the model (closed loop)")
+    p.add_argument("--overlay-s", type=float, default=60.0, help="seconds kept for the overlay")
+    p.add_argument("--gui", action="store_true", help="run in sumo-gui through TraCI, drawing the predictions")
+    p.add_argument("--out", type=Path, default=Path("runs/live"))
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    from model.train import load_checkpoint
+    from sumo_scenarios.periods import resolve_period
+    from sumo_scenarios.sites import get_site
+
+    try:
+        site = get_site(a.location)
+        resolve_period(a.location, a.period)
+        model, norm, ck = load_checkpoint(a.checkpoint)
+        cfg = LiveConfig(a.checkpoint, a.location, a.period, a.minutes, a.seed, a.warmup_s, a.predict_every, a.drive,
+                         a.overlay_s, a.out, not a.no_progress, a.gui)
+        res = run_live(cfg, model, norm, ck)
+    except (ValueError, FileNotFoundError) as e:
+        p.exit(2, f"study live: error: {e}\n")
+    extra = {"title": f"{a.location} {a.period}, seed {a.seed}, {ck['model']} (SUMO, simulated)",
+             "checkpoint": str(a.checkpoint), "model": ck["model"], "drive": a.drive}
+    if a.drive:
+        from gen.sumo_run import IdState, record_with_ids
+
+        base, ids = record_with_ids(a.location, a.period, a.seed, a.minutes, a.warmup_s)
+        extra["closed_loop"] = closed_loop_report(res, base, ids, site)
+    write_outputs(res, a.out, extra)
+    print(json.dumps({"metrics": res.metrics, "real_time_factor": res.rtf, **({"closed_loop": extra["closed_loop"]} if a.drive else {})},
+                     indent=2, default=str))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["live"]:
+        return live_main(argv[1:])
     p = argparse.ArgumentParser(prog="study", description=__doc__.split("\n\n")[0])
-    p.add_argument("study", choices=sorted(STUDIES))
+    p.add_argument("study", choices=sorted(STUDIES) + ["live"], help="a study, or 'live' (see study live --help)")
     p.add_argument("--ngsim", nargs="+", type=Path, default=[], help="the user's NGSIM files (the paper's protocol)")
     p.add_argument("--augment-source", default=None, help="add simulated source trajectories: sumo[:congestion levels]")
     p.add_argument("--models", default=",".join(registry.REGISTRY), help="comma-separated registry names")

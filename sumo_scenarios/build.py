@@ -67,6 +67,7 @@ class Scenario:
 
 
 def _xml(path: Path, root: str, rows: list[str]) -> None:
+    rows = [r for r in rows if r]
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(f"<{root}>\n" + "\n".join(rows) + f"\n</{root}>\n")
     tmp.replace(path)
@@ -230,7 +231,9 @@ def write_routes(site: SiteSpec, settings: PeriodSettings, seed: int, end_s: flo
 
 
 def _flow(fid: str, src: str, dst: str, vph: float, lane: int, end_s: float) -> str:
-    rate = max(vph, 1e-6) / 3600.0  # vehicles per second
+    if vph < 0.5:  # no demand: no flow (an exponential period needs a positive rate)
+        return ""
+    rate = vph / 3600.0  # vehicles per second
     return "  <flow " + _attrs(
         id=fid, type="mix", begin="0", end=f"{end_s:.1f}", period=f"exp({rate:.6f})",
         **{"from": src}, to=dst, departLane=lane, departSpeed="max", departPos="base",

@@ -4,16 +4,18 @@ A :class:`PeriodSettings` is everything about a run that is not geometry: demand
 vehicle mix, the distribution of driver types for car following (IDM) and lane changing (LC2013),
 and the downstream bottleneck that makes the queue that spills back into the section.
 
-These are *first settings* taken from the facts in ``shared/ngsim/README.md`` (flows, the IDM fit
-on the I-80 car-following pairs, vehicle mix); they are not yet fitted to the macroscopic fields
-(that calibration is a separate step). ``REAL_TARGETS`` holds the real section figures per period
-so reports can put simulation beside reality.
+``FIRST_SETTINGS`` are taken from the facts in ``shared/ngsim/README.md`` (flows, the IDM fit on the
+I-80 car-following pairs, vehicle mix); ``PERIODS``, the presets, are those with the parameters
+fitted by ``calibrate`` (``gen/calibrate.py``) to the real macroscopic fields applied, read from
+``calibrated.json`` beside this file. ``REAL_TARGETS`` holds the real section figures per period.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 
 @dataclass(frozen=True)
@@ -95,7 +97,7 @@ REAL_TARGETS: dict[tuple[str, str], dict[str, float]] = {
 _I80_SHARE = (0.19, 0.17, 0.16, 0.16, 0.16, 0.16)
 _US101_SHARE = (0.21, 0.21, 0.2, 0.19, 0.19)
 
-PERIODS: dict[tuple[str, str], PeriodSettings] = {
+FIRST_SETTINGS: dict[tuple[str, str], PeriodSettings] = {
     ("i80", "0400-0415"): PeriodSettings(
         "i80", "0400-0415", "4:00-4:15 pm", 0.45, 7100.0, _I80_SHARE, 800.0,
         bottleneck_lanes=4, bottleneck_speed_mps=14.0,
@@ -122,6 +124,32 @@ PERIODS: dict[tuple[str, str], PeriodSettings] = {
     ),
 }
 
+CALIBRATED_FILE = Path(__file__).with_name("calibrated.json")
+
+
+def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
+    """``base`` with the calibrated parameters (demand, on-ramp demand, bottleneck lanes and
+    speed, median time headway) replaced."""
+    drivers = dataclasses.replace(base.drivers, tau_s=(float(params["tau_s"]),) + tuple(base.drivers.tau_s[1:]))
+    return dataclasses.replace(base, main_vph=float(params["main_vph"]), onramp_vph=float(params["onramp_vph"]),
+                               bottleneck_lanes=int(params["bottleneck_lanes"]),
+                               bottleneck_speed_mps=float(params["bottleneck_speed_mps"]), drivers=drivers)
+
+
+def _calibrated() -> dict[tuple[str, str], PeriodSettings]:
+    """The presets: first settings with the fitted parameters of ``calibrated.json`` applied."""
+    out = dict(FIRST_SETTINGS)
+    if CALIBRATED_FILE.exists():
+        fitted = json.loads(CALIBRATED_FILE.read_text()).get("periods", {})
+        for key, entry in fitted.items():
+            loc, per = key.split(":")
+            if (loc, per) in out:
+                out[(loc, per)] = with_params(out[(loc, per)], entry["best"]["params"])
+    return out
+
+
+PERIODS: dict[tuple[str, str], PeriodSettings] = _calibrated()
+
 ALIASES: dict[str, dict[str, str]] = {
     "uncongested": {"i80": "0400-0415", "us101": "0750-0805"},
     "congested": {"i80": "0500-0515", "us101": "0820-0835"},
@@ -132,12 +160,13 @@ def period_names(location: str) -> list[str]:
     return sorted(p for (loc, p) in PERIODS if loc == location)
 
 
-def resolve_period(location: str, name: str) -> PeriodSettings:
-    """Settings for ``name`` (an NGSIM period or an alias) at ``location``; clear error otherwise."""
-    if name in ALIASES:
+def resolve_period(location: str, name: str, calibrated: bool = True) -> PeriodSettings:
+    """Settings for ``name`` (an NGSIM period or an alias) at ``location``; clear error otherwise.
+    ``calibrated=False`` gives the first settings the calibration starts from."""
+    if name in ALIASES and location in ALIASES[name]:
         name = ALIASES[name][location]
     try:
-        return PERIODS[(location, name)]
+        return (PERIODS if calibrated else FIRST_SETTINGS)[(location, name)]
     except KeyError:
         known = period_names(location) + sorted(ALIASES)
         raise ValueError(

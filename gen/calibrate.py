@@ -1,0 +1,133 @@
+"""``calibrate``: fit each recorded period's settings to the real macroscopic fields, rerunnably.
+
+    calibrate --macro DIR [--periods i80:0400-0415,...] [--trials 12] [--refine 6] [--minutes 5]
+              [--workers 2] [--out sumo_scenarios/calibrated.json]
+
+For each period a seeded random search over demand, on-ramp demand, the downstream bottleneck
+(lanes open, speed limit) and the drivers' median time headway, followed by a local refinement
+around the best, scores each candidate by :func:`objective` against the real fields in
+``DIR`` (``shared/ngsim/macro``). Every trial and the winner are written to the output JSON, which
+:mod:`sumo_scenarios.periods` loads as the presets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import zlib
+import json
+import multiprocessing as mp
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gen.macro import CELL_M, field_figures, fields, profile_kmh, read_real_fields, table_figures
+from sumo_scenarios.periods import with_params
+
+CALIBRATED = Path(__file__).resolve().parents[1] / "sumo_scenarios" / "calibrated.json"
+
+
+def objective(sim: dict, real: dict, sim_profile: np.ndarray, real_profile: np.ndarray) -> float:
+    """Mean relative error of speed, flow and density, plus half the mean relative error of the
+    10/50/90th cell-speed percentiles, plus half the relative RMS error of the speed profile."""
+    main = np.mean([abs(sim[k] - real[k]) / real[k] for k in ("speed_kmh", "flow_vph", "density_vpkm")])
+    pct = np.mean([abs(sim[k] - real[k]) / real[k] for k in ("p10_kmh", "p50_kmh", "p90_kmh")])
+    n = min(len(sim_profile), len(real_profile))
+    prof = np.sqrt(np.nanmean((sim_profile[:n] - real_profile[:n]) ** 2)) / np.nanmean(real_profile[:n])
+    return float(main + 0.5 * pct + 0.5 * prof)
+
+
+def simulate(location: str, settings, seed: int, minutes: float):
+    """(table, seconds recorded) of one run in a temporary directory."""
+    from gen.sumo_run import record
+    from sumo_scenarios.build import build_scenario
+    from sumo_scenarios.sites import get_site
+
+    with tempfile.TemporaryDirectory() as td:
+        sc = build_scenario(get_site(location), settings, seed, minutes, Path(td))
+        table, stats = record(sc, progress=False)
+    return table, minutes * 60.0, stats
+
+
+def score(args) -> dict:
+    location, period, params, seed, minutes, macro = args
+    from sumo_scenarios.periods import resolve_period
+
+    base = resolve_period(location, period, calibrated=False)
+    settings = with_params(base, params)
+    real_f = read_real_fields(macro, location, period)
+    length = real_f.speed_mps.shape[0] * CELL_M
+    t0 = time.perf_counter()
+    table, dur, stats = simulate(location, settings, seed, minutes)
+    sim = table_figures(table, length, dur)
+    real = field_figures(real_f)
+    sim_prof = profile_kmh(fields(table, length, dur))
+    obj = objective(sim, real, sim_prof, profile_kmh(real_f))
+    return {"params": params, "objective": obj, "sim": sim, "real": real, "teleports": stats.teleports,
+            "collisions": stats.collisions, "wall_s": time.perf_counter() - t0}
+
+
+def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None) -> list[dict]:
+    out = []
+    for _ in range(n):
+        if around is None:
+            p = {"main_vph": base.main_vph * rng.uniform(0.85, 1.25), "onramp_vph": base.onramp_vph * rng.uniform(0.6, 1.4),
+                 "bottleneck_lanes": int(rng.integers(max(2, n_lanes - 3), n_lanes + 1)),
+                 "bottleneck_speed_mps": rng.uniform(6.0, 26.0), "tau_s": rng.uniform(0.8, 1.5)}
+        else:
+            p = {"main_vph": around["main_vph"] * rng.uniform(0.95, 1.05), "onramp_vph": around["onramp_vph"] * rng.uniform(0.9, 1.1),
+                 "bottleneck_lanes": around["bottleneck_lanes"],
+                 "bottleneck_speed_mps": float(np.clip(around["bottleneck_speed_mps"] * rng.uniform(0.85, 1.15), 3, 29)),
+                 "tau_s": float(np.clip(around["tau_s"] * rng.uniform(0.9, 1.1), 0.6, 2.0))}
+        out.append({k: round(float(v), 3) if k != "bottleneck_lanes" else int(v) for k, v in p.items()})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="calibrate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--macro", type=Path, required=True, help="folder of the NGSIM_*_Data.txt.gz fields")
+    p.add_argument("--periods", default=None, help="comma-separated location:period (default all six)")
+    p.add_argument("--trials", type=int, default=12)
+    p.add_argument("--refine", type=int, default=6)
+    p.add_argument("--minutes", type=float, default=5.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--out", type=Path, default=CALIBRATED)
+    a = p.parse_args(argv)
+    from gen.macro import REAL_FILES
+    from sumo_scenarios.periods import resolve_period
+    from sumo_scenarios.sites import get_site
+
+    if not a.macro.is_dir():
+        p.exit(2, f"calibrate: error: --macro {a.macro}: not a folder\n")
+    todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
+    result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
+    result["objective"] = objective.__doc__.strip().replace("\n    ", " ")
+    result["command"] = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(a.workers) as pool:
+        for loc, per in todo:
+            base = resolve_period(loc, per, calibrated=False)
+            n_lanes = len(get_site(loc).main_lanes)
+            rng = np.random.default_rng([a.seed, zlib.crc32(f"{loc}:{per}".encode())])
+            first = candidates(base, n_lanes, rng, a.trials)
+            trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in first])
+            best = min(trials, key=lambda r: r["objective"])
+            near = candidates(base, n_lanes, rng, a.refine, around=best["params"])
+            trials += pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in near])
+            best = min(trials, key=lambda r: r["objective"])
+            result["periods"][f"{loc}:{per}"] = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed}
+            print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
+                  f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
+                  f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "
+                  f"density {best['sim']['density_vpkm']:.0f} vs {best['real']['density_vpkm']:.0f} veh/km)", file=sys.stderr)
+            tmp = a.out.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+            tmp.replace(a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,133 @@
+"""``calibration-report``: simulated against real traffic for each recorded period.
+
+    calibration-report --macro DIR [--pairs FILE] [--runs DIR] [--minutes 15] [--periods ...]
+                       [--out DIR]
+
+Runs each period with ``gen-scenes`` (or reads the run already in ``--runs`` with the same
+settings), prints a Markdown table of simulated beside real section figures (Edie's space-mean
+speed, flow and density; the 10/50/90th percentiles of 20 ft x 5 s cell speeds), the I-80
+time-headway and spacing distributions against the real car-following pairs (``--pairs``), and the
+US-101 share of time spent in the auxiliary and ramp lanes against the real per-lane densities;
+writes side-by-side space-time speed diagrams and along-section speed profiles as PNG.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gen.macro import CELL_M, REAL_FILES, field_figures, fields, profile_kmh, read_real_fields, table_figures
+
+FT = 0.3048
+
+
+def run_period(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None) -> pd.DataFrame:
+    from gen.cli import RunSpec, run_one
+
+    spec = RunSpec(location, period, None, minutes, seed, runs / f"{location}-{period}-s{seed}", progress=False,
+                   warmup_s=warmup_s)
+    run_one(spec)
+    return pd.read_parquet(spec.out / "trajectories.parquet")
+
+
+def plot_period(location, period, sim_f, real_f, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharey=True)
+    for ax, f, title in ((axes[0], sim_f, "SUMO (simulated)"), (axes[1], real_f, "NGSIM (real)")):
+        n = min(sim_f.speed_mps.shape[0], real_f.speed_mps.shape[0])
+        im = ax.imshow(f.speed_mps[:n] * 3.6, origin="lower", aspect="auto", cmap="RdYlGn", vmin=0, vmax=70,
+                       extent=[0, f.speed_mps.shape[1] * f.cell_s / 60, 0, n * f.cell_m])
+        ax.set_title(f"{location} {period}: {title}", fontsize=9)
+        ax.set_xlabel("time (min)")
+    axes[0].set_ylabel("distance along section (m)")
+    fig.colorbar(im, ax=axes, label="speed (km/h)")
+    fig.savefig(out / f"{location}-{period}-spacetime.png", dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    for f, lab in ((sim_f, "SUMO (simulated)"), (real_f, "NGSIM (real)")):
+        prof = profile_kmh(f)
+        ax.plot((np.arange(len(prof)) + 0.5) * f.cell_m, prof, label=lab)
+    ax.set_xlabel("distance along section (m)")
+    ax.set_ylabel("mean cell speed (km/h)")
+    ax.set_title(f"{location} {period}: speed profile", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / f"{location}-{period}-profile.png", dpi=90)
+    plt.close(fig)
+
+
+def headway_rows(sim: pd.DataFrame, pairs: pd.DataFrame) -> list[str]:
+    s = sim[(sim["lane_id"] <= 3) & (sim["preceding_id"] > 0)]
+    rows = ["", "| I-80 0400-0415, lanes 1-3 | p10 | p50 | p90 |", "|---|---|---|---|"]
+    for name, a, b in (("time headway (s)", s["time_headway_s"], pairs["time_headway"]),
+                       ("spacing (m)", s["space_headway_m"], pairs["space_headway"])):
+        a = a.to_numpy(np.float64)
+        b = b.to_numpy(np.float64)
+        a, b = a[np.isfinite(a) & (a < 30 if "time" in name else a < 200)], b[np.isfinite(b) & (b < 30 if "time" in name else b < 200)]
+        pa, pb = np.percentile(a, [10, 50, 90]), np.percentile(b, [10, 50, 90])
+        rows.append(f"| {name}: SUMO / real | " + " | ".join(f"{x:.2f} / {y:.2f}" for x, y in zip(pa, pb)) + " |")
+    return rows
+
+
+def aux_share(sim: pd.DataFrame, macro: Path, period_index: int) -> tuple[float, float]:
+    """Share of time spent in lanes 6-8 (US-101), simulated and real (per-lane densities)."""
+    s = float((sim["lane_id"] >= 6).mean())
+    cols = slice(int(period_index * 277 / 3), int((period_index + 1) * 277 / 3))
+    lanes = [np.loadtxt(macro / f"NGSIM_US101_Lane{k}_Density_Data.txt.gz")[:, cols].mean() for k in ("1", "2", "3", "4", "5", "678")]
+    return s, float(lanes[-1] / sum(lanes))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="calibration-report", description=__doc__.split("\n\n")[0])
+    p.add_argument("--macro", type=Path, required=True)
+    p.add_argument("--pairs", type=Path, default=None, help="I-80 car-following pairs parquet")
+    p.add_argument("--runs", type=Path, default=Path("data/sumo"))
+    p.add_argument("--minutes", type=float, default=15.0)
+    p.add_argument("--warmup-s", type=float, default=None, help="simulation warm-up (default: the period's)")
+    p.add_argument("--periods", default=None, help="comma-separated location:period (default all six)")
+    p.add_argument("--out", type=Path, default=Path("docs/calibration"))
+    a = p.parse_args(argv)
+    if not a.macro.is_dir():
+        p.exit(2, f"calibration-report: error: --macro {a.macro}: not a folder\n")
+    a.out.mkdir(parents=True, exist_ok=True)
+    todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
+    md = ["| period | speed km/h SUMO / real | flow veh/h SUMO / real | density veh/km SUMO / real | "
+          "cell speed p10 / p50 / p90 km/h SUMO | real |", "|---|---|---|---|---|---|"]
+    extra = []
+    for loc, per in todo:
+        sim = run_period(loc, per, a.minutes, a.runs, warmup_s=a.warmup_s)
+        real_f = read_real_fields(a.macro, loc, per)
+        length = real_f.speed_mps.shape[0] * CELL_M
+        dur = a.minutes * 60.0
+        s, r = table_figures(sim, length, dur), field_figures(real_f)
+
+        def rel(k):
+            return f"{s[k]:.1f} / {r[k]:.1f} ({100 * (s[k] - r[k]) / r[k]:+.0f} %)"
+
+        md.append(f"| {loc} {per} | {rel('speed_kmh')} | {s['flow_vph']:.0f} / {r['flow_vph']:.0f} "
+                  f"({100 * (s['flow_vph'] - r['flow_vph']) / r['flow_vph']:+.0f} %) | {rel('density_vpkm')} | "
+                  f"{s['p10_kmh']:.0f} / {s['p50_kmh']:.0f} / {s['p90_kmh']:.0f} | "
+                  f"{r['p10_kmh']:.0f} / {r['p50_kmh']:.0f} / {r['p90_kmh']:.0f} |")
+        plot_period(loc, per, fields(sim, length, dur), real_f, a.out)
+        if loc == "i80" and per == "0400-0415" and a.pairs is not None and a.pairs.exists():
+            extra += headway_rows(sim, pd.read_parquet(a.pairs))
+        if loc == "us101":
+            k = REAL_FILES[(loc, per)][1]
+            ss, rs = aux_share(sim, a.macro, k)
+            extra.append(f"\nUS-101 {per}: share of time spent in lanes 6-8 (auxiliary and ramps): SUMO {100 * ss:.1f} %, real {100 * rs:.1f} %")
+    text = "\n".join(md + extra) + "\n"
+    (a.out / "calibration.md").write_text(text)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

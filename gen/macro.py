@@ -1,0 +1,114 @@
+"""Macroscopic traffic figures from a trajectory table, and the real NGSIM space-time fields.
+
+Edie's generalised definitions over a space-time region of length L and duration T, from the
+10 Hz rows (each row stands for dt = 0.1 s of one vehicle):
+
+- flow q = total distance travelled / (L T)   [veh/s], distance = sum of speed * dt
+- density k = total time spent / (L T)        [veh/m], time = rows * dt
+- space-mean speed v = q / k                  [m/s]
+
+The fields use NGSIM's published grid (20 ft x 5 s cells): speed = mean of the speed samples in
+a cell (as the published speed field), density and flow by Edie's definitions per cell. The real
+fields in ``shared/ngsim/macro`` are in ft/s, veh/ft and veh/s; :func:`read_real_fields` converts
+them to m/s, veh/m and veh/s and cuts each 15-minute period out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gen.table import FRAME_DT_S
+
+FT = 0.3048
+CELL_M = 20 * FT  # 20 ft
+CELL_S = 5.0
+
+
+@dataclass
+class Fields:
+    """Space-time fields: rows = space cells from upstream, columns = time cells."""
+
+    speed_mps: np.ndarray
+    density_vpm: np.ndarray
+    flow_vps: np.ndarray
+    cell_m: float = CELL_M
+    cell_s: float = CELL_S
+
+
+def edie(table: pd.DataFrame, length_m: float, duration_s: float) -> dict[str, float]:
+    """Section figures by Edie's definitions: speed km/h, flow veh/h, density veh/km (all lanes)."""
+    dist = float(table["speed_mps"].to_numpy(np.float64).sum() * FRAME_DT_S)  # veh-m
+    time = float(len(table) * FRAME_DT_S)  # veh-s
+    area = length_m * duration_s
+    q, k = dist / area, time / area
+    return {"speed_kmh": 3.6 * q / k if k > 0 else float("nan"), "flow_vph": 3600 * q, "density_vpkm": 1000 * k}
+
+
+def fields(table: pd.DataFrame, length_m: float, duration_s: float, cell_m: float = CELL_M, cell_s: float = CELL_S) -> Fields:
+    """20 ft x 5 s fields of one period's table (time from its first frame)."""
+    ns, nt = int(np.floor(length_m / cell_m)), int(np.floor(duration_s / cell_s))
+    y = table["local_y_m"].to_numpy(np.float64)
+    t = table["time_s"].to_numpy(np.float64) - table["time_s"].min()
+    v = table["speed_mps"].to_numpy(np.float64)
+    i = np.floor(y / cell_m).astype(np.int64)
+    j = np.floor(t / cell_s).astype(np.int64)
+    ok = (i >= 0) & (i < ns) & (j >= 0) & (j < nt)
+    idx = i[ok] * nt + j[ok]
+    n = np.bincount(idx, minlength=ns * nt).reshape(ns, nt).astype(np.float64)
+    vs = np.bincount(idx, weights=v[ok], minlength=ns * nt).reshape(ns, nt)
+    area = cell_m * cell_s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        speed = np.where(n > 0, vs / n, np.nan)
+    return Fields(speed, n * FRAME_DT_S / area, vs * FRAME_DT_S / area, cell_m, cell_s)
+
+
+def speed_percentiles(f: Fields) -> dict[str, float]:
+    """10th, 50th and 90th percentile of the cell speeds, km/h."""
+    s = f.speed_mps[np.isfinite(f.speed_mps)] * 3.6
+    if len(s) == 0:
+        return {"p10_kmh": float("nan"), "p50_kmh": float("nan"), "p90_kmh": float("nan")}
+    p = np.percentile(s, [10, 50, 90])
+    return {"p10_kmh": float(p[0]), "p50_kmh": float(p[1]), "p90_kmh": float(p[2])}
+
+
+def profile_kmh(f: Fields) -> np.ndarray:
+    """Along-section speed profile: mean cell speed per space cell, km/h."""
+    with np.errstate(invalid="ignore"):
+        return np.nanmean(f.speed_mps, axis=1) * 3.6
+
+
+REAL_FILES = {
+    ("i80", "0400-0415"): ("NGSIM_US80_4pm", 0),
+    ("i80", "0500-0515"): ("NGSIM_US80_5pm", 0),
+    ("i80", "0515-0530"): ("NGSIM_US80_5pm", 1),
+    ("us101", "0750-0805"): ("NGSIM_US101", 0),
+    ("us101", "0805-0820"): ("NGSIM_US101", 1),
+    ("us101", "0820-0835"): ("NGSIM_US101", 2),
+}
+
+
+def read_real_fields(macro_dir: str | Path, location: str, period: str) -> Fields:
+    """The published real fields of one period (180 five-second columns), SI units."""
+    stem, k = REAL_FILES[(location, period)]
+    d = Path(macro_dir)
+    cols = slice(180 * k, 180 * (k + 1))
+    v = np.loadtxt(d / f"{stem}_Velocity_Data.txt.gz")[:, cols] * FT
+    rho = np.loadtxt(d / f"{stem}_Density_Data.txt.gz")[:, cols] / FT
+    q = np.loadtxt(d / f"{stem}_Flow_Data.txt.gz")[:, cols]
+    return Fields(v, rho, q)
+
+
+def field_figures(f: Fields) -> dict[str, float]:
+    """Section figures of a field: Edie over all cells (mean flow / mean density)."""
+    q, k = float(np.nanmean(f.flow_vps)), float(np.nanmean(f.density_vpm))
+    return {"speed_kmh": 3.6 * q / k, "flow_vph": 3600 * q, "density_vpkm": 1000 * k, **speed_percentiles(f)}
+
+
+def table_figures(table: pd.DataFrame, length_m: float, duration_s: float) -> dict[str, float]:
+    """Section figures of a table on the real fields' grid (whole 20 ft cells of the section)."""
+    f = fields(table, length_m, duration_s)
+    return {**field_figures(f), **{f"edie_{k}": v for k, v in edie(table, length_m, duration_s).items()}}

@@ -1,0 +1,367 @@
+"""Live libsumo runs: a trained checkpoint predicting every vehicle of the section while the
+simulation runs, scored as the truth arrives, optionally driving some vehicles (closed loop).
+
+Every ``predict_every_s`` the loop adapts a rolling 3 s buffer of the section's vehicles with the
+same SUMO adapter as the offline recorder (:func:`gen.sumo_run.fcd_to_table`), cuts the scenes of
+every vehicle with a complete history with the same windowing code
+(:func:`gen.scenes.extract_scenes`, ``require_future=False``), predicts them in one batched pass,
+and keeps each ego's 25 predicted positions until the vehicle reaches them (or leaves). The
+streaming figures are the ego-only, partial-future version of :mod:`model.metrics`, so they equal
+an offline evaluation of the recorded run (tested).
+
+With ``drive > 0`` the first ``drive`` vehicles that get a prediction are handed to the model:
+every 0.1 s step they are moved (``vehicle.moveToXY``) along the model's latest predicted path,
+while SUMO's vehicles react to them; :func:`closed_loop_report` compares them with the same
+vehicles in a SUMO-only run of the same seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gen.scenes import Scenes, WindowConfig, extract_scenes
+from gen.sumo_run import FRAME_DT_S, IdState, fcd_to_table
+from model.metrics import TrajectoryMetrics
+from model.train import load_checkpoint, predict
+
+
+@dataclass
+class LiveConfig:
+    """A live run."""
+
+    checkpoint: Path
+    location: str = "i80"
+    period: str = "congested"
+    minutes: float = 5.0
+    seed: int = 0
+    warmup_s: float | None = None
+    predict_every_s: float = 0.2
+    drive: int = 0
+    overlay_s: float = 60.0
+    """Seconds of the run (from the start of recording) kept for the overlay."""
+    out: Path = Path("runs/live")
+    progress: bool = True
+    gui: bool = False
+
+
+@dataclass
+class LiveResult:
+    metrics: dict
+    rtf: float
+    step_latency_ms: list[float]
+    section_vehicles: list[int]
+    table: pd.DataFrame
+    driven: dict[str, int] = field(default_factory=dict)
+    collisions: set[str] = field(default_factory=set)
+    overlay: dict = field(default_factory=dict)
+
+
+def _check_checkpoint(ck: dict, window: WindowConfig) -> None:
+    """A checkpoint trained for other windows cannot be used: say so before the run starts."""
+    if ck["history"] != window.history or ck["future"] != window.future or abs(ck["dt_s"] - window.dt_s) > 1e-9:
+        raise ValueError(
+            f"checkpoint was trained on {ck['history']} history + {ck['future']} future frames at "
+            f"{ck['dt_s']} s; the live run uses {window.history} + {window.future} at {window.dt_s} s"
+        )
+
+
+class StreamingScore:
+    """Predictions waiting for their truth, scored when it arrives (ego agents only)."""
+
+    def __init__(self, future: int, dt_s: float, step: int):
+        self.metrics = TrajectoryMetrics(future, dt_s)
+        self.step = step
+        # (vehicle, target frame) -> [(horizon index, x, y)], one entry per prediction made for it
+        self.pending: dict[tuple[int, int], list[tuple[int, float, float]]] = {}
+
+    def add(self, vid: np.ndarray, frame: np.ndarray, pred_m: np.ndarray) -> None:
+        """vid (E,), current frame (E,), pred_m (E, F, 2) metres."""
+        F = pred_m.shape[1]
+        for v, c, p in zip(vid.tolist(), frame.tolist(), pred_m.tolist()):
+            for k in range(F):
+                self.pending.setdefault((v, c + self.step * (k + 1)), []).append((k, p[k][0], p[k][1]))
+
+    def observe(self, vid: np.ndarray, frame: int, x: np.ndarray, y: np.ndarray) -> None:
+        sq = np.zeros(self.metrics.future)
+        err = np.zeros(self.metrics.future)
+        n = np.zeros(self.metrics.future, np.int64)
+        pend = self.pending
+        for v, xx, yy in zip(vid.tolist(), x.tolist(), y.tolist()):
+            for k, px, py in pend.pop((v, frame), ()):
+                d2 = (px - xx) ** 2 + (py - yy) ** 2
+                sq[k] += d2
+                err[k] += math.sqrt(d2)
+                n[k] += 1
+        self.metrics.sq += sq
+        self.metrics.err += err
+        self.metrics.n += n
+
+    def expire(self, frame: int) -> None:
+        """Forget predictions whose target frame has passed (the vehicle left the section)."""
+        for key in [k for k in self.pending if k[1] < frame]:
+            del self.pending[key]
+
+
+def _api(gui: bool):
+    """libsumo headless; TraCI with sumo-gui for ``--gui`` (libsumo cannot drive the GUI). Both
+    expose the same functions, so the loop is one piece of code."""
+    if gui:
+        import traci as api
+        from traci import constants as tc
+    else:
+        import libsumo as api
+        from libsumo import constants as tc
+    return api, tc, [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_ID, tc.VAR_TYPE]
+
+
+def _draw_paths(api, site, paths_now: dict[int, np.ndarray], drawn: set) -> set:
+    """sumo-gui: each ego's predicted path as a polyline polygon (updated in place)."""
+    keep = set()
+    for vid, p in paths_now.items():
+        pid = f"pred_{vid}"
+        shape = [(float(y) + site.origin_x_m, -float(x)) for x, y in p]
+        if pid in drawn:
+            api.polygon.setShape(pid, shape)
+        else:
+            api.polygon.add(pid, shape, (255, 215, 0, 255), fill=False, layer=10, lineWidth=0.3)
+        keep.add(pid)
+    for pid in drawn - keep:
+        api.polygon.remove(pid)
+    return keep
+
+
+def run_live(cfg: LiveConfig, model=None, norm=None, ck=None) -> LiveResult:
+    """Run the scenario with libsumo and the checkpoint's model in the loop."""
+    from sumo_scenarios.build import build_scenario
+    from sumo_scenarios.periods import resolve_period
+    from sumo_scenarios.sites import get_site
+
+    window = WindowConfig(stride_s=cfg.predict_every_s)
+    if model is None:
+        model, norm, ck = load_checkpoint(cfg.checkpoint)
+    _check_checkpoint(ck, window)
+    site = get_site(cfg.location)
+    settings = resolve_period(cfg.location, cfg.period)
+    if cfg.warmup_s is not None:
+        settings = dataclasses.replace(settings, warmup_s=cfg.warmup_s)
+    if cfg.minutes <= 0:
+        raise ValueError(f"--minutes must be > 0, got {cfg.minutes}")
+    every = int(round(cfg.predict_every_s / FRAME_DT_S))
+    if every < window.step or every % window.step:
+        raise ValueError(f"--predict-every must be a multiple of {window.dt_s} s")
+    with tempfile.TemporaryDirectory() as td:
+        scenario = build_scenario(site, settings, cfg.seed, cfg.minutes, Path(td))
+        return run_scenario(cfg, scenario, model, norm, ck)
+
+
+def run_scenario(cfg: LiveConfig, scenario, model, norm, ck) -> LiveResult:
+    """The live loop on an already built scenario (any site, tiny ones in tests)."""
+    window = WindowConfig(stride_s=cfg.predict_every_s)
+    _check_checkpoint(ck, window)
+    every = int(round(cfg.predict_every_s / FRAME_DT_S))
+    if every < window.step or every % window.step:
+        raise ValueError(f"--predict-every must be a multiple of {window.dt_s} s")
+    return _loop(cfg, scenario, model, norm, window, every)
+
+
+def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveResult:
+    from gen.sumo_run import sumo_command
+
+    libsumo, tc, vars_ = _api(cfg.gui)
+    drawn: set = set()
+    site = scenario.site
+    warm = scenario.settings.warmup_s
+    steps = int(round(scenario.end_s / FRAME_DT_S))
+    keep_frames = window.history * window.step  # 10 Hz frames in the rolling buffer
+    state = IdState()
+    buffer: list[pd.DataFrame] = []
+    all_fcd: list[pd.DataFrame] = []
+    score = StreamingScore(window.future, window.dt_s, window.step)
+    latencies, counts = [], []
+    driven: dict[str, int] = {}
+    paths: dict[str, np.ndarray] = {}  # SUMO id -> (F, 2) latest predicted path, metres, and its frame
+    path_frame: dict[str, int] = {}
+    collisions: set[str] = set()
+    overlay = {"frames": [], "lane_width_m": site.lane_width_m, "section_length_m": site.section_length_m,
+               "lanes": max(len(s.lanes) for s in site.segments), "dt_s": window.dt_s}
+    # the offline recorder's FCD keeps the section's edges and junctions only: filter the same way
+    from gen.sumo_run import write_selection
+
+    write_selection(scenario)
+    edges = {ln.split(":", 1)[1] for ln in scenario.section_edges_file.read_text().split() if ln.startswith("edge:")}
+    cmd = sumo_command(scenario, None, None)
+    if cfg.gui:
+        from sumo_scenarios.build import find_binary
+
+        cmd = [find_binary("sumo-gui"), *cmd[1:], "--start", "--quit-on-end"]
+    libsumo.start(cmd)
+    t_wall = time.perf_counter()
+    bar = None
+    if cfg.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(scenario.end_s), unit="sim s", desc="live", leave=False, file=sys.stderr)
+    try:
+        for k in range(steps):
+            libsumo.simulation.step()
+            for vid in libsumo.simulation.getDepartedIDList():
+                libsumo.vehicle.subscribe(vid, vars_)
+            co = libsumo.simulation.getCollidingVehiclesIDList()
+            if co:
+                collisions.update(co)
+            # FCD labels a step's state with the time the step began; label the same way
+            t_sim = libsumo.simulation.getTime() - FRAME_DT_S
+            if bar is not None and k % 100 == 99:
+                bar.update(10)
+            if t_sim < warm - 1e-9:
+                continue
+            frame = int(round((t_sim - warm) / FRAME_DT_S))
+            res = libsumo.vehicle.getAllSubscriptionResults()
+            rows = [(sid, d[tc.VAR_POSITION][0], d[tc.VAR_POSITION][1], d[tc.VAR_SPEED], d[tc.VAR_ACCELERATION],
+                     d[tc.VAR_LANE_ID], d[tc.VAR_TYPE]) for sid, d in res.items()]
+            fcd = pd.DataFrame(rows, columns=["vehicle_id", "vehicle_x", "vehicle_y", "vehicle_speed",
+                                              "vehicle_acceleration", "vehicle_lane", "vehicle_type"])
+            fcd.insert(0, "timestep_time", t_sim)
+            ly = fcd["vehicle_x"].to_numpy() - site.origin_x_m
+            on_edge = fcd["vehicle_lane"].str.rsplit("_", n=1).str[0].isin(edges).to_numpy()
+            fcd = fcd[(ly >= 0) & (ly <= site.section_length_m) & on_edge]
+            buffer.append(fcd)
+            all_fcd.append(fcd)
+            if len(buffer) > keep_frames + 1:
+                buffer.pop(0)
+            # drive the handed-over vehicles along their latest predicted path
+            for sid in list(driven):
+                if sid not in paths or sid not in res:
+                    continue
+                p, f0 = paths[sid], path_frame[sid]
+                j = (frame + 1 - f0) / window.step - 1  # path index of the next 0.1 s step
+                if j >= len(p) - 1:
+                    continue
+                lo = int(np.floor(j))
+                if lo < 0:
+                    cur = np.array([-res[sid][tc.VAR_POSITION][1], res[sid][tc.VAR_POSITION][0] - site.origin_x_m])
+                    nxt = cur + (p[0] - cur) * (j + 1)
+                else:
+                    nxt = p[lo] + (p[lo + 1] - p[lo]) * (j - lo)
+                local_x, local_y = float(nxt[0]), float(nxt[1])
+                if local_y > site.section_length_m - 2.0:
+                    driven.pop(sid)
+                    continue
+                x, y = local_y + site.origin_x_m, -local_x
+                old = res[sid][tc.VAR_POSITION]
+                angle = math.degrees(math.atan2(x - old[0], y - old[1]))
+                libsumo.vehicle.moveToXY(sid, "", -1, x, y, angle, 2)
+            if frame % every:
+                continue
+            t0 = time.perf_counter()
+            buf = pd.concat(buffer, ignore_index=True)
+            table = fcd_to_table(buf, scenario, set(), state, leaders=False)
+            now = table[table["frame"] == frame]
+            score.observe(now["vehicle_id"].to_numpy(), frame, now["local_x_m"].to_numpy(np.float64),
+                          now["local_y_m"].to_numpy(np.float64))
+            score.expire(frame)
+            scenes = extract_scenes(table, window, source="sumo", seed=scenario.seed, site=site,
+                                    require_future=False, current_frames=np.array([frame]))
+            pred = np.zeros((0, window.future, 2), np.float32)
+            if len(scenes):
+                pred = predict(model, scenes, norm)[:, 0]  # (E, F, 2) each ego's own path
+                score.add(scenes.agent_id[:, 0], scenes.frame, pred)
+                inv = {v: s for s, v in state.ids.items()}
+                for e, vid in enumerate(scenes.agent_id[:, 0].tolist()):
+                    sid = inv[vid]
+                    if cfg.drive and len(driven) < cfg.drive and sid not in driven and not sid.startswith("_"):
+                        driven[sid] = vid
+                    if sid in driven:
+                        paths[sid], path_frame[sid] = pred[e], frame
+                if cfg.gui:
+                    drawn = _draw_paths(libsumo, site, dict(zip(scenes.agent_id[:, 0].tolist(), pred)), drawn)
+            latencies.append(1000 * (time.perf_counter() - t0))
+            counts.append(int(len(now)))
+            if frame * FRAME_DT_S <= cfg.overlay_s:
+                overlay["frames"].append(_overlay_frame(frame, now, scenes, pred, set(driven.values()), score))
+    finally:
+        if bar is not None:
+            bar.close()
+        libsumo.close()
+    wall = time.perf_counter() - t_wall
+    full = fcd_to_table(pd.concat(all_fcd, ignore_index=True), scenario, set(), IdState(ids=dict(state.ids)))
+    return LiveResult(score.metrics.compute(), scenario.end_s / wall, latencies, counts, full, driven, collisions, overlay)
+
+
+def _overlay_frame(frame, now: pd.DataFrame, scenes: Scenes, pred: np.ndarray, driven_ids: set, score) -> dict:
+    """One overlay frame: vehicles, each ego's predicted path (1 point per 0.2 s), live figures."""
+    veh = [[int(v), round(float(x), 2), round(float(y), 2), round(float(ln), 1), round(float(w), 1), int(v in driven_ids)]
+           for v, x, y, ln, w in zip(now["vehicle_id"], now["local_x_m"], now["local_y_m"], now["length_m"], now["width_m"])]
+    paths = {str(int(v)): np.round(p, 2).tolist() for v, p in zip(scenes.agent_id[:, 0], pred)} if len(scenes) else {}
+    m = score.metrics.compute()
+    return {"frame": int(frame), "t": round(frame * FRAME_DT_S, 1), "vehicles": veh, "paths": paths,
+            "rmse": {k: (None if not np.isfinite(v) else round(v, 3)) for k, v in m["rmse"].items()},
+            "ade": None if not np.isfinite(m["ade"]) else round(m["ade"], 3)}
+
+
+def offline_metrics(table: pd.DataFrame, frames: np.ndarray, model, norm, site, window: WindowConfig) -> dict:
+    """The offline evaluation a live run's streaming figures equal: the same scenes (complete
+    history, partial futures) at the same current frames, ego agents only."""
+    sc = extract_scenes(table, window, site=site, require_future=False, current_frames=frames)
+    m = TrajectoryMetrics(window.future, window.dt_s)
+    if len(sc):
+        pred = predict(model, sc, norm)[:, :1]
+        m.update(pred, sc.fut_pos[:, :1], sc.fut_mask[:, :1])
+    return m.compute()
+
+
+def closed_loop_report(live: LiveResult, baseline: pd.DataFrame, base_ids: dict[str, int], site) -> dict:
+    """Model-driven vehicles against the same vehicles (by SUMO id) in a SUMO-only run."""
+    out = {"vehicles": len(live.driven), "collisions": sorted(live.collisions & set(live.driven))}
+    rows = {"model": [], "sumo": []}
+    road_w = site.lane_width_m * max(len(s.lanes) for s in site.segments)
+    drift = []
+    for sid, vid in live.driven.items():
+        a = live.table[live.table["vehicle_id"] == vid]
+        bvid = base_ids.get(sid)
+        b = baseline[baseline["vehicle_id"] == bvid] if bvid is not None else baseline.iloc[:0]
+        rows["model"].append(a)
+        rows["sumo"].append(b)
+        j = a.merge(b, on="frame", suffixes=("", "_b"))
+        if len(j):
+            drift.append(float(np.hypot(j["local_x_m"] - j["local_x_m_b"], j["local_y_m"] - j["local_y_m_b"]).max()))
+    for name, parts in rows.items():
+        t = pd.concat(parts) if parts else baseline.iloc[:0]
+        stats = {}
+        if len(t):
+            g = t.sort_values(["vehicle_id", "frame"]).groupby("vehicle_id")
+            dt = FRAME_DT_S
+            v = g["local_y_m"].diff() / dt
+            a = v.groupby(t["vehicle_id"]).diff() / dt
+            jerk = a.groupby(t["vehicle_id"]).diff() / dt
+            for label, s in (("speed_mps", v), ("accel_mps2", a), ("jerk_mps3", jerk), ("gap_m", t["space_headway_m"])):
+                s = s.dropna().to_numpy()
+                stats[label] = {q: float(np.percentile(s, p)) for q, p in (("p5", 5), ("p50", 50), ("p95", 95))} if len(s) else {}
+            stats["off_road_rows"] = int(((t["local_x_m"] < 0) | (t["local_x_m"] > road_w)).sum())
+        out[name] = stats
+    out["max_drift_m"] = {"max": max(drift) if drift else None, "mean_of_max": float(np.mean(drift)) if drift else None}
+    return out
+
+
+def write_outputs(res: LiveResult, out: Path, extra: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    from study.overlay import write_gif, write_html
+
+    summary = {"metrics": res.metrics, "real_time_factor": res.rtf,
+               "step_latency_ms": {"p50": float(np.percentile(res.step_latency_ms, 50)) if res.step_latency_ms else None,
+                                   "p95": float(np.percentile(res.step_latency_ms, 95)) if res.step_latency_ms else None},
+               "mean_section_vehicles": float(np.mean(res.section_vehicles)) if res.section_vehicles else 0.0,
+               **extra}
+    (out / "live.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=str) + "\n")
+    write_html(res.overlay, summary, out / "overlay.html")
+    write_gif(res.overlay, out / "overlay.gif")

@@ -1,0 +1,81 @@
+"""Edie's definitions against hand-made trajectories, the calibration report on a short run, the
+congestion knob's ends, and the shipped calibration."""
+
+import json
+
+import numpy as np
+import pytest
+
+from gen.macro import edie, fields, profile_kmh, speed_percentiles
+from sumo_scenarios.periods import CALIBRATED_FILE, FIRST_SETTINGS, PERIODS, congestion_settings
+from tests.conftest import make_table, need_shared
+
+
+def two_vehicles():
+    # A drives 100 m at 10 m/s in 10 s; B drives 50 m at 5 m/s in the same 10 s
+    t = make_table({1: [(f, 1.8, 1.0 * f, 1) for f in range(100)], 2: [(f, 5.5, 0.5 * f, 2) for f in range(100)]})
+    t.loc[t["vehicle_id"] == 1, "speed_mps"] = 10.0
+    t.loc[t["vehicle_id"] == 2, "speed_mps"] = 5.0
+    return t
+
+
+def test_edie_hand_computed():
+    e = edie(two_vehicles(), length_m=100.0, duration_s=10.0)
+    # q = (100 + 50) m / (100 m * 10 s) = 0.15 veh/s; k = (10 + 10) s / 1000 m s = 0.02 veh/m
+    assert e["flow_vph"] == pytest.approx(540.0)
+    assert e["density_vpkm"] == pytest.approx(20.0)
+    assert e["speed_kmh"] == pytest.approx(27.0)  # q / k = 7.5 m/s
+
+
+def test_fields_hand_computed():
+    f = fields(two_vehicles(), length_m=100.0, duration_s=10.0, cell_m=50.0, cell_s=5.0)
+    # A covers 0-50 m in the first 5 s and 50-100 m in the next; B covers 0-25 m then 25-50 m
+    assert f.speed_mps.shape == (2, 2)
+    assert f.speed_mps[0, 0] == pytest.approx(7.5)  # A and B samples average (50 + 50 rows)
+    assert f.speed_mps[1, 1] == pytest.approx(10.0) and np.isnan(f.speed_mps[1, 0])
+    assert f.density_vpm[0, 0] == pytest.approx(10.0 / 250.0)  # 10 s spent in a 250 m s cell
+    assert f.flow_vps[1, 1] == pytest.approx(50.0 / 250.0)
+    assert profile_kmh(f)[1] == pytest.approx(36.0)
+    p = speed_percentiles(f)
+    assert p["p10_kmh"] <= p["p50_kmh"] <= p["p90_kmh"]
+
+
+def test_congestion_knob_ends_on_the_same_seed(tmp_path):
+    from gen.cli import RunSpec, run_one
+    import pandas as pd
+
+    speeds = {}
+    for level in (0.0, 1.0):
+        out = tmp_path / f"c{level}"
+        run_one(RunSpec("i80", None, level, 1.0, 0, out, progress=False, warmup_s=240.0))
+        speeds[level] = pd.read_parquet(out / "trajectories.parquet")["speed_mps"].mean()
+    assert speeds[0.0] > 1.5 * speeds[1.0]
+
+
+def test_shipped_calibration_is_applied():
+    assert CALIBRATED_FILE.exists()
+    fitted = json.loads(CALIBRATED_FILE.read_text())["periods"]
+    assert len(fitted) == 6
+    for key, entry in fitted.items():
+        loc, per = key.split(":")
+        assert PERIODS[(loc, per)].bottleneck_lanes == entry["best"]["params"]["bottleneck_lanes"]
+        assert PERIODS[(loc, per)].main_vph == pytest.approx(entry["best"]["params"]["main_vph"])
+        assert entry["best"]["objective"] <= min(t["objective"] for t in entry["trials"]) + 1e-12
+    assert FIRST_SETTINGS.keys() == PERIODS.keys()
+    lo, hi = congestion_settings("us101", 0.0), congestion_settings("us101", 1.0)
+    assert lo.main_vph < hi.main_vph
+
+
+def test_report_on_a_short_run(tmp_path, capsys):
+    macro = need_shared("ngsim", "macro")
+    pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
+    from gen.calibration_report import main
+
+    out = tmp_path / "report"
+    assert main(["--macro", str(macro), "--pairs", str(pairs), "--periods", "i80:0400-0415,us101:0750-0805",
+                 "--minutes", "1", "--warmup-s", "120", "--runs", str(tmp_path / "runs"), "--out", str(out)]) == 0
+    text = (out / "calibration.md").read_text()
+    assert "| i80 0400-0415 |" in text and "time headway" in text and "lanes 6-8" in text
+    for stem in ("i80-0400-0415", "us101-0750-0805"):
+        assert (out / f"{stem}-spacetime.png").stat().st_size > 5000
+        assert (out / f"{stem}-profile.png").stat().st_size > 3000

@@ -1,0 +1,129 @@
+"""Live libsumo loop on a tiny freeway with tiny checkpoints: streaming figures equal the offline
+evaluation of the same run, closed loop, the overlay in a real headless browser, bad input."""
+
+import dataclasses
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from gen.scenes import WindowConfig, extract_scenes
+from gen.sumo_run import record
+from model import registry
+from model.train import TrainConfig, load_checkpoint, train
+from study.live import LiveConfig, closed_loop_report, offline_metrics, run_scenario, write_outputs
+from sumo_scenarios.build import build_scenario
+from sumo_scenarios.sites import tiny_site
+from tests.conftest import tiny_settings
+
+SETTINGS = tiny_settings(main_vph=3000.0, bottleneck_lanes=1, bottleneck_speed_mps=8.0)
+
+
+@pytest.fixture(scope="module")
+def scenario(tmp_path_factory):
+    d = tmp_path_factory.mktemp("live")
+    return build_scenario(tiny_site(section_m=300.0, with_ramp=True), SETTINGS, seed=4, minutes=0.6, directory=d)
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory, tiny_run):
+    sc, table, _ = tiny_run
+    scenes = extract_scenes(table, dataclasses.replace(WindowConfig(), stride_s=1.0), site=sc.site)
+    d = tmp_path_factory.mktemp("ck")
+    out = {}
+    for name in ("const_vel", "gcn_transformer_da"):
+        cfg = registry.make_config(name, registry.TINY[name])
+        train(name, cfg, scenes, scenes, TrainConfig(epochs=1, batch_size=32, progress=False), d / f"{name}.pt")
+        out[name] = d / f"{name}.pt"
+    return out
+
+
+@pytest.mark.parametrize("name", ["const_vel", "gcn_transformer_da"])
+def test_streaming_equals_offline(scenario, checkpoints, name):
+    model, norm, ck = load_checkpoint(checkpoints[name])
+    res = run_scenario(LiveConfig(checkpoints[name], progress=False), scenario, model, norm, ck)
+    assert res.metrics["count"]["1s"] > 50
+    table, _ = record(scenario, progress=False)
+    frames = np.arange(0, int(table["frame"].max()) + 1, 2)
+    off = offline_metrics(table, frames, model, norm, scenario.site, WindowConfig(stride_s=0.2))
+    assert res.metrics["count"] == off["count"]
+    for h, v in off["rmse"].items():
+        assert res.metrics["rmse"][h] == pytest.approx(v, rel=1e-4, abs=1e-5), h
+    assert res.metrics["ade"] == pytest.approx(off["ade"], rel=1e-4)
+    assert res.rtf > 0 and len(res.step_latency_ms) > 10
+
+
+def test_closed_loop_and_overlay(tmp_path, scenario, checkpoints):
+    model, norm, ck = load_checkpoint(checkpoints["const_vel"])
+    res = run_scenario(LiveConfig(checkpoints["const_vel"], drive=3, progress=False), scenario, model, norm, ck)
+    assert len(res.driven) == 3
+    from gen.sumo_run import IdState, fcd_to_table, run_libsumo
+    import pandas as pd
+
+    fcd_file = tmp_path / "fcd.parquet"
+    stats = run_libsumo(scenario, fcd_file, progress=False)
+    state = IdState()
+    base = fcd_to_table(pd.read_parquet(fcd_file), scenario, set(), state)
+    rep = closed_loop_report(res, base, state.ids, scenario.site)
+    assert rep["vehicles"] == 3 and rep["model"]["speed_mps"] and rep["sumo"]["speed_mps"]
+    assert rep["max_drift_m"]["max"] is not None
+    out = tmp_path / "out"
+    write_outputs(res, out, {"title": "tiny", "closed_loop": rep})
+    summary = json.loads((out / "live.json").read_text())
+    assert summary["closed_loop"]["vehicles"] == 3
+    assert (out / "overlay.gif").stat().st_size > 10_000
+    html = (out / "overlay.html").read_text()
+    assert "__DATA__" not in html and '"frames"' in html
+    _check_in_browser(out / "overlay.html", tmp_path)
+
+
+def _browser():
+    for b in ("chromium", "chromium-browser", "google-chrome"):
+        if shutil.which(b):
+            return shutil.which(b)
+    return None
+
+
+def _check_in_browser(page, tmp_path):
+    b = _browser()
+    if b is None:
+        pytest.skip("no headless browser (Debian's chromium) installed: the HTML page was written but not opened")
+    # the page records how often it drew and any script error into the DOM title after 2 s
+    probe = tmp_path / "probe.html"
+    probe.write_text(page.read_text().replace(
+        "</body>",
+        "<script>window.onerror=function(m){document.title='ERR '+m};"
+        "setTimeout(function(){if(!document.title.startsWith('ERR'))document.title='OK '+window.__overlay.shown+' '+"
+        "document.getElementById('figs').rows.length;},2000);</script></body>"))
+    cmd = [b, "--headless", "--no-sandbox", "--disable-gpu", "--virtual-time-budget=4000", "--dump-dom", probe.as_uri()]
+    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
+    title = dom.split("<title>")[1].split("</title>")[0]
+    assert title.startswith("OK "), title
+    shown, rows = map(int, title.split()[1:3])
+    assert shown > 3  # it plays: more frames drawn than the first
+    assert rows == 7  # header + six horizons of live figures
+
+
+def test_checkpoint_with_other_windows_is_refused(tmp_path, scenario, checkpoints):
+    import torch
+
+    ck = torch.load(checkpoints["const_vel"], weights_only=False)
+    ck["history"] = 10
+    torch.save(ck, tmp_path / "other.pt")
+    model, norm, ck2 = load_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="trained on 10 history"):
+        run_scenario(LiveConfig(tmp_path / "other.pt", progress=False), scenario, model, norm, ck2)
+    from study.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["live", "--checkpoint", str(tmp_path / "missing.pt")])
+
+
+def test_empty_section(tmp_path, checkpoints):
+    """No demand at all: the loop runs, predicts nothing and reports no figures."""
+    sc = build_scenario(tiny_site(), tiny_settings(main_vph=0.0, onramp_vph=0.0), 1, 0.2, tmp_path)
+    model, norm, ck = load_checkpoint(checkpoints["const_vel"])
+    res = run_scenario(LiveConfig(checkpoints["const_vel"], progress=False), sc, model, norm, ck)
+    assert res.metrics["count"]["1s"] == 0 and not np.isfinite(res.metrics["ade"])
