@@ -69,13 +69,19 @@ def score(args) -> dict:
             "collisions": stats.collisions, "wall_s": time.perf_counter() - t0}
 
 
+SEARCH = {"main_vph_factor": (0.85, 1.35), "onramp_vph_factor": (0.6, 1.4), "bottleneck_speed_mps": (6.0, 28.0),
+          "tau_s": (0.7, 1.5), "bottleneck_lanes_below_mainline": (0, 3)}
+"""The random-search box: factors of the first settings' demands, absolute speed and headway."""
+
+
 def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None) -> list[dict]:
     out = []
     for _ in range(n):
         if around is None:
-            p = {"main_vph": base.main_vph * rng.uniform(0.85, 1.25), "onramp_vph": base.onramp_vph * rng.uniform(0.6, 1.4),
-                 "bottleneck_lanes": int(rng.integers(max(2, n_lanes - 3), n_lanes + 1)),
-                 "bottleneck_speed_mps": rng.uniform(6.0, 26.0), "tau_s": rng.uniform(0.8, 1.5)}
+            p = {"main_vph": base.main_vph * rng.uniform(*SEARCH["main_vph_factor"]),
+                 "onramp_vph": base.onramp_vph * rng.uniform(*SEARCH["onramp_vph_factor"]),
+                 "bottleneck_lanes": int(rng.integers(max(2, n_lanes - SEARCH["bottleneck_lanes_below_mainline"][1]), n_lanes + 1)),
+                 "bottleneck_speed_mps": rng.uniform(*SEARCH["bottleneck_speed_mps"]), "tau_s": rng.uniform(*SEARCH["tau_s"])}
         else:
             p = {"main_vph": around["main_vph"] * rng.uniform(0.95, 1.05), "onramp_vph": around["onramp_vph"] * rng.uniform(0.9, 1.1),
                  "bottleneck_lanes": around["bottleneck_lanes"],
@@ -118,7 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             near = candidates(base, n_lanes, rng, a.refine, around=best["params"])
             trials += pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in near])
             best = min(trials, key=lambda r: r["objective"])
-            result["periods"][f"{loc}:{per}"] = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed}
+            result["periods"][f"{loc}:{per}"] = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed,
+                                                 "search": SEARCH, "command": result["command"]}
             print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
                   f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
                   f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "

@@ -20,12 +20,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from torch import nn
 
-from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, last_observed, last_velocity, metres
+from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, metres
 from model.batch import Batch
 from model.layers import (DomainClassifier, GraphConv, Seq2SeqTransformer, adjacency, grad_reverse,
                           init_weights, pack_agents, scene_pool, unpack_agents)
+from model.transformer import Transformer
 
 
 @dataclass
@@ -55,9 +55,11 @@ class GCNTransformerConfig:
     """Hidden size of the domain classifier MLP."""
 
 
-class GCNTransformer(Predictor):
+class GCNTransformer(Transformer):
+    """The Transformer of :mod:`model.transformer` with GCN input embeddings (and the DA head)."""
+
     def __init__(self, cfg: GCNTransformerConfig = GCNTransformerConfig(), future: int = 25):
-        super().__init__()
+        Predictor.__init__(self)
         self.cfg, self.future = cfg, future
         self.adversarial = cfg.adversarial
         self.gc1 = GraphConv(N_FEATURES, cfg.gcn_hidden)
@@ -76,13 +78,7 @@ class GCNTransformer(Predictor):
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         am = batch.agent_mask
-        mem = self.core.encode(self.tokens(batch))  # (M, H, d) encoder latent
-        last = pack_agents(last_observed(batch), am)
-        vel = pack_agents(last_velocity(batch), am)
-        if teacher_forcing:
-            y = self.core.decode_teacher(mem, last, vel, pack_agents(batch.fut, am), batch.step_m / batch.scale_m)
-        else:
-            y = self.core.decode_iterative(mem, last, vel, self.future, batch.step_m / batch.scale_m)
+        y, mem = self.encode_decode(batch, teacher_forcing)  # mem (M, H, d): the encoder latent
         logit = None
         if self.disc is not None:
             z = scene_pool(unpack_agents(mem.mean(1), am), am)  # (B, d)

@@ -50,13 +50,19 @@ class Transformer(Predictor):
     def tokens(self, batch: Batch) -> torch.Tensor:
         return pack_agents(self.embed(agent_inputs(batch)), batch.agent_mask)  # (M, H, d)
 
-    def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
+    def encode_decode(self, batch: Batch, teacher_forcing: bool) -> tuple[torch.Tensor, torch.Tensor]:
+        """(predictions (M, F, 2), encoder latent (M, H, d)) for the real agents."""
         am = batch.agent_mask
         mem = self.core.encode(self.tokens(batch))
         last = pack_agents(last_observed(batch), am)
         vel = pack_agents(last_velocity(batch), am)
+        ratio = batch.step_m / batch.scale_m
         if teacher_forcing:
-            y = self.core.decode_teacher(mem, last, vel, pack_agents(batch.fut, am), batch.step_m / batch.scale_m)
+            y = self.core.decode_teacher(mem, last, vel, pack_agents(batch.fut, am), ratio)
         else:
-            y = self.core.decode_iterative(mem, last, vel, self.future, batch.step_m / batch.scale_m)
-        return Prediction(unpack_agents(y, am))
+            y = self.core.decode_iterative(mem, last, vel, self.future, ratio)
+        return y, mem
+
+    def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
+        y, _ = self.encode_decode(batch, teacher_forcing)
+        return Prediction(unpack_agents(y, batch.agent_mask))

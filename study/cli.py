@@ -35,7 +35,7 @@ def _augment(text: str | None) -> list[float]:
 def live_main(argv: list[str]) -> int:
     """``study live --checkpoint CKPT [--location] [--period] [--minutes M] [--seed S] [--drive N]
     [--predict-every S] [--overlay-s S] [--gui] [--out DIR]``"""
-    from study.live import LiveConfig, closed_loop_report, offline_metrics, run_live, write_outputs
+    from study.live import LiveConfig, closed_loop_report, run_live, write_outputs
 
     p = argparse.ArgumentParser(prog="study live", description="a checkpoint predicting inside a live libsumo run")
     p.add_argument("--checkpoint", type=Path, required=True)
@@ -67,7 +67,7 @@ def live_main(argv: list[str]) -> int:
     extra = {"title": f"{a.location} {a.period}, seed {a.seed}, {ck['model']} (SUMO, simulated)",
              "checkpoint": str(a.checkpoint), "model": ck["model"], "drive": a.drive}
     if a.drive:
-        from gen.sumo_run import IdState, record_with_ids
+        from gen.sumo_run import record_with_ids
 
         base, ids = record_with_ids(a.location, a.period, a.seed, a.minutes, a.warmup_s)
         extra["closed_loop"] = closed_loop_report(res, base, ids, site)

@@ -205,7 +205,7 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
 
         cmd = [find_binary("sumo-gui"), *cmd[1:], "--start", "--quit-on-end"]
     libsumo.start(cmd)
-    t_wall = time.perf_counter()
+    t_rec = None
     bar = None
     if cfg.progress:
         from tqdm import tqdm
@@ -225,6 +225,8 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
                 bar.update(10)
             if t_sim < warm - 1e-9:
                 continue
+            if t_rec is None:
+                t_rec = time.perf_counter()  # the real-time factor counts the recorded part only
             frame = int(round((t_sim - warm) / FRAME_DT_S))
             res = libsumo.vehicle.getAllSubscriptionResults()
             rows = [(sid, d[tc.VAR_POSITION][0], d[tc.VAR_POSITION][1], d[tc.VAR_SPEED], d[tc.VAR_ACCELERATION],
@@ -293,9 +295,14 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
         if bar is not None:
             bar.close()
         libsumo.close()
-    wall = time.perf_counter() - t_wall
-    full = fcd_to_table(pd.concat(all_fcd, ignore_index=True), scenario, set(), IdState(ids=dict(state.ids)))
-    return LiveResult(score.metrics.compute(), scenario.end_s / wall, latencies, counts, full, driven, collisions, overlay)
+    wall = time.perf_counter() - (t_rec if t_rec is not None else time.perf_counter())
+    rtf = (scenario.end_s - warm) / wall if wall > 0 else float("inf")
+    full = fcd_to_table(pd.concat(all_fcd, ignore_index=True), scenario, set(), IdState(ids=dict(state.ids))) if all_fcd else None
+    if full is None:
+        from gen.table import empty_table
+
+        full = empty_table()
+    return LiveResult(score.metrics.compute(), rtf, latencies, counts, full, driven, collisions, overlay)
 
 
 def _overlay_frame(frame, now: pd.DataFrame, scenes: Scenes, pred: np.ndarray, driven_ids: set, score) -> dict:

@@ -21,7 +21,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from sumo_scenarios.periods import PeriodSettings
-from sumo_scenarios.sites import Ramp, Segment, SiteSpec
+from sumo_scenarios.sites import Segment, SiteSpec
 
 STEP_LENGTH_S = 0.1  # SUMO step, s: NGSIM's 10 Hz
 LANE_CHANGE_DURATION_S = 3.0  # continuous lane changes instead of SUMO's instant jump

@@ -63,7 +63,7 @@ def test_closed_loop_and_overlay(tmp_path, scenario, checkpoints):
     import pandas as pd
 
     fcd_file = tmp_path / "fcd.parquet"
-    stats = run_libsumo(scenario, fcd_file, progress=False)
+    run_libsumo(scenario, fcd_file, progress=False)
     state = IdState()
     base = fcd_to_table(pd.read_parquet(fcd_file), scenario, set(), state)
     rep = closed_loop_report(res, base, state.ids, scenario.site)

@@ -1,0 +1,69 @@
+"""Live-loop benchmark on the congested I-80 period, this machine's CPU: per-step latency of scene
+building plus prediction (p50, p95) against the number of vehicles in the section, and the
+real-time factor of the whole loop, for constant velocity (every 0.2 s) and the adapted
+GCN-Transformer at the paper's size (every 1 s, and every 0.2 s over a shorter stretch).
+Targets: constant velocity >= 20 x real time; the adapted model at one prediction per simulated
+second >= 1 x real time.
+
+    python bench/live_bench.py [--minutes 2] [--short-s 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("--minutes", type=float, default=2.0)
+    p.add_argument("--short-s", type=float, default=20.0)
+    p.add_argument("--warmup-s", type=float, default=300.0)
+    a = p.parse_args(argv)
+    import dataclasses
+
+    from gen.scenes import WindowConfig, extract_scenes
+    from gen.sumo_run import record
+    from model import registry
+    from model.train import TrainConfig, load_checkpoint, train
+    from study.live import LiveConfig, run_scenario
+    from sumo_scenarios import build_scenario, get_site, resolve_period
+
+    site = get_site("i80")
+    settings = dataclasses.replace(resolve_period("i80", "congested"), warmup_s=a.warmup_s)
+    with tempfile.TemporaryDirectory() as td:
+        td = Path(td)
+        sc = build_scenario(site, settings, 0, 1.0, td / "warm")
+        table, _ = record(sc, progress=False)
+        scenes = extract_scenes(table, WindowConfig())
+        cks = {}
+        for name in ("const_vel", "gcn_transformer_da"):
+            train(name, registry.make_config(name), scenes, scenes,
+                  TrainConfig(epochs=1, max_batches_per_epoch=1, progress=False), td / f"{name}.pt")
+            cks[name] = td / f"{name}.pt"
+        runs = [("const_vel", 0.2, a.minutes), ("gcn_transformer_da", 1.0, a.minutes), ("gcn_transformer_da", 0.2, a.short_s / 60)]
+        print(f"I-80 congested, {a.warmup_s:.0f} s warm-up; one process, {__import__('torch').get_num_threads()} torch threads")
+        print(f"{'model':20s} {'every':>6s} {'sim s':>6s} {'RTF':>7s} {'p50 ms':>8s} {'p95 ms':>8s} {'vehicles':>9s}")
+        for name, every, minutes in runs:
+            model, norm, ck = load_checkpoint(cks[name])
+            scn = build_scenario(site, settings, 0, minutes, td / f"run-{name}-{every}")
+            res = run_scenario(LiveConfig(cks[name], predict_every_s=every, progress=False, overlay_s=0), scn, model, norm, ck)
+            rec_s = minutes * 60
+            # real-time factor of the recorded part: simulated seconds per wall second, warm-up excluded
+            lat = np.asarray(res.step_latency_ms)
+            veh = np.asarray(res.section_vehicles)
+            print(f"{name:20s} {every:6.1f} {rec_s:6.0f} {res.rtf:7.2f} {np.percentile(lat, 50):8.1f} "
+                  f"{np.percentile(lat, 95):8.1f} {veh.mean():9.0f}")
+            bins = np.percentile(veh, [0, 50, 100])
+            lo = veh <= bins[1]
+            print(f"{'':20s} latency p50 with <= {bins[1]:.0f} vehicles: {np.percentile(lat[lo], 50):.1f} ms; "
+                  f"with > {bins[1]:.0f}: {np.percentile(lat[~lo], 50) if (~lo).any() else float('nan'):.1f} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
