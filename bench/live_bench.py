@@ -5,7 +5,7 @@ GCN-Transformer at the paper's size (every 1 s, and every 0.2 s over a shorter s
 Targets: constant velocity >= 20 x real time; the adapted model at one prediction per simulated
 second >= 1 x real time.
 
-    python bench/live_bench.py [--minutes 2] [--short-s 20]
+    python bench/live_bench.py [--minutes 2] [--da-s 20] [--da-fast-s 4]
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import numpy as np
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--minutes", type=float, default=2.0)
-    p.add_argument("--short-s", type=float, default=20.0)
+    p.add_argument("--da-s", type=float, default=20.0, help="simulated seconds for the adapted model at 1 s")
+    p.add_argument("--da-fast-s", type=float, default=4.0, help="simulated seconds for the adapted model at 0.2 s")
     p.add_argument("--warmup-s", type=float, default=300.0)
     a = p.parse_args(argv)
     import dataclasses
@@ -45,7 +46,7 @@ def main(argv=None) -> int:
             train(name, registry.make_config(name), scenes, scenes,
                   TrainConfig(epochs=1, max_batches_per_epoch=1, progress=False), td / f"{name}.pt")
             cks[name] = td / f"{name}.pt"
-        runs = [("const_vel", 0.2, a.minutes), ("gcn_transformer_da", 1.0, a.minutes), ("gcn_transformer_da", 0.2, a.short_s / 60)]
+        runs = [("const_vel", 0.2, a.minutes), ("gcn_transformer_da", 1.0, a.da_s / 60), ("gcn_transformer_da", 0.2, a.da_fast_s / 60)]
         print(f"I-80 congested, {a.warmup_s:.0f} s warm-up; one process, {__import__('torch').get_num_threads()} torch threads")
         print(f"{'model':20s} {'every':>6s} {'sim s':>6s} {'RTF':>7s} {'p50 ms':>8s} {'p95 ms':>8s} {'vehicles':>9s}")
         for name, every, minutes in runs:

@@ -91,6 +91,15 @@ def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dic
     return out
 
 
+def merge_entry(old: dict | None, new: dict) -> dict:
+    """A rerun adds its trials to the earlier ones (each round keeps its command, seed and search
+    box); the best trial of all rounds is the preset."""
+    rounds = (old.get("rounds") if old and "rounds" in old else ([{k: old[k] for k in old if k not in ("best", "trials")} | {"trials": old["trials"]}] if old else []))
+    rounds = rounds + [{k: new[k] for k in new if k not in ("best", "trials")} | {"trials": new["trials"]}]
+    trials = [t for r in rounds for t in r["trials"]]
+    return {"best": min(trials, key=lambda r: r["objective"]), "rounds": rounds}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="calibrate", description=__doc__.split("\n\n")[0])
     p.add_argument("--macro", type=Path, required=True, help="folder of the NGSIM_*_Data.txt.gz fields")
@@ -124,8 +133,10 @@ def main(argv: list[str] | None = None) -> int:
             near = candidates(base, n_lanes, rng, a.refine, around=best["params"])
             trials += pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in near])
             best = min(trials, key=lambda r: r["objective"])
-            result["periods"][f"{loc}:{per}"] = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed,
-                                                 "search": SEARCH, "command": result["command"]}
+            new = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed, "search": SEARCH,
+                   "command": result["command"]}
+            result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
+            best = result["periods"][f"{loc}:{per}"]["best"]
             print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
                   f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
                   f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "

@@ -60,10 +60,21 @@ def test_shipped_calibration_is_applied():
         loc, per = key.split(":")
         assert PERIODS[(loc, per)].bottleneck_lanes == entry["best"]["params"]["bottleneck_lanes"]
         assert PERIODS[(loc, per)].main_vph == pytest.approx(entry["best"]["params"]["main_vph"])
-        assert entry["best"]["objective"] <= min(t["objective"] for t in entry["trials"]) + 1e-12
+        trials = [t for r in entry["rounds"] for t in r["trials"]]
+        assert entry["best"]["objective"] <= min(t["objective"] for t in trials) + 1e-12
+        assert all("command" in r and "search" in r for r in entry["rounds"])
     assert FIRST_SETTINGS.keys() == PERIODS.keys()
     lo, hi = congestion_settings("us101", 0.0), congestion_settings("us101", 1.0)
     assert lo.main_vph < hi.main_vph
+
+
+def test_merge_keeps_every_round_and_the_best():
+    from gen.calibrate import merge_entry
+
+    r1 = {"best": {"objective": 0.3}, "trials": [{"objective": 0.3}, {"objective": 0.5}], "command": "a", "search": {}}
+    r2 = {"best": {"objective": 0.4}, "trials": [{"objective": 0.4}], "command": "b", "search": {}}
+    m = merge_entry(merge_entry(None, r1), r2)
+    assert m["best"]["objective"] == 0.3 and [r["command"] for r in m["rounds"]] == ["a", "b"]
 
 
 def test_report_on_a_short_run(tmp_path, capsys):
