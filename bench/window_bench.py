@@ -50,17 +50,19 @@ def main(argv=None) -> int:
         path = Path(td) / "trajectories-0500-0515.txt"
         write_raw(big, path)
         base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        t = time.perf_counter()
-        pd.read_csv(path, sep=r"\s+", header=None, names=RAW_COLUMNS)
-        bare = time.perf_counter() - t
-        t = time.perf_counter()
-        tab, _ = read_raw(path)
-        scenes = extract_scenes(tab)
-        ours = time.perf_counter() - t
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(f"NGSIM read+window: {len(big):,} rows, pandas.read_csv alone {bare:.2f} s; read_raw + windowing {ours:.2f} s "
-          f"= {ours / bare:.2f} x (target <= 3 x, < 15 s); {len(big) / ours / 1e6:.2f} M rows/s; {len(scenes):,} scenes; "
-          f"peak RSS {peak:.0f} MB (process, before the timed part {base_rss:.0f} MB; target < 2048 MB)")
+        for label in ("first call", "repeated"):
+            t = time.perf_counter()
+            pd.read_csv(path, sep=r"\s+", header=None, names=RAW_COLUMNS)
+            bare = time.perf_counter() - t
+            t = time.perf_counter()
+            tab, _ = read_raw(path)
+            scenes = extract_scenes(tab)
+            ours = time.perf_counter() - t
+            del tab
+            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            print(f"NGSIM read+window ({label}): {len(big):,} rows, pandas.read_csv alone {bare:.2f} s; read_raw + "
+                  f"windowing {ours:.2f} s = {ours / bare:.2f} x (target <= 3 x, < 15 s); {len(big) / ours / 1e6:.2f} M rows/s; "
+                  f"{len(scenes):,} scenes; peak RSS {peak:.0f} MB (process; {base_rss:.0f} MB before; target < 2048 MB)")
     return 0
 
 

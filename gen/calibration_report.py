@@ -48,6 +48,7 @@ def plot_period(location, period, sim_f, real_f, out: Path) -> None:
         ax.set_title(f"{location} {period}: {title}", fontsize=9)
         ax.set_xlabel("time (min)")
     axes[0].set_ylabel("distance along section (m)")
+    fig.subplots_adjust(bottom=0.16, left=0.07, right=0.85, top=0.9)
     fig.colorbar(im, ax=axes, label="speed (km/h)")
     fig.savefig(out / f"{location}-{period}-spacetime.png", dpi=90)
     plt.close(fig)

@@ -151,9 +151,9 @@ def _parse_raw(name: str, data: bytes) -> pd.DataFrame:
     reports a problem (a long line, or empty trailing cells from a short one, or text) is the file
     scanned line by line to name the line."""
     try:
-        df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c",
-                         dtype=np.float64)
-        if not df.isna().to_numpy().any():
+        # no dtype forced: integer columns parse as int64, faster than floats
+        df = pd.read_csv(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c")
+        if all(t.kind in "iuf" for t in df.dtypes) and not df.isna().to_numpy().any():
             return df
     except (ValueError, pd.errors.ParserError):
         pass
@@ -255,25 +255,26 @@ def _to_table(df: pd.DataFrame, location: str, periods, metres: bool) -> pd.Data
     th = df["Time_Headway"].to_numpy(np.float64)
     sh = df["Space_Headway"].to_numpy(np.float64) * k
     pre = df["Preceding"].to_numpy(np.int64)
-    out = pd.DataFrame({
+    f32 = np.float32
+    out = pd.DataFrame({  # the canonical dtypes directly (conform then has nothing to copy)
         "location": categorical(location, len(df)),
         "period": periods,
-        "vehicle_id": df["Vehicle_ID"].to_numpy(np.int64),
-        "frame": df["Frame_ID"].to_numpy(np.int64),
+        "vehicle_id": df["Vehicle_ID"].to_numpy(np.int32),
+        "frame": df["Frame_ID"].to_numpy(np.int32),
         "time_s": df["Frame_ID"].to_numpy(np.float64) * FRAME_DT_S,
-        "local_x_m": df["Local_X"].to_numpy(np.float64) * k,
-        "local_y_m": df["Local_Y"].to_numpy(np.float64) * k,
-        "speed_mps": df["v_Vel"].to_numpy(np.float64) * k,
-        "accel_mps2": df["v_Acc"].to_numpy(np.float64) * k,
-        "lane_id": df["Lane_ID"].to_numpy(np.int64),
-        "length_m": df["v_Length"].to_numpy(np.float64) * k,
-        "width_m": df["v_Width"].to_numpy(np.float64) * k,
-        "v_class": df["v_Class"].to_numpy(np.int64),
-        "preceding_id": pre,
-        "following_id": df["Following"].to_numpy(np.int64),
-        "space_headway_m": np.where(pre > 0, sh, np.nan),
-        "time_headway_s": np.where((th >= NO_HEADWAY - 0.01) | (pre <= 0), np.nan, th),
-        "flagged": False,
+        "local_x_m": (df["Local_X"].to_numpy(np.float64) * k).astype(f32),
+        "local_y_m": (df["Local_Y"].to_numpy(np.float64) * k).astype(f32),
+        "speed_mps": (df["v_Vel"].to_numpy(np.float64) * k).astype(f32),
+        "accel_mps2": (df["v_Acc"].to_numpy(np.float64) * k).astype(f32),
+        "lane_id": df["Lane_ID"].to_numpy(np.int8),
+        "length_m": (df["v_Length"].to_numpy(np.float64) * k).astype(f32),
+        "width_m": (df["v_Width"].to_numpy(np.float64) * k).astype(f32),
+        "v_class": df["v_Class"].to_numpy(np.int8),
+        "preceding_id": pre.astype(np.int32),
+        "following_id": df["Following"].to_numpy(np.int32),
+        "space_headway_m": np.where(pre > 0, sh, np.nan).astype(f32),
+        "time_headway_s": np.where((th >= NO_HEADWAY - 0.01) | (pre <= 0), np.nan, th).astype(f32),
+        "flagged": np.zeros(len(df), bool),
     })
     return out
 
@@ -307,7 +308,10 @@ def read_raw(path: str | Path, location: str | None = None, period: str | None =
     location = location or _location_from_name(path)
     df = _parse_raw(name, data)
     summary = ReadSummary(files=[name], rows_read=len(df))
-    return _finish(df, name, location, period, metres=False, header_lines=0, summary=summary, sorted_input=True)
+    table, summary = _finish(df, name, location, period, metres=False, header_lines=0, summary=summary, sorted_input=True)
+    summary.rows_kept = len(table)
+    summary.vehicles = int(table.groupby("period", observed=True)["vehicle_id"].nunique().sum())
+    return conform(table), summary
 
 
 def _location_from_name(path: Path) -> str:
@@ -336,6 +340,12 @@ def _finish(df, name, location, period, metres, header_lines, summary, sorted_in
     vid = df["Vehicle_ID"].to_numpy(np.int64)
     fr = df["Frame_ID"].to_numpy(np.int64)
     key = (pcode * (int(vid.max()) + 1) + vid) * (int(fr.max()) + 1) + fr
+    if (key[1:] > key[:-1]).all():  # the raw files' own order: sorted, no repeats
+        table = _to_table(df, location, pd.Categorical.from_codes(pcode, pnames), metres)
+        for j, n in enumerate(np.bincount(pcode, minlength=len(pnames))):
+            if n:
+                summary.periods[pnames[j]] = summary.periods.get(pnames[j], 0) + int(n)
+        return table, summary
     order = np.argsort(key, kind="stable")  # file order kept among equal keys
     ks = key[order]
     again = np.zeros(len(ks), bool)
@@ -391,7 +401,9 @@ def read_export(path: str | Path, location: str | None = None, period: str | Non
     summary.other_locations_skipped = int(len(raw) - known)
     if not parts:
         raise NgsimFormatError(f"{name}: no I-80 or US-101 rows (Location column)")
-    return pd.concat(parts, ignore_index=True), summary
+    table = conform(pd.concat(parts, ignore_index=True))
+    summary.rows_kept = len(table)
+    return table, summary
 
 
 # US-101 lane centres (m from the left edge) of the metric subset: lanes are recovered from local_x

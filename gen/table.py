@@ -53,7 +53,11 @@ def conform(df: pd.DataFrame) -> pd.DataFrame:
     missing = [c for c in COLUMNS if c not in df.columns]
     if missing:
         raise ValueError(f"trajectory table lacks columns {missing}")
-    out = pd.DataFrame({c: _as_category(df[c]) if t == "category" else df[c].astype(t) for c, t in COLUMNS.items()})
+    if list(df.columns) == list(COLUMNS) and all(str(df[c].dtype) == t for c, t in COLUMNS.items()) and all(
+            list(df[c].cat.categories) == sorted(str(x) for x in df[c].cat.categories) for c in ("location", "period")):
+        out = df  # already canonical: no copy
+    else:
+        out = pd.DataFrame({c: _as_category(df[c]) if t == "category" else df[c].astype(t) for c, t in COLUMNS.items()})
     key = _group_key(out, ["location", "period", "vehicle_id", "frame"])
     if len(key) > 1 and not (key[1:] >= key[:-1]).all():
         out = out.iloc[np.argsort(key, kind="stable")].reset_index(drop=True)

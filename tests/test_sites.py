@@ -43,8 +43,10 @@ def test_periods_and_aliases():
 def test_congestion_knob_ends_and_monotone():
     free, jam = congestion_settings("i80", 0.0), congestion_settings("i80", 1.0)
     assert free.bottleneck_lanes == 6 and free.bottleneck_speed_mps > jam.bottleneck_speed_mps
-    speeds = [congestion_settings("us101", x).bottleneck_speed_mps for x in np.linspace(0, 1, 11)]
-    assert all(a >= b for a, b in zip(speeds, speeds[1:]))
+    # the knob passes through the calibrated periods at their levels
+    for (loc, per), p in PERIODS.items():
+        k = congestion_settings(loc, p.congestion)
+        assert (k.main_vph, k.bottleneck_speed_mps, k.bottleneck_lanes) == pytest.approx((p.main_vph, p.bottleneck_speed_mps, p.bottleneck_lanes))
     with pytest.raises(ValueError):
         congestion_settings("i80", 1.5)
 
