@@ -142,9 +142,16 @@ def load_domains(cfg: StudyConfig) -> dict:
     return {"source": src, "target": tgt, "augment": aug, "provenance": prov, "domains": (src_d, tgt_d)}
 
 
+REFERENCE_MODEL = "gcn_transformer"
+"""Trained on source only and on target only, as the two ends of the gap adaptation should close."""
+
+
 def cells(cfg: StudyConfig) -> list[tuple[str, str, int]]:
     settings = ["real-source"] + (["real+sim-source"] if cfg.augment_levels else [])
-    return [(s, m, k) for s in settings for m in cfg.models for k in range(cfg.seeds)]
+    out = [(s, m, k) for s in settings for m in cfg.models for k in range(cfg.seeds)]
+    if "gcn_transformer_da" in cfg.models:  # references for the share of the gap closed
+        out += [(s, REFERENCE_MODEL, k) for s in ("source-only", "target-only") for k in range(cfg.seeds)]
+    return out
 
 
 def run_study(cfg: StudyConfig) -> Path:
@@ -167,14 +174,18 @@ def run_study(cfg: StudyConfig) -> Path:
             continue
         print(f"[{i + 1}/{len(todo)}] {setting} {name} seed {seed}", file=sys.stderr)
         d.mkdir(parents=True, exist_ok=True)
-        source = src.subset(s_tr)
+        source, target = src.subset(s_tr), tgt.subset(t_tr)
         if setting == "real+sim-source":
             source = Scenes.concat([source, data["augment"]])
+        elif setting == "source-only":
+            target = None
+        elif setting == "target-only":
+            source, target = target, None
         mcfg = registry.make_config(name, registry.TINY[name] if preset.tiny_models else None)
         tc = TrainConfig(epochs=preset.epochs, seed=seed, max_batches_per_epoch=preset.max_batches_per_epoch,
                          target_labelled_fraction=cfg.target_labelled_fraction, progress=cfg.progress)
         t1 = time.perf_counter()
-        res = train(name, mcfg, source, tgt.subset(t_tr), tc, d / "model.pt",
+        res = train(name, mcfg, source, target, tc, d / "model.pt",
                     data={"study": cfg.study, "setting": setting, **data["provenance"]})
         model, norm, _ = load_checkpoint(d / "model.pt")
         out = {"study": cfg.study, "setting": setting, "model": name, "seed": seed, "provenance": data["provenance"],

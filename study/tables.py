@@ -38,6 +38,18 @@ def tables(results: list[dict]) -> dict:
             for k, ms in acc.items()}
 
 
+def gap_closed(tabs: dict) -> dict | None:
+    """(source-only - adapted) / (source-only - target-only) on the target test Average."""
+    try:
+        so = tabs[("source-only", "target_test")]["gcn_transformer"]["average"][0]
+        to = tabs[("target-only", "target_test")]["gcn_transformer"]["average"][0]
+        da = tabs[("real-source", "target_test")]["gcn_transformer_da"]["average"][0]
+    except KeyError:
+        return None
+    share = (so - da) / (so - to) if abs(so - to) > 1e-12 else float("nan")
+    return {"share": share, "source_only_m": so, "target_only_m": to, "adapted_m": da}
+
+
 def render(out: Path, summary: dict) -> None:
     import matplotlib
 
@@ -82,6 +94,14 @@ def render(out: Path, summary: dict) -> None:
         fig.tight_layout()
         fig.savefig(out / f"{name}.png", dpi=100)
         plt.close(fig)
+    gap = gap_closed(tabs)
+    if gap is not None:
+        js["gap_closed"] = gap
+        md += [f"Share of the target gap closed by adaptation: {100 * gap['share']:.1f} % "
+               f"(target Average: {registry.REGISTRY['gcn_transformer'].title} trained on source only "
+               f"{gap['source_only_m']:.4f} m, on target only {gap['target_only_m']:.4f} m; "
+               f"{registry.REGISTRY['gcn_transformer_da'].title} on both {gap['adapted_m']:.4f} m; "
+               f"share = (source-only - adapted) / (source-only - target-only)).", ""]
     da = [r for r in results if "domain_accuracy_test" in r]
     if da:
         md += ["Domain classifier accuracy on held-out source and target scenes: "

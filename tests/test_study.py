@@ -31,9 +31,11 @@ def cross_period(tmp_path_factory):
 def test_cross_period_outputs(cross_period):
     out = cross_period
     t = _tables(out)
-    assert set(t) == {f"{s}_{p}" for s in ("real-source", "real+sim-source") for p in ("source_test", "target_test")}
+    settings = ("real-source", "real+sim-source", "source-only", "target-only")
+    assert set(t) == {f"{s}_{p}" for s in settings for p in ("source_test", "target_test")}
     for name, models in t.items():
-        assert set(models) == set(MODELS.split(","))
+        want = {"gcn_transformer"} if name.startswith(("source-only", "target-only")) else set(MODELS.split(","))
+        assert set(models) == want
         for m, rows in models.items():
             assert rows["average"]["seeds"] == 2
             assert rows["average"]["mean"] == pytest.approx(np.mean([rows[f"{h}s"]["mean"] for h in range(6)]))
@@ -41,6 +43,9 @@ def test_cross_period_outputs(cross_period):
     md = (out / "tables.md").read_text()
     assert "sumo (simulated: no --ngsim files given)" in md
     assert "Domain classifier accuracy" in md
+    gap = json.loads((out / "tables.json").read_text())["gap_closed"]
+    assert gap["share"] == pytest.approx((gap["source_only_m"] - gap["adapted_m"]) / (gap["source_only_m"] - gap["target_only_m"]))
+    assert "Share of the target gap closed" in md
     ck = list((out / "cells").glob("*/gcn_transformer_da/seed0/model.pt"))
     assert len(ck) == 2
     from model.train import load_checkpoint
