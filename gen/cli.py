@@ -113,10 +113,6 @@ def run_one(spec: RunSpec) -> dict:
     return meta
 
 
-def _run_one_quiet(spec: RunSpec) -> dict:
-    return run_one(spec)
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gen-scenes", description=__doc__.split("\n\n")[0])
     p.add_argument("--location", default="i80", help=f"site: {', '.join(sorted(SITES))} (default i80)")
@@ -178,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             ctx = mp.get_context("spawn")  # libsumo holds one simulation per process
             with ctx.Pool(min(args.workers, len(specs))) as pool:
-                for _ in pool.imap_unordered(_run_one_quiet, specs):
+                for _ in pool.imap_unordered(run_one, specs):
                     pass
     except (OutputError, RuntimeError, OSError) as e:
         print(f"gen-scenes: error: {e}", file=sys.stderr)

@@ -7,7 +7,6 @@ import json
 import os
 import platform
 import shutil
-import sys
 import tempfile
 from contextlib import contextmanager
 from importlib import metadata
@@ -88,6 +87,3 @@ def read_meta(directory: Path) -> dict | None:
         return None
     return json.loads(p.read_text())
 
-
-def progress_enabled(flag: bool | None) -> bool:
-    return sys.stderr.isatty() if flag is None else flag

@@ -10,8 +10,6 @@ them together. The same site, period and seed always give the same files.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import os
 import subprocess
 from dataclasses import dataclass
@@ -238,15 +236,6 @@ def _flow(fid: str, src: str, dst: str, vph: float, lane: int, end_s: float) -> 
         id=fid, type="mix", begin="0", end=f"{end_s:.1f}", period=f"exp({rate:.6f})",
         **{"from": src}, to=dst, departLane=lane, departSpeed="max", departPos="base",
     ) + "/>"
-
-
-def scenario_key(site: SiteSpec, settings: PeriodSettings, seed: int, end_s: float) -> str:
-    """A short hash of everything the scenario files depend on."""
-    blob = json.dumps(
-        {"site": dataclasses.asdict(site), "settings": settings.to_dict(), "seed": seed, "end_s": end_s},
-        sort_keys=True, default=str,
-    )
-    return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
 
 def build_scenario(

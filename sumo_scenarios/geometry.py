@@ -25,10 +25,6 @@ def read_polylines(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-def polyline_length_ft(pts: np.ndarray) -> float:
-    return float(np.hypot(*np.diff(pts, axis=0).T).sum())
-
-
 def lateral_offsets_m(centres: dict[str, np.ndarray], names: list[str]) -> np.ndarray:
     """Mean distance of each named centre line from the first, metres, over the stretch where all
     are present (distance from each point of the first line to the nearest point of the other)."""

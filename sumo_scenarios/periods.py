@@ -7,7 +7,7 @@ and the downstream bottleneck that makes the queue that spills back into the sec
 ``FIRST_SETTINGS`` are taken from the facts in ``shared/ngsim/README.md`` (flows, the IDM fit on the
 I-80 car-following pairs, vehicle mix); ``PERIODS``, the presets, are those with the parameters
 fitted by ``calibrate`` (``gen/calibrate.py``) to the real macroscopic fields applied, read from
-``calibrated.json`` beside this file. ``REAL_TARGETS`` holds the real section figures per period.
+``calibrated.json`` beside this file.
 """
 
 from __future__ import annotations
@@ -82,17 +82,6 @@ class PeriodSettings:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
-
-# Real section figures per period (space-mean speed km/h, flow veh/h all lanes, density veh/km
-# all lanes), from shared/ngsim/macro via Edie's definitions; see shared/ngsim/README.md.
-REAL_TARGETS: dict[tuple[str, str], dict[str, float]] = {
-    ("i80", "0400-0415"): {"speed_kmh": 29.0, "flow_vph": 7660.0, "density_vpkm": 277.0},
-    ("i80", "0500-0515"): {"speed_kmh": 22.0, "flow_vph": 7070.0, "density_vpkm": 346.0},
-    ("i80", "0515-0530"): {"speed_kmh": 19.0, "flow_vph": 6730.0, "density_vpkm": 381.0},
-    ("us101", "0750-0805"): {"speed_kmh": 43.0, "flow_vph": 8400.0, "density_vpkm": 203.0},
-    ("us101", "0805-0820"): {"speed_kmh": 33.5, "flow_vph": 7720.0, "density_vpkm": 239.0},
-    ("us101", "0820-0835"): {"speed_kmh": 29.5, "flow_vph": 7320.0, "density_vpkm": 259.0},
-}
 
 _I80_SHARE = (0.19, 0.17, 0.16, 0.16, 0.16, 0.16)
 _US101_SHARE = (0.21, 0.21, 0.2, 0.19, 0.19)
