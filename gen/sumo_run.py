@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.table import FRAME_DT_S, V_CLASS, conform, derive_leaders
+from gen.table import FRAME_DT_S, V_CLASS, categorical, conform, derive_leaders
 from sumo_scenarios.build import Scenario, driver_types, find_binary
 
 FCD_ATTRIBUTES = "x,y,speed,acceleration,lane,type"
@@ -176,24 +176,25 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state
     vclass = np.array([V_CLASS[c.split("_")[0].replace("moto", "motorcycle")] for c in tnames], np.int8)[tcodes]
     is_flagged = np.isin(names, np.array(sorted(flagged), dtype=object)) if flagged else np.zeros(len(names), bool)
 
-    df = pd.DataFrame({
-        "location": site.name,
-        "period": scenario.settings.period,
-        "vehicle_id": vehicle_id,
-        "frame": frame,
+    f32 = np.float32
+    df = pd.DataFrame({  # canonical dtypes directly, so conform() has nothing to copy
+        "location": categorical(site.name, len(fcd)),
+        "period": categorical(scenario.settings.period, len(fcd)),
+        "vehicle_id": vehicle_id.astype(np.int32),
+        "frame": frame.astype(np.int32),
         "time_s": frame * FRAME_DT_S,
-        "local_x_m": -fcd["vehicle_y"].to_numpy(np.float64),
-        "local_y_m": local_y,
-        "speed_mps": fcd["vehicle_speed"].to_numpy(np.float64),
-        "accel_mps2": fcd["vehicle_acceleration"].to_numpy(np.float64),
+        "local_x_m": (-fcd["vehicle_y"].to_numpy(np.float64)).astype(f32),
+        "local_y_m": local_y.astype(f32),
+        "speed_mps": fcd["vehicle_speed"].to_numpy(f32),
+        "accel_mps2": fcd["vehicle_acceleration"].to_numpy(f32),
         "lane_id": lane,
         "length_m": length,
         "width_m": width,
         "v_class": vclass,
-        "preceding_id": 0,
-        "following_id": 0,
-        "space_headway_m": np.nan,
-        "time_headway_s": np.nan,
+        "preceding_id": np.zeros(len(fcd), np.int32),
+        "following_id": np.zeros(len(fcd), np.int32),
+        "space_headway_m": np.full(len(fcd), np.nan, f32),
+        "time_headway_s": np.full(len(fcd), np.nan, f32),
         "flagged": is_flagged[codes],
     })
     order = np.argsort(vehicle_id.astype(np.int64) * (int(frame.max(initial=0)) + 1) + frame, kind="stable")
@@ -208,11 +209,12 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state
         lanes[fill] = [state.last_lane.get(int(v), np.nan) for v in vids[fill]]
     lanes = _fill_within(lanes, vids)
     df["lane_id"] = lanes
+    df = df.dropna(subset=["lane_id"])
+    df["lane_id"] = df["lane_id"].to_numpy().astype(np.int8)
     if state is not None:
         last_row = np.r_[vids[1:] != vids[:-1], True]
         ok = last_row & ~np.isnan(lanes)
         state.last_lane.update(zip(vids[ok].tolist(), lanes[ok].tolist()))
-    df = df.dropna(subset=["lane_id"])
     table = conform(df)
     return derive_leaders(table) if leaders else table
 

@@ -76,40 +76,47 @@ def _check_checkpoint(ck: dict, window: WindowConfig) -> None:
 
 
 class StreamingScore:
-    """Predictions waiting for their truth, scored when it arrives (ego agents only)."""
+    """Predictions waiting for their truth, scored when it arrives (ego agents only).
+
+    Each prediction batch is kept as arrays (vehicle ids, (E, F, 2) positions) under its current
+    frame; when a frame's truth arrives every batch still within 5 s is matched in one vectorised
+    lookup."""
 
     def __init__(self, future: int, dt_s: float, step: int):
         self.metrics = TrajectoryMetrics(future, dt_s)
         self.step = step
-        # (vehicle, target frame) -> [(horizon index, x, y)], one entry per prediction made for it
-        self.pending: dict[tuple[int, int], list[tuple[int, float, float]]] = {}
+        self.pending: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # current frame -> (ids, preds)
 
     def add(self, vid: np.ndarray, frame: np.ndarray, pred_m: np.ndarray) -> None:
-        """vid (E,), current frame (E,), pred_m (E, F, 2) metres."""
-        F = pred_m.shape[1]
-        for v, c, p in zip(vid.tolist(), frame.tolist(), pred_m.tolist()):
-            for k in range(F):
-                self.pending.setdefault((v, c + self.step * (k + 1)), []).append((k, p[k][0], p[k][1]))
+        """vid (E,), current frame (E,) (all the same in the live loop), pred_m (E, F, 2) metres."""
+        for c in np.unique(frame):
+            sel = frame == c
+            order = np.argsort(vid[sel])
+            self.pending[int(c)] = (vid[sel][order], pred_m[sel][order])
 
     def observe(self, vid: np.ndarray, frame: int, x: np.ndarray, y: np.ndarray) -> None:
-        sq = np.zeros(self.metrics.future)
-        err = np.zeros(self.metrics.future)
-        n = np.zeros(self.metrics.future, np.int64)
-        pend = self.pending
-        for v, xx, yy in zip(vid.tolist(), x.tolist(), y.tolist()):
-            for k, px, py in pend.pop((v, frame), ()):
-                d2 = (px - xx) ** 2 + (py - yy) ** 2
-                sq[k] += d2
-                err[k] += math.sqrt(d2)
-                n[k] += 1
-        self.metrics.sq += sq
-        self.metrics.err += err
-        self.metrics.n += n
+        F = self.metrics.future
+        for c, (ids, pred) in self.pending.items():
+            k, r = divmod(frame - c, self.step)
+            k -= 1
+            if r or not 0 <= k < F or len(ids) == 0:
+                continue
+            pos = np.searchsorted(ids, vid)
+            pos_c = np.minimum(pos, len(ids) - 1)
+            hit = ids[pos_c] == vid
+            if not hit.any():
+                continue
+            p = pred[pos_c[hit], k]  # (n, 2)
+            d2 = (p[:, 0] - x[hit]) ** 2 + (p[:, 1] - y[hit]) ** 2
+            self.metrics.sq[k] += d2.sum()
+            self.metrics.err[k] += np.sqrt(d2).sum()
+            self.metrics.n[k] += int(hit.sum())
 
     def expire(self, frame: int) -> None:
-        """Forget predictions whose target frame has passed (the vehicle left the section)."""
-        for key in [k for k in self.pending if k[1] < frame]:
-            del self.pending[key]
+        """Forget prediction batches whose 5 s have passed."""
+        horizon = self.step * self.metrics.future
+        for c in [c for c in self.pending if c + horizon < frame]:
+            del self.pending[c]
 
 
 def _api(gui: bool):
@@ -184,8 +191,8 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
     steps = int(round(scenario.end_s / FRAME_DT_S))
     keep_frames = window.history * window.step  # 10 Hz frames in the rolling buffer
     state = IdState()
-    buffer: list[pd.DataFrame] = []
-    all_fcd: list[pd.DataFrame] = []
+    buffer: list[list[tuple]] = []
+    all_fcd: list[list[tuple]] = []
     score = StreamingScore(window.future, window.dt_s, window.step)
     latencies, counts = [], []
     driven: dict[str, int] = {}
@@ -229,16 +236,13 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
                 t_rec = time.perf_counter()  # the real-time factor counts the recorded part only
             frame = int(round((t_sim - warm) / FRAME_DT_S))
             res = libsumo.vehicle.getAllSubscriptionResults()
-            rows = [(sid, d[tc.VAR_POSITION][0], d[tc.VAR_POSITION][1], d[tc.VAR_SPEED], d[tc.VAR_ACCELERATION],
-                     d[tc.VAR_LANE_ID], d[tc.VAR_TYPE]) for sid, d in res.items()]
-            fcd = pd.DataFrame(rows, columns=["vehicle_id", "vehicle_x", "vehicle_y", "vehicle_speed",
-                                              "vehicle_acceleration", "vehicle_lane", "vehicle_type"])
-            fcd.insert(0, "timestep_time", t_sim)
-            ly = fcd["vehicle_x"].to_numpy() - site.origin_x_m
-            on_edge = fcd["vehicle_lane"].str.rsplit("_", n=1).str[0].isin(edges).to_numpy()
-            fcd = fcd[(ly >= 0) & (ly <= site.section_length_m) & on_edge]
-            buffer.append(fcd)
-            all_fcd.append(fcd)
+            # plain tuples per step (a DataFrame is built only when a prediction is due)
+            x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
+            rows = [(t_sim, sid, p[0], p[1], d[tc.VAR_SPEED], d[tc.VAR_ACCELERATION], d[tc.VAR_LANE_ID], d[tc.VAR_TYPE])
+                    for sid, d in res.items() for p in (d[tc.VAR_POSITION],)
+                    if x_lo <= p[0] <= x_hi and d[tc.VAR_LANE_ID].rsplit("_", 1)[0] in edges]
+            buffer.append(rows)
+            all_fcd.append(rows)
             if len(buffer) > keep_frames + 1:
                 buffer.pop(0)
             # drive the handed-over vehicles along their latest predicted path
@@ -266,8 +270,7 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
             if frame % every:
                 continue
             t0 = time.perf_counter()
-            buf = pd.concat(buffer, ignore_index=True)
-            table = fcd_to_table(buf, scenario, set(), state, leaders=False)
+            table = fcd_to_table(_fcd_frame(buffer), scenario, set(), state, leaders=False)
             now = table[table["frame"] == frame]
             score.observe(now["vehicle_id"].to_numpy(), frame, now["local_x_m"].to_numpy(np.float64),
                           now["local_y_m"].to_numpy(np.float64))
@@ -297,12 +300,21 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
         libsumo.close()
     wall = time.perf_counter() - (t_rec if t_rec is not None else time.perf_counter())
     rtf = (scenario.end_s - warm) / wall if wall > 0 else float("inf")
-    full = fcd_to_table(pd.concat(all_fcd, ignore_index=True), scenario, set(), IdState(ids=dict(state.ids))) if all_fcd else None
+    full = fcd_to_table(_fcd_frame(all_fcd), scenario, set(), IdState(ids=dict(state.ids))) if any(all_fcd) else None
     if full is None:
         from gen.table import empty_table
 
         full = empty_table()
     return LiveResult(score.metrics.compute(), rtf, latencies, counts, full, driven, collisions, overlay)
+
+
+FCD_COLUMNS = ["timestep_time", "vehicle_id", "vehicle_x", "vehicle_y", "vehicle_speed", "vehicle_acceleration",
+               "vehicle_lane", "vehicle_type"]
+
+
+def _fcd_frame(steps: list[list[tuple]]) -> pd.DataFrame:
+    """Buffered steps as SUMO's FCD columns, for the same adapter the offline recorder uses."""
+    return pd.DataFrame([r for step in steps for r in step], columns=FCD_COLUMNS)
 
 
 def _overlay_frame(frame, now: pd.DataFrame, scenes: Scenes, pred: np.ndarray, driven_ids: set, score) -> dict:

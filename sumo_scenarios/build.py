@@ -10,6 +10,7 @@ them together. The same site, period and seed always give the same files.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import subprocess
 from dataclasses import dataclass
@@ -160,7 +161,17 @@ def _lognormal(rng: np.random.Generator, spec: tuple[float, float, float, float]
     return float(np.clip(median * np.exp(sd * rng.standard_normal()), lo, hi))
 
 
+@functools.lru_cache(maxsize=64)
+def _driver_types(settings: PeriodSettings, seed: int) -> tuple:
+    return tuple(_draw_driver_types(settings, seed))
+
+
 def driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
+    """vType attribute dicts of a run (cached: the live loop's adapter asks for them often)."""
+    return [dict(t) for t in _driver_types(settings, seed)]
+
+
+def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
     """vType attribute dicts drawn from the period's driver distribution with ``seed``.
 
     Type ids start with the NGSIM class name (``auto``, ``truck``, ``moto``), which the recorder
