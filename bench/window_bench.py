@@ -20,10 +20,41 @@ import numpy as np
 import pandas as pd
 
 
+def peak_rss_mb() -> float:
+    """This process's peak resident set (VmHWM; unlike ru_maxrss it is not inherited across exec)."""
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def ngsim_only(path: Path) -> None:
+    from gen.ngsim import RAW_COLUMNS, read_raw
+    from gen.scenes import extract_scenes
+
+    base_rss = peak_rss_mb()
+    for label in ("first call", "repeated"):
+        t = time.perf_counter()
+        n = len(pd.read_csv(path, sep=r"\s+", header=None, names=RAW_COLUMNS))
+        bare = time.perf_counter() - t
+        t = time.perf_counter()
+        tab, _ = read_raw(path)
+        scenes = extract_scenes(tab)
+        ours = time.perf_counter() - t
+        del tab
+        peak = peak_rss_mb()
+        print(f"NGSIM read+window ({label}): {n:,} rows, pandas.read_csv alone {bare:.2f} s; read_raw + "
+              f"windowing {ours:.2f} s = {ours / bare:.2f} x (target <= 3 x, < 15 s); {n / ours / 1e6:.2f} M rows/s; "
+              f"{len(scenes):,} scenes; peak RSS {peak:.0f} MB (process; {base_rss:.0f} MB at start; target < 2048 MB)")
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--ngsim-only"]:
+        ngsim_only(Path(argv[1]))
+        return 0
     run = Path(argv[0] if argv else "data/sumo/i80-0500-0515-s0")
-    from gen.ngsim import RAW_COLUMNS, read_raw, write_raw
+    from gen.ngsim import write_raw
     from gen.scenes import extract_scenes
     from gen.table import conform
 
@@ -49,20 +80,12 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as td:
         path = Path(td) / "trajectories-0500-0515.txt"
         write_raw(big, path)
-        base_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-        for label in ("first call", "repeated"):
-            t = time.perf_counter()
-            pd.read_csv(path, sep=r"\s+", header=None, names=RAW_COLUMNS)
-            bare = time.perf_counter() - t
-            t = time.perf_counter()
-            tab, _ = read_raw(path)
-            scenes = extract_scenes(tab)
-            ours = time.perf_counter() - t
-            del tab
-            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-            print(f"NGSIM read+window ({label}): {len(big):,} rows, pandas.read_csv alone {bare:.2f} s; read_raw + "
-                  f"windowing {ours:.2f} s = {ours / bare:.2f} x (target <= 3 x, < 15 s); {len(big) / ours / 1e6:.2f} M rows/s; "
-                  f"{len(scenes):,} scenes; peak RSS {peak:.0f} MB (process; {base_rss:.0f} MB before; target < 2048 MB)")
+        del big, parts, table
+        # the timed part runs in a fresh process, so the 2 M-row table built above does not weigh on
+        # its allocator; bare parse and our reader are timed in that same process
+        import subprocess
+
+        subprocess.run([sys.executable, __file__, "--ngsim-only", str(path)], check=True)
     return 0
 
 
