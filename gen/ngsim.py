@@ -341,11 +341,7 @@ def _finish(df, name, location, period, metres, header_lines, summary, sorted_in
     fr = df["Frame_ID"].to_numpy(np.int64)
     key = (pcode * (int(vid.max()) + 1) + vid) * (int(fr.max()) + 1) + fr
     if (key[1:] > key[:-1]).all():  # the raw files' own order: sorted, no repeats
-        table = _to_table(df, location, pd.Categorical.from_codes(pcode, pnames), metres)
-        for j, n in enumerate(np.bincount(pcode, minlength=len(pnames))):
-            if n:
-                summary.periods[pnames[j]] = summary.periods.get(pnames[j], 0) + int(n)
-        return table, summary
+        return _to_table(df, location, _periods_counted(pcode, pnames, summary), metres), summary
     order = np.argsort(key, kind="stable")  # file order kept among equal keys
     ks = key[order]
     again = np.zeros(len(ks), bool)
@@ -362,13 +358,16 @@ def _finish(df, name, location, period, metres, header_lines, summary, sorted_in
             )
         summary.duplicates_dropped += int(again.sum())
     sel = order[~again]
-    codes = pcode[sel]
-    periods = pd.Categorical.from_codes(codes, pnames)
-    table = _to_table(df.iloc[sel].reset_index(drop=True), location, periods, metres)
-    for j, n in enumerate(np.bincount(codes, minlength=len(pnames))):
+    periods = _periods_counted(pcode[sel], pnames, summary)
+    return _to_table(df.iloc[sel].reset_index(drop=True), location, periods, metres), summary
+
+
+def _periods_counted(codes: np.ndarray, names: list[str], summary: ReadSummary) -> pd.Categorical:
+    """The rows' period column, with the rows per period added to ``summary``."""
+    for j, n in enumerate(np.bincount(codes, minlength=len(names))):
         if n:
-            summary.periods[pnames[j]] = summary.periods.get(pnames[j], 0) + int(n)
-    return table, summary
+            summary.periods[names[j]] = summary.periods.get(names[j], 0) + int(n)
+    return pd.Categorical.from_codes(codes, names)
 
 
 def read_export(path: str | Path, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:

@@ -129,6 +129,8 @@ class IdState:
     frame after frame): SUMO id -> NGSIM-style integer, and each vehicle's last mainline lane."""
 
     ids: dict[str, int] = field(default_factory=dict)
+    sids: list[str] = field(default_factory=list)
+    """SUMO ids in numbering order: ``sids[n - 1]`` is vehicle ``n`` (the reverse of ``ids``)."""
     last_lane: dict[int, float] = field(default_factory=dict)
 
 
@@ -163,6 +165,7 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state
             sid = str(names[j])
             if sid not in state.ids:
                 state.ids[sid] = len(state.ids) + 1
+                state.sids.append(sid)
             num[j] = state.ids[sid]
     vehicle_id = num[codes]
 
@@ -234,8 +237,9 @@ def _fill_within(values: np.ndarray, group: np.ndarray) -> np.ndarray:
     return np.where(ok, values, np.where(np.isnan(fwd), bwd, fwd))
 
 
-def record(scenario: Scenario, progress: bool = True) -> tuple[pd.DataFrame, RunStats]:
-    """Run ``scenario`` with libsumo and return its canonical trajectory table and counts."""
+def record(scenario: Scenario, progress: bool = True, state: IdState | None = None) -> tuple[pd.DataFrame, RunStats]:
+    """Run ``scenario`` with libsumo and return its canonical trajectory table and counts
+    (``state``, if given, receives the SUMO id -> vehicle id numbering)."""
     with tempfile.TemporaryDirectory() as td:
         fcd_file = Path(td) / "fcd.parquet"
         stats = run_libsumo(scenario, fcd_file, progress=progress)
@@ -244,7 +248,7 @@ def record(scenario: Scenario, progress: bool = True) -> tuple[pd.DataFrame, Run
         from gen.table import empty_table
 
         return empty_table(), stats
-    return fcd_to_table(fcd, scenario, stats.teleported | stats.collided), stats
+    return fcd_to_table(fcd, scenario, stats.teleported | stats.collided, state), stats
 
 
 def record_with_ids(location: str, period: str, seed: int, minutes: float, warmup_s: float | None = None):
@@ -258,11 +262,7 @@ def record_with_ids(location: str, period: str, seed: int, minutes: float, warmu
     settings = resolve_period(location, period)
     if warmup_s is not None:
         settings = dataclasses.replace(settings, warmup_s=warmup_s)
+    state = IdState()
     with tempfile.TemporaryDirectory() as td:
-        sc = build_scenario(get_site(location), settings, seed, minutes, Path(td))
-        fcd_file = Path(td) / "fcd.parquet"
-        stats = run_libsumo(sc, fcd_file, progress=False)
-        fcd = pd.read_parquet(fcd_file)
-        state = IdState()
-        table = fcd_to_table(fcd, sc, stats.teleported | stats.collided, state)
+        table, _ = record(build_scenario(get_site(location), settings, seed, minutes, Path(td)), False, state)
     return table, state.ids

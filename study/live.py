@@ -153,19 +153,15 @@ def run_live(cfg: LiveConfig, model=None, norm=None, ck=None) -> LiveResult:
     from sumo_scenarios.periods import resolve_period
     from sumo_scenarios.sites import get_site
 
-    window = WindowConfig(stride_s=cfg.predict_every_s)
     if model is None:
         model, norm, ck = load_checkpoint(cfg.checkpoint)
-    _check_checkpoint(ck, window)
+    _check_checkpoint(ck, WindowConfig(stride_s=cfg.predict_every_s))  # before building anything
     site = get_site(cfg.location)
     settings = resolve_period(cfg.location, cfg.period)
     if cfg.warmup_s is not None:
         settings = dataclasses.replace(settings, warmup_s=cfg.warmup_s)
     if cfg.minutes <= 0:
         raise ValueError(f"--minutes must be > 0, got {cfg.minutes}")
-    every = int(round(cfg.predict_every_s / FRAME_DT_S))
-    if every < window.step or every % window.step:
-        raise ValueError(f"--predict-every must be a multiple of {window.dt_s} s")
     with tempfile.TemporaryDirectory() as td:
         scenario = build_scenario(site, settings, cfg.seed, cfg.minutes, Path(td))
         return run_scenario(cfg, scenario, model, norm, ck)
@@ -281,9 +277,8 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
             if len(scenes):
                 pred = predict(model, scenes, norm)[:, 0]  # (E, F, 2) each ego's own path
                 score.add(scenes.agent_id[:, 0], scenes.frame, pred)
-                inv = {v: s for s, v in state.ids.items()}
                 for e, vid in enumerate(scenes.agent_id[:, 0].tolist()):
-                    sid = inv[vid]
+                    sid = state.sids[vid - 1]
                     if cfg.drive and len(driven) < cfg.drive and sid not in driven and not sid.startswith("_"):
                         driven[sid] = vid
                     if sid in driven:
@@ -300,7 +295,7 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
         libsumo.close()
     wall = time.perf_counter() - (t_rec if t_rec is not None else time.perf_counter())
     rtf = (scenario.end_s - warm) / wall if wall > 0 else float("inf")
-    full = fcd_to_table(_fcd_frame(all_fcd), scenario, set(), IdState(ids=dict(state.ids))) if any(all_fcd) else None
+    full = fcd_to_table(_fcd_frame(all_fcd), scenario, set(), IdState(dict(state.ids), list(state.sids))) if any(all_fcd) else None
     if full is None:
         from gen.table import empty_table
 
