@@ -59,10 +59,15 @@ def main(argv=None) -> int:
             veh = np.asarray(res.section_vehicles)
             print(f"{name:20s} {every:6.1f} {rec_s:6.0f} {res.rtf:7.2f} {np.percentile(lat, 50):8.1f} "
                   f"{np.percentile(lat, 95):8.1f} {veh.mean():9.0f}")
-            bins = np.percentile(veh, [0, 50, 100])
-            lo = veh <= bins[1]
-            print(f"{'':20s} latency p50 with <= {bins[1]:.0f} vehicles: {np.percentile(lat[lo], 50):.1f} ms; "
-                  f"with > {bins[1]:.0f}: {np.percentile(lat[~lo], 50) if (~lo).any() else float('nan'):.1f} ms")
+            # latency against the number of vehicles in the section: quartile bins of the count
+            edges = np.unique(np.percentile(veh, [0, 25, 50, 75, 100]).round())
+            parts = []
+            for lo, hi in zip(edges[:-1], edges[1:]):
+                sel = (veh >= lo) & (veh <= hi)
+                if sel.any():
+                    parts.append(f"{lo:.0f}-{hi:.0f} veh: p50 {np.percentile(lat[sel], 50):.1f} / "
+                                 f"p95 {np.percentile(lat[sel], 95):.1f} ms")
+            print(f"{'':20s} " + "; ".join(parts))
     return 0
 
 

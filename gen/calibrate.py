@@ -2,12 +2,19 @@
 
     calibrate --macro DIR [--periods i80:0400-0415,...] [--trials 12] [--refine 6] [--minutes 5]
               [--workers 2] [--out sumo_scenarios/calibrated.json]
+    calibrate --macro DIR --drivers --pairs FILE [--trials 10] ...    (the driver stage)
 
 For each period a seeded random search over demand, on-ramp demand, the downstream bottleneck
 (lanes open, speed limit) and the drivers' median time headway, followed by a local refinement
 around the best, scores each candidate by :func:`objective` against the real fields in
 ``DIR`` (``shared/ngsim/macro``). Every trial and the winner are written to the output JSON, which
 :mod:`sumo_scenarios.periods` loads as the presets.
+
+The driver stage (``--drivers --pairs FILE``, I-80 4:00-4:15, the period the real car-following
+pairs come from) keeps that period's fitted demand and bottleneck and searches the drivers'
+time-headway distribution (median and log-spread) and median jam distance, scoring
+:func:`objective` plus :func:`headway_error` against the pairs; its result is kept beside the
+macroscopic fit and applied on top of it while that fit stays the best.
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.macro import CELL_M, field_figures, fields, profile_kmh, read_real_fields, table_figures
+from sumo_scenarios.build import NETWORK_VERSION
 from sumo_scenarios.periods import with_params
 
 CALIBRATED = Path(__file__).resolve().parents[1] / "sumo_scenarios" / "calibrated.json"
@@ -39,6 +47,18 @@ def objective(sim: dict, real: dict, sim_profile: np.ndarray, real_profile: np.n
     return float(main + 0.5 * pct + 0.5 * prof)
 
 
+def headway_error(sim: dict, real: dict) -> float:
+    """Mean relative error of the 10/50/90th percentiles of time headway and spacing (lanes 1-3)."""
+    return float(np.mean([abs(sim[k] - real[k]) / real[k] for k in real]))
+
+
+DRIVER_PERIODS = (("i80", "0400-0415"),)
+"""Periods with real car-following pairs (``shared/ngsim/i80_0400-0415_carfollowing_pairs.parquet``)."""
+
+DRIVER_SEARCH = {"tau_s_factor": (0.8, 1.2), "tau_sd": (0.15, 0.6), "min_gap_m": (1.0, 3.0)}
+"""The driver stage's box: a factor of the fitted median T, T's log-spread, the median s0."""
+
+
 def simulate(location: str, settings, seed: int, minutes: float):
     """(table, seconds recorded) of one run in a temporary directory."""
     from gen.sumo_run import record
@@ -52,7 +72,8 @@ def simulate(location: str, settings, seed: int, minutes: float):
 
 
 def score(args) -> dict:
-    location, period, params, seed, minutes, macro = args
+    location, period, params, seed, minutes, macro, *rest = args
+    pairs = rest[0] if rest else None
     from sumo_scenarios.periods import resolve_period
 
     base = resolve_period(location, period, calibrated=False)
@@ -65,8 +86,28 @@ def score(args) -> dict:
     real = field_figures(real_f)
     sim_prof = profile_kmh(fields(table, length, dur))
     obj = objective(sim, real, sim_prof, profile_kmh(real_f))
-    return {"params": params, "objective": obj, "sim": sim, "real": real, "teleports": stats.teleports,
-            "collisions": stats.collisions, "wall_s": time.perf_counter() - t0}
+    out = {"params": params, "objective": obj, "sim": sim, "real": real, "teleports": stats.teleports,
+           "collisions": stats.collisions, "wall_s": time.perf_counter() - t0}
+    if pairs is not None:
+        import pandas as pd
+
+        from gen.macro import pairs_headways, table_headways
+
+        hs, hr = table_headways(table), pairs_headways(pd.read_parquet(pairs))
+        out.update(macro_objective=obj, objective=obj + headway_error(hs, hr), sim_headways=hs, real_headways=hr)
+    return out
+
+
+def driver_candidates(fitted: dict, rng: np.random.Generator, n: int) -> list[dict]:
+    """Driver-stage trials: the fitted macroscopic parameters with T, its spread and s0 drawn."""
+    out = []
+    for _ in range(n):
+        p = dict(fitted)
+        p["tau_s"] = round(float(fitted["tau_s"] * rng.uniform(*DRIVER_SEARCH["tau_s_factor"])), 3)
+        p["tau_sd"] = round(float(rng.uniform(*DRIVER_SEARCH["tau_sd"])), 3)
+        p["min_gap_m"] = round(float(rng.uniform(*DRIVER_SEARCH["min_gap_m"])), 3)
+        out.append(p)
+    return out
 
 
 SEARCH = {"main_vph_factor": (0.85, 1.35), "onramp_vph_factor": (0.6, 1.4), "bottleneck_speed_mps": (6.0, 28.0),
@@ -93,11 +134,21 @@ def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dic
 
 def merge_entry(old: dict | None, new: dict) -> dict:
     """A rerun adds its trials to the earlier ones (each round keeps its command, seed and search
-    box); the best trial of all rounds is the preset."""
+    box); the best trial of all rounds is the preset. Rounds run on another network version
+    (``network``, :data:`sumo_scenarios.build.NETWORK_VERSION`) move to ``superseded``: their
+    figures describe traffic the current networks no longer make."""
     rounds = (old.get("rounds") if old and "rounds" in old else ([{k: old[k] for k in old if k not in ("best", "trials")} | {"trials": old["trials"]}] if old else []))
+    superseded = list(old.get("superseded", [])) if old else []
+    version = new.get("network", 1)
+    superseded += [r for r in rounds if r.get("network", 1) != version]
+    rounds = [r for r in rounds if r.get("network", 1) == version]
     rounds = rounds + [{k: new[k] for k in new if k not in ("best", "trials")} | {"trials": new["trials"]}]
     trials = [t for r in rounds for t in r["trials"]]
-    return {"best": min(trials, key=lambda r: r["objective"]), "rounds": rounds}
+    out = {**(old or {}), "best": min(trials, key=lambda r: r["objective"]), "rounds": rounds}
+    out.pop("trials", None)
+    if superseded:
+        out["superseded"] = superseded
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=CALIBRATED)
+    p.add_argument("--drivers", action="store_true", help="run the driver stage (needs --pairs) instead")
+    p.add_argument("--pairs", type=Path, default=None, help="the real I-80 car-following pairs parquet")
     a = p.parse_args(argv)
     from gen.macro import REAL_FILES
     from sumo_scenarios.periods import resolve_period
@@ -117,6 +170,10 @@ def main(argv: list[str] | None = None) -> int:
 
     if not a.macro.is_dir():
         p.exit(2, f"calibrate: error: --macro {a.macro}: not a folder\n")
+    if a.drivers:
+        if a.pairs is None or not a.pairs.is_file():
+            p.exit(2, f"calibrate: error: --drivers needs --pairs FILE (got {a.pairs})\n")
+        return _driver_stage(a, argv)
     todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
     result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
     result["objective"] = objective.__doc__.strip().replace("\n    ", " ")
@@ -134,13 +191,43 @@ def main(argv: list[str] | None = None) -> int:
             trials += pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in near])
             best = min(trials, key=lambda r: r["objective"])
             new = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed, "search": SEARCH,
-                   "command": result["command"]}
+                   "command": result["command"], "network": NETWORK_VERSION}
             result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
             best = result["periods"][f"{loc}:{per}"]["best"]
             print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
                   f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
                   f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "
                   f"density {best['sim']['density_vpkm']:.0f} vs {best['real']['density_vpkm']:.0f} veh/km)", file=sys.stderr)
+            tmp = a.out.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+            tmp.replace(a.out)
+    return 0
+
+
+def _driver_stage(a, argv) -> int:
+    result = json.loads(a.out.read_text())
+    command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
+    todo = list(DRIVER_PERIODS) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(a.workers) as pool:
+        for loc, per in todo:
+            entry = result["periods"].get(f"{loc}:{per}")
+            if entry is None:
+                raise SystemExit(f"calibrate: error: {loc}:{per} has no macroscopic fit in {a.out} to start from")
+            fitted = entry["best"]["params"]
+            rng = np.random.default_rng([a.seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
+            cands = [dict(fitted)] + driver_candidates(fitted, rng, a.trials)  # the fit as it is, first
+            trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro), str(a.pairs)) for c in cands])
+            best = min(trials, key=lambda r: r["objective"])
+            entry["drivers"] = {"base_params": fitted, "best": best, "trials": trials, "minutes": a.minutes,
+                                "seed": a.seed, "search": DRIVER_SEARCH, "command": command,
+                                "network": NETWORK_VERSION,
+                                "objective": "objective() of the macroscopic fit + headway_error() against the pairs"}
+            hs, hr = best["sim_headways"], best["real_headways"]
+            print(f"{loc} {per} drivers: objective {best['objective']:.3f} (fit as it is: {trials[0]['objective']:.3f}) "
+                  f"with T {best['params']['tau_s']} s, spread {best['params'].get('tau_sd')}, s0 {best['params'].get('min_gap_m')}; "
+                  f"time headway p10/50/90 {hs['th_p10']:.2f}/{hs['th_p50']:.2f}/{hs['th_p90']:.2f} vs "
+                  f"{hr['th_p10']:.2f}/{hr['th_p50']:.2f}/{hr['th_p90']:.2f} s", file=sys.stderr)
             tmp = a.out.with_suffix(".json.tmp")
             tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
             tmp.replace(a.out)

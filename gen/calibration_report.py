@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.macro import CELL_M, REAL_FILES, field_figures, fields, profile_kmh, read_real_fields, table_figures
+from gen.macro import (CELL_M, REAL_FILES, field_figures, fields, pairs_headways, profile_kmh, read_real_fields,
+                       table_figures, table_headways)
 
 FT = 0.3048
 
@@ -66,15 +67,11 @@ def plot_period(location, period, sim_f, real_f, out: Path) -> None:
 
 
 def headway_rows(sim: pd.DataFrame, pairs: pd.DataFrame) -> list[str]:
-    s = sim[(sim["lane_id"] <= 3) & (sim["preceding_id"] > 0)]
+    a, b = table_headways(sim), pairs_headways(pairs)
     rows = ["", "| I-80 0400-0415, lanes 1-3 | p10 | p50 | p90 |", "|---|---|---|---|"]
-    for name, a, b in (("time headway (s)", s["time_headway_s"], pairs["time_headway"]),
-                       ("spacing (m)", s["space_headway_m"], pairs["space_headway"])):
-        a = a.to_numpy(np.float64)
-        b = b.to_numpy(np.float64)
-        a, b = a[np.isfinite(a) & (a < 30 if "time" in name else a < 200)], b[np.isfinite(b) & (b < 30 if "time" in name else b < 200)]
-        pa, pb = np.percentile(a, [10, 50, 90]), np.percentile(b, [10, 50, 90])
-        rows.append(f"| {name}: SUMO / real | " + " | ".join(f"{x:.2f} / {y:.2f}" for x, y in zip(pa, pb)) + " |")
+    for name, key in (("time headway (s)", "th"), ("spacing (m)", "sp")):
+        rows.append(f"| {name}: SUMO / real | " + " | ".join(f"{a[f'{key}_p{q}']:.2f} / {b[f'{key}_p{q}']:.2f}"
+                                                          for q in (10, 50, 90)) + " |")
     return rows
 
 

@@ -112,3 +112,27 @@ def table_figures(table: pd.DataFrame, length_m: float, duration_s: float) -> di
     """Section figures of a table on the real fields' grid (whole 20 ft cells of the section)."""
     f = fields(table, length_m, duration_s)
     return {**field_figures(f), **{f"edie_{k}": v for k, v in edie(table, length_m, duration_s).items()}}
+
+
+def headway_figures(time_headway_s: np.ndarray, space_headway_m: np.ndarray) -> dict[str, float]:
+    """10th/50th/90th percentiles of time headway (s, below 30 s) and spacing (m, below 200 m):
+    the car-following targets, for a table's lanes 1-3 and for the real I-80 pairs alike."""
+    th = np.asarray(time_headway_s, np.float64)
+    sp = np.asarray(space_headway_m, np.float64)
+    th, sp = th[np.isfinite(th) & (th < 30)], sp[np.isfinite(sp) & (sp < 200)]
+    out = {}
+    for name, v in (("th", th), ("sp", sp)):
+        for q in (10, 50, 90):
+            out[f"{name}_p{q}"] = float(np.percentile(v, q)) if len(v) else float("nan")
+    return out
+
+
+def table_headways(table) -> dict[str, float]:
+    """:func:`headway_figures` of a table's followers in lanes 1-3 (the lanes of the I-80 pairs)."""
+    s = table[(table["lane_id"] <= 3) & (table["preceding_id"] > 0)]
+    return headway_figures(s["time_headway_s"].to_numpy(), s["space_headway_m"].to_numpy())
+
+
+def pairs_headways(pairs) -> dict[str, float]:
+    """:func:`headway_figures` of the real car-following pairs file."""
+    return headway_figures(pairs["time_headway"].to_numpy(), pairs["space_headway"].to_numpy())

@@ -223,21 +223,37 @@ def extract_scenes(
     """
     parts = []
     for (loc, per), grp in table.groupby(["location", "period"], observed=True, sort=True):
-        s = _extract_one(grp, cfg, site or get_site(str(loc)), require_future, current_frames)
-        n = len(s["frame"])
-        parts.append(Scenes(
-            **s,
-            source=np.full(n, source, dtype="<U8"),
-            location=np.full(n, str(loc), dtype="<U8"),
-            period=np.full(n, str(per), dtype="<U24"),
-            seed=np.full(n, seed, np.int32),
-            congestion=np.full(n, congestion, np.float32),
-            history=cfg.history,
-            dt_s=cfg.dt_s,
-        ))
+        cols = {c: grp[c].to_numpy() for c in WINDOW_COLUMNS}
+        parts.append(scenes_from_columns(cols, str(loc), str(per), cfg, source, seed, congestion,
+                                         site or get_site(str(loc)), require_future, current_frames))
     if not parts:
         return _empty(cfg)
     return Scenes.concat(parts)
+
+
+WINDOW_COLUMNS = ("frame", "vehicle_id", "local_x_m", "local_y_m", "lane_id", "flagged")
+"""The columns of the canonical table that windowing reads."""
+
+
+def scenes_from_columns(cols: dict[str, np.ndarray], location: str, period: str, cfg: WindowConfig = WindowConfig(),
+                        source: str = "sumo", seed: int = -1, congestion: float = float("nan"),
+                        site: SiteSpec | None = None, require_future: bool = True,
+                        current_frames: np.ndarray | None = None) -> Scenes:
+    """:func:`extract_scenes` on one location and period given as the :data:`WINDOW_COLUMNS` of a
+    canonical table (plain arrays, any row order): the live loop windows its buffer this way
+    without building a table every step."""
+    s = _extract_one(cols, cfg, site or get_site(location), require_future, current_frames)
+    n = len(s["frame"])
+    return Scenes(
+        **s,
+        source=np.full(n, source, dtype="<U8"),
+        location=np.full(n, location, dtype="<U8"),
+        period=np.full(n, period, dtype="<U24"),
+        seed=np.full(n, seed, np.int32),
+        congestion=np.full(n, congestion, np.float32),
+        history=cfg.history,
+        dt_s=cfg.dt_s,
+    )
 
 
 def _empty(cfg: WindowConfig) -> Scenes:
@@ -251,19 +267,19 @@ def _empty(cfg: WindowConfig) -> Scenes:
     )
 
 
-def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec, require_future: bool = True,
+def _extract_one(df: dict[str, np.ndarray], cfg: WindowConfig, site: SiteSpec, require_future: bool = True,
                  current_frames: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Windows of one location and period. Dense (vehicle x 5 Hz frame) arrays, then one
     vectorised neighbour query per current frame."""
     step, H, Fu, N = cfg.step, cfg.history, cfg.future, cfg.max_agents
     T = H + Fu
-    frame = df["frame"].to_numpy(np.int64)
+    frame = np.asarray(df["frame"], np.int64)
     on = frame % step == 0
     frame = frame[on]
     empty = {k: v for k, v in _empty(cfg)._arrays().items() if k in ("pos", "mask", "agent_id", "lane", "frame")}
     if len(frame) == 0:
         return empty
-    vid_all = df["vehicle_id"].to_numpy()[on]
+    vid_all = np.asarray(df["vehicle_id"])[on]
     vids, vi = np.unique(vid_all, return_inverse=True)
     f0 = frame.min()
     fi = (frame - f0) // step
@@ -274,11 +290,11 @@ def _extract_one(df: pd.DataFrame, cfg: WindowConfig, site: SiteSpec, require_fu
     present = np.zeros((V, F), bool)
     lane = np.zeros((V, F), np.int8)
     flag = np.zeros((V, F), bool)
-    X[vi, fi] = df["local_x_m"].to_numpy(np.float32)[on]
-    Y[vi, fi] = df["local_y_m"].to_numpy(np.float32)[on]
+    X[vi, fi] = np.asarray(df["local_x_m"], np.float32)[on]
+    Y[vi, fi] = np.asarray(df["local_y_m"], np.float32)[on]
     present[vi, fi] = True
-    lane[vi, fi] = df["lane_id"].to_numpy(np.int8)[on]
-    flag[vi, fi] = df["flagged"].to_numpy(bool)[on]
+    lane[vi, fi] = np.asarray(df["lane_id"], np.int8)[on]
+    flag[vi, fi] = np.asarray(df["flagged"], bool)[on]
 
     rank_lut = np.zeros(128, np.int16)
     for ln, r in site.lateral_rank.items():

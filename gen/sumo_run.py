@@ -9,6 +9,7 @@ calls, which is what lets a run cost little more than bare ``sumo``.
 
 from __future__ import annotations
 
+import functools
 import re
 import tempfile
 import xml.etree.ElementTree as ET
@@ -125,35 +126,59 @@ def _read_statistics(path: Path, stats: RunStats) -> None:
 
 @dataclass
 class IdState:
-    """Numbering kept across calls of :func:`fcd_to_table` (the live loop adapts a rolling buffer
-    frame after frame): SUMO id -> NGSIM-style integer, and each vehicle's last mainline lane."""
+    """Numbering kept across calls of the adapter (the live loop adapts frame after frame): SUMO
+    id -> NGSIM-style integer, and the reverse."""
 
     ids: dict[str, int] = field(default_factory=dict)
     sids: list[str] = field(default_factory=list)
     """SUMO ids in numbering order: ``sids[n - 1]`` is vehicle ``n`` (the reverse of ``ids``)."""
-    last_lane: dict[int, float] = field(default_factory=dict)
 
 
-def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state: IdState | None = None,
-                 leaders: bool = True) -> pd.DataFrame:
-    """Adapter: SUMO FCD rows -> canonical trajectory table (NGSIM coordinates, SI units).
+@functools.lru_cache(maxsize=16)
+def _internal_lane_map(net_file: str, mtime_ns: int) -> dict[str, str]:
+    """Junction-internal lane -> the normal lane it leads from (``via`` of each connection)."""
+    out = {}
+    for m in re.finditer(r'<connection from="([^"]+)" to="[^"]+" fromLane="(\d+)" toLane="\d+" via="([^"]+)"',
+                         Path(net_file).read_text()):
+        out[m.group(3)] = f"{m.group(1)}_{m.group(2)}"
+    return out
 
-    Vehicle ids become integers numbered by first appearance in the section (ties by SUMO id), as
-    NGSIM numbers them; rows on junction-internal lanes take the vehicle's last mainline lane.
-    With ``state`` the numbering and last lanes carry over from earlier calls (and are updated).
-    """
+
+def _adapter_maps(scenario: Scenario) -> tuple[dict[str, float], dict[str, tuple[float, float, int]]]:
+    """(SUMO lane -> NGSIM lane, vType -> (length, width, NGSIM class)) of a scenario. A
+    junction-internal lane takes the NGSIM lane it leads from: SUMO changes no lanes on a junction,
+    so that is the lane the vehicle was in."""
     site = scenario.site
-    warm = scenario.settings.warmup_s
-    x = fcd["vehicle_x"].to_numpy(np.float64)
-    local_y = x - site.origin_x_m
+    lane_map = {k: float(v) for k, v in site.lane_map().items()}
+    net = scenario.net_file
+    internal = _internal_lane_map(str(net), net.stat().st_mtime_ns) if net.exists() else {}
+    lane_map.update({k: lane_map[v] for k, v in internal.items() if v in lane_map})
+    types = {t["id"]: (float(t["length"]), float(t["width"]),
+                       V_CLASS[t["id"].split("_")[0].replace("moto", "motorcycle")])
+             for t in driver_types(scenario.settings, scenario.seed)}
+    return lane_map, types
+
+
+def adapt_fcd(t_s: np.ndarray, sid: np.ndarray, x: np.ndarray, y: np.ndarray, speed: np.ndarray,
+              accel: np.ndarray, lane: np.ndarray, vtype: np.ndarray, scenario: Scenario,
+              flagged: set[str] = frozenset(), state: IdState | None = None) -> dict[str, np.ndarray]:
+    """The adapter's core on plain arrays (SUMO's FCD columns): canonical columns (NGSIM
+    coordinates, SI units, canonical dtypes) of the rows inside the section, in input order and
+    without ``location``/``period``. :func:`fcd_to_table` and the live loop both use it.
+
+    Vehicle ids are numbered by first appearance (ties by SUMO id), as NGSIM numbers them; with
+    ``state`` the numbering carries over from earlier calls."""
+    site = scenario.site
+    local_y = np.asarray(x, np.float64) - site.origin_x_m
     keep = (local_y > 0.0) & (local_y <= site.section_length_m)  # the upstream edge itself is outside
-    fcd = fcd.loc[keep]
-    local_y = local_y[keep]
-    t = fcd["timestep_time"].to_numpy(np.float64) - warm
-    frame = np.rint(t / FRAME_DT_S).astype(np.int64)
+    if not keep.all():
+        local_y, t_s, sid, y, speed, accel, lane, vtype = (
+            a[keep] for a in (local_y, np.asarray(t_s), np.asarray(sid), np.asarray(y), np.asarray(speed),
+                              np.asarray(accel), np.asarray(lane), np.asarray(vtype)))
+    frame = np.rint((np.asarray(t_s, np.float64) - scenario.settings.warmup_s) / FRAME_DT_S).astype(np.int64)
 
     # strings are factorised once; everything after works on integer codes
-    codes, names = pd.factorize(fcd["vehicle_id"].to_numpy(), sort=True)
+    codes, names = pd.factorize(np.asarray(sid, object), sort=True)
     first = np.full(len(names), np.iinfo(np.int64).max)
     np.minimum.at(first, codes, frame)
     order = np.lexsort((np.arange(len(names)), first))  # by first frame, ties by SUMO id
@@ -161,63 +186,62 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state
     if state is None:
         num[order] = np.arange(1, len(names) + 1)
     else:
+        ids = state.ids
         for j in order:
-            sid = str(names[j])
-            if sid not in state.ids:
-                state.ids[sid] = len(state.ids) + 1
-                state.sids.append(sid)
-            num[j] = state.ids[sid]
+            n = ids.get(names[j])
+            if n is None:
+                n = ids[names[j]] = len(ids) + 1
+                state.sids.append(names[j])
+            num[j] = n
     vehicle_id = num[codes]
 
-    lane_map = site.lane_map()
-    lcodes, lnames = pd.factorize(fcd["vehicle_lane"].to_numpy())
-    lane = np.array([lane_map.get(str(n), np.nan) for n in lnames], np.float64)[lcodes]
-    types = {t["id"]: t for t in driver_types(scenario.settings, scenario.seed)}
-    tcodes, tnames = pd.factorize(fcd["vehicle_type"].to_numpy())
-    length = np.array([float(types[c]["length"]) for c in tnames], np.float32)[tcodes]
-    width = np.array([float(types[c]["width"]) for c in tnames], np.float32)[tcodes]
-    vclass = np.array([V_CLASS[c.split("_")[0].replace("moto", "motorcycle")] for c in tnames], np.int8)[tcodes]
+    lane_map, types = _adapter_maps(scenario)
+    lcodes, lnames = pd.factorize(np.asarray(lane, object))
+    lane_no = np.array([lane_map.get(n, np.nan) for n in lnames], np.float64)[lcodes]
+    tcodes, tnames = pd.factorize(np.asarray(vtype, object))
+    spec = np.array([types[n] for n in tnames], np.float64).reshape(-1, 3)[tcodes]
     is_flagged = np.isin(names, np.array(sorted(flagged), dtype=object)) if flagged else np.zeros(len(names), bool)
-
     f32 = np.float32
-    df = pd.DataFrame({  # canonical dtypes directly, so conform() has nothing to copy
-        "location": categorical(site.name, len(fcd)),
-        "period": categorical(scenario.settings.period, len(fcd)),
+    n = len(frame)
+    return {  # canonical dtypes directly, so conform() has nothing to copy
         "vehicle_id": vehicle_id.astype(np.int32),
         "frame": frame.astype(np.int32),
         "time_s": frame * FRAME_DT_S,
-        "local_x_m": (-fcd["vehicle_y"].to_numpy(np.float64)).astype(f32),
+        "local_x_m": (-np.asarray(y, np.float64)).astype(f32),
         "local_y_m": local_y.astype(f32),
-        "speed_mps": fcd["vehicle_speed"].to_numpy(f32),
-        "accel_mps2": fcd["vehicle_acceleration"].to_numpy(f32),
-        "lane_id": lane,
-        "length_m": length,
-        "width_m": width,
-        "v_class": vclass,
-        "preceding_id": np.zeros(len(fcd), np.int32),
-        "following_id": np.zeros(len(fcd), np.int32),
-        "space_headway_m": np.full(len(fcd), np.nan, f32),
-        "time_headway_s": np.full(len(fcd), np.nan, f32),
+        "speed_mps": np.asarray(speed, f32),
+        "accel_mps2": np.asarray(accel, f32),
+        "lane_id": lane_no,
+        "length_m": spec[:, 0].astype(f32),
+        "width_m": spec[:, 1].astype(f32),
+        "v_class": spec[:, 2].astype(np.int8),
+        "preceding_id": np.zeros(n, np.int32),
+        "following_id": np.zeros(n, np.int32),
+        "space_headway_m": np.full(n, np.nan, f32),
+        "time_headway_s": np.full(n, np.nan, f32),
         "flagged": is_flagged[codes],
-    })
-    order = np.argsort(vehicle_id.astype(np.int64) * (int(frame.max(initial=0)) + 1) + frame, kind="stable")
+    }
+
+
+def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state: IdState | None = None,
+                 leaders: bool = True) -> pd.DataFrame:
+    """Adapter: SUMO FCD rows -> canonical trajectory table (NGSIM coordinates, SI units), sorted
+    by vehicle and frame, with leaders derived (see :func:`adapt_fcd`)."""
+    site = scenario.site
+    cols = adapt_fcd(fcd["timestep_time"].to_numpy(), fcd["vehicle_id"].to_numpy(), fcd["vehicle_x"].to_numpy(),
+                     fcd["vehicle_y"].to_numpy(), fcd["vehicle_speed"].to_numpy(),
+                     fcd["vehicle_acceleration"].to_numpy(), fcd["vehicle_lane"].to_numpy(),
+                     fcd["vehicle_type"].to_numpy(), scenario, flagged, state)
+    n = len(cols["frame"])
+    df = pd.DataFrame({"location": categorical(site.name, n), "period": categorical(scenario.settings.period, n),
+                       **cols})
+    vids, frame = cols["vehicle_id"].astype(np.int64), cols["frame"].astype(np.int64)
+    order = np.argsort(vids * (int(frame.max(initial=0)) + 1) + frame, kind="stable")
     df = df.iloc[order].reset_index(drop=True)
-    lanes = df["lane_id"].to_numpy()
-    vids = df["vehicle_id"].to_numpy()
-    if state is not None and state.last_lane:
-        # a vehicle's first buffered rows on a junction take its lane from before the buffer
-        first_row = np.r_[True, vids[1:] != vids[:-1]]
-        fill = first_row & np.isnan(lanes)
-        lanes = lanes.copy()
-        lanes[fill] = [state.last_lane.get(int(v), np.nan) for v in vids[fill]]
-    lanes = _fill_within(lanes, vids)
-    df["lane_id"] = lanes
+    # lanes unknown to the site (none on the shipped networks) take the vehicle's lane before or after
+    df["lane_id"] = _fill_within(df["lane_id"].to_numpy(), df["vehicle_id"].to_numpy())
     df = df.dropna(subset=["lane_id"])
     df["lane_id"] = df["lane_id"].to_numpy().astype(np.int8)
-    if state is not None:
-        last_row = np.r_[vids[1:] != vids[:-1], True]
-        ok = last_row & ~np.isnan(lanes)
-        state.last_lane.update(zip(vids[ok].tolist(), lanes[ok].tolist()))
     table = conform(df)
     return derive_leaders(table) if leaders else table
 

@@ -26,6 +26,20 @@ class Predictor(nn.Module):
 
     trainable: bool = True
     adversarial: bool = False
+    interacts: bool = True
+    """Whether an agent's prediction depends on the other agents of its scene. Models that do not
+    (False) predict an ego from a batch holding the ego alone."""
+
+    def predict_egos(self, batch: Batch) -> torch.Tensor:
+        """(B, F, 2) each scene's ego prediction (normalised, as ``Prediction.pred[:, 0]``).
+
+        The live loop makes every vehicle of the section an ego of its own scene and uses only the
+        egos' paths; a model computes them here without predicting every neighbour of every scene
+        too. The default runs the whole scene; non-interacting models run the ego alone; the
+        Graph Embedded Transformer overrides it (exact: the same numbers as ``forward``)."""
+        if not self.interacts:
+            return self(batch.first_agent()).pred[:, 0]
+        return self(batch).pred[:, 0]
 
 
 def metres(x: torch.Tensor, batch: Batch) -> torch.Tensor:

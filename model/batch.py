@@ -8,6 +8,8 @@ every checkpoint carries.
 
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -86,6 +88,11 @@ class Batch:
     def target_mask(self) -> torch.Tensor:
         """(B, N, F) bool: future frames that are scored (agent present now and then)."""
         return self.fut_mask & self.agent_mask[:, :, None]
+
+    def first_agent(self) -> "Batch":
+        """The same scenes holding their ego (agent 0) only."""
+        return dataclasses.replace(self, hist=self.hist[:, :1], hist_mask=self.hist_mask[:, :1],
+                                   fut=self.fut[:, :1], fut_mask=self.fut_mask[:, :1])
 
     def to(self, device) -> "Batch":
         return Batch(**{k: v.to(device, non_blocking=True) for k, v in self.__dict__.items()})

@@ -20,6 +20,7 @@ class ConstVelConfig:
 
 
 class ConstantVelocity(Predictor):
+    interacts = False  # agents are encoded and decoded independently
     trainable = False
 
     def __init__(self, cfg: ConstVelConfig = ConstVelConfig(), future: int = 25):

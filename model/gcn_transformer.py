@@ -58,6 +58,8 @@ class GCNTransformerConfig:
 class GCNTransformer(Transformer):
     """The Transformer of :mod:`model.transformer` with GCN input embeddings (and the DA head)."""
 
+    interacts = True  # through the GCN; time is modelled per vehicle
+
     def __init__(self, cfg: GCNTransformerConfig = GCNTransformerConfig(), future: int = 25):
         Predictor.__init__(self)
         self.cfg, self.future = cfg, future
@@ -75,6 +77,19 @@ class GCNTransformer(Transformer):
         x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, F)
         h = self.gc2(self.gc1(x, a), a).permute(0, 2, 1, 3)  # (B, N, H, d)
         return pack_agents(h, batch.agent_mask)
+
+    def predict_egos(self, batch: Batch) -> torch.Tensor:
+        """Egos only, exactly: the first graph convolution runs on every agent of the scene (its
+        embeddings feed the ego's), the second only on the ego's row of the graph, and the
+        Transformer, which attends along time within a vehicle, on the ego's tokens alone - a
+        scene of N agents costs one vehicle's Transformer pass instead of N."""
+        a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
+        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, F)
+        h = self.gc2.rows(self.gc1(x, a), a[:, :, :1])  # (B, H, 1, d)
+        ego = batch.first_agent()
+        tok = pack_agents(h.permute(0, 2, 1, 3), ego.agent_mask)  # (E, H, d)
+        y, _ = self.encode_decode(ego, False, tokens=tok)
+        return unpack_agents(y, ego.agent_mask)[:, 0]
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         am = batch.agent_mask

@@ -53,6 +53,12 @@ class GraphConv(nn.Module):
         h = torch.matmul(a_hat, self.lin(h))  # (B, T, N, C)
         return F.relu(h) if self.act else h
 
+    def rows(self, h: torch.Tensor, a_rows: torch.Tensor) -> torch.Tensor:
+        """The outputs of some nodes only: ``a_rows`` (B, T, R, N) rows of Â. Â (H W + b) =
+        (Â H) W + (Â 1) b, so the neighbours are summed before the (wide) projection."""
+        y = F.linear(torch.matmul(a_rows, h), self.lin.weight) + a_rows.sum(-1, keepdim=True) * self.lin.bias
+        return F.relu(y) if self.act else y
+
 
 # ---------------------------------------------------------------- attention
 

@@ -30,6 +30,7 @@ class LSTMConfig:
 
 
 class LSTMEncDec(Predictor):
+    interacts = False  # agents are encoded and decoded independently
     def __init__(self, cfg: LSTMConfig = LSTMConfig(), future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future

@@ -232,14 +232,20 @@ def train(
 
 
 @torch.no_grad()
-def predict(model, scenes: Scenes, norm: Normalizer, device=None, batch_size: int = 256) -> np.ndarray:
-    """(S, N, F, 2) predicted positions in metres (section coordinates) for every agent."""
+def predict(model, scenes: Scenes, norm: Normalizer, device=None, batch_size: int = 256,
+            egos_only: bool = False) -> np.ndarray:
+    """(S, N, F, 2) predicted positions in metres (section coordinates) for every agent, or with
+    ``egos_only`` (S, F, 2) for each scene's ego (:meth:`Predictor.predict_egos`)."""
     device = device or next((p.device for p in model.parameters()), torch.device("cpu"))
     model.eval()
-    out = np.zeros(scenes.fut_pos.shape, np.float32)
+    shape = scenes.fut_pos.shape
+    out = np.zeros((shape[0],) + shape[2:] if egos_only else shape, np.float32)
     for idx in _batches(len(scenes), batch_size, None):
         b = make_batch(scenes.subset(idx), norm).to(device)
-        out[idx] = to_metres(model(b).pred, b, norm).cpu().numpy()
+        if egos_only:
+            out[idx] = to_metres(model.predict_egos(b)[:, None], b, norm)[:, 0].cpu().numpy()
+        else:
+            out[idx] = to_metres(model(b).pred, b, norm).cpu().numpy()
     return out
 
 

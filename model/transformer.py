@@ -39,6 +39,7 @@ class TransformerConfig:
 
 
 class Transformer(Predictor):
+    interacts = False  # agents are encoded and decoded independently
     def __init__(self, cfg: TransformerConfig = TransformerConfig(), future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future
@@ -50,10 +51,12 @@ class Transformer(Predictor):
     def tokens(self, batch: Batch) -> torch.Tensor:
         return pack_agents(self.embed(agent_inputs(batch)), batch.agent_mask)  # (M, H, d)
 
-    def encode_decode(self, batch: Batch, teacher_forcing: bool) -> tuple[torch.Tensor, torch.Tensor]:
-        """(predictions (M, F, 2), encoder latent (M, H, d)) for the real agents."""
+    def encode_decode(self, batch: Batch, teacher_forcing: bool,
+                      tokens: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """(predictions (M, F, 2), encoder latent (M, H, d)) for the real agents (``tokens``, if
+        given, replaces :meth:`tokens`)."""
         am = batch.agent_mask
-        mem = self.core.encode(self.tokens(batch))
+        mem = self.core.encode(self.tokens(batch) if tokens is None else tokens)
         last = pack_agents(last_observed(batch), am)
         vel = pack_agents(last_velocity(batch), am)
         ratio = batch.step_m / batch.scale_m

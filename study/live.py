@@ -1,25 +1,28 @@
 """Live libsumo runs: a trained checkpoint predicting every vehicle of the section while the
 simulation runs, scored as the truth arrives, optionally driving some vehicles (closed loop).
 
-Every ``predict_every_s`` the loop adapts a rolling 3 s buffer of the section's vehicles with the
-same SUMO adapter as the offline recorder (:func:`gen.sumo_run.fcd_to_table`), cuts the scenes of
-every vehicle with a complete history with the same windowing code
-(:func:`gen.scenes.extract_scenes`, ``require_future=False``), predicts them in one batched pass,
-and keeps each ego's 25 predicted positions until the vehicle reaches them (or leaves). The
-streaming figures are the ego-only, partial-future version of :mod:`model.metrics`, so they equal
-an offline evaluation of the recorded run (tested).
+One context subscription (a circle around the section, :func:`section_circle`) reads the section's
+vehicles each 0.1 s step; every scene frame (0.2 s) their rows go once through the offline
+adapter's core (:func:`gen.sumo_run.adapt_fcd`) into a rolling buffer of the last 3 s. Every
+``predict_every_s`` the scenes of every vehicle with a complete history are cut from that buffer
+with the offline windowing code (:func:`gen.scenes.scenes_from_columns`, ``require_future=False``)
+and predicted in one batched pass of egos only (:meth:`model.base.Predictor.predict_egos`: each
+vehicle once, as the ego of its own scene), and each ego's 25 predicted positions wait for the
+vehicle to reach them (or leave). The streaming figures are the ego-only, partial-future version
+of :mod:`model.metrics`, so they equal an offline evaluation of the recorded run (tested).
 
 With ``drive > 0`` the first ``drive`` vehicles that get a prediction are handed to the model:
 every 0.1 s step they are moved (``vehicle.moveToXY``) along the model's latest predicted path,
-while SUMO's vehicles react to them; :func:`closed_loop_report` compares them with the same
-vehicles in a SUMO-only run of the same seed.
+while SUMO's vehicles react to them, until 2 m before the section's end;
+:func:`closed_loop_report` compares them with the same vehicles in a SUMO-only run of the same seed.
 """
-
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import math
+import re
 import sys
 import tempfile
 import time
@@ -29,8 +32,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.scenes import Scenes, WindowConfig, extract_scenes
-from gen.sumo_run import FRAME_DT_S, IdState, fcd_to_table
+from gen.scenes import WINDOW_COLUMNS, Scenes, WindowConfig, extract_scenes, scenes_from_columns
+from gen.sumo_run import FRAME_DT_S, IdState, adapt_fcd, fcd_to_table
 from model.metrics import TrajectoryMetrics
 from model.train import load_checkpoint, predict
 
@@ -64,6 +67,8 @@ class LiveResult:
     driven: dict[str, int] = field(default_factory=dict)
     collisions: set[str] = field(default_factory=set)
     overlay: dict = field(default_factory=dict)
+    gui_paths_drawn: int = 0
+    """With ``--gui``: the most predicted paths shown in sumo-gui at once (polygons)."""
 
 
 def _check_checkpoint(ck: dict, window: WindowConfig) -> None:
@@ -131,6 +136,34 @@ def _api(gui: bool):
     return api, tc, [tc.VAR_POSITION, tc.VAR_SPEED, tc.VAR_ACCELERATION, tc.VAR_LANE_ID, tc.VAR_TYPE]
 
 
+SECTION_POI = "trajadapt_section"
+
+
+def section_circle(scenario, edges: set[str]) -> tuple[float, float, float]:
+    """(x, y, radius) of a circle, in SUMO coordinates, holding every point of the section's lanes
+    (``edges``, junction-internal ones included) between its upstream and downstream edge: the
+    live loop's one context subscription reads the vehicles inside it, not the whole network's."""
+    site = scenario.site
+    x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
+    pts = []
+    for lane_id, shape in re.findall(r'<lane id="([^"]+)"[^>]*? shape="([^"]+)"', scenario.net_file.read_text()):
+        if lane_id.rsplit("_", 1)[0] not in edges:
+            continue
+        xy = np.array([[float(v) for v in p.split(",")[:2]] for p in shape.split()])
+        for (x0, y0), (x1, y1) in zip(xy[:-1], xy[1:]):  # clip each straight piece to the section
+            lo, hi = max(min(x0, x1), x_lo), min(max(x0, x1), x_hi)
+            if lo > hi:
+                continue
+            for x in (lo, hi):
+                f = 0.0 if x1 == x0 else (x - x0) / (x1 - x0)
+                pts.append((x, y0 + f * (y1 - y0)))
+    if not pts:
+        raise ValueError(f"{scenario.net_file}: no lane of the section's edges lies inside the section")
+    pts = np.asarray(pts)
+    cx, cy = (x_lo + x_hi) / 2, float((pts[:, 1].min() + pts[:, 1].max()) / 2)
+    return cx, cy, float(np.hypot(pts[:, 0] - cx, pts[:, 1] - cy).max()) + 1.0
+
+
 def _draw_paths(api, site, paths_now: dict[int, np.ndarray], drawn: set) -> set:
     """sumo-gui: each ego's predicted path as a polyline polygon (updated in place)."""
     keep = set()
@@ -178,36 +211,42 @@ def run_scenario(cfg: LiveConfig, scenario, model, norm, ck) -> LiveResult:
 
 
 def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveResult:
-    from gen.sumo_run import sumo_command
+    from gen.sumo_run import sumo_command, write_selection
 
     libsumo, tc, vars_ = _api(cfg.gui)
     drawn: set = set()
+    gui_paths = 0
     site = scenario.site
     warm = scenario.settings.warmup_s
     steps = int(round(scenario.end_s / FRAME_DT_S))
-    keep_frames = window.history * window.step  # 10 Hz frames in the rolling buffer
     state = IdState()
-    buffer: list[list[tuple]] = []
-    all_fcd: list[list[tuple]] = []
+    # the rolling buffer: the window columns of the last ``history`` scene frames (5 Hz), each
+    # adapted once when it arrives; all 10 Hz rows are kept for the recorded table
+    buffer: collections.deque = collections.deque(maxlen=window.history)
+    all_fcd: list[tuple[float, list[tuple]]] = []
     score = StreamingScore(window.future, window.dt_s, window.step)
     latencies, counts = [], []
-    driven: dict[str, int] = {}
+    driven: dict[str, int] = {}  # every vehicle handed to the model: SUMO id -> vehicle id
+    active: set[str] = set()  # those it still drives (a vehicle is handed back near the section's end)
     paths: dict[str, np.ndarray] = {}  # SUMO id -> (F, 2) latest predicted path, metres, and its frame
     path_frame: dict[str, int] = {}
     collisions: set[str] = set()
     overlay = {"frames": [], "lane_width_m": site.lane_width_m, "section_length_m": site.section_length_m,
                "lanes": max(len(s.lanes) for s in site.segments), "dt_s": window.dt_s}
     # the offline recorder's FCD keeps the section's edges and junctions only: filter the same way
-    from gen.sumo_run import write_selection
-
     write_selection(scenario)
     edges = {ln.split(":", 1)[1] for ln in scenario.section_edges_file.read_text().split() if ln.startswith("edge:")}
+    cx, cy, radius = section_circle(scenario, edges)
+    x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
     cmd = sumo_command(scenario, None, None)
     if cfg.gui:
         from sumo_scenarios.build import find_binary
 
         cmd = [find_binary("sumo-gui"), *cmd[1:], "--start", "--quit-on-end"]
     libsumo.start(cmd)
+    libsumo.poi.add(SECTION_POI, cx, cy, (0, 0, 0, 0))
+    libsumo.poi.subscribeContext(SECTION_POI, tc.CMD_GET_VEHICLE_VARIABLE, radius, vars_)
+    P, S, A, L, T = vars_
     t_rec = None
     bar = None
     if cfg.progress:
@@ -217,8 +256,6 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
     try:
         for k in range(steps):
             libsumo.simulation.step()
-            for vid in libsumo.simulation.getDepartedIDList():
-                libsumo.vehicle.subscribe(vid, vars_)
             co = libsumo.simulation.getCollidingVehiclesIDList()
             if co:
                 collisions.update(co)
@@ -231,62 +268,44 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
             if t_rec is None:
                 t_rec = time.perf_counter()  # the real-time factor counts the recorded part only
             frame = int(round((t_sim - warm) / FRAME_DT_S))
-            res = libsumo.vehicle.getAllSubscriptionResults()
-            # plain tuples per step (a DataFrame is built only when a prediction is due)
-            x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
-            rows = [(t_sim, sid, p[0], p[1], d[tc.VAR_SPEED], d[tc.VAR_ACCELERATION], d[tc.VAR_LANE_ID], d[tc.VAR_TYPE])
-                    for sid, d in res.items() for p in (d[tc.VAR_POSITION],)
-                    if x_lo <= p[0] <= x_hi and d[tc.VAR_LANE_ID].rsplit("_", 1)[0] in edges]
-            buffer.append(rows)
-            all_fcd.append(rows)
-            if len(buffer) > keep_frames + 1:
-                buffer.pop(0)
-            # drive the handed-over vehicles along their latest predicted path
-            for sid in list(driven):
-                if sid not in paths or sid not in res:
-                    continue
-                p, f0 = paths[sid], path_frame[sid]
-                j = (frame + 1 - f0) / window.step - 1  # path index of the next 0.1 s step
-                if j >= len(p) - 1:
-                    continue
-                lo = int(np.floor(j))
-                if lo < 0:
-                    cur = np.array([-res[sid][tc.VAR_POSITION][1], res[sid][tc.VAR_POSITION][0] - site.origin_x_m])
-                    nxt = cur + (p[0] - cur) * (j + 1)
-                else:
-                    nxt = p[lo] + (p[lo + 1] - p[lo]) * (j - lo)
-                local_x, local_y = float(nxt[0]), float(nxt[1])
-                if local_y > site.section_length_m - 2.0:
-                    driven.pop(sid)
-                    continue
-                x, y = local_y + site.origin_x_m, -local_x
-                old = res[sid][tc.VAR_POSITION]
-                angle = math.degrees(math.atan2(x - old[0], y - old[1]))
-                libsumo.vehicle.moveToXY(sid, "", -1, x, y, angle, 2)
-            if frame % every:
+            res = libsumo.poi.getContextSubscriptionResults(SECTION_POI)
+            # plain tuples per step; adapted to arrays only at scene frames
+            rows = [(sid, p[0], p[1], d[S], d[A], d[L], d[T]) for sid, d in res.items() for p in (d[P],)
+                    if x_lo <= p[0] <= x_hi and d[L].rsplit("_", 1)[0] in edges]
+            all_fcd.append((t_sim, rows))
+            if active:
+                _drive(libsumo, site, res, P, active, paths, path_frame, frame, window)
+            if frame % window.step:
                 continue
             t0 = time.perf_counter()
-            table = fcd_to_table(_fcd_frame(buffer), scenario, set(), state, leaders=False)
-            now = table[table["frame"] == frame]
-            score.observe(now["vehicle_id"].to_numpy(), frame, now["local_x_m"].to_numpy(np.float64),
-                          now["local_y_m"].to_numpy(np.float64))
+            now = _adapt(t_sim, rows, scenario, state)
+            buffer.append(now)
+            score.observe(now["vehicle_id"], frame, now["local_x_m"].astype(np.float64), now["local_y_m"].astype(np.float64))
             score.expire(frame)
-            scenes = extract_scenes(table, window, source="sumo", seed=scenario.seed, site=site,
-                                    require_future=False, current_frames=np.array([frame]))
+            if frame % every:
+                continue
+            cols = {c: np.concatenate([b[c] for b in buffer]) for c in WINDOW_COLUMNS}
+            scenes = scenes_from_columns(cols, site.name, scenario.settings.period, window, source="sumo",
+                                         seed=scenario.seed, site=site, require_future=False,
+                                         current_frames=np.array([frame]))
             pred = np.zeros((0, window.future, 2), np.float32)
             if len(scenes):
-                pred = predict(model, scenes, norm)[:, 0]  # (E, F, 2) each ego's own path
-                score.add(scenes.agent_id[:, 0], scenes.frame, pred)
-                for e, vid in enumerate(scenes.agent_id[:, 0].tolist()):
-                    sid = state.sids[vid - 1]
-                    if cfg.drive and len(driven) < cfg.drive and sid not in driven and not sid.startswith("_"):
-                        driven[sid] = vid
-                    if sid in driven:
-                        paths[sid], path_frame[sid] = pred[e], frame
+                pred = predict(model, scenes, norm, egos_only=True)  # (E, F, 2): each vehicle once, as an ego
+                egos = scenes.agent_id[:, 0]
+                score.add(egos, scenes.frame, pred)
+                if len(driven) < cfg.drive or active:
+                    for e, vid in enumerate(egos.tolist()):
+                        sid = state.sids[vid - 1]
+                        if cfg.drive and len(driven) < cfg.drive and sid not in driven and not sid.startswith("_"):
+                            driven[sid] = vid
+                            active.add(sid)
+                        if sid in active:
+                            paths[sid], path_frame[sid] = pred[e], frame
                 if cfg.gui:
-                    drawn = _draw_paths(libsumo, site, dict(zip(scenes.agent_id[:, 0].tolist(), pred)), drawn)
+                    drawn = _draw_paths(libsumo, site, dict(zip(egos.tolist(), pred)), drawn)
+                    gui_paths = max(gui_paths, len(drawn))
             latencies.append(1000 * (time.perf_counter() - t0))
-            counts.append(int(len(now)))
+            counts.append(int(len(now["frame"])))
             if frame * FRAME_DT_S <= cfg.overlay_s:
                 overlay["frames"].append(_overlay_frame(frame, now, scenes, pred, set(driven.values()), score))
     finally:
@@ -295,24 +314,66 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
         libsumo.close()
     wall = time.perf_counter() - (t_rec if t_rec is not None else time.perf_counter())
     rtf = (scenario.end_s - warm) / wall if wall > 0 else float("inf")
-    full = fcd_to_table(_fcd_frame(all_fcd), scenario, set(), IdState(dict(state.ids), list(state.sids))) if any(all_fcd) else None
-    if full is None:
+    if any(rows for _, rows in all_fcd):
+        full = fcd_to_table(_fcd_frame(all_fcd), scenario, set(), IdState(dict(state.ids), list(state.sids)))
+    else:
         from gen.table import empty_table
 
         full = empty_table()
-    return LiveResult(score.metrics.compute(), rtf, latencies, counts, full, driven, collisions, overlay)
+    return LiveResult(score.metrics.compute(), rtf, latencies, counts, full, driven, collisions, overlay, gui_paths)
+
+
+def _adapt(t_sim: float, rows: list[tuple], scenario, state: IdState) -> dict[str, np.ndarray]:
+    """One step's rows through the offline adapter's core (:func:`gen.sumo_run.adapt_fcd`)."""
+    if rows:
+        sid, x, y, v, a, lane, vtype = (np.array(c) for c in zip(*rows))
+    else:
+        sid = lane = vtype = np.zeros(0, object)
+        x = y = v = a = np.zeros(0)
+    cols = adapt_fcd(np.full(len(x), t_sim), sid, x, y, v, a, lane, vtype, scenario, state=state)
+    ok = ~np.isnan(cols["lane_id"])  # every lane of a built network is known; anything else is left out
+    cols = {k: c[ok] for k, c in cols.items()}
+    cols["lane_id"] = cols["lane_id"].astype(np.int8)
+    return cols
+
+
+def _drive(api, site, res: dict, P: int, active: set, paths: dict, path_frame: dict, frame: int,
+           window: WindowConfig) -> None:
+    """Move the handed-over vehicles along their latest predicted path for the next 0.1 s step;
+    hand them back to SUMO 2 m before the section's end."""
+    for sid in list(active):
+        if sid not in paths or sid not in res:
+            continue
+        p, f0 = paths[sid], path_frame[sid]
+        j = (frame + 1 - f0) / window.step - 1  # path index of the next 0.1 s step
+        if j >= len(p) - 1:
+            continue
+        lo = int(np.floor(j))
+        old = res[sid][P]
+        if lo < 0:
+            cur = np.array([-old[1], old[0] - site.origin_x_m])
+            nxt = cur + (p[0] - cur) * (j + 1)
+        else:
+            nxt = p[lo] + (p[lo + 1] - p[lo]) * (j - lo)
+        local_x, local_y = float(nxt[0]), float(nxt[1])
+        if local_y > site.section_length_m - 2.0:
+            active.discard(sid)
+            continue
+        x, y = local_y + site.origin_x_m, -local_x
+        angle = math.degrees(math.atan2(x - old[0], y - old[1]))
+        api.vehicle.moveToXY(sid, "", -1, x, y, angle, 2)
 
 
 FCD_COLUMNS = ["timestep_time", "vehicle_id", "vehicle_x", "vehicle_y", "vehicle_speed", "vehicle_acceleration",
                "vehicle_lane", "vehicle_type"]
 
 
-def _fcd_frame(steps: list[list[tuple]]) -> pd.DataFrame:
+def _fcd_frame(steps: list[tuple[float, list[tuple]]]) -> pd.DataFrame:
     """Buffered steps as SUMO's FCD columns, for the same adapter the offline recorder uses."""
-    return pd.DataFrame([r for step in steps for r in step], columns=FCD_COLUMNS)
+    return pd.DataFrame([(t, *r) for t, rows in steps for r in rows], columns=FCD_COLUMNS)
 
 
-def _overlay_frame(frame, now: pd.DataFrame, scenes: Scenes, pred: np.ndarray, driven_ids: set, score) -> dict:
+def _overlay_frame(frame, now: dict, scenes: Scenes, pred: np.ndarray, driven_ids: set, score) -> dict:
     """One overlay frame: vehicles, each ego's predicted path (1 point per 0.2 s), live figures."""
     veh = [[int(v), round(float(x), 2), round(float(y), 2), round(float(ln), 1), round(float(w), 1), int(v in driven_ids)]
            for v, x, y, ln, w in zip(now["vehicle_id"], now["local_x_m"], now["local_y_m"], now["length_m"], now["width_m"])]

@@ -226,9 +226,9 @@ def write_routes(site: SiteSpec, settings: PeriodSettings, seed: int, end_s: flo
         vph = settings.main_vph * s
         # the two right lanes send offramp_share of their vehicles to the off-ramp
         to_off = settings.offramp_share * vph if off and idx < 2 else 0.0
-        rows.append(_flow(f"main_L{lane_no}", first.name, last.name, vph - to_off, idx, end_s))
+        rows.append(_flow(f"main_L{lane_no}", first.name, last.name, vph - to_off, idx, end_s, MAIN_DEPART_POS))
         if to_off > 0:
-            rows.append(_flow(f"main_L{lane_no}_off", first.name, off[0].name, to_off, idx, end_s))
+            rows.append(_flow(f"main_L{lane_no}_off", first.name, off[0].name, to_off, idx, end_s, MAIN_DEPART_POS))
     for ramp in on:
         weave = 0.2 if off else 0.0
         rows.append(_flow(f"{ramp.name}_main", ramp.name, last.name, settings.onramp_vph * (1 - weave), 0, end_s))
@@ -239,13 +239,25 @@ def write_routes(site: SiteSpec, settings: PeriodSettings, seed: int, end_s: flo
     return path
 
 
-def _flow(fid: str, src: str, dst: str, vph: float, lane: int, end_s: float) -> str:
+NETWORK_VERSION = 2
+"""Bumped whenever the networks or the way traffic is inserted change, so calibration rounds made
+on another version are set aside instead of being compared with new ones (2: a loading stretch
+upstream with ``random_free`` insertion)."""
+
+MAIN_DEPART_POS = "random_free"
+"""Where mainline vehicles enter the first (loading) segment: any free position along it. With
+``base`` (the edge's start) SUMO's insertion check for IDM drivers admits only ~1,400 veh/h per
+lane, below the US-101 flows (measured: section flow stuck at ~7,000 veh/h whatever the demand,
+8,750 veh/h with ``random_free`` at the same demand)."""
+
+
+def _flow(fid: str, src: str, dst: str, vph: float, lane: int, end_s: float, depart_pos: str = "base") -> str:
     if vph < 0.5:  # no demand: no flow (an exponential period needs a positive rate)
         return ""
     rate = vph / 3600.0  # vehicles per second
     return "  <flow " + _attrs(
         id=fid, type="mix", begin="0", end=f"{end_s:.1f}", period=f"exp({rate:.6f})",
-        **{"from": src}, to=dst, departLane=lane, departSpeed="max", departPos="base",
+        **{"from": src}, to=dst, departLane=lane, departSpeed="max", departPos=depart_pos,
     ) + "/>"
 
 

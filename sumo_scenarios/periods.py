@@ -117,23 +117,35 @@ CALIBRATED_FILE = Path(__file__).with_name("calibrated.json")
 
 
 def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
-    """``base`` with the calibrated parameters (demand, on-ramp demand, bottleneck lanes and
-    speed, median time headway) replaced."""
-    drivers = dataclasses.replace(base.drivers, tau_s=(float(params["tau_s"]),) + tuple(base.drivers.tau_s[1:]))
-    return dataclasses.replace(base, main_vph=float(params["main_vph"]), onramp_vph=float(params["onramp_vph"]),
-                               bottleneck_lanes=int(params["bottleneck_lanes"]),
-                               bottleneck_speed_mps=float(params["bottleneck_speed_mps"]), drivers=drivers)
+    """``base`` with calibrated parameters replaced: demand, on-ramp demand, bottleneck lanes and
+    speed, median time headway (``tau_s``), and, from the driver stage, the log-spread of the time
+    headway (``tau_sd``) and the median jam distance (``min_gap_m``). Absent keys keep ``base``'s."""
+    d = base.drivers
+    tau = d.tau_s
+    tau = (float(params.get("tau_s", tau[0])), float(params.get("tau_sd", tau[1]))) + tuple(tau[2:])
+    gap = d.min_gap_m
+    gap = (float(params.get("min_gap_m", gap[0])),) + tuple(gap[1:])
+    drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap)
+    return dataclasses.replace(
+        base, main_vph=float(params.get("main_vph", base.main_vph)),
+        onramp_vph=float(params.get("onramp_vph", base.onramp_vph)),
+        bottleneck_lanes=int(params.get("bottleneck_lanes", base.bottleneck_lanes)),
+        bottleneck_speed_mps=float(params.get("bottleneck_speed_mps", base.bottleneck_speed_mps)), drivers=drivers)
 
 
-def _calibrated() -> dict[tuple[str, str], PeriodSettings]:
-    """The presets: first settings with the fitted parameters of ``calibrated.json`` applied."""
+def _calibrated(path: Path = CALIBRATED_FILE) -> dict[tuple[str, str], PeriodSettings]:
+    """The presets: first settings with the fitted parameters of ``calibrated.json`` applied, and
+    a period's driver fit on top where it was made on the same macroscopic fit."""
     out = dict(FIRST_SETTINGS)
-    if CALIBRATED_FILE.exists():
-        fitted = json.loads(CALIBRATED_FILE.read_text()).get("periods", {})
+    if path.exists():
+        fitted = json.loads(path.read_text()).get("periods", {})
         for key, entry in fitted.items():
             loc, per = key.split(":")
             if (loc, per) in out:
                 out[(loc, per)] = with_params(out[(loc, per)], entry["best"]["params"])
+                drv = entry.get("drivers")
+                if drv and drv.get("base_params") == entry["best"]["params"]:
+                    out[(loc, per)] = with_params(out[(loc, per)], drv["best"]["params"])
     return out
 
 

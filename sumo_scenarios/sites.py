@@ -68,7 +68,9 @@ class SiteSpec:
     lane_width_m: float
     """Lane width, metres."""
     segments: tuple[Segment, ...]
-    """Mainline segments from upstream to downstream, contiguous."""
+    """Mainline segments from upstream to downstream, contiguous. Mainline vehicles are inserted
+    anywhere along the first one where there is room (the loading stretch), so its length, and
+    the stretch between it and the section, matter for how traffic arrives."""
     ramps: tuple[Ramp, ...] = ()
     """On- and off-ramps."""
     main_lanes: tuple[int, ...] = ()
@@ -126,7 +128,8 @@ I80 = SiteSpec(
     section_length_m=round(1650 * FT, 1),
     lane_width_m=3.66,
     segments=(
-        Segment("up", -600.0, 0.0, (6, 5, 4, 3, 2, 1)),
+        Segment("load", -1000.0, -400.0, (6, 5, 4, 3, 2, 1)),
+        Segment("up", -400.0, 0.0, (6, 5, 4, 3, 2, 1)),
         Segment("s0", 0.0, 180.0, (6, 5, 4, 3, 2, 1)),
         Segment("s1", 180.0, 320.0, (7, 6, 5, 4, 3, 2, 1)),
         Segment("s2", 320.0, round(1650 * FT, 1), (6, 5, 4, 3, 2, 1)),
@@ -148,7 +151,8 @@ US101 = SiteSpec(
     section_length_m=round(2100 * FT, 1),
     lane_width_m=3.5,
     segments=(
-        Segment("up", -600.0, 0.0, (5, 4, 3, 2, 1)),
+        Segment("load", -1000.0, -400.0, (5, 4, 3, 2, 1)),
+        Segment("up", -400.0, 0.0, (5, 4, 3, 2, 1)),
         Segment("s0", 0.0, round(500 * FT, 1), (5, 4, 3, 2, 1)),
         Segment("s1", round(500 * FT, 1), round(1400 * FT, 1), (6, 5, 4, 3, 2, 1)),
         Segment("s2", round(1400 * FT, 1), round(2100 * FT, 1), (5, 4, 3, 2, 1)),

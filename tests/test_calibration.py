@@ -75,6 +75,11 @@ def test_merge_keeps_every_round_and_the_best():
     r2 = {"best": {"objective": 0.4}, "trials": [{"objective": 0.4}], "command": "b", "search": {}}
     m = merge_entry(merge_entry(None, r1), r2)
     assert m["best"]["objective"] == 0.3 and [r["command"] for r in m["rounds"]] == ["a", "b"]
+    # a round on a newer network sets the older ones aside, whatever their objective
+    r3 = {"best": {"objective": 0.9}, "trials": [{"objective": 0.9}], "command": "c", "search": {}, "network": 2}
+    m3 = merge_entry(m, r3)
+    assert m3["best"]["objective"] == 0.9 and [r["command"] for r in m3["rounds"]] == ["c"]
+    assert [r["command"] for r in m3["superseded"]] == ["a", "b"]
 
 
 def test_report_on_a_short_run(tmp_path, capsys):
@@ -90,3 +95,15 @@ def test_report_on_a_short_run(tmp_path, capsys):
     for stem in ("i80-0400-0415", "us101-0750-0805"):
         assert (out / f"{stem}-spacetime.png").stat().st_size > 5000
         assert (out / f"{stem}-profile.png").stat().st_size > 3000
+
+
+def test_driver_fit_applies_only_on_its_own_macroscopic_fit(tmp_path):
+    from sumo_scenarios.periods import _calibrated
+
+    fit = {"main_vph": 8000.0, "onramp_vph": 700.0, "bottleneck_lanes": 5, "bottleneck_speed_mps": 15.0, "tau_s": 1.2}
+    drivers = {"base_params": fit, "best": {"params": dict(fit, tau_s=1.1, tau_sd=0.3, min_gap_m=2.2)}}
+    f = tmp_path / "c.json"
+    for base, applied in ((fit, True), (dict(fit, main_vph=9000.0), False)):
+        f.write_text(json.dumps({"periods": {"i80:0400-0415": {"best": {"params": base}, "drivers": drivers}}}))
+        d = _calibrated(f)[("i80", "0400-0415")].drivers
+        assert (d.tau_s[:2], d.min_gap_m[0]) == (((1.1, 0.3), 2.2) if applied else ((1.2, 0.57), 1.7))

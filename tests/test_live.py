@@ -127,3 +127,25 @@ def test_empty_section(tmp_path, checkpoints):
     model, norm, ck = load_checkpoint(checkpoints["const_vel"])
     res = run_scenario(LiveConfig(checkpoints["const_vel"], progress=False), sc, model, norm, ck)
     assert res.metrics["count"]["1s"] == 0 and not np.isfinite(res.metrics["ade"])
+
+
+def test_gui_draws_predicted_paths(scenario, checkpoints, monkeypatch):
+    """``--gui``: the same run in sumo-gui through TraCI (on a virtual X display), with the
+    predicted paths drawn as polygons, scores the same as the headless libsumo run."""
+    xvfb = shutil.which("Xvfb")
+    if xvfb is None:
+        pytest.skip("no Xvfb to show sumo-gui on (Debian: apt install xvfb; .ci/run installs it)")
+    model, norm, ck = load_checkpoint(checkpoints["const_vel"])
+    headless = run_scenario(LiveConfig(checkpoints["const_vel"], progress=False), scenario, model, norm, ck)
+    proc = subprocess.Popen([xvfb, "-displayfd", "1", "-screen", "0", "1280x800x24", "-nolisten", "tcp"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        display = proc.stdout.readline().strip()
+        assert display, "Xvfb did not report a display"
+        monkeypatch.setenv("DISPLAY", f":{display}")
+        gui = run_scenario(LiveConfig(checkpoints["const_vel"], progress=False, gui=True), scenario, model, norm, ck)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    assert gui.gui_paths_drawn > 5
+    assert gui.metrics == headless.metrics

@@ -172,3 +172,26 @@ def test_unknown_model_and_setting():
         registry.build("cnn")
     with pytest.raises(ValueError, match="no setting"):
         registry.make_config("lstm", {"heads": 3})
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_predict_egos_equals_the_full_scene(name, sc):
+    """The live loop's ego-only pass gives every ego the path the whole-scene pass gives it."""
+    torch.manual_seed(1)
+    m = tiny(name).eval()
+    with torch.no_grad():
+        for p in m.parameters():  # random heads too: a zero-initialised correction would hide everything
+            p.normal_(0, 0.3)
+    b = make_batch(sc, Normalizer.fit(sc))
+    assert b.hist.shape[1] > 1
+    with torch.no_grad():
+        full = m(b).pred[:, 0]
+        ego = m.predict_egos(b)
+        torch.testing.assert_close(ego, full, rtol=1e-4, atol=1e-5)
+        if m.interacts and name != "const_vel":
+            # not vacuous: the ego's path does depend on its neighbours
+            moved = dataclasses.replace(b, hist=b.hist.clone())
+            moved.hist[:, 1:] += 0.05 * moved.hist_mask[:, 1:, :, None]
+            assert not torch.allclose(m.predict_egos(moved), ego)
+    out = predict(m, sc, Normalizer.fit(sc), egos_only=True)
+    np.testing.assert_allclose(out, predict(m, sc, Normalizer.fit(sc))[:, 0], rtol=1e-4, atol=1e-4)
