@@ -46,6 +46,10 @@ def main(argv=None) -> int:
             train(name, registry.make_config(name), scenes, scenes,
                   TrainConfig(epochs=1, max_batches_per_epoch=1, progress=False), td / f"{name}.pt")
             cks[name] = td / f"{name}.pt"
+        # the floor: libsumo stepping the same scenario with no subscription and no Python work
+        scn = build_scenario(site, settings, 0, a.minutes, td / "bare")
+        bare = _bare_rtf(scn)
+        print(f"bare libsumo, same scenario: {bare:.2f} x real time over the recorded {a.minutes * 60:.0f} s")
         runs = [("const_vel", 0.2, a.minutes), ("gcn_transformer_da", 1.0, a.da_s / 60), ("gcn_transformer_da", 0.2, a.da_fast_s / 60)]
         print(f"I-80 congested, {a.warmup_s:.0f} s warm-up; one process, {__import__('torch').get_num_threads()} torch threads")
         print(f"{'model':20s} {'every':>6s} {'sim s':>6s} {'RTF':>7s} {'p50 ms':>8s} {'p95 ms':>8s} {'vehicles':>9s}")
@@ -58,7 +62,7 @@ def main(argv=None) -> int:
             lat = np.asarray(res.step_latency_ms)
             veh = np.asarray(res.section_vehicles)
             print(f"{name:20s} {every:6.1f} {rec_s:6.0f} {res.rtf:7.2f} {np.percentile(lat, 50):8.1f} "
-                  f"{np.percentile(lat, 95):8.1f} {veh.mean():9.0f}")
+                  f"{np.percentile(lat, 95):8.1f} {veh.mean():9.0f}   ({res.rtf / bare:.2f} of bare libsumo)")
             # latency against the number of vehicles in the section: quartile bins of the count
             edges = np.unique(np.percentile(veh, [0, 25, 50, 75, 100]).round())
             parts = []
@@ -69,6 +73,28 @@ def main(argv=None) -> int:
                                  f"p95 {np.percentile(lat[sel], 95):.1f} ms")
             print(f"{'':20s} " + "; ".join(parts))
     return 0
+
+
+def _bare_rtf(scenario) -> float:
+    """Real-time factor of plain ``simulation.step()`` calls over the recorded part (warm-up excluded)."""
+    import time
+
+    import libsumo
+
+    from gen.sumo_run import sumo_command
+
+    libsumo.start(sumo_command(scenario, None, None))
+    try:
+        warm_steps = int(round(scenario.settings.warmup_s / 0.1))
+        for _ in range(warm_steps):
+            libsumo.simulation.step()
+        t0 = time.perf_counter()
+        for _ in range(int(round(scenario.end_s / 0.1)) - warm_steps):
+            libsumo.simulation.step()
+        wall = time.perf_counter() - t0
+    finally:
+        libsumo.close()
+    return (scenario.end_s - scenario.settings.warmup_s) / wall
 
 
 if __name__ == "__main__":

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.macro import CELL_M, field_figures, fields, profile_kmh, read_real_fields, table_figures
+from gen.macro import AUX_LANES, CELL_M, aux_shares, field_figures, fields, profile_kmh, read_real_fields, table_figures
 from sumo_scenarios.build import NETWORK_VERSION
 from sumo_scenarios.periods import with_params
 
@@ -45,6 +45,11 @@ def objective(sim: dict, real: dict, sim_profile: np.ndarray, real_profile: np.n
     n = min(len(sim_profile), len(real_profile))
     prof = np.sqrt(np.nanmean((sim_profile[:n] - real_profile[:n]) ** 2)) / np.nanmean(real_profile[:n])
     return float(main + 0.5 * pct + 0.5 * prof)
+
+
+def aux_error(sim: float, real: float) -> float:
+    """US-101: half the relative error of the share of time spent in the auxiliary and ramp lanes."""
+    return 0.5 * abs(sim - real) / real
 
 
 def headway_error(sim: dict, real: dict) -> float:
@@ -88,6 +93,10 @@ def score(args) -> dict:
     obj = objective(sim, real, sim_prof, profile_kmh(real_f))
     out = {"params": params, "objective": obj, "sim": sim, "real": real, "teleports": stats.teleports,
            "collisions": stats.collisions, "wall_s": time.perf_counter() - t0}
+    if location in AUX_LANES:
+        sim_aux, real_aux = aux_shares(table, macro, location, period)
+        out.update(aux_share={"sim": sim_aux, "real": real_aux}, objective=obj + aux_error(sim_aux, real_aux))
+        obj = out["objective"]
     if pairs is not None:
         import pandas as pd
 
@@ -110,7 +119,7 @@ def driver_candidates(fitted: dict, rng: np.random.Generator, n: int) -> list[di
     return out
 
 
-SEARCH = {"main_vph_factor": (0.85, 1.35), "onramp_vph_factor": (0.6, 1.4), "bottleneck_speed_mps": (6.0, 28.0),
+SEARCH = {"main_vph_factor": (0.85, 1.35), "onramp_vph_factor": (0.3, 1.4), "bottleneck_speed_mps": (6.0, 28.0),
           "tau_s": (0.7, 1.5), "bottleneck_lanes_below_mainline": (0, 3)}
 """The random-search box: factors of the first settings' demands, absolute speed and headway."""
 
@@ -176,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
         return _driver_stage(a, argv)
     todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
     result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
-    result["objective"] = objective.__doc__.strip().replace("\n    ", " ")
+    result["objective"] = (objective.__doc__.strip().replace("\n    ", " ") + " " + aux_error.__doc__.strip())
     result["command"] = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
     ctx = mp.get_context("spawn")
     with ctx.Pool(a.workers) as pool:
@@ -198,10 +207,15 @@ def main(argv: list[str] | None = None) -> int:
                   f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
                   f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "
                   f"density {best['sim']['density_vpkm']:.0f} vs {best['real']['density_vpkm']:.0f} veh/km)", file=sys.stderr)
-            tmp = a.out.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
-            tmp.replace(a.out)
+            _write(result, a.out)
     return 0
+
+
+def _write(result: dict, path: Path) -> None:
+    """The results file, whole or not at all (written under a temporary name, then renamed)."""
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+    tmp.replace(path)
 
 
 def _driver_stage(a, argv) -> int:
@@ -219,18 +233,15 @@ def _driver_stage(a, argv) -> int:
             cands = [dict(fitted)] + driver_candidates(fitted, rng, a.trials)  # the fit as it is, first
             trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro), str(a.pairs)) for c in cands])
             best = min(trials, key=lambda r: r["objective"])
-            entry["drivers"] = {"base_params": fitted, "best": best, "trials": trials, "minutes": a.minutes,
-                                "seed": a.seed, "search": DRIVER_SEARCH, "command": command,
-                                "network": NETWORK_VERSION,
-                                "objective": "objective() of the macroscopic fit + headway_error() against the pairs"}
+            entry["drivers"] = dict(base_params=fitted, best=best, trials=trials, minutes=a.minutes, seed=a.seed,
+                                    search=DRIVER_SEARCH, command=command, network=NETWORK_VERSION,
+                                    objective="objective() of the macroscopic fit + headway_error() against the pairs")
             hs, hr = best["sim_headways"], best["real_headways"]
             print(f"{loc} {per} drivers: objective {best['objective']:.3f} (fit as it is: {trials[0]['objective']:.3f}) "
                   f"with T {best['params']['tau_s']} s, spread {best['params'].get('tau_sd')}, s0 {best['params'].get('min_gap_m')}; "
                   f"time headway p10/50/90 {hs['th_p10']:.2f}/{hs['th_p50']:.2f}/{hs['th_p90']:.2f} vs "
                   f"{hr['th_p10']:.2f}/{hr['th_p50']:.2f}/{hr['th_p90']:.2f} s", file=sys.stderr)
-            tmp = a.out.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
-            tmp.replace(a.out)
+            _write(result, a.out)
     return 0
 
 

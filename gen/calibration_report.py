@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.macro import (CELL_M, REAL_FILES, field_figures, fields, pairs_headways, profile_kmh, read_real_fields,
+from gen.macro import (CELL_M, REAL_FILES, aux_shares, field_figures, fields, pairs_headways, profile_kmh, read_real_fields,
                        table_figures, table_headways)
 
 FT = 0.3048
@@ -75,14 +75,6 @@ def headway_rows(sim: pd.DataFrame, pairs: pd.DataFrame) -> list[str]:
     return rows
 
 
-def aux_share(sim: pd.DataFrame, macro: Path, period_index: int) -> tuple[float, float]:
-    """Share of time spent in lanes 6-8 (US-101), simulated and real (per-lane densities)."""
-    s = float((sim["lane_id"] >= 6).mean())
-    cols = slice(int(period_index * 277 / 3), int((period_index + 1) * 277 / 3))
-    lanes = [np.loadtxt(macro / f"NGSIM_US101_Lane{k}_Density_Data.txt.gz")[:, cols].mean() for k in ("1", "2", "3", "4", "5", "678")]
-    return s, float(lanes[-1] / sum(lanes))
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="calibration-report", description=__doc__.split("\n\n")[0])
     p.add_argument("--macro", type=Path, required=True)
@@ -118,8 +110,7 @@ def main(argv: list[str] | None = None) -> int:
         if loc == "i80" and per == "0400-0415" and a.pairs is not None and a.pairs.exists():
             extra += headway_rows(sim, pd.read_parquet(a.pairs))
         if loc == "us101":
-            k = REAL_FILES[(loc, per)][1]
-            ss, rs = aux_share(sim, a.macro, k)
+            ss, rs = aux_shares(sim, a.macro, loc, per)
             extra.append(f"\nUS-101 {per}: share of time spent in lanes 6-8 (auxiliary and ramps): SUMO {100 * ss:.1f} %, real {100 * rs:.1f} %")
     text = "\n".join(md + extra) + "\n"
     (a.out / "calibration.md").write_text(text)

@@ -50,7 +50,10 @@ class RunSpec:
         return s if self.warmup_s is None else dataclasses.replace(s, warmup_s=self.warmup_s)
 
     def key(self) -> str:
+        from sumo_scenarios.build import NETWORK_VERSION
+
         blob = json.dumps({"settings": self.settings().to_dict(), "minutes": self.minutes, "seed": self.seed,
+                           "site": repr(get_site(self.location)), "network": NETWORK_VERSION,
                            "window": asdict(self.window), "ngsim_txt": self.ngsim_txt, "versions": versions()},
                           sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]

@@ -136,3 +136,22 @@ def table_headways(table) -> dict[str, float]:
 def pairs_headways(pairs) -> dict[str, float]:
     """:func:`headway_figures` of the real car-following pairs file."""
     return headway_figures(pairs["time_headway"].to_numpy(), pairs["space_headway"].to_numpy())
+
+
+AUX_LANES = {"us101": 6}
+"""Sites whose lanes from this number up are auxiliary and ramp lanes (US-101: 6, 7, 8)."""
+
+
+def aux_shares(table, macro_dir: str | Path, location: str, period: str) -> tuple[float, float]:
+    """Share of vehicle time in the auxiliary and ramp lanes (US-101 lanes 6-8), simulated (rows
+    of ``table``) and real (the published per-lane density fields, lanes 6-8 against all)."""
+    first = AUX_LANES[location]
+    sim = float((table["lane_id"] >= first).mean()) if len(table) else float("nan")
+    k = REAL_FILES[(location, period)][1]
+    d = Path(macro_dir)
+    dens = []
+    for lane in ("1", "2", "3", "4", "5", "678"):
+        a = np.loadtxt(d / f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz")
+        n = a.shape[1]
+        dens.append(a[:, int(k * n / 3): int((k + 1) * n / 3)].mean())
+    return sim, float(dens[-1] / sum(dens))

@@ -180,8 +180,9 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
 
     Level 0 is free flow: the bottleneck is removed (all lanes open at the limit) and demand is
     55 % of the calibrated periods'. Between 0 and 1 the demand, bottleneck speed and bottleneck
-    lane count are interpolated piecewise-linearly through the recorded periods placed at their
-    ``congestion`` level; level 1 is a jam: demand of the most congested period with the
+    lane count and the drivers' median time headway, its spread and median jam distance are
+    interpolated piecewise-linearly through the recorded periods placed at their ``congestion``
+    level; level 1 is a jam: demand of the most congested period with the
     bottleneck at 4 m/s and one lane fewer.
     """
     if not 0.0 <= level <= 1.0:
@@ -216,4 +217,9 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
         onramp_vph=mix(lo.onramp_vph, hi.onramp_vph),
         bottleneck_lanes=int(round(mix(lo.bottleneck_lanes, hi.bottleneck_lanes))),
         bottleneck_speed_mps=mix(lo.bottleneck_speed_mps, hi.bottleneck_speed_mps),
+        drivers=dataclasses.replace(
+            lo.drivers,
+            tau_s=(mix(lo.drivers.tau_s[0], hi.drivers.tau_s[0]), mix(lo.drivers.tau_s[1], hi.drivers.tau_s[1]))
+            + tuple(lo.drivers.tau_s[2:]),
+            min_gap_m=(mix(lo.drivers.min_gap_m[0], hi.drivers.min_gap_m[0]),) + tuple(lo.drivers.min_gap_m[1:])),
     )

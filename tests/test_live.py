@@ -40,13 +40,14 @@ def checkpoints(tmp_path_factory, tiny_run):
     return out
 
 
-@pytest.mark.parametrize("name", ["const_vel", "gcn_transformer_da"])
-def test_streaming_equals_offline(scenario, checkpoints, name):
+@pytest.mark.parametrize("name,every", [("const_vel", 0.2), ("gcn_transformer_da", 0.2), ("const_vel", 1.0)])
+def test_streaming_equals_offline(scenario, checkpoints, name, every):
     model, norm, ck = load_checkpoint(checkpoints[name])
-    res = run_scenario(LiveConfig(checkpoints[name], progress=False), scenario, model, norm, ck)
-    assert res.metrics["count"]["1s"] > 50
+    res = run_scenario(LiveConfig(checkpoints[name], progress=False, predict_every_s=every), scenario, model, norm, ck)
+    assert res.metrics["count"]["1s"] > (50 if every == 0.2 else 10)
+    assert res.metrics["count"]["0s"] > 0  # every horizon (0s: the first 0.2 s step) is scored, whatever the prediction interval
     table, _ = record(scenario, progress=False)
-    frames = np.arange(0, int(table["frame"].max()) + 1, 2)
+    frames = np.arange(0, int(table["frame"].max()) + 1, int(round(every * 10)))
     off = offline_metrics(table, frames, model, norm, scenario.site, WindowConfig(stride_s=0.2))
     assert res.metrics["count"] == off["count"]
     for h, v in off["rmse"].items():
