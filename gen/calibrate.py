@@ -4,9 +4,10 @@
               [--workers 2] [--out sumo_scenarios/calibrated.json]
     calibrate --macro DIR --drivers --pairs FILE [--trials 10] ...    (the driver stage)
 
-For each period a seeded random search over demand, on-ramp demand, the downstream bottleneck
-(lanes open, speed limit) and the drivers' median time headway, followed by a local refinement
-around the best, scores each candidate by :func:`objective` against the real fields in
+For each period a seeded random search (plus the fits of the site's other periods as starting
+points) over demand, on-ramp demand, the downstream bottleneck (lanes open, speed limit) and the
+drivers' median time headway, followed by a local refinement around the best, scores each
+candidate by :func:`objective` (for US-101 plus :func:`aux_error`) against the real fields in
 ``DIR`` (``shared/ngsim/macro``). Every trial and the winner are written to the output JSON, which
 :mod:`sumo_scenarios.periods` loads as the presets.
 
@@ -32,7 +33,7 @@ import numpy as np
 
 from gen.macro import AUX_LANES, CELL_M, aux_shares, field_figures, fields, profile_kmh, read_real_fields, table_figures
 from sumo_scenarios.build import NETWORK_VERSION
-from sumo_scenarios.periods import with_params
+from sumo_scenarios.periods import preset_params, with_params
 
 CALIBRATED = Path(__file__).resolve().parents[1] / "sumo_scenarios" / "calibrated.json"
 
@@ -171,6 +172,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--out", type=Path, default=CALIBRATED)
     p.add_argument("--drivers", action="store_true", help="run the driver stage (needs --pairs) instead")
+    p.add_argument("--validate", type=int, default=0, metavar="K",
+                   help="instead: rerun each period's K best trials with every --seeds seed; the best mean is the preset")
+    p.add_argument("--seeds", default="0,1,2", help="seeds of --validate (comma-separated)")
     p.add_argument("--pairs", type=Path, default=None, help="the real I-80 car-following pairs parquet")
     a = p.parse_args(argv)
     from gen.macro import REAL_FILES
@@ -183,6 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         if a.pairs is None or not a.pairs.is_file():
             p.exit(2, f"calibrate: error: --drivers needs --pairs FILE (got {a.pairs})\n")
         return _driver_stage(a, argv)
+    if a.validate:
+        return _validate(a, argv)
     todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
     result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
     result["objective"] = (objective.__doc__.strip().replace("\n    ", " ") + " " + aux_error.__doc__.strip())
@@ -194,6 +200,10 @@ def main(argv: list[str] | None = None) -> int:
             n_lanes = len(get_site(loc).main_lanes)
             rng = np.random.default_rng([a.seed, zlib.crc32(f"{loc}:{per}".encode())])
             first = candidates(base, n_lanes, rng, a.trials)
+            # the fits of the site's other periods are starting points too (traffic of neighbouring
+            # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
+            first += [dict(e["best"]["params"]) for k, e in sorted(result["periods"].items())
+                      if k.startswith(f"{loc}:") and k != f"{loc}:{per}" and e["rounds"][-1].get("network") == NETWORK_VERSION]
             trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in first])
             best = min(trials, key=lambda r: r["objective"])
             near = candidates(base, n_lanes, rng, a.refine, around=best["params"])
@@ -218,6 +228,48 @@ def _write(result: dict, path: Path) -> None:
     tmp.replace(path)
 
 
+def _validate(a, argv) -> int:
+    """Near capacity one run is a noisy estimate (flow breaks down on some seeds and not on
+    others): rerun each period's best trials with several seeds and keep the best mean."""
+    result = json.loads(a.out.read_text())
+    command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
+    seeds = [int(x) for x in a.seeds.split(",")]
+    todo = list(result["periods"]) if a.periods is None else a.periods.split(",")
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(a.workers) as pool:
+        for key in todo:
+            loc, per = key.split(":")
+            entry = result["periods"][key]
+            seen, top = set(), []
+            for r in sorted(((t, r) for r in entry["rounds"] for t in r["trials"]), key=lambda tr: tr[0]["objective"]):
+                k = json.dumps(r[0]["params"], sort_keys=True)
+                if k not in seen and len(top) < a.validate:
+                    seen.add(k)
+                    top.append(r)
+            jobs, cands = [], []
+            for t, rnd in top:
+                runs = {}
+                for sd in seeds:
+                    if sd == rnd.get("seed") and rnd.get("minutes") == a.minutes:
+                        runs[sd] = t  # this seed's run is the trial itself
+                    else:
+                        jobs.append((len(cands), sd, (loc, per, t["params"], sd, a.minutes, str(a.macro))))
+                cands.append({"params": t["params"], "runs": runs})
+            for (i, sd, _), res in zip(jobs, pool.map(score, [j[2] for j in jobs])):
+                cands[i]["runs"][sd] = res
+            for c in cands:
+                c["objective_by_seed"] = {str(sd): c["runs"][sd]["objective"] for sd in seeds}
+                c["mean_objective"] = float(np.mean(list(c["objective_by_seed"].values())))
+                c["runs"] = [c["runs"][sd] for sd in seeds]
+            best = min(cands, key=lambda c: c["mean_objective"])
+            entry["validation"] = dict(seeds=seeds, minutes=a.minutes, command=command, network=NETWORK_VERSION,
+                                       trials_of_rounds=len(entry["rounds"]), candidates=cands, best=best)
+            print(f"{loc} {per}: preset {best['params']} mean objective {best['mean_objective']:.3f} over seeds "
+                  f"{seeds} ({', '.join(f'{v:.3f}' for v in best['objective_by_seed'].values())})", file=sys.stderr)
+            _write(result, a.out)
+    return 0
+
+
 def _driver_stage(a, argv) -> int:
     result = json.loads(a.out.read_text())
     command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
@@ -228,7 +280,7 @@ def _driver_stage(a, argv) -> int:
             entry = result["periods"].get(f"{loc}:{per}")
             if entry is None:
                 raise SystemExit(f"calibrate: error: {loc}:{per} has no macroscopic fit in {a.out} to start from")
-            fitted = entry["best"]["params"]
+            fitted = preset_params(entry)
             rng = np.random.default_rng([a.seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
             cands = [dict(fitted)] + driver_candidates(fitted, rng, a.trials)  # the fit as it is, first
             trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro), str(a.pairs)) for c in cands])

@@ -1,7 +1,7 @@
 """``calibration-report``: simulated against real traffic for each recorded period.
 
     calibration-report --macro DIR [--pairs FILE] [--runs DIR] [--minutes 15] [--periods ...]
-                       [--out DIR]
+                       [--seeds 0,1,2] [--workers 2] [--out DIR]
 
 Runs each period with ``gen-scenes`` (or reads the run already in ``--runs`` with the same
 settings), prints a Markdown table of simulated beside real section figures (Edie's space-mean
@@ -66,13 +66,19 @@ def plot_period(location, period, sim_f, real_f, out: Path) -> None:
     plt.close(fig)
 
 
-def headway_rows(sim: pd.DataFrame, pairs: pd.DataFrame) -> list[str]:
-    a, b = table_headways(sim), pairs_headways(pairs)
+def headway_rows(a: dict, b: dict) -> list[str]:
+    """Markdown rows of simulated (``a``) against real (``b``) :func:`gen.macro.headway_figures`."""
     rows = ["", "| I-80 0400-0415, lanes 1-3 | p10 | p50 | p90 |", "|---|---|---|---|"]
     for name, key in (("time headway (s)", "th"), ("spacing (m)", "sp")):
         rows.append(f"| {name}: SUMO / real | " + " | ".join(f"{a[f'{key}_p{q}']:.2f} / {b[f'{key}_p{q}']:.2f}"
                                                           for q in (10, 50, 90)) + " |")
     return rows
+
+
+def _run(args) -> str:
+    location, period, minutes, runs, seed, warmup_s = args
+    run_period(location, period, minutes, Path(runs), seed, warmup_s)
+    return str(Path(runs) / f"{location}-{period}-s{seed}" / "trajectories.parquet")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -83,37 +89,69 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--minutes", type=float, default=15.0)
     p.add_argument("--warmup-s", type=float, default=None, help="simulation warm-up (default: the period's)")
     p.add_argument("--periods", default=None, help="comma-separated location:period (default all six)")
+    p.add_argument("--seeds", default="0", help="comma-separated seeds: figures are their mean (range beside)")
+    p.add_argument("--workers", type=int, default=1, help="runs in parallel")
     p.add_argument("--out", type=Path, default=Path("docs/calibration"))
     a = p.parse_args(argv)
     if not a.macro.is_dir():
         p.exit(2, f"calibration-report: error: --macro {a.macro}: not a folder\n")
+    try:
+        seeds = [int(x) for x in a.seeds.split(",")]
+    except ValueError:
+        p.exit(2, f"calibration-report: error: --seeds {a.seeds!r}: not comma-separated integers\n")
     a.out.mkdir(parents=True, exist_ok=True)
     todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
+    jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s) for loc, per in todo for sd in seeds]
+    if a.workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(a.workers) as pool:
+            paths = pool.map(_run, jobs)
+    else:
+        paths = [_run(j) for j in jobs]
+    by_period = {}
+    for j, path in zip(jobs, paths):
+        by_period.setdefault((j[0], j[1]), []).append(path)
     md = ["| period | speed km/h SUMO / real | flow veh/h SUMO / real | density veh/km SUMO / real | "
           "cell speed p10 / p50 / p90 km/h SUMO | real |", "|---|---|---|---|---|---|"]
     extra = []
+    pairs = pd.read_parquet(a.pairs) if a.pairs is not None and a.pairs.exists() else None
     for loc, per in todo:
-        sim = run_period(loc, per, a.minutes, a.runs, warmup_s=a.warmup_s)
         real_f = read_real_fields(a.macro, loc, per)
         length = real_f.speed_mps.shape[0] * CELL_M
         dur = a.minutes * 60.0
-        s, r = table_figures(sim, length, dur), field_figures(real_f)
+        r = field_figures(real_f)
+        figs, heads, aux = [], [], []
+        for i, path in enumerate(by_period[(loc, per)]):
+            sim = pd.read_parquet(path)
+            figs.append(table_figures(sim, length, dur))
+            if i == 0:
+                plot_period(loc, per, fields(sim, length, dur), real_f, a.out)
+            if loc == "i80" and per == "0400-0415" and pairs is not None:
+                heads.append(table_headways(sim))
+            if loc == "us101":
+                aux.append(aux_shares(sim, a.macro, loc, per))
+            del sim
+        s = {k: float(np.mean([f[k] for f in figs])) for k in figs[0]}
 
-        def rel(k):
-            return f"{s[k]:.1f} / {r[k]:.1f} ({100 * (s[k] - r[k]) / r[k]:+.0f} %)"
+        def rel(k, fmt="{:.1f}"):
+            rng = f" [{fmt.format(min(f[k] for f in figs))}-{fmt.format(max(f[k] for f in figs))}]" if len(figs) > 1 else ""
+            return f"{fmt.format(s[k])} / {fmt.format(r[k])} ({100 * (s[k] - r[k]) / r[k]:+.0f} %){rng}"
 
-        md.append(f"| {loc} {per} | {rel('speed_kmh')} | {s['flow_vph']:.0f} / {r['flow_vph']:.0f} "
-                  f"({100 * (s['flow_vph'] - r['flow_vph']) / r['flow_vph']:+.0f} %) | {rel('density_vpkm')} | "
+        md.append(f"| {loc} {per} | {rel('speed_kmh')} | {rel('flow_vph', '{:.0f}')} | {rel('density_vpkm')} | "
                   f"{s['p10_kmh']:.0f} / {s['p50_kmh']:.0f} / {s['p90_kmh']:.0f} | "
                   f"{r['p10_kmh']:.0f} / {r['p50_kmh']:.0f} / {r['p90_kmh']:.0f} |")
-        plot_period(loc, per, fields(sim, length, dur), real_f, a.out)
-        if loc == "i80" and per == "0400-0415" and a.pairs is not None and a.pairs.exists():
-            extra += headway_rows(sim, pd.read_parquet(a.pairs))
-        if loc == "us101":
-            ss, rs = aux_shares(sim, a.macro, loc, per)
-            extra.append(f"\nUS-101 {per}: share of time spent in lanes 6-8 (auxiliary and ramps): SUMO {100 * ss:.1f} %, real {100 * rs:.1f} %")
-    text = "\n".join(md + extra) + "\n"
-    (a.out / "calibration.md").write_text(text)
+        if heads:
+            extra += headway_rows({k: float(np.mean([h[k] for h in heads])) for k in heads[0]}, pairs_headways(pairs))
+        if aux:
+            extra.append(f"\nUS-101 {per}: share of time spent in lanes 6-8 (auxiliary and ramps): "
+                         f"SUMO {100 * np.mean([x[0] for x in aux]):.1f} %, real {100 * aux[0][1]:.1f} %")
+    head = (f"Seeds {', '.join(map(str, seeds))}: figures are their mean, [min-max] over the seeds; "
+            f"diagrams from seed {seeds[0]}.\n\n" if len(seeds) > 1 else "")
+    text = head + "\n".join(md + extra) + "\n"
+    tmp = a.out / "calibration.md.tmp"
+    tmp.write_text(text)
+    tmp.replace(a.out / "calibration.md")
     print(text)
     return 0
 

@@ -144,7 +144,7 @@ def _internal_lane_map(net_file: str, mtime_ns: int) -> dict[str, str]:
     return out
 
 
-def _adapter_maps(scenario: Scenario) -> tuple[dict[str, float], dict[str, tuple[float, float, int]]]:
+def adapter_maps(scenario: Scenario) -> tuple[dict[str, float], dict[str, tuple[float, float, int]]]:
     """(SUMO lane -> NGSIM lane, vType -> (length, width, NGSIM class)) of a scenario. A
     junction-internal lane takes the NGSIM lane it leads from: SUMO changes no lanes on a junction,
     so that is the lane the vehicle was in."""
@@ -161,13 +161,14 @@ def _adapter_maps(scenario: Scenario) -> tuple[dict[str, float], dict[str, tuple
 
 def adapt_fcd(t_s: np.ndarray, sid: np.ndarray, x: np.ndarray, y: np.ndarray, speed: np.ndarray,
               accel: np.ndarray, lane: np.ndarray, vtype: np.ndarray, scenario: Scenario,
-              flagged: set[str] = frozenset(), state: IdState | None = None) -> dict[str, np.ndarray]:
+              flagged: set[str] = frozenset(), state: IdState | None = None, maps=None) -> dict[str, np.ndarray]:
     """The adapter's core on plain arrays (SUMO's FCD columns): canonical columns (NGSIM
     coordinates, SI units, canonical dtypes) of the rows inside the section, in input order and
     without ``location``/``period``. :func:`fcd_to_table` and the live loop both use it.
 
     Vehicle ids are numbered by first appearance (ties by SUMO id), as NGSIM numbers them; with
-    ``state`` the numbering carries over from earlier calls."""
+    ``state`` the numbering carries over from earlier calls; ``maps`` (:func:`adapter_maps`) may be
+    passed by a caller adapting the same scenario many times."""
     site = scenario.site
     local_y = np.asarray(x, np.float64) - site.origin_x_m
     keep = (local_y > 0.0) & (local_y <= site.section_length_m)  # the upstream edge itself is outside
@@ -195,7 +196,7 @@ def adapt_fcd(t_s: np.ndarray, sid: np.ndarray, x: np.ndarray, y: np.ndarray, sp
             num[j] = n
     vehicle_id = num[codes]
 
-    lane_map, types = _adapter_maps(scenario)
+    lane_map, types = adapter_maps(scenario) if maps is None else maps
     lcodes, lnames = pd.factorize(np.asarray(lane, object))
     lane_no = np.array([lane_map.get(n, np.nan) for n in lnames], np.float64)[lcodes]
     tcodes, tnames = pd.factorize(np.asarray(vtype, object))

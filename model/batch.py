@@ -106,8 +106,9 @@ def make_batch(scenes: Scenes, norm: Normalizer, domain: np.ndarray | None = Non
     """All of ``scenes`` as one :class:`Batch` (index a :class:`Scenes` first to batch a part)."""
     H = scenes.history
     origin = scenes.pos[:, 0, H - 1, :]  # (B, 2) m
-    rel = (scenes.pos - origin[:, None, None, :]) / np.array([norm.scale_x_m, norm.scale_y_m], np.float32)
-    rel = np.where(scenes.mask[..., None], rel, 0.0).astype(np.float32)
+    rel = scenes.pos - origin[:, None, None, :]  # one new float32 array, then in place
+    rel /= np.array([norm.scale_x_m, norm.scale_y_m], np.float32)
+    rel *= scenes.mask[..., None]
     hist = np.clip(rel[:, :, :H], -1.0, 1.0)  # inputs in [-1, 1]; targets are left unclipped
     B = len(scenes)
     dom = np.zeros(B, np.float32) if domain is None else np.asarray(domain, np.float32)

@@ -33,7 +33,7 @@ import numpy as np
 import pandas as pd
 
 from gen.scenes import WINDOW_COLUMNS, Scenes, WindowConfig, extract_scenes, scenes_from_columns
-from gen.sumo_run import FRAME_DT_S, IdState, adapt_fcd, fcd_to_table
+from gen.sumo_run import FRAME_DT_S, IdState, adapt_fcd, adapter_maps, fcd_to_table
 from model.metrics import TrajectoryMetrics
 from model.train import load_checkpoint, predict
 
@@ -237,6 +237,7 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
     write_selection(scenario)
     edges = {ln.split(":", 1)[1] for ln in scenario.section_edges_file.read_text().split() if ln.startswith("edge:")}
     cx, cy, radius = section_circle(scenario, edges)
+    maps = adapter_maps(scenario)
     x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
     cmd = sumo_command(scenario, None, None)
     if cfg.gui:
@@ -278,7 +279,7 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
             if frame % window.step:
                 continue
             t0 = time.perf_counter()
-            now = _adapt(t_sim, rows, scenario, state)
+            now = _adapt(t_sim, rows, scenario, state, maps)
             buffer.append(now)
             score.observe(now["vehicle_id"], frame, now["local_x_m"].astype(np.float64), now["local_y_m"].astype(np.float64))
             score.expire(frame)
@@ -323,14 +324,16 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
     return LiveResult(score.metrics.compute(), rtf, latencies, counts, full, driven, collisions, overlay, gui_paths)
 
 
-def _adapt(t_sim: float, rows: list[tuple], scenario, state: IdState) -> dict[str, np.ndarray]:
+def _adapt(t_sim: float, rows: list[tuple], scenario, state: IdState, maps) -> dict[str, np.ndarray]:
     """One step's rows through the offline adapter's core (:func:`gen.sumo_run.adapt_fcd`)."""
     if rows:
-        sid, x, y, v, a, lane, vtype = (np.array(c) for c in zip(*rows))
+        sid, x, y, v, a, lane, vtype = zip(*rows)
+        sid, lane, vtype = (np.array(c, object) for c in (sid, lane, vtype))
+        x, y, v, a = (np.array(c, np.float64) for c in (x, y, v, a))
     else:
         sid = lane = vtype = np.zeros(0, object)
         x = y = v = a = np.zeros(0)
-    cols = adapt_fcd(np.full(len(x), t_sim), sid, x, y, v, a, lane, vtype, scenario, state=state)
+    cols = adapt_fcd(np.full(len(x), t_sim), sid, x, y, v, a, lane, vtype, scenario, state=state, maps=maps)
     ok = ~np.isnan(cols["lane_id"])  # every lane of a built network is known; anything else is left out
     cols = {k: c[ok] for k, c in cols.items()}
     cols["lane_id"] = cols["lane_id"].astype(np.int8)

@@ -133,6 +133,16 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
         bottleneck_speed_mps=float(params.get("bottleneck_speed_mps", base.bottleneck_speed_mps)), drivers=drivers)
 
 
+def preset_params(entry: dict) -> dict:
+    """The macroscopic parameters a period's calibration entry makes the preset: the candidate
+    with the best mean objective over several seeds where ``calibrate --validate`` has run on the
+    current rounds, else the best single trial."""
+    val = entry.get("validation")
+    if val and val.get("trials_of_rounds") == len(entry.get("rounds", [])):
+        return val["best"]["params"]
+    return entry["best"]["params"]
+
+
 def _calibrated(path: Path = CALIBRATED_FILE) -> dict[tuple[str, str], PeriodSettings]:
     """The presets: first settings with the fitted parameters of ``calibrated.json`` applied, and
     a period's driver fit on top where it was made on the same macroscopic fit."""
@@ -142,9 +152,10 @@ def _calibrated(path: Path = CALIBRATED_FILE) -> dict[tuple[str, str], PeriodSet
         for key, entry in fitted.items():
             loc, per = key.split(":")
             if (loc, per) in out:
-                out[(loc, per)] = with_params(out[(loc, per)], entry["best"]["params"])
+                params = preset_params(entry)
+                out[(loc, per)] = with_params(out[(loc, per)], params)
                 drv = entry.get("drivers")
-                if drv and drv.get("base_params") == entry["best"]["params"]:
+                if drv and drv.get("base_params") == params:
                     out[(loc, per)] = with_params(out[(loc, per)], drv["best"]["params"])
     return out
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from gen.macro import edie, fields, profile_kmh, speed_percentiles
-from sumo_scenarios.periods import CALIBRATED_FILE, FIRST_SETTINGS, PERIODS, congestion_settings
+from sumo_scenarios.periods import CALIBRATED_FILE, FIRST_SETTINGS, PERIODS, congestion_settings, preset_params
 from tests.conftest import make_table, need_shared
 
 
@@ -58,8 +58,13 @@ def test_shipped_calibration_is_applied():
     assert len(fitted) == 6
     for key, entry in fitted.items():
         loc, per = key.split(":")
-        assert PERIODS[(loc, per)].bottleneck_lanes == entry["best"]["params"]["bottleneck_lanes"]
-        assert PERIODS[(loc, per)].main_vph == pytest.approx(entry["best"]["params"]["main_vph"])
+        params = preset_params(entry)
+        assert PERIODS[(loc, per)].bottleneck_lanes == params["bottleneck_lanes"]
+        assert PERIODS[(loc, per)].main_vph == pytest.approx(params["main_vph"])
+        if "validation" in entry and entry["validation"]["trials_of_rounds"] == len(entry["rounds"]):
+            v = entry["validation"]
+            assert v["best"]["mean_objective"] == min(c["mean_objective"] for c in v["candidates"])
+            assert all(len(c["runs"]) == len(v["seeds"]) for c in v["candidates"])
         trials = [t for r in entry["rounds"] for t in r["trials"]]
         assert entry["best"]["objective"] <= min(t["objective"] for t in trials) + 1e-12
         assert all("command" in r and "search" in r for r in entry["rounds"])
@@ -89,9 +94,12 @@ def test_report_on_a_short_run(tmp_path, capsys):
 
     out = tmp_path / "report"
     assert main(["--macro", str(macro), "--pairs", str(pairs), "--periods", "i80:0400-0415,us101:0750-0805",
-                 "--minutes", "1", "--warmup-s", "120", "--runs", str(tmp_path / "runs"), "--out", str(out)]) == 0
+                 "--minutes", "1", "--warmup-s", "120", "--runs", str(tmp_path / "runs"), "--out", str(out),
+                 "--seeds", "0,1"]) == 0
     text = (out / "calibration.md").read_text()
     assert "| i80 0400-0415 |" in text and "time headway" in text and "lanes 6-8" in text
+    assert text.startswith("Seeds 0, 1:") and text.count("] |") >= 6  # mean of the seeds, their range beside
+    assert (tmp_path / "runs" / "i80-0400-0415-s1" / "trajectories.parquet").exists()
     for stem in ("i80-0400-0415", "us101-0750-0805"):
         assert (out / f"{stem}-spacetime.png").stat().st_size > 5000
         assert (out / f"{stem}-profile.png").stat().st_size > 3000
