@@ -5,7 +5,7 @@ GCN-Transformer at the paper's size (every 1 s, and every 0.2 s over a shorter s
 Targets: constant velocity >= 20 x real time; the adapted model at one prediction per simulated
 second >= 1 x real time.
 
-    python bench/live_bench.py [--minutes 2] [--da-s 20] [--da-fast-s 4]
+    python bench/live_bench.py [--minutes 2] [--da-s 30] [--da-fast-s 10]
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import numpy as np
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--minutes", type=float, default=2.0)
-    p.add_argument("--da-s", type=float, default=20.0, help="simulated seconds for the adapted model at 1 s")
-    p.add_argument("--da-fast-s", type=float, default=4.0, help="simulated seconds for the adapted model at 0.2 s")
+    p.add_argument("--da-s", type=float, default=30.0, help="simulated seconds for the adapted model at 1 s")
+    p.add_argument("--da-fast-s", type=float, default=10.0, help="simulated seconds for the adapted model at 0.2 s")
     p.add_argument("--warmup-s", type=float, default=300.0)
     a = p.parse_args(argv)
     import dataclasses

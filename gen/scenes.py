@@ -153,6 +153,11 @@ class Scenes:
         keys = padded[0]._arrays().keys()
         return Scenes(**{k: np.concatenate([getattr(p, k) for p in padded]) for k in keys}, history=h, dt_s=dt)
 
+    def first_agents(self, n: int) -> "Scenes":
+        """The same scenes with only their first ``n`` agent slots (``1``: the egos alone)."""
+        return Scenes(**{k: (v[:, :n] if k in ("pos", "mask", "agent_id", "lane") else v)
+                         for k, v in self._arrays().items()}, history=self.history, dt_s=self.dt_s)
+
     def pad_agents(self, n: int) -> "Scenes":
         """The same scenes with agent axes padded to ``n``."""
         extra = n - self.pos.shape[1]
@@ -360,14 +365,18 @@ def _extract_one(df: dict[str, np.ndarray], cfg: WindowConfig, site: SiteSpec, r
     # each agent's window is a contiguous run of T frames: gather blocks from sliding views
     from numpy.lib.stride_tricks import sliding_window_view as windows
 
-    m = windows(present, T, axis=1)[safe, start] & valid[:, :, None]  # (S, N, T)
-    bad = (windows(flag, T, axis=1)[safe, start] & m).any(axis=(1, 2))
+    # frames past the last one seen are padding: gather only up to it (live windows end there)
+    Tg = int(min(T, F_seen - int(start.min(initial=F_seen))))
+    m = windows(present, Tg, axis=1)[safe, start] & valid[:, :, None]  # (S, N, Tg)
+    bad = (windows(flag, Tg, axis=1)[safe, start] & m).any(axis=(1, 2))
     keep = ~bad
     m, safe, valid, start, cfr = m[keep], safe[keep], valid[keep], start[keep], cfr[keep]
-    pos = np.empty(m.shape + (2,), np.float32)  # (S, N, T, 2) m
-    pos[..., 0] = windows(X, T, axis=1)[safe, start]
-    pos[..., 1] = windows(Y, T, axis=1)[safe, start]
-    pos *= m[..., None]
+    pos = np.zeros(m.shape[:2] + (T, 2), np.float32)  # (S, N, T, 2) m
+    pos[:, :, :Tg, 0] = windows(X, Tg, axis=1)[safe, start]
+    pos[:, :, :Tg, 1] = windows(Y, Tg, axis=1)[safe, start]
+    pos[:, :, :Tg] *= m[..., None]
+    if Tg < T:
+        m = np.concatenate([m, np.zeros(m.shape[:2] + (T - Tg,), bool)], axis=2)
     return {
         "pos": pos,
         "mask": m,

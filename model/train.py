@@ -238,6 +238,8 @@ def predict(model, scenes: Scenes, norm: Normalizer, device=None, batch_size: in
     ``egos_only`` (S, F, 2) for each scene's ego (:meth:`Predictor.predict_egos`)."""
     device = device or next((p.device for p in model.parameters()), torch.device("cpu"))
     model.eval()
+    if egos_only and not getattr(model, "interacts", True):
+        scenes = scenes.first_agents(1)  # the ego's path needs no neighbour: batch the egos alone
     shape = scenes.fut_pos.shape
     out = np.zeros((shape[0],) + shape[2:] if egos_only else shape, np.float32)
     for idx in _batches(len(scenes), batch_size, None):
