@@ -3,6 +3,8 @@
     calibrate --macro DIR [--periods i80:0400-0415,...] [--trials 12] [--refine 6] [--minutes 5]
               [--workers 2] [--out sumo_scenarios/calibrated.json]
     calibrate --macro DIR --drivers --pairs FILE [--trials 10] ...    (the driver stage)
+    calibrate --macro DIR --validate 3 [--seeds 0,1,2] ...           (the validation stage)
+    calibrate --macro DIR --periods i80:0400-0415 --fix bottleneck_lanes=6 ...  (a constrained round)
 
 For each period a seeded random search (plus the fits of the site's other periods as starting
 points) over demand, on-ramp demand, the downstream bottleneck (lanes open, speed limit) and the
@@ -175,6 +177,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--validate", type=int, default=0, metavar="K",
                    help="instead: rerun each period's K best trials with every --seeds seed; the best mean is the preset")
     p.add_argument("--seeds", default="0,1,2", help="seeds of --validate (comma-separated)")
+    p.add_argument("--fix", default="", metavar="K=V,...",
+                   help="hold parameters at these values in the search (e.g. bottleneck_lanes=6)")
     p.add_argument("--pairs", type=Path, default=None, help="the real I-80 car-following pairs parquet")
     a = p.parse_args(argv)
     from gen.macro import REAL_FILES
@@ -193,6 +197,12 @@ def main(argv: list[str] | None = None) -> int:
     result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
     result["objective"] = (objective.__doc__.strip().replace("\n    ", " ") + " " + aux_error.__doc__.strip())
     result["command"] = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
+    fixed = {}
+    for kv in filter(None, a.fix.split(",")):
+        k, _, v = kv.partition("=")
+        if k not in ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s") or not v:
+            p.exit(2, f"calibrate: error: --fix {kv!r}: expected one of the searched parameters as K=V\n")
+        fixed[k] = int(v) if k == "bottleneck_lanes" else float(v)
     ctx = mp.get_context("spawn")
     with ctx.Pool(a.workers) as pool:
         for loc, per in todo:
@@ -204,13 +214,14 @@ def main(argv: list[str] | None = None) -> int:
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
             first += [dict(e["best"]["params"]) for k, e in sorted(result["periods"].items())
                       if k.startswith(f"{loc}:") and k != f"{loc}:{per}" and e["rounds"][-1].get("network") == NETWORK_VERSION]
+            first = [c | fixed for c in first]
             trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in first])
             best = min(trials, key=lambda r: r["objective"])
-            near = candidates(base, n_lanes, rng, a.refine, around=best["params"])
+            near = [c | fixed for c in candidates(base, n_lanes, rng, a.refine, around=best["params"])]
             trials += pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in near])
             best = min(trials, key=lambda r: r["objective"])
             new = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed, "search": SEARCH,
-                   "command": result["command"], "network": NETWORK_VERSION}
+                   "command": result["command"], "network": NETWORK_VERSION, "fixed": fixed}
             result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
             best = result["periods"][f"{loc}:{per}"]["best"]
             print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "

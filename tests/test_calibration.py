@@ -115,3 +115,13 @@ def test_driver_fit_applies_only_on_its_own_macroscopic_fit(tmp_path):
         f.write_text(json.dumps({"periods": {"i80:0400-0415": {"best": {"params": base}, "drivers": drivers}}}))
         d = _calibrated(f)[("i80", "0400-0415")].drivers
         assert (d.tau_s[:2], d.min_gap_m[0]) == (((1.1, 0.3), 2.2) if applied else ((1.2, 0.57), 1.7))
+
+
+def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
+    from gen.calibrate import main
+
+    for argv, msg in ((["--fix", "bogus=1"], "--fix 'bogus=1'"), (["--drivers"], "--drivers needs --pairs")):
+        with pytest.raises(SystemExit) as e:
+            main(["--macro", str(tmp_path), "--out", str(tmp_path / "c.json"), *argv])
+        assert e.value.code == 2 and msg in capsys.readouterr().err
+    assert not (tmp_path / "c.json").exists()
