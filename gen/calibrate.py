@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> int:
             first = candidates(base, n_lanes, rng, a.trials)
             # the fits of the site's other periods are starting points too (traffic of neighbouring
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
-            first += [dict(e["best"]["params"]) for k, e in sorted(result["periods"].items())
+            first += [dict(preset_params(e)) for k, e in sorted(result["periods"].items())
                       if k.startswith(f"{loc}:") and k != f"{loc}:{per}" and e["rounds"][-1].get("network") == NETWORK_VERSION]
             first = [c | fixed for c in first]
             trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in first])

@@ -26,13 +26,15 @@ from gen.macro import (CELL_M, REAL_FILES, aux_shares, field_figures, fields, pa
 FT = 0.3048
 
 
-def run_period(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None) -> pd.DataFrame:
+def run_period(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None) -> Path:
+    """The trajectories file of the period's run in ``runs`` (made by ``gen-scenes`` unless a run
+    with the same settings is already there)."""
     from gen.cli import RunSpec, run_one
 
-    spec = RunSpec(location, period, None, minutes, seed, runs / f"{location}-{period}-s{seed}", progress=False,
+    spec = RunSpec(location, period, None, minutes, seed, Path(runs) / f"{location}-{period}-s{seed}", progress=False,
                    warmup_s=warmup_s)
     run_one(spec)
-    return pd.read_parquet(spec.out / "trajectories.parquet")
+    return spec.out / "trajectories.parquet"
 
 
 def plot_period(location, period, sim_f, real_f, out: Path) -> None:
@@ -76,9 +78,7 @@ def headway_rows(a: dict, b: dict) -> list[str]:
 
 
 def _run(args) -> str:
-    location, period, minutes, runs, seed, warmup_s = args
-    run_period(location, period, minutes, Path(runs), seed, warmup_s)
-    return str(Path(runs) / f"{location}-{period}-s{seed}" / "trajectories.parquet")
+    return str(run_period(*args))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,6 +15,7 @@ them to m/s, veh/m and veh/s and cuts each 15-minute period out.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -147,11 +148,16 @@ def aux_shares(table, macro_dir: str | Path, location: str, period: str) -> tupl
     of ``table``) and real (the published per-lane density fields, lanes 6-8 against all)."""
     first = AUX_LANES[location]
     sim = float((table["lane_id"] >= first).mean()) if len(table) else float("nan")
+    return sim, _real_aux_share(str(macro_dir), location, period)
+
+
+@functools.lru_cache(maxsize=8)
+def _real_aux_share(macro_dir: str, location: str, period: str) -> float:
+    """The real share of :func:`aux_shares`, read once per process (six gzipped fields)."""
     k = REAL_FILES[(location, period)][1]
-    d = Path(macro_dir)
     dens = []
     for lane in ("1", "2", "3", "4", "5", "678"):
-        a = np.loadtxt(d / f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz")
+        a = np.loadtxt(Path(macro_dir) / f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz")
         n = a.shape[1]
         dens.append(a[:, int(k * n / 3): int((k + 1) * n / 3)].mean())
-    return sim, float(dens[-1] / sum(dens))
+    return float(dens[-1] / sum(dens))

@@ -70,10 +70,12 @@ def sumo_command(scenario: Scenario, fcd_file: Path | None, stats_file: Path | N
     return cmd
 
 
-def write_selection(scenario: Scenario) -> None:
-    """Section edges plus every junction-internal edge, so tracks have no gap at segment joints."""
-    sel = [f"edge:{e}" for e in scenario.site.section_edges()] + [f"edge:{e}" for e in _internal_edges(scenario.net_file)]
-    scenario.section_edges_file.write_text("\n".join(sel) + "\n")
+def write_selection(scenario: Scenario) -> set[str]:
+    """Section edges plus every junction-internal edge, so tracks have no gap at segment joints;
+    written for SUMO's FCD filter and returned as a set of edge ids (the live loop filters alike)."""
+    edges = list(scenario.site.section_edges()) + _internal_edges(scenario.net_file)
+    scenario.section_edges_file.write_text("\n".join(f"edge:{e}" for e in edges) + "\n")
+    return set(edges)
 
 
 def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> RunStats:

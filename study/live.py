@@ -22,7 +22,6 @@ import collections
 import dataclasses
 import json
 import math
-import re
 import sys
 import tempfile
 import time
@@ -36,6 +35,7 @@ from gen.scenes import WINDOW_COLUMNS, Scenes, WindowConfig, extract_scenes, sce
 from gen.sumo_run import FRAME_DT_S, IdState, adapt_fcd, adapter_maps, fcd_to_table
 from model.metrics import TrajectoryMetrics
 from model.train import load_checkpoint, predict
+from sumo_scenarios.build import lane_shapes
 
 
 @dataclass
@@ -146,10 +146,9 @@ def section_circle(scenario, edges: set[str]) -> tuple[float, float, float]:
     site = scenario.site
     x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
     pts = []
-    for lane_id, shape in re.findall(r'<lane id="([^"]+)"[^>]*? shape="([^"]+)"', scenario.net_file.read_text()):
+    for lane_id, xy in lane_shapes(scenario.net_file).items():
         if lane_id.rsplit("_", 1)[0] not in edges:
             continue
-        xy = np.array([[float(v) for v in p.split(",")[:2]] for p in shape.split()])
         for (x0, y0), (x1, y1) in zip(xy[:-1], xy[1:]):  # clip each straight piece to the section
             lo, hi = max(min(x0, x1), x_lo), min(max(x0, x1), x_hi)
             if lo > hi:
@@ -234,8 +233,7 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
     overlay = {"frames": [], "lane_width_m": site.lane_width_m, "section_length_m": site.section_length_m,
                "lanes": max(len(s.lanes) for s in site.segments), "dt_s": window.dt_s}
     # the offline recorder's FCD keeps the section's edges and junctions only: filter the same way
-    write_selection(scenario)
-    edges = {ln.split(":", 1)[1] for ln in scenario.section_edges_file.read_text().split() if ln.startswith("edge:")}
+    edges = write_selection(scenario)
     cx, cy, radius = section_circle(scenario, edges)
     maps = adapter_maps(scenario)
     x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
@@ -297,7 +295,7 @@ def _loop(cfg, scenario, model, norm, window: WindowConfig, every: int) -> LiveR
                 if len(driven) < cfg.drive or active:
                     for e, vid in enumerate(egos.tolist()):
                         sid = state.sids[vid - 1]
-                        if cfg.drive and len(driven) < cfg.drive and sid not in driven and not sid.startswith("_"):
+                        if len(driven) < cfg.drive and sid not in driven and not sid.startswith("_"):
                             driven[sid] = vid
                             active.add(sid)
                         if sid in active:
@@ -335,7 +333,8 @@ def _adapt(t_sim: float, rows: list[tuple], scenario, state: IdState, maps) -> d
         x = y = v = a = np.zeros(0)
     cols = adapt_fcd(np.full(len(x), t_sim), sid, x, y, v, a, lane, vtype, scenario, state=state, maps=maps)
     ok = ~np.isnan(cols["lane_id"])  # every lane of a built network is known; anything else is left out
-    cols = {k: c[ok] for k, c in cols.items()}
+    if not ok.all():
+        cols = {k: c[ok] for k, c in cols.items()}
     cols["lane_id"] = cols["lane_id"].astype(np.int8)
     return cols
 

@@ -9,6 +9,8 @@ them together. The same site, period and seed always give the same files.
 
 from __future__ import annotations
 
+import re
+
 import dataclasses
 import functools
 import os
@@ -259,6 +261,12 @@ def _flow(fid: str, src: str, dst: str, vph: float, lane: int, end_s: float, dep
         id=fid, type="mix", begin="0", end=f"{end_s:.1f}", period=f"exp({rate:.6f})",
         **{"from": src}, to=dst, departLane=lane, departSpeed="max", departPos=depart_pos,
     ) + "/>"
+
+
+def lane_shapes(net_file: Path) -> dict[str, np.ndarray]:
+    """Every lane of a built network (junction-internal ones included): id -> (P, 2) shape, SUMO x/y."""
+    return {lane_id: np.array([[float(v) for v in p.split(",")[:2]] for p in shape.split()])
+            for lane_id, shape in re.findall(r'<lane id="([^"]+)"[^>]*? shape="([^"]+)"', Path(net_file).read_text())}
 
 
 def build_scenario(

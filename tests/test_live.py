@@ -154,21 +154,18 @@ def test_gui_draws_predicted_paths(scenario, checkpoints, monkeypatch):
 
 def test_section_circle_holds_the_section_lanes(scenario):
     """The one context subscription must see every row the offline recorder keeps."""
-    import re
-
     from gen.sumo_run import write_selection
     from study.live import section_circle
+    from sumo_scenarios.build import lane_shapes
 
-    write_selection(scenario)
-    edges = {ln.split(":", 1)[1] for ln in scenario.section_edges_file.read_text().split() if ln.startswith("edge:")}
+    edges = write_selection(scenario)
     cx, cy, r = section_circle(scenario, edges)
     site = scenario.site
     x_lo, x_hi = site.origin_x_m, site.origin_x_m + site.section_length_m
     seen = 0
-    for lane_id, shape in re.findall(r'<lane id="([^"]+)"[^>]*? shape="([^"]+)"', scenario.net_file.read_text()):
+    for lane_id, xy in lane_shapes(scenario.net_file).items():
         if lane_id.rsplit("_", 1)[0] not in edges:
             continue
-        xy = np.array([[float(v) for v in p.split(",")[:2]] for p in shape.split()])
         for f in np.linspace(0, 1, 50):  # points along every piece of the lane inside the section
             for (x0, y0), (x1, y1) in zip(xy[:-1], xy[1:]):
                 x, y = x0 + f * (x1 - x0), y0 + f * (y1 - y0)
