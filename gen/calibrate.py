@@ -3,15 +3,28 @@
     calibrate --macro DIR [--periods i80:0400-0415,...] [--trials 12] [--refine 6] [--minutes 5]
               [--workers 2] [--out sumo_scenarios/calibrated.json]
     calibrate --macro DIR --drivers --pairs FILE [--trials 10] ...    (the driver stage)
-    calibrate --macro DIR --validate 3 [--seeds 0,1,2] ...           (the validation stage)
+    calibrate --macro DIR --validate 3 [--seeds 0,1,2] [--pairs FILE]  (the validation stage)
     calibrate --macro DIR --periods i80:0400-0415 --fix bottleneck_lanes=6 ...  (a constrained round)
+    calibrate --macro DIR --search-seeds 0,1 --pairs FILE ...        (each candidate on two seeds,
+                                                                      the pairs' headways in the objective)
+    calibrate --macro DIR --periods i80:0500-0515 --drivers-from i80:0400-0415 ...  (drivers carried over)
 
 For each period a seeded random search (plus the fits of the site's other periods as starting
-points) over demand, on-ramp demand, the downstream bottleneck (lanes open, speed limit) and the
-drivers' median time headway, followed by a local refinement around the best, scores each
-candidate by :func:`objective` (for US-101 plus :func:`aux_error`) against the real fields in
-``DIR`` (``shared/ngsim/macro``). Every trial and the winner are written to the output JSON, which
-:mod:`sumo_scenarios.periods` loads as the presets.
+points) over demand, on-ramp demand, the downstream bottleneck (lanes open, speed limit), the
+drivers' median time headway and, on I-80, the share of high-occupancy vehicles (lane 1 is an
+HOV lane), followed by a local refinement around the best, scores each candidate by
+:func:`objective` (for US-101 plus :func:`aux_error`) against the real fields in ``DIR``
+(``shared/ngsim/macro``). With ``--search-seeds`` each candidate runs on every seed given
+and scores the mean (near capacity one run is a noisy estimate). With ``--pairs`` the period with
+real car-following pairs (I-80 4:00-4:15) also scores :func:`headway_error` and the search draws
+the drivers' time-headway spread and jam distance as well: the drivers are fitted jointly with
+demand and bottleneck. ``--drivers-from`` holds a period's drivers at another period's fit (the
+site's drivers fitted where pairs exist, carried to its other periods). Every trial and the
+winner are written to the output JSON, which :mod:`sumo_scenarios.periods` loads as the presets.
+
+Objectives are compared only within one scoring (network version, objective terms, seeds and
+minutes, :func:`scoring`): a round scored another way moves the earlier rounds to
+``superseded`` (:func:`merge_entry`).
 
 The driver stage (``--drivers --pairs FILE``, I-80 4:00-4:15, the period the real car-following
 pairs come from) keeps that period's fitted demand and bottleneck and searches the drivers'
@@ -33,7 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.macro import AUX_LANES, CELL_M, aux_shares, field_figures, fields, profile_kmh, read_real_fields, table_figures
+from gen.macro import AUX_LANES, CELL_M, field_figures, lane_shares, fields, profile_kmh, read_real_fields, table_figures
 from sumo_scenarios.build import NETWORK_VERSION
 from sumo_scenarios.periods import preset_params, with_params
 
@@ -94,11 +107,12 @@ def score(args) -> dict:
     real = field_figures(real_f)
     sim_prof = profile_kmh(fields(table, length, dur))
     obj = objective(sim, real, sim_prof, profile_kmh(real_f))
-    out = {"params": params, "objective": obj, "sim": sim, "real": real, "teleports": stats.teleports,
+    out = {"params": params, "seed": seed, "objective": obj, "sim": sim, "real": real, "teleports": stats.teleports,
            "collisions": stats.collisions, "wall_s": time.perf_counter() - t0}
     if location in AUX_LANES:
-        sim_aux, real_aux = aux_shares(table, macro, location, period)
-        out.update(aux_share={"sim": sim_aux, "real": real_aux}, objective=obj + aux_error(sim_aux, real_aux))
+        sim_l, real_l = lane_shares(table, macro, location, period)
+        out.update(aux_share={"sim": float(sim_l[-1]), "real": float(real_l[-1])},
+                   lane_shares={"sim": sim_l.tolist(), "real": real_l.tolist()}, objective=obj + aux_error(sim_l[-1], real_l[-1]))
         obj = out["objective"]
     if pairs is not None:
         import pandas as pd
@@ -122,12 +136,25 @@ def driver_candidates(fitted: dict, rng: np.random.Generator, n: int) -> list[di
     return out
 
 
-SEARCH = {"main_vph_factor": (0.85, 1.35), "onramp_vph_factor": (0.3, 1.4), "bottleneck_speed_mps": (6.0, 28.0),
-          "tau_s": (0.7, 1.5), "bottleneck_lanes_below_mainline": (0, 3)}
+SEARCH = {"main_vph_factor": (0.85, 1.35), "onramp_vph_factor": (0.3, 1.4), "bottleneck_speed_mps": (4.0, 28.0),
+          "tau_s": (0.7, 2.0), "bottleneck_lanes_below_mainline": (0, 3)}
 """The random-search box: factors of the first settings' demands, absolute speed and headway."""
 
+HOV_SEARCH = {"hov_share": (0.05, 0.35)}
+"""Drawn as well on sites with an HOV lane (I-80 lane 1): the share of autos allowed in it."""
 
-def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None) -> list[dict]:
+JOINT_DRIVERS = {"tau_sd": (0.15, 0.6), "min_gap_m": (1.0, 3.0)}
+"""Drawn as well where the real pairs score the drivers (``--pairs``): T's log-spread, median s0."""
+
+PARAMS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd", "min_gap_m", "hov_share")
+"""Every parameter a trial may set (:func:`sumo_scenarios.periods.with_params`)."""
+
+
+def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None,
+               drivers: bool = False, hov: bool = False) -> list[dict]:
+    """``n`` random draws from :data:`SEARCH` (and :data:`JOINT_DRIVERS` with ``drivers``,
+    :data:`HOV_SEARCH` with ``hov``), or, ``around`` a trial's parameters, ``n`` small
+    perturbations of them."""
     out = []
     for _ in range(n):
         if around is None:
@@ -135,29 +162,80 @@ def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dic
                  "onramp_vph": base.onramp_vph * rng.uniform(*SEARCH["onramp_vph_factor"]),
                  "bottleneck_lanes": int(rng.integers(max(2, n_lanes - SEARCH["bottleneck_lanes_below_mainline"][1]), n_lanes + 1)),
                  "bottleneck_speed_mps": rng.uniform(*SEARCH["bottleneck_speed_mps"]), "tau_s": rng.uniform(*SEARCH["tau_s"])}
+            if drivers:
+                p.update({k: rng.uniform(*box) for k, box in JOINT_DRIVERS.items()})
+            if hov:
+                p["hov_share"] = rng.uniform(*HOV_SEARCH["hov_share"])
         else:
-            p = {"main_vph": around["main_vph"] * rng.uniform(0.95, 1.05), "onramp_vph": around["onramp_vph"] * rng.uniform(0.9, 1.1),
+            p = dict(around) | {"main_vph": around["main_vph"] * rng.uniform(0.95, 1.05), "onramp_vph": around["onramp_vph"] * rng.uniform(0.9, 1.1),
                  "bottleneck_lanes": around["bottleneck_lanes"],
                  "bottleneck_speed_mps": float(np.clip(around["bottleneck_speed_mps"] * rng.uniform(0.85, 1.15), 3, 29)),
-                 "tau_s": float(np.clip(around["tau_s"] * rng.uniform(0.9, 1.1), 0.6, 2.0))}
+                 "tau_s": float(np.clip(around["tau_s"] * rng.uniform(0.9, 1.1), 0.6, 2.2))}
+            p.update({k: float(np.clip(around[k] * rng.uniform(0.9, 1.1), *box))
+                      for k, box in (JOINT_DRIVERS | HOV_SEARCH).items() if around.get(k)})
         out.append({k: round(float(v), 3) if k != "bottleneck_lanes" else int(v) for k, v in p.items()})
     return out
 
 
+def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs) -> dict:
+    """How a round's objectives are made: network version, objective terms, seeds and minutes.
+    Objectives of two scorings are not comparable (another seed set alone moves a noisy mean)."""
+    terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (
+        ["headways"] if pairs is not None and (location, period) in DRIVER_PERIODS else [])
+    return {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}
+
+
+def _round_scoring(r: dict) -> dict:
+    """A round's :func:`scoring`; rounds from before it was recorded: what they did record."""
+    return r.get("scoring") or {"network": r.get("network", 1), "terms": None, "seeds": [r.get("seed")], "minutes": r.get("minutes")}
+
+
+def score_candidates(pool, location: str, period: str, cands: list[dict], seeds: list[int], minutes: float,
+                     macro: str, pairs: str | None = None) -> list[dict]:
+    """Trials of ``cands``, each run on every seed. With one seed a trial is :func:`score`'s
+    result; with several its objective is the mean over the seeds (``objective_by_seed``), its
+    ``sim`` figures the mean of the runs', and every run is kept in ``runs``."""
+    extra = (pairs,) if pairs is not None else ()
+    res = pool.map(score, [(location, period, c, sd, minutes, macro) + extra for c in cands for sd in seeds])
+    out = []
+    for i, c in enumerate(cands):
+        runs = res[i * len(seeds):(i + 1) * len(seeds)]
+        if len(runs) == 1:
+            out.append(runs[0])
+            continue
+        out.append({"params": c, "objective": float(np.mean([r["objective"] for r in runs])),
+                    "objective_by_seed": {str(r["seed"]): r["objective"] for r in runs},
+                    "sim": {k: float(np.mean([r["sim"][k] for r in runs])) for k in runs[0]["sim"]},
+                    "real": runs[0]["real"], "teleports": sum(r["teleports"] for r in runs),
+                    "collisions": sum(r["collisions"] for r in runs), "wall_s": sum(r["wall_s"] for r in runs), "runs": runs})
+    return out
+
+
+def runs_by_seed(trial: dict, rnd: dict) -> dict[int, dict]:
+    """A trial's single-seed runs by seed (a one-seed trial is its own run)."""
+    if "runs" in trial:
+        return {r["seed"]: r for r in trial["runs"]}
+    return {rnd.get("seed"): trial}
+
+
 def merge_entry(old: dict | None, new: dict) -> dict:
     """A rerun adds its trials to the earlier ones (each round keeps its command, seed and search
-    box); the best trial of all rounds is the preset. Rounds run on another network version
-    (``network``, :data:`sumo_scenarios.build.NETWORK_VERSION`) move to ``superseded``: their
-    figures describe traffic the current networks no longer make."""
+    box); the best trial of all rounds is the preset. Rounds scored another way (:func:`scoring`:
+    another network version, objective terms, seed set or run length) move to ``superseded``:
+    their objectives are not comparable with the new round's, and on another network version
+    they describe traffic the current networks no longer make. A validation of the earlier rounds
+    is stale once a round is added and moves to ``superseded_validation``."""
     rounds = (old.get("rounds") if old and "rounds" in old else ([{k: old[k] for k in old if k not in ("best", "trials")} | {"trials": old["trials"]}] if old else []))
     superseded = list(old.get("superseded", [])) if old else []
-    version = new.get("network", 1)
-    superseded += [r for r in rounds if r.get("network", 1) != version]
-    rounds = [r for r in rounds if r.get("network", 1) == version]
+    how = _round_scoring(new)
+    superseded += [r for r in rounds if _round_scoring(r) != how]
+    rounds = [r for r in rounds if _round_scoring(r) == how]
     rounds = rounds + [{k: new[k] for k in new if k not in ("best", "trials")} | {"trials": new["trials"]}]
     trials = [t for r in rounds for t in r["trials"]]
     out = {**(old or {}), "best": min(trials, key=lambda r: r["objective"]), "rounds": rounds}
     out.pop("trials", None)
+    if "validation" in out:
+        out["superseded_validation"] = out.pop("validation")
     if superseded:
         out["superseded"] = superseded
     return out
@@ -179,49 +257,71 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", default="0,1,2", help="seeds of --validate (comma-separated)")
     p.add_argument("--fix", default="", metavar="K=V,...",
                    help="hold parameters at these values in the search (e.g. bottleneck_lanes=6)")
-    p.add_argument("--pairs", type=Path, default=None, help="the real I-80 car-following pairs parquet")
+    p.add_argument("--drivers-from", default=None, metavar="LOC:PERIOD",
+                   help="hold the drivers (tau_s, tau_sd, min_gap_m) at that period's preset in --out")
+    p.add_argument("--search-seeds", default=None, metavar="S,...",
+                   help="run each candidate on these seeds and score the mean (default: --seed alone)")
+    p.add_argument("--pairs", type=Path, default=None,
+                   help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly)")
     a = p.parse_args(argv)
     from gen.macro import REAL_FILES
-    from sumo_scenarios.periods import resolve_period
+    from sumo_scenarios.periods import fitted_params, resolve_period
     from sumo_scenarios.sites import get_site
 
     if not a.macro.is_dir():
         p.exit(2, f"calibrate: error: --macro {a.macro}: not a folder\n")
+    if a.pairs is not None and not a.pairs.is_file():
+        p.exit(2, f"calibrate: error: --pairs {a.pairs}: not a file\n")
     if a.drivers:
-        if a.pairs is None or not a.pairs.is_file():
-            p.exit(2, f"calibrate: error: --drivers needs --pairs FILE (got {a.pairs})\n")
+        if a.pairs is None:
+            p.exit(2, "calibrate: error: --drivers needs --pairs FILE\n")
         return _driver_stage(a, argv)
     if a.validate:
         return _validate(a, argv)
+    try:
+        seeds = [int(x) for x in (a.search_seeds or str(a.seed)).split(",")]
+    except ValueError:
+        p.exit(2, f"calibrate: error: --search-seeds {a.search_seeds!r}: not comma-separated integers\n")
     todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
     result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
-    result["objective"] = (objective.__doc__.strip().replace("\n    ", " ") + " " + aux_error.__doc__.strip())
+    result["objective"] = " ".join(f.__doc__.strip().replace("\n    ", " ") for f in (objective, aux_error, headway_error))
     result["command"] = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
     fixed = {}
     for kv in filter(None, a.fix.split(",")):
         k, _, v = kv.partition("=")
-        if k not in ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s") or not v:
-            p.exit(2, f"calibrate: error: --fix {kv!r}: expected one of the searched parameters as K=V\n")
+        if k not in PARAMS or not v:
+            p.exit(2, f"calibrate: error: --fix {kv!r}: expected one of the searched parameters {', '.join(PARAMS)} as K=V\n")
         fixed[k] = int(v) if k == "bottleneck_lanes" else float(v)
+    if a.drivers_from:
+        entry = result["periods"].get(a.drivers_from)
+        if entry is None:
+            p.exit(2, f"calibrate: error: --drivers-from {a.drivers_from}: no fit of that period in {a.out}\n")
+        fitted = fitted_params(entry)
+        fixed.update({k: fitted[k] for k in ("tau_s", "tau_sd", "min_gap_m") if k in fitted})
     ctx = mp.get_context("spawn")
     with ctx.Pool(a.workers) as pool:
         for loc, per in todo:
             base = resolve_period(loc, per, calibrated=False)
             n_lanes = len(get_site(loc).main_lanes)
+            how = scoring(loc, per, seeds, a.minutes, a.pairs)
+            pairs = str(a.pairs) if "headways" in how["terms"] else None
+            joint = pairs is not None and not {"tau_sd", "min_gap_m"} & fixed.keys()
+            hov = get_site(loc).hov_lane is not None and "hov_share" not in fixed
             rng = np.random.default_rng([a.seed, zlib.crc32(f"{loc}:{per}".encode())])
-            first = candidates(base, n_lanes, rng, a.trials)
+            first = candidates(base, n_lanes, rng, a.trials, drivers=joint, hov=hov)
             # the fits of the site's other periods are starting points too (traffic of neighbouring
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
-            first += [dict(preset_params(e)) for k, e in sorted(result["periods"].items())
+            first += [fitted_params(e) for k, e in sorted(result["periods"].items())
                       if k.startswith(f"{loc}:") and k != f"{loc}:{per}" and e["rounds"][-1].get("network") == NETWORK_VERSION]
             first = [c | fixed for c in first]
-            trials = pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in first])
+            trials = score_candidates(pool, loc, per, first, seeds, a.minutes, str(a.macro), pairs)
             best = min(trials, key=lambda r: r["objective"])
             near = [c | fixed for c in candidates(base, n_lanes, rng, a.refine, around=best["params"])]
-            trials += pool.map(score, [(loc, per, c, a.seed, a.minutes, str(a.macro)) for c in near])
+            trials += score_candidates(pool, loc, per, near, seeds, a.minutes, str(a.macro), pairs)
             best = min(trials, key=lambda r: r["objective"])
-            new = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed, "search": SEARCH,
-                   "command": result["command"], "network": NETWORK_VERSION, "fixed": fixed}
+            new = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed, "seeds": seeds,
+                   "search": SEARCH | (JOINT_DRIVERS if joint else {}) | (HOV_SEARCH if hov else {}), "command": result["command"],
+                   "network": NETWORK_VERSION, "fixed": fixed, "scoring": how}
             result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
             best = result["periods"][f"{loc}:{per}"]["best"]
             print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
@@ -241,7 +341,8 @@ def _write(result: dict, path: Path) -> None:
 
 def _validate(a, argv) -> int:
     """Near capacity one run is a noisy estimate (flow breaks down on some seeds and not on
-    others): rerun each period's best trials with several seeds and keep the best mean."""
+    others): rerun each period's best trials with several seeds and keep the best mean. Each
+    run is scored as the period's rounds were (with the pairs where they scored headways)."""
     result = json.loads(a.out.read_text())
     command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
     seeds = [int(x) for x in a.seeds.split(",")]
@@ -251,6 +352,11 @@ def _validate(a, argv) -> int:
         for key in todo:
             loc, per = key.split(":")
             entry = result["periods"][key]
+            pairs = None
+            if "headways" in (_round_scoring(entry["rounds"][-1])["terms"] or []):
+                if a.pairs is None:
+                    raise SystemExit(f"calibrate: error: {key}'s rounds scored headways: --validate needs --pairs FILE")
+                pairs = str(a.pairs)
             seen, top = set(), []
             for r in sorted(((t, r) for r in entry["rounds"] for t in r["trials"]), key=lambda tr: tr[0]["objective"]):
                 k = json.dumps(r[0]["params"], sort_keys=True)
@@ -259,12 +365,13 @@ def _validate(a, argv) -> int:
                     top.append(r)
             jobs, cands = [], []
             for t, rnd in top:
-                runs = {}
+                runs, done = {}, runs_by_seed(t, rnd) if rnd.get("minutes") == a.minutes else {}
                 for sd in seeds:
-                    if sd == rnd.get("seed") and rnd.get("minutes") == a.minutes:
-                        runs[sd] = t  # this seed's run is the trial itself
+                    if sd in done:
+                        runs[sd] = done[sd]  # this seed's run was made in the search
                     else:
-                        jobs.append((len(cands), sd, (loc, per, t["params"], sd, a.minutes, str(a.macro))))
+                        jobs.append((len(cands), sd, (loc, per, t["params"], sd, a.minutes, str(a.macro))
+                                     + ((pairs,) if pairs else ())))
                 cands.append({"params": t["params"], "runs": runs})
             for (i, sd, _), res in zip(jobs, pool.map(score, [j[2] for j in jobs])):
                 cands[i]["runs"][sd] = res

@@ -7,7 +7,8 @@ Runs each period with ``gen-scenes`` (or reads the run already in ``--runs`` wit
 settings), prints a Markdown table of simulated beside real section figures (Edie's space-mean
 speed, flow and density; the 10/50/90th percentiles of 20 ft x 5 s cell speeds), the I-80
 time-headway and spacing distributions against the real car-following pairs (``--pairs``), and the
-US-101 share of time spent in the auxiliary and ramp lanes against the real per-lane densities;
+US-101 share of time spent in each lane (auxiliary and ramp lanes together) against the real
+per-lane densities;
 writes side-by-side space-time speed diagrams and along-section speed profiles as PNG.
 """
 
@@ -20,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.macro import (CELL_M, REAL_FILES, aux_shares, field_figures, fields, pairs_headways, profile_kmh, read_real_fields,
+from gen.macro import (CELL_M, REAL_FILES, field_figures, lane_shares, fields, pairs_headways, profile_kmh, read_real_fields,
                        table_figures, table_headways)
 
 FT = 0.3048
@@ -121,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         length = real_f.speed_mps.shape[0] * CELL_M
         dur = a.minutes * 60.0
         r = field_figures(real_f)
-        figs, heads, aux = [], [], []
+        figs, heads, shares = [], [], []
         for i, path in enumerate(by_period[(loc, per)]):
             sim = pd.read_parquet(path)
             figs.append(table_figures(sim, length, dur))
@@ -130,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
             if loc == "i80" and per == "0400-0415" and pairs is not None:
                 heads.append(table_headways(sim))
             if loc == "us101":
-                aux.append(aux_shares(sim, a.macro, loc, per))
+                shares.append(lane_shares(sim, a.macro, loc, per))
             del sim
         s = {k: float(np.mean([f[k] for f in figs])) for k in figs[0]}
 
@@ -143,9 +144,11 @@ def main(argv: list[str] | None = None) -> int:
                   f"{r['p10_kmh']:.0f} / {r['p50_kmh']:.0f} / {r['p90_kmh']:.0f} |")
         if heads:
             extra += headway_rows({k: float(np.mean([h[k] for h in heads])) for k in heads[0]}, pairs_headways(pairs))
-        if aux:
-            extra.append(f"\nUS-101 {per}: share of time spent in lanes 6-8 (auxiliary and ramps): "
-                         f"SUMO {100 * np.mean([x[0] for x in aux]):.1f} %, real {100 * aux[0][1]:.1f} %")
+        if shares:
+            sim_l = np.mean([x[0] for x in shares], axis=0)
+            extra.append(f"\nUS-101 {per}: share of time spent in lanes 1 / 2 / 3 / 4 / 5 / 6-8 (auxiliary and ramps): "
+                         f"SUMO {' / '.join(f'{100 * v:.1f}' for v in sim_l)} %, "
+                         f"real {' / '.join(f'{100 * v:.1f}' for v in shares[0][1])} %")
     head = (f"Seeds {', '.join(map(str, seeds))}: figures are their mean, [min-max] over the seeds; "
             f"diagrams from seed {seeds[0]}.\n\n" if len(seeds) > 1 else "")
     text = head + "\n".join(md + extra) + "\n"

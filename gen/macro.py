@@ -142,22 +142,40 @@ def pairs_headways(pairs) -> dict[str, float]:
 AUX_LANES = {"us101": 6}
 """Sites whose lanes from this number up are auxiliary and ramp lanes (US-101: 6, 7, 8)."""
 
+LANE_FIELDS = {"us101": ("1", "2", "3", "4", "5", "678")}
+"""Sites with published per-lane density fields (``NGSIM_US101_Lane<k>_Density_Data.txt.gz``):
+the mainline lanes one by one, then the auxiliary and ramp lanes together."""
+
+
+def lane_shares(table, macro_dir: str | Path, location: str, period: str) -> tuple[np.ndarray, np.ndarray]:
+    """Share of vehicle time per lane group of :data:`LANE_FIELDS` (US-101: lanes 1, 2, 3, 4, 5 and
+    6-8 together), simulated (rows of ``table``) and real (the published per-lane density fields,
+    each lane's mean density against their sum)."""
+    first = AUX_LANES[location]
+    lanes = np.minimum(table["lane_id"].to_numpy(np.int64), first)
+    n = np.bincount(lanes, minlength=first + 1)[1:first + 1].astype(np.float64)
+    sim = n / n.sum() if n.sum() > 0 else np.full(first, np.nan)
+    return sim, _real_lane_shares(str(macro_dir), location, period)
+
 
 def aux_shares(table, macro_dir: str | Path, location: str, period: str) -> tuple[float, float]:
-    """Share of vehicle time in the auxiliary and ramp lanes (US-101 lanes 6-8), simulated (rows
-    of ``table``) and real (the published per-lane density fields, lanes 6-8 against all)."""
-    first = AUX_LANES[location]
-    sim = float((table["lane_id"] >= first).mean()) if len(table) else float("nan")
-    return sim, _real_aux_share(str(macro_dir), location, period)
+    """Share of vehicle time in the auxiliary and ramp lanes (US-101 lanes 6-8), simulated and
+    real: the last group of :func:`lane_shares`."""
+    sim, real = lane_shares(table, macro_dir, location, period)
+    return float(sim[-1]), float(real[-1])
 
 
 @functools.lru_cache(maxsize=8)
-def _real_aux_share(macro_dir: str, location: str, period: str) -> float:
-    """The real share of :func:`aux_shares`, read once per process (six gzipped fields)."""
+def _real_lane_shares(macro_dir: str, location: str, period: str) -> np.ndarray:
+    """The real shares of :func:`lane_shares`, read once per process (six gzipped fields; their
+    columns are 10 s cells, the three periods one after another)."""
     k = REAL_FILES[(location, period)][1]
     dens = []
-    for lane in ("1", "2", "3", "4", "5", "678"):
+    for lane in LANE_FIELDS[location]:
         a = np.loadtxt(Path(macro_dir) / f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz")
         n = a.shape[1]
         dens.append(a[:, int(k * n / 3): int((k + 1) * n / 3)].mean())
-    return float(dens[-1] / sum(dens))
+    dens = np.asarray(dens)
+    out = dens / dens.sum()
+    out.flags.writeable = False
+    return out

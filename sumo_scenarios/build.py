@@ -107,10 +107,15 @@ def write_network(site: SiteSpec, settings: PeriodSettings, directory: Path) -> 
     node_of_end = {seg.name: f"n{i + 1}" for i, seg in enumerate(segs)}
     by_name = {s.name: s for s in segs}
 
-    edges = [
-        f'  <edge {_attrs(id=s.name, **{"from": node_of_start[s.name]}, to=node_of_end[s.name], numLanes=len(s.lanes), speed=f"{s.speed_mps:.2f}", width=w, spreadType="right")}/>'
-        for s in segs
-    ]
+    hov = site.hov_lane if settings.hov_share > 0 else None
+    edges = []
+    for i, s in enumerate(segs):
+        attrs = _attrs(id=s.name, **{"from": node_of_start[s.name]}, to=node_of_end[s.name], numLanes=len(s.lanes),
+                       speed=f"{s.speed_mps:.2f}", width=w, spreadType="right")
+        if hov in s.lanes and i > 0:  # reserved after the loading stretch: vehicles inserted there move out
+            edges.append(f'  <edge {attrs}><lane {_attrs(index=s.lanes.index(hov), allow="hov")}/></edge>')
+        else:
+            edges.append(f"  <edge {attrs}/>")
     cons: list[str] = []
     for a, b in zip(segs, segs[1:]):
         for i, lane in enumerate(a.lanes):
@@ -195,6 +200,11 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
             "speedFactor": f"normc({sf_mean},{sf_sd},0.5,1.5)",
             "probability": f"{auto_share / d.n_types:.6f}",
         })
+    if settings.hov_share > 0:  # the same drivers in high-occupancy vehicles (ids stay ``auto_...``)
+        for t in list(types):
+            p = float(t["probability"])
+            types.append(dict(t, id=t["id"].replace("auto_", "auto_hov"), vClass="hov", probability=f"{p * settings.hov_share:.6f}"))
+            t["probability"] = f"{p * (1 - settings.hov_share):.6f}"
     for k in range(3):
         types.append({
             "id": f"truck_{k}", "vClass": "truck", "length": f"{rng.uniform(12.0, 20.0):.2f}", "width": "2.50",

@@ -74,6 +74,10 @@ class PeriodSettings:
     """Lanes open in the downstream bottleneck segment (fewer than the mainline = a lane drop)."""
     bottleneck_speed_mps: float = 29.06
     """Speed limit in the bottleneck segment, m/s."""
+    hov_share: float = 0.0
+    """Share of autos that are high-occupancy vehicles (SUMO vClass ``hov``). Above zero, the
+    site's HOV lane (:attr:`sumo_scenarios.sites.SiteSpec.hov_lane`) admits only them from the
+    end of the loading stretch on; zero leaves every lane open to all (the network is unchanged)."""
     warmup_s: float = 300.0
     """Simulated time before recording starts, seconds."""
     drivers: DriverDistribution = dataclasses.field(default_factory=DriverDistribution)
@@ -118,8 +122,8 @@ CALIBRATED_FILE = Path(__file__).with_name("calibrated.json")
 
 def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     """``base`` with calibrated parameters replaced: demand, on-ramp demand, bottleneck lanes and
-    speed, median time headway (``tau_s``), and, from the driver stage, the log-spread of the time
-    headway (``tau_sd``) and the median jam distance (``min_gap_m``). Absent keys keep ``base``'s."""
+    speed, median time headway (``tau_s``), the log-spread of the time headway (``tau_sd``), the
+    median jam distance (``min_gap_m``) and the HOV share (``hov_share``). Absent keys keep ``base``'s."""
     d = base.drivers
     tau = d.tau_s
     tau = (float(params.get("tau_s", tau[0])), float(params.get("tau_sd", tau[1]))) + tuple(tau[2:])
@@ -130,7 +134,8 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
         base, main_vph=float(params.get("main_vph", base.main_vph)),
         onramp_vph=float(params.get("onramp_vph", base.onramp_vph)),
         bottleneck_lanes=int(params.get("bottleneck_lanes", base.bottleneck_lanes)),
-        bottleneck_speed_mps=float(params.get("bottleneck_speed_mps", base.bottleneck_speed_mps)), drivers=drivers)
+        bottleneck_speed_mps=float(params.get("bottleneck_speed_mps", base.bottleneck_speed_mps)),
+        hov_share=float(params.get("hov_share", base.hov_share)), drivers=drivers)
 
 
 def preset_params(entry: dict) -> dict:
@@ -143,20 +148,25 @@ def preset_params(entry: dict) -> dict:
     return entry["best"]["params"]
 
 
+def fitted_params(entry: dict) -> dict:
+    """Every fitted parameter of a period's entry: :func:`preset_params`, and the driver stage's
+    drivers on top where that stage was run on this same macroscopic fit."""
+    params = dict(preset_params(entry))
+    drv = entry.get("drivers")
+    if drv and drv.get("base_params") == params:
+        params.update(drv["best"]["params"])
+    return params
+
+
 def _calibrated(path: Path = CALIBRATED_FILE) -> dict[tuple[str, str], PeriodSettings]:
-    """The presets: first settings with the fitted parameters of ``calibrated.json`` applied, and
-    a period's driver fit on top where it was made on the same macroscopic fit."""
+    """The presets: first settings with the fitted parameters of ``calibrated.json`` applied."""
     out = dict(FIRST_SETTINGS)
     if path.exists():
         fitted = json.loads(path.read_text()).get("periods", {})
         for key, entry in fitted.items():
             loc, per = key.split(":")
             if (loc, per) in out:
-                params = preset_params(entry)
-                out[(loc, per)] = with_params(out[(loc, per)], params)
-                drv = entry.get("drivers")
-                if drv and drv.get("base_params") == params:
-                    out[(loc, per)] = with_params(out[(loc, per)], drv["best"]["params"])
+                out[(loc, per)] = with_params(out[(loc, per)], fitted_params(entry))
     return out
 
 
@@ -191,9 +201,9 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
 
     Level 0 is free flow: the bottleneck is removed (all lanes open at the limit) and demand is
     55 % of the calibrated periods'. Between 0 and 1 the demand, bottleneck speed and bottleneck
-    lane count and the drivers' median time headway, its spread and median jam distance are
-    interpolated piecewise-linearly through the recorded periods placed at their ``congestion``
-    level; level 1 is a jam: demand of the most congested period with the
+    lane count, the HOV share and the drivers' median time headway, its spread and median jam
+    distance are interpolated piecewise-linearly through the recorded periods placed at their
+    ``congestion`` level; level 1 is a jam: demand of the most congested period with the
     bottleneck at 4 m/s and one lane fewer.
     """
     if not 0.0 <= level <= 1.0:
@@ -228,6 +238,7 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
         onramp_vph=mix(lo.onramp_vph, hi.onramp_vph),
         bottleneck_lanes=int(round(mix(lo.bottleneck_lanes, hi.bottleneck_lanes))),
         bottleneck_speed_mps=mix(lo.bottleneck_speed_mps, hi.bottleneck_speed_mps),
+        hov_share=mix(lo.hov_share, hi.hov_share),
         drivers=dataclasses.replace(
             lo.drivers,
             tau_s=(mix(lo.drivers.tau_s[0], hi.drivers.tau_s[0]), mix(lo.drivers.tau_s[1], hi.drivers.tau_s[1]))

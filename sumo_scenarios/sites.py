@@ -79,6 +79,9 @@ class SiteSpec:
     """NGSIM lane -> lateral position (1 = leftmost). Lanes with equal or consecutive ranks are
     neighbours in a scene; ramp and auxiliary lanes share the rank of the slot right of the
     mainline that they occupy."""
+    hov_lane: int | None = None
+    """NGSIM number of a lane reserved for high-occupancy vehicles (I-80: lane 1). It is reserved
+    in a run only where the period sets a ``hov_share`` above zero."""
 
     @property
     def origin_x_m(self) -> float:
@@ -140,6 +143,7 @@ I80 = SiteSpec(
     ramps=(Ramp("onramp", "on", 7, "s1", 260.0, speed_mps=20.0),),
     main_lanes=_I80_MAIN,
     lateral_rank=_ranks(_I80_MAIN, {7: 7}),
+    hov_lane=1,
 )
 
 # US-101 southbound, Los Angeles: five lanes, the Ventura on-ramp (lane 7) joining at ~500 ft to

@@ -85,6 +85,47 @@ def test_merge_keeps_every_round_and_the_best():
     m3 = merge_entry(m, r3)
     assert m3["best"]["objective"] == 0.9 and [r["command"] for r in m3["rounds"]] == ["c"]
     assert [r["command"] for r in m3["superseded"]] == ["a", "b"]
+    # another seed set is another scoring: the earlier rounds and their validation are set aside
+    how = {"network": 2, "terms": ["macro"], "seeds": [0, 1], "minutes": 15.0}
+    m3["validation"] = {"trials_of_rounds": 1}
+    r4 = {"best": {"objective": 1.2}, "trials": [{"objective": 1.2}], "command": "d", "search": {}, "network": 2, "scoring": how}
+    m4 = merge_entry(m3, r4)
+    assert m4["best"]["objective"] == 1.2 and [r["command"] for r in m4["rounds"]] == ["d"]
+    assert [r["command"] for r in m4["superseded"]] == ["a", "b", "c"] and "validation" not in m4
+    assert m4["superseded_validation"] == {"trials_of_rounds": 1}
+    r5 = dict(r4, command="e", trials=[{"objective": 1.1}])
+    assert [r["command"] for r in merge_entry(m4, r5)["rounds"]] == ["d", "e"]
+
+
+def test_candidates_scored_on_several_seeds(monkeypatch):
+    import gen.calibrate as cal
+
+    def fake_score(args):
+        _, _, params, seed, *_ = args
+        v = params["main_vph"] / 100 + seed
+        return {"params": params, "seed": seed, "objective": v, "sim": {"speed_kmh": 10.0 * v}, "real": {"speed_kmh": 1.0},
+                "teleports": seed, "collisions": 0, "wall_s": 1.0}
+
+    class Serial:
+        map = staticmethod(lambda f, xs: [f(x) for x in xs])
+
+    monkeypatch.setattr(cal, "score", fake_score)
+    cands = [{"main_vph": 100.0}, {"main_vph": 300.0}]
+    one = cal.score_candidates(Serial, "i80", "0400-0415", cands, [4], 15.0, "m")
+    assert [t["objective"] for t in one] == [5.0, 7.0] and "runs" not in one[0]
+    two = cal.score_candidates(Serial, "i80", "0400-0415", cands, [0, 2], 15.0, "m")
+    assert [t["objective"] for t in two] == [2.0, 4.0] and two[1]["objective_by_seed"] == {"0": 3.0, "2": 5.0}
+    assert two[0]["sim"]["speed_kmh"] == 20.0 and two[0]["teleports"] == 2
+    assert cal.runs_by_seed(two[1], {"seed": 9}) == {0: two[1]["runs"][0], 2: two[1]["runs"][1]}
+    assert cal.runs_by_seed(one[0], {"seed": 4}) == {4: one[0]}
+    # the joint driver fit draws the spread and jam distance too, inside their box
+    from sumo_scenarios.periods import resolve_period
+
+    base = resolve_period("i80", "0400-0415", calibrated=False)
+    drawn = cal.candidates(base, 6, np.random.default_rng(0), 20, drivers=True)
+    assert all(cal.JOINT_DRIVERS["min_gap_m"][0] <= c["min_gap_m"] <= cal.JOINT_DRIVERS["min_gap_m"][1] for c in drawn)
+    near = cal.candidates(base, 6, np.random.default_rng(1), 5, around=drawn[0])
+    assert all(set(c) == set(drawn[0]) for c in near)
 
 
 def test_report_on_a_short_run(tmp_path, capsys):
@@ -97,7 +138,7 @@ def test_report_on_a_short_run(tmp_path, capsys):
                  "--minutes", "1", "--warmup-s", "120", "--runs", str(tmp_path / "runs"), "--out", str(out),
                  "--seeds", "0,1"]) == 0
     text = (out / "calibration.md").read_text()
-    assert "| i80 0400-0415 |" in text and "time headway" in text and "lanes 6-8" in text
+    assert "| i80 0400-0415 |" in text and "time headway" in text and "6-8 (auxiliary and ramps): SUMO" in text
     assert text.startswith("Seeds 0, 1:") and text.count("] |") >= 6  # mean of the seeds, their range beside
     assert (tmp_path / "runs" / "i80-0400-0415-s1" / "trajectories.parquet").exists()
     for stem in ("i80-0400-0415", "us101-0750-0805"):
@@ -120,8 +161,35 @@ def test_driver_fit_applies_only_on_its_own_macroscopic_fit(tmp_path):
 def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
     from gen.calibrate import main
 
-    for argv, msg in ((["--fix", "bogus=1"], "--fix 'bogus=1'"), (["--drivers"], "--drivers needs --pairs")):
+    for argv, msg in ((["--fix", "bogus=1"], "--fix 'bogus=1'"), (["--drivers"], "--drivers needs --pairs"),
+                      (["--pairs", str(tmp_path / "none.parquet")], "--pairs"), (["--search-seeds", "0,x"], "--search-seeds '0,x'"),
+                      (["--drivers-from", "i80:0400-0415"], "--drivers-from i80:0400-0415: no fit")):
         with pytest.raises(SystemExit) as e:
             main(["--macro", str(tmp_path), "--out", str(tmp_path / "c.json"), *argv])
         assert e.value.code == 2 and msg in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
+
+
+def test_lane_shares():
+    macro = need_shared("ngsim", "macro")
+    from gen.calibrate import aux_error
+    from gen.macro import aux_shares, lane_shares
+
+    # vehicle time: lane 1 40 rows, lane 3 20, lane 6 20, lanes 7 and 8 10 each (lane 6-8 together)
+    lanes = {1: (1, 40), 2: (3, 20), 3: (6, 20), 4: (7, 10), 5: (8, 10)}
+    t = make_table({v: [(f, 1.8, float(f), lane) for f in range(n)] for v, (lane, n) in lanes.items()}, "us101", "0750-0805")
+    sim, real = lane_shares(t, macro, "us101", "0750-0805")
+    assert sim.tolist() == pytest.approx([0.4, 0.0, 0.2, 0.0, 0.0, 0.4])
+    assert real.sum() == pytest.approx(1.0) and 0.01 < real[-1] < 0.03 and all(0.15 < r < 0.25 for r in real[:5])
+    assert aux_shares(t, macro, "us101", "0750-0805") == pytest.approx((0.4, real[-1]))
+    assert aux_error(0.04, 0.02) == pytest.approx(0.5)
+
+
+def test_validation_scores_as_the_rounds_did(tmp_path):
+    from gen.calibrate import main
+
+    how = {"network": 2, "terms": ["macro", "headways"], "seeds": [0, 1], "minutes": 15.0}
+    out = tmp_path / "c.json"
+    out.write_text(json.dumps({"periods": {"i80:0400-0415": {"rounds": [{"scoring": how, "trials": []}]}}}))
+    with pytest.raises(SystemExit, match="scored headways: --validate needs --pairs"):
+        main(["--macro", str(tmp_path), "--out", str(out), "--validate", "3", "--workers", "1"])

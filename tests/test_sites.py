@@ -5,7 +5,7 @@ import re
 import numpy as np
 import pytest
 
-from sumo_scenarios.build import build_scenario, write_network
+from sumo_scenarios.build import build_scenario, driver_types, write_network
 from sumo_scenarios.geometry import lateral_offsets_m, read_polylines
 from sumo_scenarios.periods import ALIASES, PERIODS, congestion_settings, resolve_period
 from sumo_scenarios.sites import I80, SITES, US101, get_site, tiny_site
@@ -76,3 +76,34 @@ def test_tiny_scenario_files(tmp_path):
     assert sc2.route_file.read_bytes() == a  # same seed, same driver types and flows
     sc3 = build_scenario(tiny_site(with_ramp=True), tiny_settings(), 2, 0.5, tmp_path / "other")
     assert sc3.route_file.read_bytes() != a
+
+
+def test_hov_lane_reserved_only_with_a_hov_share(tmp_path):
+    import dataclasses
+
+
+    site = dataclasses.replace(tiny_site(n_lanes=3), hov_lane=1)
+    open_net = write_network(site, tiny_settings(), tmp_path / "open").read_text()
+    assert 'allow="hov"' not in open_net  # no share: every lane open to all, the network unchanged
+    sc = build_scenario(site, tiny_settings(main_vph=3000.0, hov_share=0.3), 1, 1.0, tmp_path / "hov")
+    types = [t for t in driver_types(sc.settings, 1) if t["vClass"] in ("passenger", "hov")]
+    assert sum(float(t["probability"]) for t in types if t["vClass"] == "hov") == pytest.approx(0.3 * sum(
+        float(t["probability"]) for t in types), rel=1e-4)
+    import libsumo
+
+    from sumo_scenarios.build import _bottlenecked, find_binary
+
+    reserved = {f"{seg.name}_{seg.lanes.index(1)}" for seg in _bottlenecked(site, sc.settings)[1:]}
+    net = sc.net_file.read_text()
+    assert len(reserved) == 5 and all(re.search(f'<lane id="{lane}"[^>]*allow="hov"', net) for lane in reserved)
+    libsumo.start([find_binary("sumo"), *sc.sumo_args()])
+    try:
+        classes = {}
+        for _ in range(int(sc.end_s / 0.1)):
+            libsumo.simulationStep()
+            for v in libsumo.vehicle.getIDList():
+                classes.setdefault(libsumo.vehicle.getVehicleClass(v), set()).add(libsumo.vehicle.getLaneID(v) in reserved)
+    finally:
+        libsumo.close()
+    # high-occupancy vehicles use the reserved lane; no other vehicle is ever on it
+    assert classes["hov"] == {True, False} and classes["passenger"] == {False}
