@@ -36,6 +36,7 @@ macroscopic fit and applied on top of it while that fit stays the best.
 from __future__ import annotations
 
 import argparse
+import functools
 import zlib
 import json
 import multiprocessing as mp
@@ -115,13 +116,21 @@ def score(args) -> dict:
                    lane_shares={"sim": sim_l.tolist(), "real": real_l.tolist()}, objective=obj + aux_error(sim_l[-1], real_l[-1]))
         obj = out["objective"]
     if pairs is not None:
-        import pandas as pd
+        from gen.macro import table_headways
 
-        from gen.macro import pairs_headways, table_headways
-
-        hs, hr = table_headways(table), pairs_headways(pd.read_parquet(pairs))
+        hs, hr = table_headways(table), _real_headways(pairs)
         out.update(macro_objective=obj, objective=obj + headway_error(hs, hr), sim_headways=hs, real_headways=hr)
     return out
+
+
+@functools.lru_cache(maxsize=2)
+def _real_headways(pairs: str) -> dict[str, float]:
+    """:func:`gen.macro.pairs_headways` of the pairs file, read once per worker process."""
+    import pandas as pd
+
+    from gen.macro import pairs_headways
+
+    return pairs_headways(pd.read_parquet(pairs))
 
 
 def driver_candidates(fitted: dict, rng: np.random.Generator, n: int) -> list[dict]:

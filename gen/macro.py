@@ -158,13 +158,6 @@ def lane_shares(table, macro_dir: str | Path, location: str, period: str) -> tup
     return sim, _real_lane_shares(str(macro_dir), location, period)
 
 
-def aux_shares(table, macro_dir: str | Path, location: str, period: str) -> tuple[float, float]:
-    """Share of vehicle time in the auxiliary and ramp lanes (US-101 lanes 6-8), simulated and
-    real: the last group of :func:`lane_shares`."""
-    sim, real = lane_shares(table, macro_dir, location, period)
-    return float(sim[-1]), float(real[-1])
-
-
 @functools.lru_cache(maxsize=8)
 def _real_lane_shares(macro_dir: str, location: str, period: str) -> np.ndarray:
     """The real shares of :func:`lane_shares`, read once per process (six gzipped fields; their

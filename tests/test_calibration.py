@@ -173,7 +173,7 @@ def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
 def test_lane_shares():
     macro = need_shared("ngsim", "macro")
     from gen.calibrate import aux_error
-    from gen.macro import aux_shares, lane_shares
+    from gen.macro import lane_shares
 
     # vehicle time: lane 1 40 rows, lane 3 20, lane 6 20, lanes 7 and 8 10 each (lane 6-8 together)
     lanes = {1: (1, 40), 2: (3, 20), 3: (6, 20), 4: (7, 10), 5: (8, 10)}
@@ -181,7 +181,6 @@ def test_lane_shares():
     sim, real = lane_shares(t, macro, "us101", "0750-0805")
     assert sim.tolist() == pytest.approx([0.4, 0.0, 0.2, 0.0, 0.0, 0.4])
     assert real.sum() == pytest.approx(1.0) and 0.01 < real[-1] < 0.03 and all(0.15 < r < 0.25 for r in real[:5])
-    assert aux_shares(t, macro, "us101", "0750-0805") == pytest.approx((0.4, real[-1]))
     assert aux_error(0.04, 0.02) == pytest.approx(0.5)
 
 
