@@ -8,11 +8,14 @@
     calibrate --macro DIR --search-seeds 0,1 --pairs FILE ...        (each candidate on two seeds,
                                                                       the pairs' headways in the objective)
     calibrate --macro DIR --periods i80:0500-0515 --drivers-from i80:0400-0415 ...  (drivers carried over)
+    calibrate --macro DIR --box tau_s=1.2:1.9 --start main_vph=8800,onramp_vph=250,... (a narrowed box,
+                                                                      a starting candidate given by hand)
 
 For each period a seeded random search (plus the fits of the site's other periods as starting
 points) over demand, on-ramp demand, the downstream bottleneck (lanes open, speed limit), the
-drivers' median time headway and, on I-80, the share of high-occupancy vehicles (lane 1 is an
-HOV lane), followed by a local refinement around the best, scores each candidate by
+drivers' median time headway, on I-80 the share of high-occupancy vehicles (lane 1 is an
+HOV lane), on US-101 the off-ramp share and the autos' lane-change eagerness (LC2013 speed gain,
+keep right, strategic), followed by a local refinement around the best, scores each candidate by
 :func:`objective` (for US-101 plus :func:`aux_error`) against the real fields in ``DIR``
 (``shared/ngsim/macro``). With ``--search-seeds`` each candidate runs on every seed given
 and scores the mean (near capacity one run is a noisy estimate). With ``--pairs`` the period with
@@ -155,33 +158,52 @@ HOV_SEARCH = {"hov_share": (0.05, 0.35)}
 JOINT_DRIVERS = {"tau_sd": (0.15, 0.6), "min_gap_m": (1.0, 3.0)}
 """Drawn as well where the real pairs score the drivers (``--pairs``): T's log-spread, median s0."""
 
-PARAMS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd", "min_gap_m", "hov_share")
+RAMP_SEARCH = {"offramp_share": (0.02, 0.15)}
+"""Drawn as well on sites with an off-ramp (US-101): the share of the two right lanes' vehicles
+that leave by it (with the on-ramp demand it sets how much traffic weaves through the auxiliary lane)."""
+
+LANE_CHANGE_SEARCH = {"lc_speed_gain": (0.3, 1.5), "lc_keep_right": (0.1, 1.0), "lc_strategic": (0.5, 5.0)}
+"""Drawn as well where the lanes' use is scored (US-101, :func:`aux_error`): LC2013's median
+speed-gain eagerness, keep-right eagerness and strategic lookahead of the autos."""
+
+PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
+          "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic")
 """Every parameter a trial may set (:func:`sumo_scenarios.periods.with_params`)."""
+
+BOX_KEYS = tuple(SEARCH) + tuple(JOINT_DRIVERS) + tuple(HOV_SEARCH) + tuple(RAMP_SEARCH) + tuple(LANE_CHANGE_SEARCH)
+"""The ranges ``--box`` may replace."""
+
+START_KEYS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s")
+"""What a ``--start`` candidate must set (the refinement perturbs them)."""
 
 
 def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None,
-               drivers: bool = False, hov: bool = False) -> list[dict]:
+               drivers: bool = False, hov: bool = False, ramps: bool = False, lanes: bool = False,
+               box: dict | None = None) -> list[dict]:
     """``n`` random draws from :data:`SEARCH` (and :data:`JOINT_DRIVERS` with ``drivers``,
-    :data:`HOV_SEARCH` with ``hov``), or, ``around`` a trial's parameters, ``n`` small
-    perturbations of them."""
+    :data:`HOV_SEARCH` with ``hov``, :data:`RAMP_SEARCH` with ``ramps``,
+    :data:`LANE_CHANGE_SEARCH` with ``lanes``), with any of their ranges replaced by ``box``'s,
+    or, ``around`` a trial's parameters, ``n`` small perturbations of them."""
+    box = box or {}
+    search = {k: box.get(k, v) for k, v in SEARCH.items()}
+    extra = {**(JOINT_DRIVERS if drivers else {}), **(HOV_SEARCH if hov else {}), **(RAMP_SEARCH if ramps else {}),
+             **(LANE_CHANGE_SEARCH if lanes else {})}
+    extra = {k: box.get(k, v) for k, v in extra.items()}
+    limits = {k: box.get(k, v) for k, v in (JOINT_DRIVERS | HOV_SEARCH | RAMP_SEARCH | LANE_CHANGE_SEARCH).items()}
     out = []
     for _ in range(n):
         if around is None:
-            p = {"main_vph": base.main_vph * rng.uniform(*SEARCH["main_vph_factor"]),
-                 "onramp_vph": base.onramp_vph * rng.uniform(*SEARCH["onramp_vph_factor"]),
-                 "bottleneck_lanes": int(rng.integers(max(2, n_lanes - SEARCH["bottleneck_lanes_below_mainline"][1]), n_lanes + 1)),
-                 "bottleneck_speed_mps": rng.uniform(*SEARCH["bottleneck_speed_mps"]), "tau_s": rng.uniform(*SEARCH["tau_s"])}
-            if drivers:
-                p.update({k: rng.uniform(*box) for k, box in JOINT_DRIVERS.items()})
-            if hov:
-                p["hov_share"] = rng.uniform(*HOV_SEARCH["hov_share"])
+            p = {"main_vph": base.main_vph * rng.uniform(*search["main_vph_factor"]),
+                 "onramp_vph": base.onramp_vph * rng.uniform(*search["onramp_vph_factor"]),
+                 "bottleneck_lanes": int(rng.integers(max(2, n_lanes - int(search["bottleneck_lanes_below_mainline"][1])), n_lanes + 1)),
+                 "bottleneck_speed_mps": rng.uniform(*search["bottleneck_speed_mps"]), "tau_s": rng.uniform(*search["tau_s"])}
+            p.update({k: rng.uniform(*lim) for k, lim in extra.items()})
         else:
             p = dict(around) | {"main_vph": around["main_vph"] * rng.uniform(0.95, 1.05), "onramp_vph": around["onramp_vph"] * rng.uniform(0.9, 1.1),
                  "bottleneck_lanes": around["bottleneck_lanes"],
                  "bottleneck_speed_mps": float(np.clip(around["bottleneck_speed_mps"] * rng.uniform(0.85, 1.15), 3, 29)),
                  "tau_s": float(np.clip(around["tau_s"] * rng.uniform(0.9, 1.1), 0.6, 2.2))}
-            p.update({k: float(np.clip(around[k] * rng.uniform(0.9, 1.1), *box))
-                      for k, box in (JOINT_DRIVERS | HOV_SEARCH).items() if around.get(k)})
+            p.update({k: float(np.clip(around[k] * rng.uniform(0.9, 1.1), *lim)) for k, lim in limits.items() if around.get(k)})
         out.append({k: round(float(v), 3) if k != "bottleneck_lanes" else int(v) for k, v in p.items()})
     return out
 
@@ -270,6 +292,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="hold the drivers (tau_s, tau_sd, min_gap_m) at that period's preset in --out")
     p.add_argument("--search-seeds", default=None, metavar="S,...",
                    help="run each candidate on these seeds and score the mean (default: --seed alone)")
+    p.add_argument("--box", default="", metavar="K=LO:HI,...",
+                   help="replace these ranges of the search box (keys of the round's recorded 'search')")
+    p.add_argument("--start", action="append", default=[], metavar="K=V,...",
+                   help="a starting candidate scored beside the random draws (repeatable); it must set "
+                        "main_vph, onramp_vph, bottleneck_lanes, bottleneck_speed_mps and tau_s")
     p.add_argument("--pairs", type=Path, default=None,
                    help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly)")
     a = p.parse_args(argv)
@@ -301,6 +328,26 @@ def main(argv: list[str] | None = None) -> int:
         if k not in PARAMS or not v:
             p.exit(2, f"calibrate: error: --fix {kv!r}: expected one of the searched parameters {', '.join(PARAMS)} as K=V\n")
         fixed[k] = int(v) if k == "bottleneck_lanes" else float(v)
+
+    def pairs_of(text: str, what: str) -> dict:
+        out = {}
+        for kv in filter(None, text.split(",")):
+            k, _, v = kv.partition("=")
+            try:
+                out[k] = tuple(float(x) for x in v.split(":")) if what == "--box" else (int(v) if k == "bottleneck_lanes" else float(v))
+            except ValueError:
+                p.exit(2, f"calibrate: error: {what} {kv!r}: {v!r} is not a number{' range LO:HI' if what == '--box' else ''}\n")
+            if what == "--box" and (k not in BOX_KEYS or len(out[k]) != 2 or out[k][0] > out[k][1]):
+                p.exit(2, f"calibrate: error: --box {kv!r}: expected K=LO:HI with LO <= HI and K one of {', '.join(BOX_KEYS)}\n")
+            if what == "--start" and k not in PARAMS:
+                p.exit(2, f"calibrate: error: --start {kv!r}: {k!r} is not one of {', '.join(PARAMS)}\n")
+        return out
+
+    box = pairs_of(a.box, "--box")
+    starts = [pairs_of(x, "--start") for x in a.start]
+    for st in starts:
+        if missing := [k for k in START_KEYS if k not in st and k not in fixed]:
+            p.exit(2, f"calibrate: error: --start {','.join(f'{k}={v}' for k, v in st.items())}: missing {', '.join(missing)}\n")
     if a.drivers_from:
         entry = result["periods"].get(a.drivers_from)
         if entry is None:
@@ -316,8 +363,11 @@ def main(argv: list[str] | None = None) -> int:
             pairs = str(a.pairs) if "headways" in how["terms"] else None
             joint = pairs is not None and not {"tau_sd", "min_gap_m"} & fixed.keys()
             hov = get_site(loc).hov_lane is not None and "hov_share" not in fixed
+            ramps = any(r.kind == "off" for r in get_site(loc).ramps) and "offramp_share" not in fixed
+            lanes = loc in AUX_LANES and not set(LANE_CHANGE_SEARCH) & fixed.keys()
             rng = np.random.default_rng([a.seed, zlib.crc32(f"{loc}:{per}".encode())])
-            first = candidates(base, n_lanes, rng, a.trials, drivers=joint, hov=hov)
+            first = candidates(base, n_lanes, rng, a.trials, drivers=joint, hov=hov, ramps=ramps, lanes=lanes, box=box)
+            first += [dict(st) for st in starts]
             # the fits of the site's other periods are starting points too (traffic of neighbouring
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
             first += [fitted_params(e) for k, e in sorted(result["periods"].items())
@@ -325,11 +375,13 @@ def main(argv: list[str] | None = None) -> int:
             first = [c | fixed for c in first]
             trials = score_candidates(pool, loc, per, first, seeds, a.minutes, str(a.macro), pairs)
             best = min(trials, key=lambda r: r["objective"])
-            near = [c | fixed for c in candidates(base, n_lanes, rng, a.refine, around=best["params"])]
+            near = [c | fixed for c in candidates(base, n_lanes, rng, a.refine, around=best["params"], box=box)]
             trials += score_candidates(pool, loc, per, near, seeds, a.minutes, str(a.macro), pairs)
             best = min(trials, key=lambda r: r["objective"])
             new = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed, "seeds": seeds,
-                   "search": SEARCH | (JOINT_DRIVERS if joint else {}) | (HOV_SEARCH if hov else {}), "command": result["command"],
+                   "search": {k: list(v) for k, v in (SEARCH | (JOINT_DRIVERS if joint else {}) | (HOV_SEARCH if hov else {})
+                                                       | (RAMP_SEARCH if ramps else {}) | (LANE_CHANGE_SEARCH if lanes else {})).items()}
+                   | {k: list(v) for k, v in box.items()}, "starts": starts, "command": result["command"],
                    "network": NETWORK_VERSION, "fixed": fixed, "scoring": how}
             result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
             best = result["periods"][f"{loc}:{per}"]["best"]

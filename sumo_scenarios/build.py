@@ -200,6 +200,10 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
             "speedFactor": f"normc({sf_mean},{sf_sd},0.5,1.5)",
             "probability": f"{auto_share / d.n_types:.6f}",
         })
+        if d.lc_keep_right is not None:
+            types[-1]["lcKeepRight"] = f"{d.lc_keep_right:.2f}"
+        if d.lc_strategic is not None:
+            types[-1]["lcStrategic"] = f"{d.lc_strategic:.2f}"
     if settings.hov_share > 0:  # the same drivers in high-occupancy vehicles (ids stay ``auto_...``)
         for t in list(types):
             p = float(t["probability"])

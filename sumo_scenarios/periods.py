@@ -43,6 +43,11 @@ class DriverDistribution:
     """LC2013 ``lcSpeedGain`` eagerness: (median, log-sd)."""
     lc_cooperative: tuple[float, float] = (0.5, 1.0)
     """LC2013 ``lcCooperative``: (min, max) of a uniform draw."""
+    lc_keep_right: float | None = None
+    """LC2013 ``lcKeepRight`` of every auto (eagerness to keep right); None leaves SUMO's default (1.0)."""
+    lc_strategic: float | None = None
+    """LC2013 ``lcStrategic`` of every auto (eagerness for strategic changes: higher plans a lane's
+    end from further away); None leaves SUMO's default (1.0)."""
 
 
 @dataclass(frozen=True)
@@ -121,18 +126,22 @@ CALIBRATED_FILE = Path(__file__).with_name("calibrated.json")
 
 
 def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
-    """``base`` with calibrated parameters replaced: demand, on-ramp demand, bottleneck lanes and
+    """``base`` with calibrated parameters replaced: demand, on-ramp demand, off-ramp share, bottleneck lanes and
     speed, median time headway (``tau_s``), the log-spread of the time headway (``tau_sd``), the
-    median jam distance (``min_gap_m``) and the HOV share (``hov_share``). Absent keys keep ``base``'s."""
+    median jam distance (``min_gap_m``), the HOV share (``hov_share``) and the lane-change
+    eagerness (``lc_speed_gain`` median, ``lc_keep_right``, ``lc_strategic``). Absent keys keep ``base``'s."""
     d = base.drivers
     tau = d.tau_s
     tau = (float(params.get("tau_s", tau[0])), float(params.get("tau_sd", tau[1]))) + tuple(tau[2:])
     gap = d.min_gap_m
     gap = (float(params.get("min_gap_m", gap[0])),) + tuple(gap[1:])
-    drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap)
+    gain = (float(params.get("lc_speed_gain", d.lc_speed_gain[0])), d.lc_speed_gain[1])
+    lc = {k: float(params[k]) for k in ("lc_keep_right", "lc_strategic") if k in params}
+    drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap, lc_speed_gain=gain, **lc)
     return dataclasses.replace(
         base, main_vph=float(params.get("main_vph", base.main_vph)),
         onramp_vph=float(params.get("onramp_vph", base.onramp_vph)),
+        offramp_share=float(params.get("offramp_share", base.offramp_share)),
         bottleneck_lanes=int(params.get("bottleneck_lanes", base.bottleneck_lanes)),
         bottleneck_speed_mps=float(params.get("bottleneck_speed_mps", base.bottleneck_speed_mps)),
         hov_share=float(params.get("hov_share", base.hov_share)), drivers=drivers)
@@ -201,9 +210,11 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
 
     Level 0 is free flow: the bottleneck is removed (all lanes open at the limit) and demand is
     55 % of the calibrated periods'. Between 0 and 1 the demand, bottleneck speed and bottleneck
-    lane count, the HOV share and the drivers' median time headway, its spread and median jam
-    distance are interpolated piecewise-linearly through the recorded periods placed at their
-    ``congestion`` level; level 1 is a jam: demand of the most congested period with the
+    lane count, the HOV share, the off-ramp share, the drivers' median time headway, its spread and
+    median jam distance and their lane-change eagerness (speed gain, keep right, strategic: where
+    only one of the two periods sets one, the nearer period's) are interpolated piecewise-linearly
+    through the recorded periods placed at their ``congestion`` level, so a recorded period's level
+    gives its own settings; level 1 is a jam: demand of the most congested period with the
     bottleneck at 4 m/s and one lane fewer.
     """
     if not 0.0 <= level <= 1.0:
@@ -229,6 +240,10 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
     def mix(a: float, b: float) -> float:
         return (1 - w) * a + w * b
 
+    def mix_or_nearer(a: float | None, b: float | None) -> float | None:
+        """Interpolated where both periods set it, else the nearer period's (None: SUMO's default)."""
+        return mix(a, b) if a is not None and b is not None else (a if w < 0.5 else b)
+
     return dataclasses.replace(
         lo,
         period=f"congestion-{level:.2f}",
@@ -239,8 +254,11 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
         bottleneck_lanes=int(round(mix(lo.bottleneck_lanes, hi.bottleneck_lanes))),
         bottleneck_speed_mps=mix(lo.bottleneck_speed_mps, hi.bottleneck_speed_mps),
         hov_share=mix(lo.hov_share, hi.hov_share),
+        offramp_share=mix(lo.offramp_share, hi.offramp_share),
         drivers=dataclasses.replace(
             lo.drivers,
+            lc_speed_gain=(mix(lo.drivers.lc_speed_gain[0], hi.drivers.lc_speed_gain[0]), lo.drivers.lc_speed_gain[1]),
+            **{k: mix_or_nearer(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in ("lc_keep_right", "lc_strategic")},
             tau_s=(mix(lo.drivers.tau_s[0], hi.drivers.tau_s[0]), mix(lo.drivers.tau_s[1], hi.drivers.tau_s[1]))
             + tuple(lo.drivers.tau_s[2:]),
             min_gap_m=(mix(lo.drivers.min_gap_m[0], hi.drivers.min_gap_m[0]),) + tuple(lo.drivers.min_gap_m[1:])),

@@ -163,7 +163,9 @@ def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
 
     for argv, msg in ((["--fix", "bogus=1"], "--fix 'bogus=1'"), (["--drivers"], "--drivers needs --pairs"),
                       (["--pairs", str(tmp_path / "none.parquet")], "--pairs"), (["--search-seeds", "0,x"], "--search-seeds '0,x'"),
-                      (["--drivers-from", "i80:0400-0415"], "--drivers-from i80:0400-0415: no fit")):
+                      (["--drivers-from", "i80:0400-0415"], "--drivers-from i80:0400-0415: no fit"),
+                      (["--box", "tau_s=2:1"], "--box 'tau_s=2:1'"), (["--box", "tau_s=a:b"], "is not a number range"),
+                      (["--start", "main_vph=9000"], "missing onramp_vph"), (["--start", "speed=3"], "'speed' is not one of")):
         with pytest.raises(SystemExit) as e:
             main(["--macro", str(tmp_path), "--out", str(tmp_path / "c.json"), *argv])
         assert e.value.code == 2 and msg in capsys.readouterr().err
@@ -192,3 +194,53 @@ def test_validation_scores_as_the_rounds_did(tmp_path):
     out.write_text(json.dumps({"periods": {"i80:0400-0415": {"rounds": [{"scoring": how, "trials": []}]}}}))
     with pytest.raises(SystemExit, match="scored headways: --validate needs --pairs"):
         main(["--macro", str(tmp_path), "--out", str(out), "--validate", "3", "--workers", "1"])
+
+
+def test_ramp_and_lane_change_parameters_reach_the_drivers():
+    import gen.calibrate as cal
+    from sumo_scenarios.build import driver_types
+    from sumo_scenarios.periods import resolve_period, with_params
+
+    base = resolve_period("us101", "0805-0820", calibrated=False)
+    autos = [t for t in driver_types(base, 3) if t["id"].startswith("auto_")]
+    assert not any("lcKeepRight" in t or "lcStrategic" in t for t in autos)  # unset: SUMO's defaults, files unchanged
+    s = with_params(base, {"offramp_share": 0.04, "lc_speed_gain": 0.5, "lc_keep_right": 0.2, "lc_strategic": 3.0})
+    assert s.offramp_share == 0.04 and s.drivers.lc_speed_gain == (0.5, base.drivers.lc_speed_gain[1])
+    fitted = [t for t in driver_types(s, 3) if t["id"].startswith("auto_")]
+    assert {t["lcKeepRight"] for t in fitted} == {"0.20"} and {t["lcStrategic"] for t in fitted} == {"3.00"}
+    # the same standard-normal draws, scaled by the median: half the eagerness for every driver
+    assert [float(t["lcSpeedGain"]) for t in fitted] == pytest.approx([0.5 * float(t["lcSpeedGain"]) for t in autos], abs=0.006)
+    drawn = cal.candidates(base, 5, np.random.default_rng(0), 20, ramps=True, lanes=True)
+    for k, (lo, hi) in (cal.RAMP_SEARCH | cal.LANE_CHANGE_SEARCH).items():
+        assert all(lo <= c[k] <= hi for c in drawn)
+    near = cal.candidates(base, 5, np.random.default_rng(1), 5, around=drawn[0])
+    assert all(set(c) == set(drawn[0]) for c in near)
+    boxed = cal.candidates(base, 5, np.random.default_rng(0), 20, ramps=True, box={"tau_s": (1.5, 1.6), "offramp_share": (0.03, 0.04)})
+    assert all(1.5 <= c["tau_s"] <= 1.6 and 0.03 <= c["offramp_share"] <= 0.04 for c in boxed)
+
+
+def test_shipped_i80_rounds_are_reproducible():
+    """Rerunning a recorded round's command draws its trials again (the draws new parameters
+    added for other sites leave I-80's sequence alone)."""
+    import zlib
+
+    import gen.calibrate as cal
+    from sumo_scenarios.periods import resolve_period
+
+    fitted = json.loads(CALIBRATED_FILE.read_text())["periods"]
+    for key in ("i80:0400-0415", "i80:0500-0515"):
+        base = resolve_period(*key.split(":"), calibrated=False)
+        for r in fitted[key]["rounds"]:
+            n = int(r["command"].split("--trials ")[1].split()[0])
+            rng = np.random.default_rng([r["seed"], zlib.crc32(key.encode())])
+            drawn = cal.candidates(base, 6, rng, n, drivers="tau_sd" in r["search"] and "tau_sd" not in r["fixed"],
+                                   hov="hov_share" in r["search"])
+            assert [c | r["fixed"] for c in drawn] == [t["params"] for t in r["trials"][:n]]
+
+
+def test_congestion_knob_passes_through_the_recorded_periods():
+    import dataclasses
+
+    for (loc, _), p in PERIODS.items():
+        k = congestion_settings(loc, p.congestion)
+        assert dataclasses.replace(k, period=p.period, label=p.label) == p
