@@ -244,3 +244,39 @@ def test_congestion_knob_passes_through_the_recorded_periods():
     for (loc, _), p in PERIODS.items():
         k = congestion_settings(loc, p.congestion)
         assert dataclasses.replace(k, period=p.period, label=p.label) == p
+
+
+def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
+    import contextlib
+
+    import gen.calibrate as cal
+
+    def fake_score(args):
+        _, _, params, seed, *_ = args
+        obj = abs(params["tau_s"] - 1.45) + seed  # the start (tau_s 1.45) is the best candidate
+        return {"params": params, "seed": seed, "objective": obj, "sim": {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0},
+                "real": {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}, "teleports": 0, "collisions": 0, "wall_s": 0.0}
+
+    class Serial:
+        map = staticmethod(lambda f, xs: [f(x) for x in xs])
+
+    class Ctx:
+        Pool = staticmethod(lambda n: contextlib.nullcontext(Serial))
+
+    monkeypatch.setattr(cal, "score", fake_score)
+    monkeypatch.setattr(cal.mp, "get_context", lambda how: Ctx)
+    out = tmp_path / "c.json"
+    start = "main_vph=8800,onramp_vph=250,offramp_share=0.04,bottleneck_speed_mps=13,tau_s=1.45"
+    assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "us101:0805-0820", "--trials", "4", "--refine", "2",
+                     "--search-seeds", "0,1", "--fix", "bottleneck_lanes=5", "--box", "tau_s=1.2:1.3,offramp_share=0.02:0.03",
+                     "--start", start]) == 0
+    entry = json.loads(out.read_text())["periods"]["us101:0805-0820"]
+    (r,) = entry["rounds"]
+    assert r["search"]["tau_s"] == [1.2, 1.3] and r["search"]["offramp_share"] == [0.02, 0.03]
+    assert r["search"]["lc_strategic"] == list(cal.LANE_CHANGE_SEARCH["lc_strategic"])
+    assert r["starts"] == [{"main_vph": 8800.0, "onramp_vph": 250.0, "offramp_share": 0.04, "bottleneck_speed_mps": 13.0, "tau_s": 1.45}]
+    drawn = r["trials"][:4]
+    assert all(1.2 <= t["params"]["tau_s"] <= 1.3 and t["params"]["bottleneck_lanes"] == 5 for t in drawn)
+    assert r["trials"][4]["params"] == r["starts"][0] | {"bottleneck_lanes": 5}
+    assert entry["best"]["params"]["tau_s"] == 1.45 and len(r["trials"]) == 4 + 1 + 2  # draws, start, refinement
+    assert r["scoring"]["seeds"] == [0, 1] and entry["best"]["objective_by_seed"] == {"0": 0.0, "1": 1.0}
