@@ -10,6 +10,7 @@
     calibrate --macro DIR --periods i80:0500-0515 --drivers-from i80:0400-0415 ...  (drivers carried over)
     calibrate --macro DIR --box tau_s=1.2:1.9 --start main_vph=8800,onramp_vph=250,... (a narrowed box,
                                                                       a starting candidate given by hand)
+    calibrate --macro DIR --periods i80:0400-0415 --lane-change ...  (LC2013 eagerness drawn on I-80 too)
 
 For each period a seeded random search (plus the fits of the site's other periods as starting
 points) over demand, on-ramp demand, the downstream bottleneck (lanes open, speed limit), the
@@ -292,6 +293,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="hold the drivers (tau_s, tau_sd, min_gap_m) at that period's preset in --out")
     p.add_argument("--search-seeds", default=None, metavar="S,...",
                    help="run each candidate on these seeds and score the mean (default: --seed alone)")
+    p.add_argument("--lane-change", action="store_true",
+                   help="draw the LC2013 eagerness (speed gain, keep right, strategic) on every site, not only where lane use is scored")
     p.add_argument("--box", default="", metavar="K=LO:HI,...",
                    help="replace these ranges of the search box (keys of the round's recorded 'search')")
     p.add_argument("--start", action="append", default=[], metavar="K=V,...",
@@ -364,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
             joint = pairs is not None and not {"tau_sd", "min_gap_m"} & fixed.keys()
             hov = get_site(loc).hov_lane is not None and "hov_share" not in fixed
             ramps = any(r.kind == "off" for r in get_site(loc).ramps) and "offramp_share" not in fixed
-            lanes = loc in AUX_LANES and not set(LANE_CHANGE_SEARCH) & fixed.keys()
+            lanes = (loc in AUX_LANES or a.lane_change) and not set(LANE_CHANGE_SEARCH) & fixed.keys()
             rng = np.random.default_rng([a.seed, zlib.crc32(f"{loc}:{per}".encode())])
             first = candidates(base, n_lanes, rng, a.trials, drivers=joint, hov=hov, ramps=ramps, lanes=lanes, box=box)
             first += [dict(st) for st in starts]

@@ -220,22 +220,27 @@ def test_ramp_and_lane_change_parameters_reach_the_drivers():
 
 
 def test_shipped_i80_rounds_are_reproducible():
-    """Rerunning a recorded round's command draws its trials again (the draws new parameters
-    added for other sites leave I-80's sequence alone)."""
+    """Rerunning a recorded round's command draws its trials again, on every shipped round (the
+    parameters added later leave the earlier rounds' draws alone)."""
     import zlib
 
     import gen.calibrate as cal
     from sumo_scenarios.periods import resolve_period
 
+    from sumo_scenarios.sites import get_site
+
     fitted = json.loads(CALIBRATED_FILE.read_text())["periods"]
-    for key in ("i80:0400-0415", "i80:0500-0515"):
-        base = resolve_period(*key.split(":"), calibrated=False)
-        for r in fitted[key]["rounds"]:
+    for key, entry in fitted.items():
+        loc, per = key.split(":")
+        base = resolve_period(loc, per, calibrated=False)
+        for r in entry["rounds"]:
             n = int(r["command"].split("--trials ")[1].split()[0])
             rng = np.random.default_rng([r["seed"], zlib.crc32(key.encode())])
-            drawn = cal.candidates(base, 6, rng, n, drivers="tau_sd" in r["search"] and "tau_sd" not in r["fixed"],
-                                   hov="hov_share" in r["search"])
-            assert [c | r["fixed"] for c in drawn] == [t["params"] for t in r["trials"][:n]]
+            box = {k: tuple(v) for k, v in r["search"].items()}  # the recorded box, --box ranges included
+            drawn = cal.candidates(base, len(get_site(loc).main_lanes), rng, n, drivers="tau_sd" in box and "tau_sd" not in r["fixed"],
+                                   hov="hov_share" in box, ramps="offramp_share" in box, lanes="lc_keep_right" in box, box=box)
+            assert [c | r["fixed"] for c in drawn] == [t["params"] for t in r["trials"][:n]], (key, r["command"])
+            assert [s | r["fixed"] for s in r.get("starts", [])] == [t["params"] for t in r["trials"][n:n + len(r.get("starts", []))]]
 
 
 def test_congestion_knob_passes_through_the_recorded_periods():
@@ -280,3 +285,9 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
     assert r["trials"][4]["params"] == r["starts"][0] | {"bottleneck_lanes": 5}
     assert entry["best"]["params"]["tau_s"] == 1.45 and len(r["trials"]) == 4 + 1 + 2  # draws, start, refinement
     assert r["scoring"]["seeds"] == [0, 1] and entry["best"]["objective_by_seed"] == {"0": 0.0, "1": 1.0}
+    # I-80 draws the lane-change eagerness only when asked
+    for flag, drawn_lc in (([], False), (["--lane-change"], True)):
+        assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0400-0415", "--trials", "2",
+                         "--refine", "1", *flag]) == 0
+        r = json.loads(out.read_text())["periods"]["i80:0400-0415"]["rounds"][-1]
+        assert ("lc_keep_right" in r["search"]) == drawn_lc == all("lc_keep_right" in t["params"] for t in r["trials"][:2])
