@@ -332,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
             p.exit(2, f"calibrate: error: --fix {kv!r}: expected one of the searched parameters {', '.join(PARAMS)} as K=V\n")
         fixed[k] = int(v) if k == "bottleneck_lanes" else float(v)
 
-    def pairs_of(text: str, what: str) -> dict:
+    def key_values(text: str, what: str) -> dict:
         out = {}
         for kv in filter(None, text.split(",")):
             k, _, v = kv.partition("=")
@@ -346,8 +346,8 @@ def main(argv: list[str] | None = None) -> int:
                 p.exit(2, f"calibrate: error: --start {kv!r}: {k!r} is not one of {', '.join(PARAMS)}\n")
         return out
 
-    box = pairs_of(a.box, "--box")
-    starts = [pairs_of(x, "--start") for x in a.start]
+    box = key_values(a.box, "--box")
+    starts = [key_values(x, "--start") for x in a.start]
     for st in starts:
         if missing := [k for k in START_KEYS if k not in st and k not in fixed]:
             p.exit(2, f"calibrate: error: --start {','.join(f'{k}={v}' for k, v in st.items())}: missing {', '.join(missing)}\n")
