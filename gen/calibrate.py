@@ -53,7 +53,7 @@ import numpy as np
 
 from gen.macro import AUX_LANES, CELL_M, field_figures, lane_shares, fields, profile_kmh, read_real_fields, table_figures
 from sumo_scenarios.build import NETWORK_VERSION
-from sumo_scenarios.periods import preset_params, with_params
+from sumo_scenarios.periods import FITTED_PARAMS, preset_params, with_params
 
 CALIBRATED = Path(__file__).resolve().parents[1] / "sumo_scenarios" / "calibrated.json"
 
@@ -167,8 +167,7 @@ LANE_CHANGE_SEARCH = {"lc_speed_gain": (0.3, 1.5), "lc_keep_right": (0.1, 1.0), 
 """Drawn as well where the lanes' use is scored (US-101, :func:`aux_error`): LC2013's median
 speed-gain eagerness, keep-right eagerness and strategic lookahead of the autos."""
 
-PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
-          "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic")
+PARAMS = FITTED_PARAMS
 """Every parameter a trial may set (:func:`sumo_scenarios.periods.with_params`)."""
 
 BOX_KEYS = tuple(SEARCH) + tuple(JOINT_DRIVERS) + tuple(HOV_SEARCH) + tuple(RAMP_SEARCH) + tuple(LANE_CHANGE_SEARCH)
@@ -178,19 +177,25 @@ START_KEYS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mp
 """What a ``--start`` candidate must set (the refinement perturbs them)."""
 
 
+def search_box(drivers: bool = False, hov: bool = False, ramps: bool = False, lanes: bool = False,
+               box: dict | None = None) -> dict:
+    """A round's search box: :data:`SEARCH`, plus :data:`JOINT_DRIVERS` with ``drivers``,
+    :data:`HOV_SEARCH` with ``hov``, :data:`RAMP_SEARCH` with ``ramps`` and
+    :data:`LANE_CHANGE_SEARCH` with ``lanes``, with any range replaced by ``box``'s."""
+    full = SEARCH | (JOINT_DRIVERS if drivers else {}) | (HOV_SEARCH if hov else {}) | (RAMP_SEARCH if ramps else {}) | (
+        LANE_CHANGE_SEARCH if lanes else {})
+    return full | {k: v for k, v in (box or {}).items() if k in full}
+
+
 def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None,
                drivers: bool = False, hov: bool = False, ramps: bool = False, lanes: bool = False,
                box: dict | None = None) -> list[dict]:
-    """``n`` random draws from :data:`SEARCH` (and :data:`JOINT_DRIVERS` with ``drivers``,
-    :data:`HOV_SEARCH` with ``hov``, :data:`RAMP_SEARCH` with ``ramps``,
-    :data:`LANE_CHANGE_SEARCH` with ``lanes``), with any of their ranges replaced by ``box``'s,
-    or, ``around`` a trial's parameters, ``n`` small perturbations of them."""
-    box = box or {}
-    search = {k: box.get(k, v) for k, v in SEARCH.items()}
-    extra = {**(JOINT_DRIVERS if drivers else {}), **(HOV_SEARCH if hov else {}), **(RAMP_SEARCH if ramps else {}),
-             **(LANE_CHANGE_SEARCH if lanes else {})}
-    extra = {k: box.get(k, v) for k, v in extra.items()}
-    limits = {k: box.get(k, v) for k, v in (JOINT_DRIVERS | HOV_SEARCH | RAMP_SEARCH | LANE_CHANGE_SEARCH).items()}
+    """``n`` random draws from :func:`search_box` (of the same arguments), or, ``around`` a
+    trial's parameters, ``n`` small perturbations of them."""
+    search = search_box(drivers, hov, ramps, lanes, box)
+    extra = {k: v for k, v in search.items() if k not in SEARCH}
+    limits = search_box(True, True, True, True, box)
+    limits = {k: v for k, v in limits.items() if k not in SEARCH}
     out = []
     for _ in range(n):
         if around is None:
@@ -325,27 +330,23 @@ def main(argv: list[str] | None = None) -> int:
     result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
     result["objective"] = " ".join(f.__doc__.strip().replace("\n    ", " ") for f in (objective, aux_error, headway_error))
     result["command"] = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
-    fixed = {}
-    for kv in filter(None, a.fix.split(",")):
-        k, _, v = kv.partition("=")
-        if k not in PARAMS or not v:
-            p.exit(2, f"calibrate: error: --fix {kv!r}: expected one of the searched parameters {', '.join(PARAMS)} as K=V\n")
-        fixed[k] = int(v) if k == "bottleneck_lanes" else float(v)
-
-    def key_values(text: str, what: str) -> dict:
-        out = {}
+    def key_values(text: str, flag: str) -> dict:
+        """``K=V,...`` of ``flag``: parameters of :data:`PARAMS` (``--fix``, ``--start``) or,
+        for ``--box``, ranges ``K=LO:HI`` of :data:`BOX_KEYS`."""
+        out, keys = {}, BOX_KEYS if flag == "--box" else PARAMS
         for kv in filter(None, text.split(",")):
             k, _, v = kv.partition("=")
+            if k not in keys:
+                p.exit(2, f"calibrate: error: {flag} {kv!r}: {k!r} is not one of {', '.join(keys)} (K={'LO:HI' if flag == '--box' else 'V'})\n")
             try:
-                out[k] = tuple(float(x) for x in v.split(":")) if what == "--box" else (int(v) if k == "bottleneck_lanes" else float(v))
+                out[k] = tuple(float(x) for x in v.split(":")) if flag == "--box" else (int(v) if k == "bottleneck_lanes" else float(v))
             except ValueError:
-                p.exit(2, f"calibrate: error: {what} {kv!r}: {v!r} is not a number{' range LO:HI' if what == '--box' else ''}\n")
-            if what == "--box" and (k not in BOX_KEYS or len(out[k]) != 2 or out[k][0] > out[k][1]):
-                p.exit(2, f"calibrate: error: --box {kv!r}: expected K=LO:HI with LO <= HI and K one of {', '.join(BOX_KEYS)}\n")
-            if what == "--start" and k not in PARAMS:
-                p.exit(2, f"calibrate: error: --start {kv!r}: {k!r} is not one of {', '.join(PARAMS)}\n")
+                p.exit(2, f"calibrate: error: {flag} {kv!r}: {v!r} is not a number{' range LO:HI' if flag == '--box' else ''}\n")
+            if flag == "--box" and (len(out[k]) != 2 or out[k][0] > out[k][1]):
+                p.exit(2, f"calibrate: error: --box {kv!r}: expected K=LO:HI with LO <= HI\n")
         return out
 
+    fixed = key_values(a.fix, "--fix")
     box = key_values(a.box, "--box")
     starts = [key_values(x, "--start") for x in a.start]
     for st in starts:
@@ -382,9 +383,8 @@ def main(argv: list[str] | None = None) -> int:
             trials += score_candidates(pool, loc, per, near, seeds, a.minutes, str(a.macro), pairs)
             best = min(trials, key=lambda r: r["objective"])
             new = {"best": best, "trials": trials, "minutes": a.minutes, "seed": a.seed, "seeds": seeds,
-                   "search": {k: list(v) for k, v in (SEARCH | (JOINT_DRIVERS if joint else {}) | (HOV_SEARCH if hov else {})
-                                                       | (RAMP_SEARCH if ramps else {}) | (LANE_CHANGE_SEARCH if lanes else {})).items()}
-                   | {k: list(v) for k, v in box.items()}, "starts": starts, "command": result["command"],
+                   "search": {k: list(v) for k, v in search_box(joint, hov, ramps, lanes, box).items()},
+                   "starts": starts, "command": result["command"],
                    "network": NETWORK_VERSION, "fixed": fixed, "scoring": how}
             result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
             best = result["periods"][f"{loc}:{per}"]["best"]

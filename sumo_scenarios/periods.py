@@ -125,6 +125,11 @@ FIRST_SETTINGS: dict[tuple[str, str], PeriodSettings] = {
 CALIBRATED_FILE = Path(__file__).with_name("calibrated.json")
 
 
+FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
+                 "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic")
+"""Every parameter :func:`with_params` reads (what a calibration trial may set)."""
+
+
 def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     """``base`` with calibrated parameters replaced: demand, on-ramp demand, off-ramp share, bottleneck lanes and
     speed, median time headway (``tau_s``), the log-spread of the time headway (``tau_sd``), the
