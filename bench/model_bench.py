@@ -3,6 +3,11 @@ inference latency for a batch of 300 scenes (a congested section's worth), with 
 achieved GFLOP/s (counted by ``torch.utils.flop_counter``) against a plain fp32 matmul timed in the
 same script. Constant velocity is the baseline row.
 
+Training is timed three ways in the same run: ``all-agents TF`` (every agent of every scene
+predicted with teacher forcing, loss over all of them: the baseline), ``egos TF`` (each scene's ego
+only, teacher forcing) and ``egos FR`` (each scene's ego, free-running: the studies' protocol), with
+the ratio of the last two to the baseline.
+
     python bench/model_bench.py [RUN_DIR] [--steps 3]
 """
 
@@ -42,7 +47,7 @@ def main(argv=None) -> int:
     from gen import load_scenes
     from model import registry
     from model.batch import Normalizer, make_batch
-    from model.losses import domain_bce, masked_mse
+    from model.losses import domain_bce, ego_mse_m
 
     sc = load_scenes(Path(a.run))
     norm = Normalizer.fit(sc)
@@ -53,7 +58,8 @@ def main(argv=None) -> int:
     peak = matmul_gflops()
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads; scenes from {a.run} ({agents:.1f} agents per scene)")
     print(f"plain fp32 matmul 2048^3: {peak:.1f} GFLOP/s")
-    print(f"{'model':22s} {'params':>9s} {'train scenes/s':>15s} {'train GFLOP/s':>14s} {'% matmul':>9s} {'infer 300 (s)':>14s} {'infer GFLOP/s':>14s} {'% matmul':>9s}")
+    print(f"{'model':22s} {'params':>9s} {'all-agents TF/s':>16s} {'egos TF/s':>10s} {'egos FR/s':>10s} {'FR x':>6s} "
+          f"{'FR GFLOP/s':>11s} {'% matmul':>9s} {'infer 300 (s)':>14s} {'infer GFLOP/s':>14s} {'% matmul':>9s}")
     for name in a.models.split(","):
         torch.manual_seed(0)
         m = registry.build(name)
@@ -61,25 +67,44 @@ def main(argv=None) -> int:
         if m.trainable:
             opt = torch.optim.Adam(m.parameters(), lr=1e-4)
 
-            def step():
+            def all_agents():
                 out = m(train_b, teacher_forcing=True, grl_lambda=0.5)
-                loss = masked_mse(out.pred, train_b)
+                mk = train_b.target_mask
+                loss = (((out.pred - train_b.fut) * train_b.scale_m) ** 2).sum(-1)[mk].mean()
                 if out.domain_logit is not None:
                     loss = loss + domain_bce(out.domain_logit, train_b)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
+                return loss
+
+            def egos(tf):
+                def f():
+                    out = m.egos(train_b, teacher_forcing=tf, grl_lambda=0.5)
+                    loss = ego_mse_m(out.pred, train_b)
+                    if out.domain_logit is not None:
+                        loss = loss + domain_bce(out.domain_logit, train_b)
+                    return loss
+                return f
 
             m.train()
-            step()
-            f_train = flops(step)
-            t = time.perf_counter()
-            for _ in range(a.steps):
+            rates, f_fr = [], 0
+            for loss_fn in (all_agents, egos(True), egos(False)):
+                def step():
+                    loss = loss_fn()
+                    opt.zero_grad()
+                    loss.backward()
+                    opt.step()
+
                 step()
-            dt = (time.perf_counter() - t) / a.steps
-            tr = f"{128 / dt:15.1f} {f_train / dt / 1e9:14.1f} {100 * f_train / dt / 1e9 / peak:8.0f}%"
+                f_step = flops(step)
+                t = time.perf_counter()
+                for _ in range(a.steps):
+                    step()
+                dt = (time.perf_counter() - t) / a.steps
+                rates.append(128 / dt)
+                f_fr = f_step / dt / 1e9
+            tr = (f"{rates[0]:16.1f} {rates[1]:10.1f} {rates[2]:10.1f} {rates[2] / rates[0]:6.2f} {f_fr:11.1f} "
+                  f"{100 * f_fr / peak:8.0f}%")
         else:
-            tr = f"{'-':>15s} {'-':>14s} {'-':>9s}"
+            tr = f"{'-':>16s} {'-':>10s} {'-':>10s} {'-':>6s} {'-':>11s} {'-':>9s}"
         m.eval()
         with torch.no_grad():
             m(inf_b)

@@ -1,9 +1,10 @@
 """``calibrate``: fit each recorded period's settings to the real macroscopic fields, rerunnably.
 
-    calibrate --macro DIR [--periods i80:0400-0415,...] [--trials 12] [--refine 6] [--minutes 5]
-              [--workers 2] [--out sumo_scenarios/calibrated.json]
-    calibrate --macro DIR --drivers --pairs FILE [--trials 10] ...    (the driver stage)
-    calibrate --macro DIR --validate 3 [--seeds 0,1,2] [--pairs FILE]  (the validation stage)
+    calibrate --macro DIR --out FILE [--periods i80:0400-0415,...] [--trials 12] [--refine 6] [--minutes 5]
+              [--workers 2] [--from-presets]
+    calibrate --macro DIR --out FILE --drivers --pairs FILE [--trials 10] ...    (the driver stage)
+    calibrate --macro DIR --out FILE --validate 3 [--seeds 0,1,2] [--pairs FILE]  (the validation stage)
+    calibrate --install FILE                                        (FILE checked, then made the presets)
     calibrate --macro DIR --periods i80:0400-0415 --fix bottleneck_lanes=6 ...  (a constrained round)
     calibrate --macro DIR --search-seeds 0,1 --pairs FILE ...        (each candidate on two seeds,
                                                                       the pairs' headways in the objective)
@@ -24,7 +25,11 @@ real car-following pairs (I-80 4:00-4:15) also scores :func:`headway_error` and 
 the drivers' time-headway spread and jam distance as well: the drivers are fitted jointly with
 demand and bottleneck. ``--drivers-from`` holds a period's drivers at another period's fit (the
 site's drivers fitted where pairs exist, carried to its other periods). Every trial and the
-winner are written to the output JSON, which :mod:`sumo_scenarios.periods` loads as the presets.
+winner are written to the results file ``--out FILE`` (required; a rerun reads and extends it;
+``--from-presets`` starts it from a copy of the installed presets' results). The presets
+(``sumo_scenarios/calibrated.json``, which :mod:`sumo_scenarios.periods` loads) change only by the
+separate step ``calibrate --install FILE``, which first checks that every entry of FILE makes a
+preset and that FILE fits every period the presets fit.
 
 Objectives are compared only within one scoring (network version, objective terms, seeds and
 minutes, :func:`scoring`): a round scored another way moves the earlier rounds to
@@ -41,21 +46,26 @@ from __future__ import annotations
 
 import argparse
 import functools
-import zlib
 import json
+import math
 import multiprocessing as mp
 import sys
 import tempfile
 import time
+import zlib
 from pathlib import Path
 
 import numpy as np
 
+from gen.args import (MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, quiet_worker, real, recorded_periods, seed,
+                      seed_list)
 from gen.macro import AUX_LANES, CELL_M, field_figures, lane_shares, fields, profile_kmh, read_real_fields, table_figures
+from gen.output import check_writable
 from sumo_scenarios.build import NETWORK_VERSION
-from sumo_scenarios.periods import FITTED_PARAMS, preset_params, with_params
+from sumo_scenarios.periods import CALIBRATED_FILE, FITTED_PARAMS, preset_params, with_params
 
-CALIBRATED = Path(__file__).resolve().parents[1] / "sumo_scenarios" / "calibrated.json"
+CALIBRATED = CALIBRATED_FILE
+"""The presets file ``calibrate --install`` writes (and nothing else does)."""
 
 
 def objective(sim: dict, real: dict, sim_profile: np.ndarray, real_profile: np.ndarray) -> float:
@@ -278,88 +288,228 @@ def merge_entry(old: dict | None, new: dict) -> dict:
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="calibrate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--macro", type=Path, required=True, help="folder of the NGSIM_*_Data.txt.gz fields")
-    p.add_argument("--periods", default=None, help="comma-separated location:period (default all six)")
-    p.add_argument("--trials", type=int, default=12)
-    p.add_argument("--refine", type=int, default=6)
-    p.add_argument("--minutes", type=float, default=5.0)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--out", type=Path, default=CALIBRATED)
-    p.add_argument("--drivers", action="store_true", help="run the driver stage (needs --pairs) instead")
-    p.add_argument("--validate", type=int, default=0, metavar="K",
-                   help="instead: rerun each period's K best trials with every --seeds seed; the best mean is the preset")
-    p.add_argument("--seeds", default="0,1,2", help="seeds of --validate (comma-separated)")
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="calibrate", description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, default=None, metavar="FILE",
+                   help="the results file (required unless --install): created, or read and extended where it exists; "
+                        "never the shipped presets (see --install)")
+    p.add_argument("--install", type=Path, default=None, metavar="FILE",
+                   help="instead: check a results file and make it the presets (sumo_scenarios/calibrated.json); "
+                        "it must hold a fit of every period the presets fit")
+    p.add_argument("--from-presets", action="store_true",
+                   help="start a new --out FILE from a copy of the installed presets' results, so a round, "
+                        "--validate or --drivers builds on the shipped fits (default: start empty)")
+    p.add_argument("--macro", type=Path, default=None, metavar="DIR",
+                   help="folder of the NGSIM_*_Data.txt.gz fields (required unless --install)")
+    p.add_argument("--periods", type=recorded_periods, default=None, metavar="LOC:PERIOD,...",
+                   help="comma-separated recorded periods, e.g. i80:0400-0415 (default: all six; "
+                        "--drivers: i80:0400-0415; --validate: every period in --out)")
+    p.add_argument("--trials", type=integer(0), default=12, help="random draws per period, >= 0 (default %(default)s)")
+    p.add_argument("--refine", type=integer(0), default=6,
+                   help="perturbations of the best draw per period, >= 0 (default %(default)s)")
+    p.add_argument("--minutes", type=real(0, MAX_SIM_S / 60, above=True), default=5.0,
+                   help="simulated minutes per run, > 0 and at most 1440 (default %(default)g)")
+    p.add_argument("--seed", type=seed, default=0, help=f"search and SUMO seed, 0 to {SEED_MAX} (default %(default)s)")
+    p.add_argument("--workers", type=integer(1), default=2, help="parallel simulation processes (default %(default)s)")
+    p.add_argument("--drivers", action="store_true", help="instead: run the driver stage (needs --pairs) (default: off)")
+    p.add_argument("--validate", type=integer(0), default=0, metavar="K",
+                   help="instead: rerun each period's K best trials with every --seeds seed; the best mean is the preset "
+                        "(default 0: off)")
+    p.add_argument("--seeds", type=seed_list, default="0,1,2", metavar="S,...",
+                   help="seeds of --validate, comma-separated (default %(default)s)")
     p.add_argument("--fix", default="", metavar="K=V,...",
-                   help="hold parameters at these values in the search (e.g. bottleneck_lanes=6)")
+                   help="hold parameters at these values in the search, e.g. bottleneck_lanes=6 (default: none)")
     p.add_argument("--drivers-from", default=None, metavar="LOC:PERIOD",
-                   help="hold the drivers (tau_s, tau_sd, min_gap_m) at that period's preset in --out")
-    p.add_argument("--search-seeds", default=None, metavar="S,...",
+                   help="hold the drivers (tau_s, tau_sd, min_gap_m) at that period's preset in --out (default: drawn)")
+    p.add_argument("--search-seeds", type=seed_list, default=None, metavar="S,...",
                    help="run each candidate on these seeds and score the mean (default: --seed alone)")
     p.add_argument("--lane-change", action="store_true",
-                   help="draw the LC2013 eagerness (speed gain, keep right, strategic) on every site, not only where lane use is scored")
+                   help="draw the LC2013 eagerness (speed gain, keep right, strategic) on every site, not only where "
+                        "lane use is scored (default: off)")
     p.add_argument("--box", default="", metavar="K=LO:HI,...",
-                   help="replace these ranges of the search box (keys of the round's recorded 'search')")
+                   help="replace these ranges of the search box, keys of the round's recorded 'search' (default: none)")
     p.add_argument("--start", action="append", default=[], metavar="K=V,...",
                    help="a starting candidate scored beside the random draws (repeatable); it must set "
-                        "main_vph, onramp_vph, bottleneck_lanes, bottleneck_speed_mps and tau_s")
-    p.add_argument("--pairs", type=Path, default=None,
-                   help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly)")
-    a = p.parse_args(argv)
+                        "main_vph, onramp_vph, bottleneck_lanes, bottleneck_speed_mps and tau_s (default: none)")
+    p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
+                   help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly) "
+                        "(default: none)")
+    return p
+
+
+def key_values(text: str, flag: str) -> dict:
+    """``K=V,...`` of ``flag``: parameters of :data:`PARAMS` (``--fix``, ``--start``) or, for
+    ``--box``, ranges ``K=LO:HI`` of :data:`BOX_KEYS`; finite numbers only."""
+    out, keys = {}, BOX_KEYS if flag == "--box" else PARAMS
+    for kv in filter(None, text.split(",")):
+        k, _, v = kv.partition("=")
+        if k not in keys:
+            raise UsageError(f"{flag} {kv!r}: {k!r} is not one of {', '.join(keys)} (K={'LO:HI' if flag == '--box' else 'V'})")
+        try:
+            out[k] = tuple(float(x) for x in v.split(":")) if flag == "--box" else (int(v) if k == "bottleneck_lanes" else float(v))
+        except ValueError:
+            raise UsageError(f"{flag} {kv!r}: {v!r} is not a number{' range LO:HI' if flag == '--box' else ''}") from None
+        if not all(math.isfinite(x) for x in np.atleast_1d(out[k])):
+            raise UsageError(f"{flag} {kv!r}: not a finite number")
+        if flag == "--box" and (len(out[k]) != 2 or out[k][0] > out[k][1]):
+            raise UsageError(f"--box {kv!r}: expected K=LO:HI with LO <= HI")
+        if k == "bottleneck_lanes" and flag != "--box" and out[k] < 1:
+            raise UsageError(f"{flag} {kv!r}: bottleneck_lanes must be >= 1")
+    return out
+
+
+def read_results(path: Path, flag: str = "--out") -> dict:
+    """A results file: a JSON object whose ``periods`` maps ``location:period`` to entries."""
+    try:
+        result = json.loads(Path(path).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{flag} {path}: not a readable calibrate results file ({e})") from None
+    if not isinstance(result, dict) or not isinstance(result.get("periods"), dict):
+        raise ValueError(f"{flag} {path}: not a calibrate results file (no 'periods' object)")
+    return result
+
+
+def check_results(result: dict, path: Path) -> None:
+    """``ValueError`` unless every entry of a results file makes a preset: a known period, a
+    best trial, rounds, and fitted parameters of :data:`PARAMS` with finite values that
+    :func:`sumo_scenarios.periods.with_params` applies."""
+    from sumo_scenarios.periods import FIRST_SETTINGS, fitted_params
+
+    if not result["periods"]:
+        raise ValueError(f"{path}: holds no fitted period")
+    for key, entry in result["periods"].items():
+        loc, _, per = key.partition(":")
+        if (loc, per) not in FIRST_SETTINGS:
+            raise ValueError(f"{path}: {key!r} is not a recorded period LOCATION:PERIOD")
+        try:
+            if not isinstance(entry.get("rounds"), list):
+                raise ValueError("no rounds")
+            params = fitted_params(entry)
+            bad = [k for k in params if k not in PARAMS]
+            if bad:
+                raise ValueError(f"unknown parameter(s) {bad}")
+            nonfinite = [k for k, v in params.items() if not (isinstance(v, (int, float)) and math.isfinite(v))]
+            if nonfinite:
+                raise ValueError(f"parameter(s) {nonfinite} are not finite numbers")
+            s = with_params(FIRST_SETTINGS[(loc, per)], params)
+            if not (s.main_vph > 0 and s.onramp_vph >= 0 and s.bottleneck_lanes >= 1 and s.bottleneck_speed_mps > 0
+                    and s.drivers.tau_s[0] > 0):
+                raise ValueError(f"parameters out of range: {params}")
+        except (AttributeError, KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{path}: entry {key!r} does not make a preset ({e})") from None
+
+
+def install(path: Path) -> int:
+    """Check a results file (:func:`check_results`) and write it over the presets
+    (:data:`CALIBRATED`), whole or not at all."""
+    result = read_results(path, "--install")
+    check_results(result, path)
+    if CALIBRATED.exists():
+        missing = sorted(set(read_results(CALIBRATED, "presets")["periods"]) - set(result["periods"]))
+        if missing:
+            raise ValueError(f"--install {path}: lacks fits of {', '.join(missing)} that the presets have; "
+                             f"start a calibration from the presets with --from-presets")
+    _write(result, CALIBRATED)
+    print(f"calibrate: installed {path} as the presets ({CALIBRATED}): {', '.join(sorted(result['periods']))}",
+          file=sys.stderr)
+    return 0
+
+
+def _check_paths(a) -> None:
+    """``--out``, ``--macro`` and ``--pairs`` usable, before any run."""
+    from gen.macro import pairs_headways
+
+    if a.out is None:
+        raise UsageError("--out FILE is required: the results file to write (e.g. runs/calibration/calibrated.json); "
+                         "calibrate never writes the presets itself: make a result the presets with --install FILE")
+    if a.out.resolve() == CALIBRATED.resolve():
+        raise UsageError(f"--out {a.out}: is the presets file; write the results elsewhere and install them with "
+                         f"calibrate --install FILE")
+    check_writable(a.out, file=True)
+    if a.from_presets and a.out.exists():
+        raise UsageError(f"--from-presets: --out {a.out} exists; it starts a new results file only")
+    if a.macro is None:
+        raise UsageError("--macro DIR is required: the folder of the real NGSIM_*_Data.txt.gz fields")
+    if not a.macro.is_dir():
+        raise UsageError(f"--macro {a.macro}: not a folder")
+    if a.pairs is not None:
+        if not a.pairs.is_file():
+            raise UsageError(f"--pairs {a.pairs}: not a file")
+        import pandas as pd
+
+        try:
+            pairs_headways(pd.read_parquet(a.pairs))
+        except (OSError, ValueError, KeyError) as e:
+            raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
+
+
+def _check_macro(macro: Path, periods) -> None:
+    from gen.macro import macro_files
+
+    for loc, per in periods:
+        missing = [f for f in macro_files(loc, per) if not (macro / f).is_file()]
+        if missing:
+            raise UsageError(f"--macro {macro}: lacks {', '.join(missing)} ({loc}:{per})")
+
+
+def _main(argv: list[str] | None) -> int:
+    a = build_parser().parse_args(argv)
+    if a.install is not None:
+        if a.out is not None or a.macro is not None or a.from_presets:
+            raise UsageError("--install FILE takes no --out, --macro or --from-presets: it only installs FILE")
+        return install(a.install)
+    _check_paths(a)
+    if a.out.exists():
+        result = read_results(a.out)
+    elif a.from_presets:
+        result = read_results(CALIBRATED, "presets")
+    else:
+        result = {"periods": {}}
+    command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
+    if a.drivers:
+        if a.pairs is None:
+            raise UsageError("--drivers needs --pairs FILE")
+        todo = list(DRIVER_PERIODS) if a.periods is None else a.periods
+        for loc, per in todo:
+            if f"{loc}:{per}" not in result["periods"]:
+                raise UsageError(f"--drivers: {loc}:{per} has no macroscopic fit in {a.out} to start from")
+        _check_macro(a.macro, todo)
+        return _driver_stage(a, result, todo, command)
+    if a.validate:
+        todo = list(result["periods"]) if a.periods is None else [f"{loc}:{per}" for loc, per in a.periods]
+        if not todo:
+            raise UsageError(f"--validate: {a.out} holds no fitted period")
+        for key in todo:
+            entry = result["periods"].get(key)
+            if entry is None or not entry.get("rounds"):
+                raise UsageError(f"--validate: {key} has no rounds in {a.out}")
+            if "headways" in (_round_scoring(entry["rounds"][-1])["terms"] or []) and a.pairs is None:
+                raise UsageError(f"--validate: {key}'s rounds scored headways: --validate needs --pairs FILE")
+        _check_macro(a.macro, [tuple(k.split(":")) for k in todo])
+        return _validate(a, result, todo, command)
     from gen.macro import REAL_FILES
     from sumo_scenarios.periods import fitted_params, resolve_period
     from sumo_scenarios.sites import get_site
 
-    if not a.macro.is_dir():
-        p.exit(2, f"calibrate: error: --macro {a.macro}: not a folder\n")
-    if a.pairs is not None and not a.pairs.is_file():
-        p.exit(2, f"calibrate: error: --pairs {a.pairs}: not a file\n")
-    if a.drivers:
-        if a.pairs is None:
-            p.exit(2, "calibrate: error: --drivers needs --pairs FILE\n")
-        return _driver_stage(a, argv)
-    if a.validate:
-        return _validate(a, argv)
-    try:
-        seeds = [int(x) for x in (a.search_seeds or str(a.seed)).split(",")]
-    except ValueError:
-        p.exit(2, f"calibrate: error: --search-seeds {a.search_seeds!r}: not comma-separated integers\n")
-    todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
-    result = json.loads(a.out.read_text()) if a.out.exists() else {"periods": {}}
-    result["objective"] = " ".join(f.__doc__.strip().replace("\n    ", " ") for f in (objective, aux_error, headway_error))
-    result["command"] = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
-    def key_values(text: str, flag: str) -> dict:
-        """``K=V,...`` of ``flag``: parameters of :data:`PARAMS` (``--fix``, ``--start``) or,
-        for ``--box``, ranges ``K=LO:HI`` of :data:`BOX_KEYS`."""
-        out, keys = {}, BOX_KEYS if flag == "--box" else PARAMS
-        for kv in filter(None, text.split(",")):
-            k, _, v = kv.partition("=")
-            if k not in keys:
-                p.exit(2, f"calibrate: error: {flag} {kv!r}: {k!r} is not one of {', '.join(keys)} (K={'LO:HI' if flag == '--box' else 'V'})\n")
-            try:
-                out[k] = tuple(float(x) for x in v.split(":")) if flag == "--box" else (int(v) if k == "bottleneck_lanes" else float(v))
-            except ValueError:
-                p.exit(2, f"calibrate: error: {flag} {kv!r}: {v!r} is not a number{' range LO:HI' if flag == '--box' else ''}\n")
-            if flag == "--box" and (len(out[k]) != 2 or out[k][0] > out[k][1]):
-                p.exit(2, f"calibrate: error: --box {kv!r}: expected K=LO:HI with LO <= HI\n")
-        return out
-
+    seeds = a.search_seeds or [a.seed]
+    todo = list(REAL_FILES) if a.periods is None else a.periods
     fixed = key_values(a.fix, "--fix")
     box = key_values(a.box, "--box")
     starts = [key_values(x, "--start") for x in a.start]
     for st in starts:
         if missing := [k for k in START_KEYS if k not in st and k not in fixed]:
-            p.exit(2, f"calibrate: error: --start {','.join(f'{k}={v}' for k, v in st.items())}: missing {', '.join(missing)}\n")
+            raise UsageError(f"--start {','.join(f'{k}={v}' for k, v in st.items())}: missing {', '.join(missing)}")
     if a.drivers_from:
         entry = result["periods"].get(a.drivers_from)
         if entry is None:
-            p.exit(2, f"calibrate: error: --drivers-from {a.drivers_from}: no fit of that period in {a.out}\n")
+            raise UsageError(f"--drivers-from {a.drivers_from}: no fit of that period in {a.out}")
         fitted = fitted_params(entry)
         fixed.update({k: fitted[k] for k in ("tau_s", "tau_sd", "min_gap_m") if k in fitted})
+    _check_macro(a.macro, todo)
+    result["objective"] = " ".join(f.__doc__.strip().replace("\n    ", " ") for f in (objective, aux_error, headway_error))
+    result["command"] = command
     ctx = mp.get_context("spawn")
-    with ctx.Pool(a.workers) as pool:
+    with ctx.Pool(a.workers, initializer=quiet_worker) as pool:
         for loc, per in todo:
             base = resolve_period(loc, per, calibrated=False)
             n_lanes = len(get_site(loc).main_lanes)
@@ -396,30 +546,34 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def main(argv: list[str] | None = None) -> int:
+    return guarded("calibrate", lambda: _main(argv), (RuntimeError,))
+
+
 def _write(result: dict, path: Path) -> None:
     """The results file, whole or not at all (written under a temporary name, then renamed)."""
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
-    tmp.replace(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        tmp.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
-def _validate(a, argv) -> int:
+def _validate(a, result: dict, todo: list[str], command: str) -> int:
     """Near capacity one run is a noisy estimate (flow breaks down on some seeds and not on
     others): rerun each period's best trials with several seeds and keep the best mean. Each
     run is scored as the period's rounds were (with the pairs where they scored headways)."""
-    result = json.loads(a.out.read_text())
-    command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
-    seeds = [int(x) for x in a.seeds.split(",")]
-    todo = list(result["periods"]) if a.periods is None else a.periods.split(",")
+    seeds = a.seeds
     ctx = mp.get_context("spawn")
-    with ctx.Pool(a.workers) as pool:
+    with ctx.Pool(a.workers, initializer=quiet_worker) as pool:
         for key in todo:
             loc, per = key.split(":")
             entry = result["periods"][key]
             pairs = None
             if "headways" in (_round_scoring(entry["rounds"][-1])["terms"] or []):
-                if a.pairs is None:
-                    raise SystemExit(f"calibrate: error: {key}'s rounds scored headways: --validate needs --pairs FILE")
                 pairs = str(a.pairs)
             seen, top = set(), []
             for r in sorted(((t, r) for r in entry["rounds"] for t in r["trials"]), key=lambda tr: tr[0]["objective"]):
@@ -452,16 +606,11 @@ def _validate(a, argv) -> int:
     return 0
 
 
-def _driver_stage(a, argv) -> int:
-    result = json.loads(a.out.read_text())
-    command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
-    todo = list(DRIVER_PERIODS) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
+def _driver_stage(a, result: dict, todo: list[tuple[str, str]], command: str) -> int:
     ctx = mp.get_context("spawn")
-    with ctx.Pool(a.workers) as pool:
+    with ctx.Pool(a.workers, initializer=quiet_worker) as pool:
         for loc, per in todo:
-            entry = result["periods"].get(f"{loc}:{per}")
-            if entry is None:
-                raise SystemExit(f"calibrate: error: {loc}:{per} has no macroscopic fit in {a.out} to start from")
+            entry = result["periods"][f"{loc}:{per}"]
             fitted = preset_params(entry)
             rng = np.random.default_rng([a.seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
             cands = [dict(fitted)] + driver_candidates(fitted, rng, a.trials)  # the fit as it is, first

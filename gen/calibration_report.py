@@ -1,7 +1,7 @@
 """``calibration-report``: simulated against real traffic for each recorded period.
 
     calibration-report --macro DIR [--pairs FILE] [--runs DIR] [--minutes 15] [--periods ...]
-                       [--seeds 0,1,2] [--workers 2] [--out DIR]
+                       [--seeds 0,1,2] [--workers 2] [--out DIR] [--overwrite]
 
 Runs each period with ``gen-scenes`` (or reads the run already in ``--runs`` with the same
 settings), prints a Markdown table of simulated beside real section figures (Edie's space-mean
@@ -9,7 +9,9 @@ speed, flow and density; the 10/50/90th percentiles of 20 ft x 5 s cell speeds),
 time-headway and spacing distributions against the real car-following pairs (``--pairs``), and the
 US-101 share of time spent in each lane (auxiliary and ramp lanes together) against the real
 per-lane densities;
-writes side-by-side space-time speed diagrams and along-section speed profiles as PNG.
+writes side-by-side space-time speed diagrams and along-section speed profiles as PNG. Every
+argument, and every run directory in ``--runs``, is checked before the first run starts (a run
+directory of other settings is replaced only with ``--overwrite``, as in ``gen-scenes``).
 """
 
 from __future__ import annotations
@@ -21,21 +23,43 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.macro import (CELL_M, REAL_FILES, field_figures, lane_shares, fields, pairs_headways, profile_kmh, read_real_fields,
-                       table_figures, table_headways)
+from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, quiet_worker, real, recorded_periods, seed_list
+from gen.macro import (CELL_M, REAL_FILES, field_figures, lane_shares, fields, macro_files, pairs_headways, profile_kmh,
+                       read_real_fields, table_figures, table_headways)
+from gen.output import check_writable
 
 FT = 0.3048
 
 
-def run_period(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None) -> Path:
+def period_run(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None,
+               overwrite: bool = False):
+    """The :class:`gen.cli.RunSpec` of a period's run in ``runs``."""
+    from gen.cli import RunSpec
+
+    return RunSpec(location, period, None, minutes, seed, Path(runs) / f"{location}-{period}-s{seed}", progress=False,
+                   warmup_s=warmup_s, overwrite=overwrite)
+
+
+def run_period(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None,
+               overwrite: bool = False) -> Path:
     """The trajectories file of the period's run in ``runs`` (made by ``gen-scenes`` unless a run
     with the same settings is already there)."""
-    from gen.cli import RunSpec, run_one
+    from gen.cli import run_one
 
-    spec = RunSpec(location, period, None, minutes, seed, Path(runs) / f"{location}-{period}-s{seed}", progress=False,
-                   warmup_s=warmup_s)
+    spec = period_run(location, period, minutes, runs, seed, warmup_s, overwrite)
     run_one(spec)
     return spec.out / "trajectories.parquet"
+
+
+def _savefig(fig, path: Path) -> None:
+    """A figure as PNG, whole or not at all."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fig.savefig(tmp, dpi=90, format="png")
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 def plot_period(location, period, sim_f, real_f, out: Path) -> None:
@@ -54,7 +78,7 @@ def plot_period(location, period, sim_f, real_f, out: Path) -> None:
     axes[0].set_ylabel("distance along section (m)")
     fig.subplots_adjust(bottom=0.16, left=0.07, right=0.85, top=0.9)
     fig.colorbar(im, ax=axes, label="speed (km/h)")
-    fig.savefig(out / f"{location}-{period}-spacetime.png", dpi=90)
+    _savefig(fig, out / f"{location}-{period}-spacetime.png")
     plt.close(fig)
     fig, ax = plt.subplots(figsize=(6, 3.2))
     for f, lab in ((sim_f, "SUMO (simulated)"), (real_f, "NGSIM (real)")):
@@ -65,7 +89,7 @@ def plot_period(location, period, sim_f, real_f, out: Path) -> None:
     ax.set_title(f"{location} {period}: speed profile", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / f"{location}-{period}-profile.png", dpi=90)
+    _savefig(fig, out / f"{location}-{period}-profile.png")
     plt.close(fig)
 
 
@@ -82,32 +106,73 @@ def _run(args) -> str:
     return str(run_period(*args))
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="calibration-report", description=__doc__.split("\n\n")[0])
-    p.add_argument("--macro", type=Path, required=True)
-    p.add_argument("--pairs", type=Path, default=None, help="I-80 car-following pairs parquet")
-    p.add_argument("--runs", type=Path, default=Path("data/sumo"))
-    p.add_argument("--minutes", type=float, default=15.0)
-    p.add_argument("--warmup-s", type=float, default=None, help="simulation warm-up (default: the period's)")
-    p.add_argument("--periods", default=None, help="comma-separated location:period (default all six)")
-    p.add_argument("--seeds", default="0", help="comma-separated seeds: figures are their mean (range beside)")
-    p.add_argument("--workers", type=int, default=1, help="runs in parallel")
-    p.add_argument("--out", type=Path, default=Path("docs/calibration"))
-    a = p.parse_args(argv)
+def build_parser() -> argparse.ArgumentParser:
+    p = Parser(prog="calibration-report", description=__doc__.split("\n\n")[0])
+    p.add_argument("--macro", type=Path, required=True, metavar="DIR",
+                   help="folder of the real NGSIM_*_Data.txt.gz fields (required)")
+    p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
+                   help="I-80 car-following pairs parquet: adds the headway rows (default: none)")
+    p.add_argument("--runs", type=Path, default=Path("data/sumo"), metavar="DIR",
+                   help="where the gen-scenes runs are read or made (default %(default)s)")
+    p.add_argument("--minutes", type=real(0, MAX_SIM_S / 60, above=True), default=15.0,
+                   help="recorded minutes per run, > 0 and at most 1440 (default %(default)g)")
+    p.add_argument("--warmup-s", type=real(0, MAX_SIM_S), default=None, metavar="SECONDS",
+                   help="simulation warm-up, 0 to 86400 s (default: the period's, 300)")
+    p.add_argument("--periods", type=recorded_periods, default=None, metavar="LOC:PERIOD,...",
+                   help="comma-separated recorded periods, e.g. i80:0400-0415 (default: all six)")
+    p.add_argument("--seeds", type=seed_list, default="0", metavar="S,...",
+                   help="comma-separated seeds: figures are their mean, range beside (default %(default)s)")
+    p.add_argument("--workers", type=integer(1), default=1, help="runs in parallel (default %(default)s)")
+    p.add_argument("--out", type=Path, default=Path("docs/calibration"), metavar="DIR",
+                   help="folder for calibration.md and the PNGs (default %(default)s)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a run directory in --runs made with other settings (default: off, refused)")
+    return p
+
+
+def _main(argv: list[str] | None) -> int:
+    a = build_parser().parse_args(argv)
     if not a.macro.is_dir():
-        p.exit(2, f"calibration-report: error: --macro {a.macro}: not a folder\n")
-    try:
-        seeds = [int(x) for x in a.seeds.split(",")]
-    except ValueError:
-        p.exit(2, f"calibration-report: error: --seeds {a.seeds!r}: not comma-separated integers\n")
+        raise UsageError(f"--macro {a.macro}: not a folder")
+    seeds = a.seeds
+    todo = list(REAL_FILES) if a.periods is None else a.periods
+    for loc, per in todo:
+        missing = [f for f in macro_files(loc, per) if not (a.macro / f).is_file()]
+        if missing:
+            raise UsageError(f"--macro {a.macro}: lacks {', '.join(missing)} ({loc}:{per})")
+    pairs = None
+    if a.pairs is not None:
+        if not a.pairs.is_file():
+            raise UsageError(f"--pairs {a.pairs}: not a file")
+        try:
+            pairs = pd.read_parquet(a.pairs)
+            pairs_headways(pairs)
+        except (OSError, ValueError, KeyError) as e:
+            raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
+    check_writable(a.out)
+    check_writable(a.runs, "--runs")
+    jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in seeds]
+    from gen.cli import preflight
+
+    for j in jobs:  # every run checked before the first starts
+        spec = period_run(*j)
+        spec.validate()
+        preflight(spec, "--runs")
     a.out.mkdir(parents=True, exist_ok=True)
-    todo = list(REAL_FILES) if a.periods is None else [tuple(x.split(":")) for x in a.periods.split(",")]
-    jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s) for loc, per in todo for sd in seeds]
     if a.workers > 1:
         import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(a.workers) as pool:
-            paths = pool.map(_run, jobs)
+        with mp.get_context("spawn").Pool(a.workers, initializer=quiet_worker) as pool:
+            try:
+                paths = pool.map(_run, jobs)
+            except BaseException:
+                from gen.output import clean_stale
+
+                pool.terminate()
+                pool.join()
+                for j in jobs:  # the stopped workers' temporary run directories
+                    clean_stale(period_run(*j).out)
+                raise
     else:
         paths = [_run(j) for j in jobs]
     by_period = {}
@@ -116,7 +181,6 @@ def main(argv: list[str] | None = None) -> int:
     md = ["| period | speed km/h SUMO / real | flow veh/h SUMO / real | density veh/km SUMO / real | "
           "cell speed p10 / p50 / p90 km/h SUMO | real |", "|---|---|---|---|---|---|"]
     extra = []
-    pairs = pd.read_parquet(a.pairs) if a.pairs is not None and a.pairs.exists() else None
     for loc, per in todo:
         real_f = read_real_fields(a.macro, loc, per)
         length = real_f.speed_mps.shape[0] * CELL_M
@@ -157,6 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     tmp.replace(a.out / "calibration.md")
     print(text)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return guarded("calibration-report", lambda: _main(argv), (RuntimeError,))
 
 
 if __name__ == "__main__":

@@ -1,12 +1,17 @@
 """``gen-scenes``: run a calibrated SUMO period with libsumo and write trajectories and scenes.
 
     gen-scenes [--location i80|us101] [--period P | --congestion LEVEL] [--minutes M] [--seed S]
-               [--replications R] [--workers W] [--ngsim-txt] [--out DIR]
+               [--replications R] [--workers W] [--ngsim-txt] [--out DIR] [--overwrite]
 
 Writes ``trajectories.parquet`` (the canonical table), ``scenes.npz`` (load with
 ``gen.load_scenes``), ``meta.json`` and, with ``--ngsim-txt``, ``trajectories.txt`` in NGSIM's raw
 format, into ``data/sumo/<location>-<period>-s<seed>/`` by default. A finished run directory with
-the same settings is skipped, so an interrupted ``--replications`` run resumes where it stopped.
+the same settings is skipped, so an interrupted ``--replications`` run resumes where it stopped;
+one of the same settings made by other versions is replaced. Any other existing directory is
+left alone with an error (``--overwrite`` replaces a run of other settings, or a ``gen-ngsim``
+run); a directory holding files the tools did not write is never replaced. Every argument is
+checked before the simulation starts; a run that records no vehicle or no complete scene window
+writes nothing and exits 2.
 """
 
 from __future__ import annotations
@@ -15,13 +20,17 @@ import argparse
 import dataclasses
 import hashlib
 import json
+import math
 import multiprocessing as mp
+import numbers
 import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from gen.output import OutputError, check_writable, read_meta, staged_dir, versions, write_run
+from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, quiet_worker, real, seed
+from gen.output import (NoDataError, OutputError, check_replaceable, check_writable, clean_stale, read_meta, staged_dir,
+                        versions, write_run)
 from gen.scenes import WindowConfig, extract_scenes
 from sumo_scenarios.periods import congestion_settings, resolve_period
 from sumo_scenarios.sites import SITES, get_site
@@ -41,6 +50,9 @@ class RunSpec:
     window: WindowConfig = WindowConfig()
     progress: bool = True
     warmup_s: float | None = None
+    overwrite: bool = False
+    """Replace an existing run directory of other settings or kind in ``out`` (never one holding
+    files the tools did not write). Not part of :meth:`key`."""
 
     def settings(self):
         if self.congestion is not None:
@@ -58,27 +70,88 @@ class RunSpec:
                           sort_keys=True, default=str)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
+    def validate(self) -> None:
+        """``ValueError`` naming the argument where the run cannot be made: unknown site or
+        period, a time that is not finite or out of range, a seed SUMO cannot take, a recording
+        shorter than one scene window. Costs milliseconds: nothing is built or run."""
+        get_site(self.location)
+        settings = self.settings()
+        if not (math.isfinite(self.minutes) and 0 < self.minutes <= MAX_SIM_S / 60):
+            raise ValueError(f"--minutes must be in (0, {MAX_SIM_S / 60:g}] (24 h), got {self.minutes}")
+        if not (math.isfinite(settings.warmup_s) and 0 <= settings.warmup_s <= MAX_SIM_S):
+            raise ValueError(f"--warmup-s must be in [0, {MAX_SIM_S:g}] s, got {settings.warmup_s}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or not 0 <= self.seed <= SEED_MAX:
+            raise ValueError(f"--seed must be a whole number in [0, {SEED_MAX}] (SUMO's 32-bit seed), got {self.seed}")
+        span_s = self.window.history_s + self.window.future_s
+        if self.minutes * 60 < span_s:
+            raise ValueError(f"--minutes {self.minutes:g}: {self.minutes * 60:g} s of recording is shorter than one scene "
+                             f"window ({self.window.history_s:g} s history + {self.window.future_s:g} s future): "
+                             f"no scene could be cut; give at least --minutes {math.ceil(span_s / 60 * 1000) / 1000:g}")
+
+    def request(self) -> dict:
+        """What the run's output depends on, as the command gives it (compared with
+        :meth:`recorded` to tell a rerun of the same run from another run in the same ``out``)."""
+        s = self.settings()
+        return {"location": self.location, "period": s.period, "congestion": self.congestion, "minutes": self.minutes,
+                "seed": self.seed, "warmup_s": s.warmup_s, "window": asdict(self.window), "ngsim_txt": self.ngsim_txt}
+
+    @staticmethod
+    def recorded(meta: dict) -> dict:
+        """:meth:`request` of the run a ``meta.json`` describes."""
+        period = meta.get("period")
+        return {"location": meta.get("location"), "period": period,
+                "congestion": meta.get("congestion") if str(period).startswith("congestion-") else None,
+                "minutes": meta.get("minutes"), "seed": meta.get("seed"), "warmup_s": meta.get("warmup_s"),
+                "window": meta.get("window"), "ngsim_txt": "trajectories.txt" in (meta.get("files") or [])}
+
+
+def preflight(spec: RunSpec, flag: str = "--out") -> dict | None:
+    """The meta of the finished identical run in ``spec.out`` (to skip), or None when the run is
+    to be made; :class:`OutputError` (naming ``flag``) when ``spec.out`` may not be written (see
+    :func:`gen.output.check_replaceable`)."""
+    try:
+        meta = read_meta(spec.out)
+    except OutputError:
+        meta = None
+    if meta is not None and meta.get("source") == "sumo" and meta.get("key") == spec.key():
+        return meta
+    check_writable(spec.out, flag)
+    check_replaceable(spec.out, "sumo", spec.request(), RunSpec.recorded, spec.overwrite, flag)
+    return None
+
 
 def run_one(spec: RunSpec) -> dict:
-    """Simulate, record, window and write one run; returns its meta."""
+    """Simulate, record, window and write one run; returns its meta. A finished run of the same
+    key in ``spec.out`` is returned as it is; :class:`NoDataError` where the run records no
+    vehicle or no complete window (nothing is written)."""
     from gen.ngsim import write_raw
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
 
+    spec.validate()
+    done = preflight(spec)
+    if done is not None:
+        print(f"{spec.out}: already complete, skipped", file=sys.stderr)
+        return done
     settings = spec.settings()
     key = spec.key()
-    meta = read_meta(spec.out)
-    if meta is not None and meta.get("key") == key:
-        print(f"{spec.out}: already complete, skipped", file=sys.stderr)
-        return meta
-    if spec.out.exists() and any(spec.out.iterdir()) and meta is None:
-        raise OutputError(f"--out {spec.out}: exists and is not a gen-scenes run directory")
     site = get_site(spec.location)
     t0 = time.perf_counter()
-    with staged_dir(spec.out) as tmp:
+
+    def still_replaceable() -> None:  # a user's file may have been put there while the run was made
+        check_replaceable(spec.out, "sumo", spec.request(), RunSpec.recorded, spec.overwrite)
+
+    with staged_dir(spec.out, guard=still_replaceable) as tmp:
         scenario = build_scenario(site, settings, spec.seed, spec.minutes, tmp / "scenario")
         table, stats = record(scenario, progress=spec.progress)
+        if len(table) == 0:
+            raise NoDataError(f"{spec.out}: no vehicle entered the section in {spec.minutes:g} min after a "
+                              f"{settings.warmup_s:g} s warm-up; nothing written (record longer: --minutes, --warmup-s)")
         scenes = extract_scenes(table, spec.window, source="sumo", seed=spec.seed, congestion=settings.congestion)
+        if len(scenes) == 0:
+            raise NoDataError(f"{spec.out}: {table['vehicle_id'].nunique()} vehicles but no complete "
+                              f"{spec.window.history_s + spec.window.future_s:g} s scene window in {spec.minutes:g} min; "
+                              f"nothing written (record longer: --minutes)")
         meta = {
             "key": key,
             "source": "sumo",
@@ -117,72 +190,82 @@ def run_one(spec: RunSpec) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gen-scenes", description=__doc__.split("\n\n")[0])
-    p.add_argument("--location", default="i80", help=f"site: {', '.join(sorted(SITES))} (default i80)")
+    p = Parser(prog="gen-scenes", description=__doc__.split("\n\n")[0])
+    p.add_argument("--location", default="i80", help=f"site: {', '.join(sorted(SITES))} (default %(default)s)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--period", default=None, help="NGSIM period (e.g. 0500-0515) or alias congested/uncongested (default congested)")
-    g.add_argument("--congestion", type=float, default=None, help="congestion level in [0, 1] instead of a recorded period")
-    p.add_argument("--minutes", type=float, default=15.0, help="recorded minutes after warm-up (default 15)")
-    p.add_argument("--warmup-s", type=float, default=None, help="simulated seconds before recording (default: the period's, 300)")
-    p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
-    p.add_argument("--replications", type=int, default=1, help="independent seeds seed..seed+R-1 (default 1)")
-    p.add_argument("--workers", type=int, default=1, help="parallel processes for replications (default 1)")
-    p.add_argument("--ngsim-txt", action="store_true", help="also write trajectories.txt in NGSIM's raw 18-column format (feet)")
-    p.add_argument("--stride-s", type=float, default=WindowConfig.stride_s, help="seconds between scene current frames (default 8)")
-    p.add_argument("--out", type=Path, default=None, help="output directory (default data/sumo/<location>-<period>-s<seed>); with replications, one sub-directory per seed")
-    p.add_argument("--no-progress", action="store_true", help="do not show progress bars")
+    g.add_argument("--period", default=None,
+                   help="NGSIM period (e.g. 0500-0515) or alias congested/uncongested (default congested)")
+    g.add_argument("--congestion", type=real(), default=None, metavar="LEVEL",
+                   help="congestion level in [0, 1] (0 free flow, 1 jam) instead of a recorded period (default: none)")
+    p.add_argument("--minutes", type=real(0, MAX_SIM_S / 60, above=True), default=15.0,
+                   help="recorded minutes after warm-up, > 0 and at most 1440 (24 h); at least one scene window "
+                        "(8 s at the defaults) (default %(default)g)")
+    p.add_argument("--warmup-s", type=real(0, MAX_SIM_S), default=None, metavar="SECONDS",
+                   help="simulated seconds before recording, 0 to 86400 (default: the period's, 300)")
+    p.add_argument("--seed", type=seed, default=0, help=f"first SUMO seed, 0 to {SEED_MAX} (default %(default)s)")
+    p.add_argument("--replications", type=integer(1), default=1, metavar="R",
+                   help="independent runs with seeds seed..seed+R-1 (default %(default)s)")
+    p.add_argument("--workers", type=integer(1), default=1, help="parallel processes for replications (default %(default)s)")
+    p.add_argument("--ngsim-txt", action="store_true",
+                   help="also write trajectories.txt in NGSIM's raw 18-column format, feet (default: off)")
+    p.add_argument("--stride-s", type=real(0, above=True), default=WindowConfig.stride_s, metavar="SECONDS",
+                   help="seconds between scene current frames, > 0 (default %(default)g)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output directory (default data/sumo/<location>-<period>-s<seed>); with replications, "
+                        "one sub-directory per seed")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace an existing run directory of other settings, or a gen-ngsim run (default: off, "
+                        "refused); a directory holding files the tools did not write is never replaced")
+    p.add_argument("--no-progress", action="store_true", help="do not show progress bars (default: shown with one worker)")
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        get_site(args.location)
-        if args.congestion is not None:
-            settings = congestion_settings(args.location, args.congestion)
-        else:
-            settings = resolve_period(args.location, args.period or "congested")
-        if not args.minutes > 0:
-            raise ValueError(f"--minutes must be > 0, got {args.minutes}")
-        if args.warmup_s is not None and args.warmup_s < 0:
-            raise ValueError(f"--warmup-s must be >= 0, got {args.warmup_s}")
-        if args.replications < 1:
-            raise ValueError(f"--replications must be >= 1, got {args.replications}")
-        if args.workers < 1:
-            raise ValueError(f"--workers must be >= 1, got {args.workers}")
-        window = WindowConfig(stride_s=args.stride_s)
-        seeds = list(range(args.seed, args.seed + args.replications))
-        name = f"{args.location}-{settings.period}"
-        if args.out is None:
-            outs = [Path("data/sumo") / f"{name}-s{s}" for s in seeds]
-        elif len(seeds) == 1:
-            outs = [args.out]
-        else:
-            outs = [args.out / f"{name}-s{s}" for s in seeds]
-        for o in outs:
-            check_writable(o)
-    except (ValueError, OutputError) as e:
-        parser.exit(2, f"gen-scenes: error: {e}\n")
+def _main(argv: list[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    get_site(args.location)
+    if args.congestion is not None:
+        settings = congestion_settings(args.location, args.congestion)
+    else:
+        settings = resolve_period(args.location, args.period or "congested")
+    if args.seed + args.replications - 1 > SEED_MAX:
+        raise UsageError(f"argument --replications: seeds {args.seed}..{args.seed + args.replications - 1} "
+                         f"pass SUMO's largest seed {SEED_MAX}")
+    window = WindowConfig(stride_s=args.stride_s)
+    seeds = list(range(args.seed, args.seed + args.replications))
+    name = f"{args.location}-{settings.period}"
+    if args.out is None:
+        outs = [Path("data/sumo") / f"{name}-s{s}" for s in seeds]
+    elif len(seeds) == 1:
+        outs = [args.out]
+    else:
+        outs = [args.out / f"{name}-s{s}" for s in seeds]
     specs = [
         RunSpec(args.location, None if args.congestion is not None else (args.period or "congested"),
                 args.congestion, args.minutes, s, o, args.ngsim_txt, window,
-                progress=not args.no_progress and args.workers == 1, warmup_s=args.warmup_s)
+                progress=not args.no_progress and args.workers == 1, warmup_s=args.warmup_s, overwrite=args.overwrite)
         for s, o in zip(seeds, outs)
     ]
+    for spec in specs:  # every run checked before the first starts
+        spec.validate()
+        preflight(spec)
+    if args.workers == 1 or len(specs) == 1:
+        for spec in specs:
+            run_one(spec)
+        return 0
+    ctx = mp.get_context("spawn")  # libsumo holds one simulation per process
     try:
-        if args.workers == 1 or len(specs) == 1:
-            for spec in specs:
-                run_one(spec)
-        else:
-            ctx = mp.get_context("spawn")  # libsumo holds one simulation per process
-            with ctx.Pool(min(args.workers, len(specs))) as pool:
-                for _ in pool.imap_unordered(run_one, specs):
-                    pass
-    except (OutputError, RuntimeError, OSError) as e:
-        print(f"gen-scenes: error: {e}", file=sys.stderr)
-        return 1
+        with ctx.Pool(min(args.workers, len(specs)), initializer=quiet_worker) as pool:
+            for _ in pool.imap_unordered(run_one, specs):
+                pass
+    except BaseException:
+        for o in outs:  # the stopped workers' temporary directories
+            clean_stale(o)
+        raise
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return guarded("gen-scenes", lambda: _main(argv), (RuntimeError,))
 
 
 if __name__ == "__main__":

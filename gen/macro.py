@@ -147,6 +147,14 @@ LANE_FIELDS = {"us101": ("1", "2", "3", "4", "5", "678")}
 the mainline lanes one by one, then the auxiliary and ramp lanes together."""
 
 
+def macro_files(location: str, period: str) -> list[str]:
+    """The names of the published files a period's comparison reads (:func:`read_real_fields`,
+    and :func:`lane_shares` where the site has per-lane fields)."""
+    stem, _ = REAL_FILES[(location, period)]
+    names = [f"{stem}_{q}_Data.txt.gz" for q in ("Velocity", "Density", "Flow")]
+    return names + [f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz" for lane in LANE_FIELDS.get(location, ())]
+
+
 def lane_shares(table, macro_dir: str | Path, location: str, period: str) -> tuple[np.ndarray, np.ndarray]:
     """Share of vehicle time per lane group of :data:`LANE_FIELDS` (US-101: lanes 1, 2, 3, 4, 5 and
     6-8 together), simulated (rows of ``table``) and real (the published per-lane density fields,

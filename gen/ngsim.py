@@ -62,6 +62,9 @@ class ReadSummary:
     duplicates_dropped: int = 0
     rows_rejected: dict[str, int] = field(default_factory=dict)
     other_locations_skipped: int = 0
+    other_periods_skipped: int = 0
+    """Rows of periods other than the one asked for (``gen-ngsim --period``), not counted in
+    ``rows_kept``, ``periods`` and ``vehicles``."""
     periods: dict[str, int] = field(default_factory=dict)
     vehicles: int = 0
     lanes_from_local_x: bool = False
@@ -100,22 +103,30 @@ def _open_text(path: Path) -> tuple[str, bytes]:
     """(display name, raw bytes) of a plain, gzip or single-member zip file."""
     if not path.exists():
         raise NgsimFormatError(f"{path}: no such file")
+    if path.is_dir():
+        raise NgsimFormatError(f"{path}: is a directory, not an NGSIM file (give the files in it)")
     data = path.read_bytes()
+    name = str(path)
     if data[:2] == b"\x1f\x8b":
         try:
             data = gzip.decompress(data)
         except (OSError, EOFError) as e:
             raise NgsimFormatError(f"{path}: truncated or corrupt gzip file ({e})") from None
     elif data[:4] == b"PK\x03\x04":
-        with zipfile.ZipFile(io.BytesIO(data)) as zf:
-            names = [n for n in zf.namelist() if n.lower().endswith((".txt", ".csv"))]
-            if len(names) != 1:
-                raise NgsimFormatError(f"{path}: expected one .txt/.csv member, found {names}")
-            data = zf.read(names[0])
-            return f"{path}!{names[0]}", data
+        try:
+            with zipfile.ZipFile(io.BytesIO(data)) as zf:
+                names = [n for n in zf.namelist() if n.lower().endswith((".txt", ".csv"))]
+                if len(names) != 1:
+                    raise NgsimFormatError(f"{path}: expected one .txt/.csv member, found {names}")
+                data = zf.read(names[0])
+        except (zipfile.BadZipFile, EOFError, OSError) as e:
+            raise NgsimFormatError(f"{path}: truncated or corrupt zip file ({e})") from None
+        name = f"{path}!{names[0]}"
     if not data.strip():
-        raise NgsimFormatError(f"{path}: empty file")
-    return str(path), data
+        raise NgsimFormatError(f"{name}: empty file")
+    if b"\x00" in data[:65536]:
+        raise NgsimFormatError(f"{name}: a binary file, not NGSIM text (raw .txt, CSV export or metric subset)")
+    return name, data
 
 
 def _first_line(data: bytes) -> str:
@@ -177,7 +188,7 @@ def _parse_csv(name: str, data: bytes) -> tuple[pd.DataFrame, str]:
     """A CSV with a header: the 25-column export or the metric subset. Returns (frame, kind)."""
     try:
         df = pd.read_csv(io.BytesIO(data), dtype=str, keep_default_na=False)
-    except pd.errors.ParserError as e:
+    except (pd.errors.ParserError, UnicodeDecodeError) as e:
         raise NgsimFormatError(f"{name}: not a valid CSV: {e}") from None
     cols = {c.strip().lower(): c for c in df.columns}
     if "local_x(m)" in cols:

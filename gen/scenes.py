@@ -66,8 +66,8 @@ class WindowConfig:
     def __post_init__(self) -> None:
         _frames(self.dt_s, "dt_s")
         for name in ("history_s", "future_s", "dt_s", "stride_s", "radius_m"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"WindowConfig.{name} must be > 0, got {getattr(self, name)}")
+            if not 0 < getattr(self, name) < float("inf"):  # NaN fails too
+                raise ValueError(f"WindowConfig.{name} must be finite and > 0, got {getattr(self, name)}")
         if self.max_agents < 1:
             raise ValueError("WindowConfig.max_agents must be >= 1")
 

@@ -87,8 +87,8 @@ def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Ru
     with tempfile.TemporaryDirectory() as td:
         stats_file = Path(td) / "stats.xml"
         libsumo.start(sumo_command(scenario, fcd_file, stats_file))
+        bar = None
         try:
-            bar = None
             if progress:
                 from tqdm import tqdm
 
@@ -105,9 +105,9 @@ def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Ru
                     stats.collided.update(co)
                 if bar is not None and k % 100 == 99:
                     bar.update(10)
-            if bar is not None:
-                bar.close()
         finally:
+            if bar is not None:
+                bar.close()  # cleared before an error or interrupt message is printed
             libsumo.close()
         _read_statistics(stats_file, stats)
     return stats
@@ -271,7 +271,7 @@ def record(scenario: Scenario, progress: bool = True, state: IdState | None = No
         fcd_file = Path(td) / "fcd.parquet"
         stats = run_libsumo(scenario, fcd_file, progress=progress)
         fcd = pd.read_parquet(fcd_file) if fcd_file.exists() and fcd_file.stat().st_size > 0 else None
-    if fcd is None or len(fcd) == 0:
+    if fcd is None or "vehicle_id" not in fcd.columns or fcd["vehicle_id"].notna().sum() == 0:  # no vehicle was out
         from gen.table import empty_table
 
         return empty_table(), stats

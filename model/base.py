@@ -15,9 +15,11 @@ class Prediction:
     """Output of a model on a :class:`~model.batch.Batch`."""
 
     pred: torch.Tensor
-    """(B, N, F, 2) predicted positions, normalised ego-relative units (as ``batch.fut``)."""
+    """(B, N, F, 2) predicted positions from ``forward``, (B, F, 2) the egos' from
+    :meth:`Predictor.egos`; normalised ego-relative units (as ``batch.fut``)."""
     domain_logit: torch.Tensor | None = None
-    """(B,) domain classifier logits (target = 1), for domain-adversarial models."""
+    """(B,) domain classifier logits (target = 1) of each scene's ego trajectory, for
+    domain-adversarial models."""
 
 
 class Predictor(nn.Module):
@@ -30,16 +32,22 @@ class Predictor(nn.Module):
     """Whether an agent's prediction depends on the other agents of its scene. Models that do not
     (False) predict an ego from a batch holding the ego alone."""
 
-    def predict_egos(self, batch: Batch) -> torch.Tensor:
-        """(B, F, 2) each scene's ego prediction (normalised, as ``Prediction.pred[:, 0]``).
+    def egos(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
+        """Each scene's ego only: ``pred`` (B, F, 2) (normalised, as ``forward(batch).pred[:, 0]``).
 
-        The live loop makes every vehicle of the section an ego of its own scene and uses only the
-        egos' paths; a model computes them here without predicting every neighbour of every scene
-        too. The default runs the whole scene; non-interacting models run the ego alone; the
-        Graph Embedded Transformer overrides it (exact: the same numbers as ``forward``)."""
+        Training, evaluation and the live loop all predict egos (every vehicle with a complete
+        window is the ego of its own scene; neighbours are context), so a model computes them here
+        without predicting every neighbour of every scene too. The default runs the whole scene;
+        non-interacting models run the ego alone; the Graph Embedded Transformer overrides it
+        (exact: the same numbers as ``forward``)."""
         if not self.interacts:
-            return self(batch.first_agent()).pred[:, 0]
-        return self(batch).pred[:, 0]
+            batch = batch.first_agent()
+        out = self(batch, teacher_forcing=teacher_forcing, grl_lambda=grl_lambda)
+        return Prediction(out.pred[:, 0], out.domain_logit)
+
+    def predict_egos(self, batch: Batch) -> torch.Tensor:
+        """(B, F, 2) the egos' predictions at inference (:meth:`egos`)."""
+        return self.egos(batch).pred
 
 
 def metres(x: torch.Tensor, batch: Batch) -> torch.Tensor:

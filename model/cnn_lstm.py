@@ -86,7 +86,7 @@ class CNNLSTM(Predictor):
         ctx = torch.cat([s, torch.relu(self.dyn(enc))], -1)
         prev = pack_agents(last_observed(batch), am)
         vel = pack_agents(last_velocity(batch), am)
-        fut = None  # free-running in training too: no exposure bias (see model.lstm)
+        fut = pack_agents(batch.fut, am) if teacher_forcing else None  # see TrainConfig.teacher_forcing
         hc = None
         outs = []
         for t in range(self.future):

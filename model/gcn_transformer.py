@@ -2,10 +2,11 @@
 
 A graph convolution network builds each time step's input embeddings from the scene graph (the
 scene's vehicles as nodes, linked within ``radius_m``), then the Transformer of
-:mod:`model.transformer` models time. With ``adversarial=True`` the encoder's latent (mean over
-history frames per vehicle, then over the scene's vehicles) passes a gradient-reversal layer into
-an MLP domain classifier trained with binary cross-entropy beside the MSE regression (Ganin et al.),
-so the encoder learns features the classifier cannot tell apart between domains.
+:mod:`model.transformer` models time. With ``adversarial=True`` the encoder's latent of a trajectory (its mean over the observed history
+frames) passes a gradient-reversal layer into an MLP domain classifier trained with binary
+cross-entropy beside the MSE regression (Ganin et al.), one classification per trajectory as in the
+paper, so the encoder learns features the classifier cannot tell apart between domains. The
+trajectory classified is each scene's ego, the vehicle whose window the scene is.
 
 Tokens are one per vehicle and time step, attention along time within a vehicle, rather than one
 per scene and time step (a frame's embeddings of all vehicles concatenated): the GCN has already
@@ -24,7 +25,7 @@ import torch
 from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, metres
 from model.batch import Batch
 from model.layers import (DomainClassifier, GraphConv, Seq2SeqTransformer, adjacency, grad_reverse,
-                          init_weights, pack_agents, scene_pool, unpack_agents)
+                          init_weights, pack_agents, unpack_agents)
 from model.transformer import Transformer
 
 
@@ -78,7 +79,7 @@ class GCNTransformer(Transformer):
         h = self.gc2(self.gc1(x, a), a).permute(0, 2, 1, 3)  # (B, N, H, d)
         return pack_agents(h, batch.agent_mask)
 
-    def predict_egos(self, batch: Batch) -> torch.Tensor:
+    def egos(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         """Egos only, exactly: the first graph convolution runs on every agent of the scene (its
         embeddings feed the ego's), the second only on the ego's row of the graph, and the
         Transformer, which attends along time within a vehicle, on the ego's tokens alone - a
@@ -88,14 +89,25 @@ class GCNTransformer(Transformer):
         h = self.gc2.rows(self.gc1(x, a), a[:, :, :1])  # (B, H, 1, d)
         ego = batch.first_agent()
         tok = pack_agents(h.permute(0, 2, 1, 3), ego.agent_mask)  # (E, H, d)
-        y, _ = self.encode_decode(ego, False, tokens=tok)
-        return unpack_agents(y, ego.agent_mask)[:, 0]
+        y, mem = self.encode_decode(ego, teacher_forcing, tokens=tok)  # (E, F, 2), (E, H, d)
+        logit = None
+        if self.disc is not None:
+            z = trajectory_latent(mem, ego.hist_mask[ego.agent_mask])  # (E, d)
+            logit = unpack_agents(self.disc(grad_reverse(z, grl_lambda))[:, None], ego.agent_mask)[:, 0, 0]  # (B,)
+        return Prediction(unpack_agents(y, ego.agent_mask)[:, 0], logit)
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         am = batch.agent_mask
         y, mem = self.encode_decode(batch, teacher_forcing)  # mem (M, H, d): the encoder latent
         logit = None
-        if self.disc is not None:
-            z = scene_pool(unpack_agents(mem.mean(1), am), am)  # (B, d)
+        if self.disc is not None:  # the ego's trajectory, as in :meth:`egos`
+            z = unpack_agents(trajectory_latent(mem, batch.hist_mask[am]), am)[:, 0]  # (B, d)
             logit = self.disc(grad_reverse(z, grl_lambda))
         return Prediction(unpack_agents(y, am), logit)
+
+
+def trajectory_latent(mem: torch.Tensor, hist_mask: torch.Tensor) -> torch.Tensor:
+    """(M, H, d) encoder latent, (M, H) observed frames -> (M, d) mean over the observed frames:
+    the one vector per trajectory the domain classifier reads."""
+    w = hist_mask.to(mem.dtype)[..., None]  # (M, H, 1)
+    return (mem * w).sum(1) / w.sum(1).clamp(min=1.0)

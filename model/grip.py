@@ -77,7 +77,7 @@ class GRIP(Predictor):
         _, h = self.enc(feats)
         prev = pack_agents(last_observed(batch), am)
         vel = pack_agents(last_velocity(batch), am)  # (M, 2)
-        fut = None  # free-running in training too: no exposure bias (see model.lstm)
+        fut = pack_agents(batch.fut, am) if teacher_forcing else None  # see TrainConfig.teacher_forcing
         outs = []
         for t in range(self.future):
             y, h = self.dec(prev[:, None], h)

@@ -248,12 +248,6 @@ class DomainClassifier(nn.Module):
         return self.net(z).squeeze(-1)
 
 
-def scene_pool(z: torch.Tensor, agent_mask: torch.Tensor) -> torch.Tensor:
-    """(B, N, d) agent latents -> (B, d) mean over real agents."""
-    w = agent_mask.float()[..., None]
-    return (z * w).sum(1) / w.sum(1).clamp(min=1.0)
-
-
 def init_weights(module: nn.Module) -> None:
     for m in module.modules():
         if isinstance(m, nn.Linear):

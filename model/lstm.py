@@ -1,9 +1,9 @@
 """LSTM encoder-decoder: the encoder reads each agent's history; the decoder is fed its hidden
 state and the previous position and rolls out the future frame by frame. No interaction.
 
-The recurrent models (this, CNN-LSTM, GRIP) are trained free-running, feeding back their own
-predictions as at inference, which avoids the drift of teacher-forced rollouts (exposure bias);
-the Transformers train with teacher forcing as the paper describes."""
+Every model family trains with the same protocol (:attr:`model.train.TrainConfig.teacher_forcing`):
+free-running by default, feeding back its own predictions as at inference, so no family is
+favoured by exposure bias; ``teacher_forcing=True`` feeds the true previous positions instead."""
 
 from __future__ import annotations
 
@@ -63,6 +63,6 @@ class LSTMEncDec(Predictor):
         x = pack_agents(agent_inputs(batch), am)  # (M, H, F)
         last = pack_agents(last_observed(batch), am)  # (M, 2)
         ctx, state = self.encode(x)
-        fut = None  # free-running in training too: no exposure bias (see module docstring)
+        fut = pack_agents(batch.fut, am) if teacher_forcing else None  # see TrainConfig.teacher_forcing
         vel = pack_agents(last_velocity(batch), am)
         return Prediction(unpack_agents(self.rollout(ctx, state, last, vel, fut, batch.step_m / batch.scale_m), am))

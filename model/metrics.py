@@ -1,9 +1,9 @@
 """Metrics on predictions in metres, as small update/compute objects; the tables never re-implement
 them.
 
-Which positions count: every agent observed at the current frame (the last history frame), at
-every future frame where it is observed. Errors are Euclidean distances in metres between the
-predicted and true (local_x, local_y).
+Which positions count: each scene's ego (every vehicle with a complete window is the ego of its
+own scene, so each (vehicle, window) counts once), at every future frame where it is observed.
+Errors are Euclidean distances in metres between the predicted and true (local_x, local_y).
 
 - ``rmse_at(k)``: sqrt(mean over counted agents of the squared error at future frame k) -- the
   CS-LSTM definition (per horizon over all predicted vehicle positions). Horizons h = 1..5 s are
@@ -42,6 +42,7 @@ class TrajectoryMetrics:
     sq: np.ndarray = field(init=False)
     err: np.ndarray = field(init=False)
     n: np.ndarray = field(init=False)
+    windows: int = field(init=False, default=0)
 
     def __post_init__(self):
         self.sq = np.zeros(self.future)
@@ -49,12 +50,16 @@ class TrajectoryMetrics:
         self.n = np.zeros(self.future, np.int64)
 
     def update(self, pred_m: np.ndarray, true_m: np.ndarray, mask: np.ndarray) -> None:
-        """pred_m, true_m (B, N, F, 2) metres; mask (B, N, F) positions that count."""
-        d2 = ((pred_m - true_m) ** 2).sum(-1)  # (B, N, F) m^2
+        """pred_m, true_m (B, F, 2) metres; mask (B, F) positions that count."""
+        self.update_sq(((pred_m.astype(np.float64) - true_m) ** 2).sum(-1), mask)  # (B, F) m^2
+
+    def update_sq(self, d2: np.ndarray, mask: np.ndarray) -> None:
+        """d2 (B, F) squared errors in m^2; mask (B, F) positions that count."""
         d2 = np.where(mask, d2, 0.0)
-        self.sq += d2.sum(axis=(0, 1))
-        self.err += np.sqrt(d2).sum(axis=(0, 1))
-        self.n += mask.sum(axis=(0, 1))
+        self.sq += d2.sum(axis=0)
+        self.err += np.sqrt(d2).sum(axis=0)
+        self.n += mask.sum(axis=0)
+        self.windows += int(mask.any(axis=1).sum())
 
     def rmse_per_frame(self) -> np.ndarray:
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -72,6 +77,7 @@ class TrajectoryMetrics:
             "ade": float(self.err.sum() / n_tot) if n_tot else float("nan"),
             "fde": float(self.err[-1] / self.n[-1]) if self.n[-1] else float("nan"),
             "count": {f"{h}s": int(self.n[k]) for h, k in hz.items()},
+            "windows": int(self.windows),
         }
 
 

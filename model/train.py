@@ -1,9 +1,16 @@
-"""One trainer for every model: source and target scenes, optional domain-adversarial loss,
+"""One trainer for every model: the egos' futures in metres, optional domain-adversarial loss,
 validation-based early stopping, resumable self-describing checkpoints, CPU or CUDA.
 
+Every scene is one vehicle's window (its ego); the regression loss, validation and evaluation are
+on egos, so each (vehicle, window) is trained and scored exactly once, with its neighbours as
+context. Which scenes train, validate and test is the caller's business (:mod:`study.splits`
+makes leak-free ones); the trainer takes a training set with a domain (0 source, 1 target) and a
+labelled flag per scene, and a validation set of labelled scenes.
+
 A checkpoint holds the model name and config, the window and normalisation settings, the training
-config and a description of the data, so :func:`load_checkpoint` rebuilds the model from the file
-alone. Training after an interruption resumes from the last finished epoch and reproduces the
+config and a description of the data as plain values (it loads with ``torch.load(weights_only=True)``,
+so opening one never runs code from it), and :func:`load_checkpoint` rebuilds the model from the
+file alone. Training after an interruption resumes from the last finished epoch and reproduces the
 uninterrupted run (shuffles and dropout are seeded per epoch).
 """
 
@@ -21,10 +28,14 @@ import torch
 from gen.scenes import Scenes
 from model import registry
 from model.batch import Normalizer, make_batch, to_metres
-from model.losses import domain_bce, grl_schedule, masked_mse
+from model.losses import domain_bce, ego_mse_m, grl_schedule
 from model.metrics import DomainAccuracy, TrajectoryMetrics
 
-CHECKPOINT_FORMAT = "trajadapt-checkpoint-1"
+CHECKPOINT_FORMAT = "trajadapt-checkpoint-2"
+
+
+class CheckpointError(ValueError):
+    """A file that is not a loadable trajadapt checkpoint."""
 
 
 @dataclass(frozen=True)
@@ -34,50 +45,37 @@ class TrainConfig:
     epochs: int = 100
     """Maximum epochs."""
     batch_size: int = 128
-    """Scenes per batch."""
+    """Scenes (egos) per batch."""
     lr: float = 1e-4
     """Adam learning rate, constant."""
     patience: int = 10
     """Epochs without validation improvement before stopping."""
     seed: int = 0
-    """Seed for initialisation, splits, shuffles and dropout."""
+    """Seed for initialisation, shuffles and dropout."""
     device: str = "auto"
     """``auto`` (CUDA when present, else CPU), ``cpu`` or ``cuda``."""
-    target_labelled_fraction: float = 1.0
-    """Share of target training vehicles whose futures enter the regression loss; 0 is
-    unsupervised adaptation (the domain classifier still sees every target scene)."""
+    teacher_forcing: bool = False
+    """Feed the decoders the true previous positions in training. Off (the default), every model
+    family trains free-running, on the rollouts it is scored on, so no family is favoured or
+    hurt by exposure bias; on is the ablation (the paper's Transformers train this way)."""
     grl_gamma: float = 10.0
-    """Gradient-reversal ramp 2/(1+exp(-gamma p))-1 over training progress p."""
+    """Gradient-reversal ramp 2/(1+exp(-gamma p))-1 over ramp progress p."""
     grl_max: float = 1.0
     """Final gradient-reversal weight."""
+    grl_ramp_epochs: int = 10
+    """Epochs over which the reversal weight ramps to ``grl_max`` (p = step / (this x batches per
+    epoch), capped by ``epochs``); a fixed count, so early stopping cannot leave it half-way
+    unknowingly: the value reached is logged per epoch."""
     domain_weight: float = 1.0
     """Weight of the BCE domain loss beside the MSE."""
-    val_fraction: float = 0.1
-    """Share of training vehicles (per domain) held out for validation."""
     max_batches_per_epoch: int = 0
     """Cap on batches per epoch (0 = all); for quick runs."""
-    progress: bool = True
-    """Show a progress bar per epoch."""
 
 
 def pick_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
-
-
-def split_by_vehicle(scenes: Scenes, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Indices (rest, held) with about ``fraction`` of the ego vehicles held out; each vehicle's
-    windows fall on one side only (vehicles are keyed by location, period, seed and id)."""
-    if len(scenes) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    key = np.char.add(np.char.add(np.char.add(scenes.location.astype(str), "/"), scenes.period.astype(str)),
-                      np.char.add("/", np.char.add(scenes.seed.astype(str), np.char.add("/", scenes.agent_id[:, 0].astype(str)))))
-    uniq, inv = np.unique(key, return_inverse=True)
-    rng = np.random.default_rng([seed, 104729])
-    held_v = rng.permutation(len(uniq))[: int(round(fraction * len(uniq)))]
-    held = np.isin(inv, held_v)
-    return np.flatnonzero(~held), np.flatnonzero(held)
 
 
 @dataclass
@@ -104,55 +102,51 @@ def _save(path: Path, obj: dict) -> None:
 def train(
     model_name: str,
     model_config,
-    source: Scenes,
-    target: Scenes | None,
+    train_set: Scenes,
+    val_set: Scenes,
     cfg: TrainConfig,
     checkpoint: Path,
+    domain: np.ndarray | None = None,
+    labelled: np.ndarray | None = None,
     data: dict | None = None,
+    progress: bool = True,
 ) -> TrainResult:
-    """Train ``model_name`` on source (+ target) scenes; write/resume ``checkpoint``."""
+    """Train ``model_name`` on ``train_set``; early-stop on the egos' ADE over ``val_set``; write
+    or resume ``checkpoint``.
+
+    ``domain`` (S,) 0 source / 1 target per training scene (all 0 if not given); ``labelled`` (S,)
+    whether the scene's ego future enters the regression loss (all if not given; unlabelled
+    scenes still train the domain classifier). ``val_set`` must hold labelled scenes only.
+    ``data`` (plain values) describes the data in the checkpoint; ``progress`` shows bars."""
     t0 = time.perf_counter()
     checkpoint = Path(checkpoint)
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
     device = pick_device(cfg.device)
     torch.manual_seed(cfg.seed)
-    future = source.future
-    model = registry.build(model_name, model_config, future).to(device)
-
-    parts, domains, labelled = [source], [np.zeros(len(source))], [np.ones(len(source), bool)]
-    if target is not None and len(target):
-        parts.append(target)
-        domains.append(np.ones(len(target)))
-        lab_idx, _ = split_by_vehicle(target, 1.0 - cfg.target_labelled_fraction, cfg.seed + 1)
-        lab = np.zeros(len(target), bool)
-        lab[lab_idx] = True
-        labelled.append(lab)
-    allsc = Scenes.concat(parts)
-    dom = np.concatenate(domains)
-    lab = np.concatenate(labelled)
-    tr_idx, va_idx = split_by_vehicle(allsc, cfg.val_fraction, cfg.seed)
-    va_idx = va_idx[lab[va_idx]]  # validation scores labelled futures only
-    norm = Normalizer.fit(allsc.subset(tr_idx))
-    train_set, val_set = allsc.subset(tr_idx), allsc.subset(va_idx)
-    dom_tr, lab_tr = dom[tr_idx], lab[tr_idx]
+    model = registry.build(model_name, model_config, train_set.future).to(device)
+    dom_tr = np.zeros(len(train_set), np.float32) if domain is None else np.asarray(domain, np.float32)
+    lab_tr = np.ones(len(train_set), bool) if labelled is None else np.asarray(labelled, bool)
+    if len(dom_tr) != len(train_set) or len(lab_tr) != len(train_set):
+        raise ValueError("domain and labelled need one value per training scene")
+    norm = Normalizer.fit(train_set)
 
     meta = {
         "format": CHECKPOINT_FORMAT,
         "model": model_name,
         "config": asdict(model.cfg),
-        "future": future,
-        "history": source.history,
-        "dt_s": source.dt_s,
+        "future": train_set.future,
+        "history": train_set.history,
+        "dt_s": train_set.dt_s,
         "norm": norm.to_dict(),
         "train_config": asdict(cfg),
         "data": {**(data or {}), "train_scenes": int(len(train_set)), "val_scenes": int(len(val_set)),
-                 "source_scenes": int(len(source)), "target_scenes": int(0 if target is None else len(target))},
+                 "train_target_scenes": int(dom_tr.sum()), "train_labelled_scenes": int(lab_tr.sum())},
     }
     state = {"epoch": 0, "best_val": math.inf, "bad_epochs": 0, "log": [], "done": False}
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr) if model.trainable else None
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     if checkpoint.exists():
-        ck = torch.load(checkpoint, map_location=device, weights_only=False)
+        ck = _read(checkpoint)
         if ck.get("model") != model_name or ck.get("config") != meta["config"] or ck.get("train_config") != meta["train_config"]:
             raise ValueError(f"{checkpoint}: exists with other model or settings; remove it or choose another path")
         if ck.get("done"):
@@ -164,7 +158,7 @@ def train(
         state = ck["train_state"]
 
     if not model.trainable:
-        state.update(done=True, best_val=_val_ade(model, val_set, norm, device, cfg.batch_size))
+        state.update(done=True, best_val=_val_ade(model, val_set, norm, cfg.batch_size))
         _save(checkpoint, {**meta, "state_dict": model.state_dict(), "last_state": None, "optimizer": None,
                            "train_state": state, "done": True})
         return TrainResult(checkpoint, 0, state["best_val"], [], time.perf_counter() - t0)
@@ -172,7 +166,7 @@ def train(
     n_batches = math.ceil(len(train_set) / cfg.batch_size)
     if cfg.max_batches_per_epoch:
         n_batches = min(n_batches, cfg.max_batches_per_epoch)
-    total_steps = max(1, cfg.epochs * n_batches)
+    ramp_steps = max(1, min(cfg.epochs, cfg.grl_ramp_epochs) * n_batches)
     while state["epoch"] < cfg.epochs and state["bad_epochs"] < cfg.patience:
         ep = state["epoch"]
         rng = np.random.default_rng([cfg.seed, ep])
@@ -180,8 +174,9 @@ def train(
         model.train()
         sums = {"mse": 0.0, "bce": 0.0, "n": 0}
         acc = DomainAccuracy()
+        lam = 0.0
         bar = None
-        if cfg.progress:
+        if progress:
             from tqdm import tqdm
 
             bar = tqdm(total=n_batches, desc=f"{model_name} epoch {ep + 1}", leave=False, file=sys.stderr)
@@ -189,31 +184,32 @@ def train(
             if k >= n_batches:
                 break
             batch = make_batch(train_set.subset(idx), norm, dom_tr[idx], lab_tr[idx]).to(device)
-            lam = grl_schedule((ep * n_batches + k) / total_steps, cfg.grl_gamma, cfg.grl_max)
-            out = model(batch, teacher_forcing=True, grl_lambda=lam)
-            loss = mse = masked_mse(out.pred, batch)
+            lam = grl_schedule((ep * n_batches + k) / ramp_steps, cfg.grl_gamma, cfg.grl_max)
+            out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2)
+            loss = mse = ego_mse_m(out.pred, batch)  # m^2
             if out.domain_logit is not None:
                 bce = domain_bce(out.domain_logit, batch)
                 loss = loss + cfg.domain_weight * bce
                 sums["bce"] += float(bce.detach())
-                acc.update(out.domain_logit.detach().cpu().numpy(), batch.domain.cpu().numpy())
+                acc.update(out.domain_logit.detach().float().cpu().numpy(), batch.domain.cpu().numpy())
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sums["mse"] += float(mse.detach())
             sums["n"] += 1
             if bar is not None:
-                bar.set_postfix(mse=f"{sums['mse'] / sums['n']:.4g}")
+                bar.set_postfix(mse_m2=f"{sums['mse'] / sums['n']:.4g}")
                 bar.update(1)
         if bar is not None:
             bar.close()
-        val = _val_ade(model, val_set, norm, device, cfg.batch_size)
-        entry = {"epoch": ep + 1, "train_mse": sums["mse"] / max(1, sums["n"]), "val_ade_m": val}
+        val = _val_ade(model, val_set, norm, cfg.batch_size)
+        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]), "val_ade_m": val}
         if model.adversarial:
             entry["train_bce"] = sums["bce"] / max(1, sums["n"])
             entry["domain_acc"] = acc.compute()
+            entry["grl_lambda"] = lam
         state["log"].append(entry)
-        if cfg.progress:
+        if progress:
             print(f"{model_name} epoch {ep + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in entry.items() if k != "epoch"), file=sys.stderr)
         if not math.isfinite(val) or val < state["best_val"] - 1e-6:  # no validation data: keep the latest
             state["best_val"], state["bad_epochs"] = val, 0
@@ -253,43 +249,70 @@ def predict(model, scenes: Scenes, norm: Normalizer, device=None, batch_size: in
 
 @torch.no_grad()
 def domain_accuracy(model, scenes: Scenes, domain: np.ndarray, norm: Normalizer, batch_size: int = 256) -> float:
-    """Accuracy of an adversarial model's domain classifier on ``scenes``."""
+    """Accuracy of an adversarial model's domain classifier on the egos' trajectories of ``scenes``."""
     device = next(model.parameters()).device
     model.eval()
     acc = DomainAccuracy()
     for idx in _batches(len(scenes), batch_size, None):
         b = make_batch(scenes.subset(idx), norm, domain[idx]).to(device)
-        out = model(b)
-        acc.update(out.domain_logit.cpu().numpy(), b.domain.cpu().numpy())
+        out = model.egos(b)
+        acc.update(out.domain_logit.float().cpu().numpy(), b.domain.cpu().numpy())
     return acc.compute()
 
 
+def ego_errors(model, scenes: Scenes, norm: Normalizer, batch_size: int = 256) -> tuple[np.ndarray, np.ndarray]:
+    """(squared error (S, F) m^2, scored (S, F) bool) of each scene's ego at every future frame:
+    the per-window errors the metrics and the bootstrap intervals are made of."""
+    if len(scenes) == 0:
+        return np.zeros((0, scenes.future), np.float64), np.zeros((0, scenes.future), bool)
+    pred = predict(model, scenes, norm, batch_size=batch_size, egos_only=True)  # (S, F, 2) m
+    d2 = ((pred.astype(np.float64) - scenes.fut_pos[:, 0]) ** 2).sum(-1)  # (S, F) m^2
+    mask = scenes.fut_mask[:, 0] & scenes.hist_mask[:, 0, -1:]
+    return np.where(mask, d2, 0.0), mask
+
+
 def evaluate(model, scenes: Scenes, norm: Normalizer, batch_size: int = 256) -> dict:
-    """Metrics of :mod:`model.metrics` on ``scenes`` (agents observed at the current frame)."""
+    """Metrics of :mod:`model.metrics` on the egos of ``scenes``: each window scored once."""
     m = TrajectoryMetrics(scenes.future, scenes.dt_s)
-    if len(scenes):
-        pred = predict(model, scenes, norm, batch_size=batch_size)
-        mask = scenes.fut_mask & scenes.hist_mask[:, :, -1:]
-        m.update(pred, scenes.fut_pos, mask)
+    d2, mask = ego_errors(model, scenes, norm, batch_size)
+    m.update_sq(d2, mask)
     return m.compute()
 
 
-def _val_ade(model, val: Scenes, norm: Normalizer, device, batch_size: int) -> float:
+def _val_ade(model, val: Scenes, norm: Normalizer, batch_size: int) -> float:
     if len(val) == 0:
         return float("nan")
     return evaluate(model, val, norm, batch_size)["ade"]
 
 
+def _read(path: Path) -> dict:
+    """The checkpoint's contents, unpickled with ``weights_only=True`` (tensors and plain values
+    only: a file carrying code is refused, never run)."""
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path}: is a directory, not a checkpoint file")
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a foreign, truncated or code-carrying file: one clear line
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CheckpointError(f"checkpoint {path}: cannot be read as a trajadapt checkpoint ({type(e).__name__}: {msg[:200]})") from None
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        fmt = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
+        raise CheckpointError(f"checkpoint {path}: not a {CHECKPOINT_FORMAT} file (format {fmt!r})")
+    return ck
+
+
 def load_checkpoint(path: str | Path, device: str = "auto"):
-    """(model, normalizer, checkpoint dict) from a self-describing checkpoint."""
+    """(model, normalizer, checkpoint dict) from a self-describing checkpoint; never runs code
+    from the file (see :func:`_read`)."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"checkpoint {path} does not exist")
-    ck = torch.load(path, map_location="cpu", weights_only=False)
-    if ck.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a trajadapt checkpoint (format {ck.get('format')!r})")
-    cfg = registry.make_config(ck["model"], ck["config"])
-    model = registry.build(ck["model"], cfg, ck["future"])
-    model.load_state_dict(ck["state_dict"])
+    ck = _read(path)
+    try:
+        cfg = registry.make_config(ck["model"], ck["config"])
+        model = registry.build(ck["model"], cfg, ck["future"])
+        model.load_state_dict(ck["state_dict"])
+    except (KeyError, TypeError, RuntimeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: inconsistent contents ({type(e).__name__}: {str(e)[:200]})") from None
     model.to(pick_device(device)).eval()
     return model, Normalizer(**ck["norm"]), ck

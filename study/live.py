@@ -392,8 +392,8 @@ def offline_metrics(table: pd.DataFrame, frames: np.ndarray, model, norm, site, 
     sc = extract_scenes(table, window, site=site, require_future=False, current_frames=frames)
     m = TrajectoryMetrics(window.future, window.dt_s)
     if len(sc):
-        pred = predict(model, sc, norm)[:, :1]
-        m.update(pred, sc.fut_pos[:, :1], sc.fut_mask[:, :1])
+        pred = predict(model, sc, norm, egos_only=True)  # (S, F, 2) m
+        m.update(pred, sc.fut_pos[:, 0], sc.fut_mask[:, 0])
     return m.compute()
 
 

@@ -1,26 +1,37 @@
-"""The studies as data: cells (setting x model x seed), each its own resumable unit writing its own
-result file and checkpoint; tables render from the result files alone.
+"""The studies as data: cells (setting x labelled fraction x model x seed), each its own resumable
+unit writing its own result file, per-window errors and checkpoint; tables render from the result
+files of the run's own cells alone.
 
 Domains come from the user's NGSIM files (``--ngsim``, the paper's protocol) or, without them, from
-simulated periods of ``gen-scenes`` -- and every output says which. Splits follow the paper: a third
-of the source and half of the target held out for testing, by vehicle.
+simulated periods of ``gen-scenes``, and every output says which. Splits (:mod:`study.splits`):
+simulated domains train, validate and test on independent simulation seeds; real domains on
+contiguous time blocks with a one-window guard (a third of the source and half of the target held
+out for testing, as in the paper). Every vehicle with a complete window is the ego of its own scene;
+losses and scores are on egos, so each (vehicle, window) is trained and scored once, with its
+neighbours as context.
+
+A cell is keyed by everything its result depends on (the scenes it trains and is tested on, the
+preset, the labelled fraction, the model and training configs), never by display flags; a cell
+with other settings is never reused: it gets its own directory.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
 
 from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes
 from model import registry
-from model.train import TrainConfig, domain_accuracy, evaluate, load_checkpoint, split_by_vehicle, train
+from model.train import TrainConfig, domain_accuracy, ego_errors, load_checkpoint, train
+from model.metrics import TrajectoryMetrics
+from study.paired import WindowErrors
+from study.splits import DomainSplit, labelled_vehicles, leak_share, mask_unlabelled, time_blocks, vehicle_keys
 
 
 @dataclass(frozen=True)
@@ -41,21 +52,34 @@ STUDIES: dict[str, tuple[Domain, Domain]] = {
     "sim-to-real": (Domain("us101", "0750-0805", "US-101 uncongested (SUMO)"), Domain("us101", "0750-0805", "US-101 uncongested (NGSIM)")),
 }
 
+TEST_FRACTION = {"source": 1 / 3, "target": 1 / 2}
+"""Share of each real domain's time held out for testing (the paper's shares)."""
+
+SIM_SEEDS = {"source": (0, 1, 2), "target": (10, 11, 12)}
+"""Simulation seeds of the (train, validation, test) runs of a simulated domain."""
+
+AUGMENT_SEED = 100
+"""First simulation seed of the augmentation runs (one per congestion level, training only)."""
+
 
 @dataclass(frozen=True)
 class Preset:
     """Data volume and training length of a study run."""
 
     minutes: float = 15.0
-    """Simulated minutes per domain when no real files are given."""
+    """Simulated minutes per run when no real files are given."""
     warmup_s: float = 300.0
     """Simulation warm-up, s."""
     stride_s: float = 8.0
-    """Scene stride, s."""
+    """Seconds between the current frames of a vehicle's windows."""
+    val_fraction: float = 0.1
+    """Share of a real domain's training time held out (as a later block) for validation."""
     epochs: int = 100
     """Maximum epochs."""
     max_batches_per_epoch: int = 0
     """Batches per epoch cap (0 = all)."""
+    lr: float = 1e-4
+    """Adam learning rate (paper: 1e-4)."""
     tiny_models: bool = False
     """Use the registry's shrunken model sizes."""
     augment_minutes: float = 15.0
@@ -64,47 +88,118 @@ class Preset:
 
 PRESETS = {
     "full": Preset(),
-    "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, max_batches_per_epoch=12, tiny_models=True,
+    "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, max_batches_per_epoch=12, lr=1e-3, tiny_models=True,
                     augment_minutes=0.5),
 }
+
+SETTINGS = {
+    "source+target": "trained on the source and the target training sets (target labels: the labelled vehicles)",
+    "source+sim+target": "as source+target, plus simulated source-site trajectories at several congestion levels",
+    "source-only": "trained on the source training set alone",
+    "target-only": "trained on the labelled target vehicles alone",
+}
+"""What each setting trains on."""
+
+REFERENCE_MODEL = "gcn_transformer"
+"""Trained on source only, on target only and on both without adaptation: the references the
+adapted model (``gcn_transformer_da``) is compared with."""
 
 
 @dataclass
 class StudyConfig:
-    """Everything a study run depends on."""
+    """Everything a study run's results depend on."""
 
     study: str
+    """One of :data:`STUDIES`."""
     out: Path
+    """Output directory."""
     ngsim: list[Path] = field(default_factory=list)
+    """The user's NGSIM files (the real domains)."""
     augment_levels: list[float] = field(default_factory=list)
+    """Congestion levels of the simulated augmentation (empty: none)."""
     models: list[str] = field(default_factory=lambda: list(registry.REGISTRY))
-    seeds: int = 3
+    """Registry names of the models."""
+    seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """Training seeds of every cell."""
     preset: str = "full"
-    target_labelled_fraction: float = 1.0
-    progress: bool = True
+    """One of :data:`PRESETS`."""
+    labelled: list[float] = field(default_factory=lambda: [1.0])
+    """Labelled shares of the target vehicles, each in [0, 1]."""
+    teacher_forcing: bool = False
+    """Train every model with teacher forcing (the ablation; default free-running)."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One trained model: a setting, a labelled share (None where no target label is used), a
+    model and a seed."""
+
+    setting: str
+    model: str
+    seed: int
+    labelled: float | None
+
+    def title(self) -> str:
+        lab = "" if self.labelled is None else f", labelled {self.labelled:g}"
+        return f"{self.setting}{lab}, {self.model}, seed {self.seed}"
+
+
+@dataclass
+class StudyData:
+    """The study's split domains and where they came from."""
+
+    source: DomainSplit
+    target: DomainSplit
+    augment: Scenes | None
+    """Simulated augmentation scenes (training only), or None."""
+    augment_label: str = ""
+    leaks: dict = field(default_factory=dict)
+    """Test set -> :func:`study.splits.leak_share` against every training and validation scene."""
 
 
 def _hash(obj) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:12]
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def scenes_digest(sc: Scenes | None) -> str:
+    """Content hash of scenes (what a cell's result depends on)."""
+    h = hashlib.sha256()
+    if sc is not None:
+        for f in sorted(fields(sc), key=lambda f: f.name):
+            v = np.asarray(getattr(sc, f.name))
+            h.update(f.name.encode())
+            h.update(np.ascontiguousarray(v.astype("U24") if v.dtype.kind == "U" else v).tobytes())
+        h.update(f"{sc.history}/{sc.dt_s}".encode())
+    return h.hexdigest()[:16]
+
+
+def file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
 
 
 def _simulated(domain: Domain, preset: Preset, seed: int, cache: Path, congestion: float | None = None) -> Scenes:
-    """Scenes of a simulated period (cached by its settings)."""
+    """Scenes of one simulated run (cached under a name keyed by its settings)."""
     from gen.cli import RunSpec, run_one
 
-    spec = RunSpec(domain.location, None if congestion is not None else domain.period, congestion,
-                   preset.minutes if congestion is None else preset.augment_minutes, seed,
-                   cache / f"sumo-{domain.key()}-{'c%.2f' % congestion if congestion is not None else 'p'}-s{seed}-{_hash(asdict(preset))}",
-                   window=WindowConfig(stride_s=preset.stride_s), progress=False, warmup_s=preset.warmup_s)
+    minutes = preset.minutes if congestion is None else preset.augment_minutes
+    tag = f"c{congestion:.2f}" if congestion is not None else "p"
+    key = _hash({"minutes": minutes, "warmup_s": preset.warmup_s, "stride_s": preset.stride_s})
+    spec = RunSpec(domain.location, None if congestion is not None else domain.period, congestion, minutes, seed,
+                   cache / f"sumo-{domain.key()}-{tag}-s{seed}-{key}", window=WindowConfig(stride_s=preset.stride_s),
+                   progress=False, warmup_s=preset.warmup_s)
     run_one(spec)
     return load_scenes(spec.out)
 
 
 def _real(domain: Domain, paths: list[Path], preset: Preset, cache: Path) -> Scenes:
-    """Scenes of a real period from the user's NGSIM files (cached by file sizes and times)."""
+    """Scenes of a real period from the user's NGSIM files (cached by the files' contents)."""
     from gen.ngsim import read_ngsim
 
-    key = _hash({"files": [(str(p), p.stat().st_size, p.stat().st_mtime) for p in paths], "d": asdict(domain), "s": preset.stride_s})
+    key = _hash({"files": [file_digest(p) for p in paths], "d": asdict(domain), "s": preset.stride_s})
     f = cache / f"ngsim-{domain.key()}-{key}.npz"
     if f.exists():
         return Scenes.load(f)
@@ -113,93 +208,205 @@ def _real(domain: Domain, paths: list[Path], preset: Preset, cache: Path) -> Sce
     if len(table) == 0:
         raise ValueError(f"--ngsim files hold no rows of {domain.location} {domain.period}")
     sc = extract_scenes(table, WindowConfig(stride_s=preset.stride_s), source="ngsim")
+    if len(sc) == 0:
+        raise ValueError(f"--ngsim files hold no complete 8 s window of {domain.location} {domain.period}")
     f.parent.mkdir(parents=True, exist_ok=True)
     sc.save(f)
     return sc
 
 
-def load_domains(cfg: StudyConfig) -> dict:
-    """Source, target and (optionally) simulated augmentation scenes, with their provenance."""
+def _real_split(role: str, domain: Domain, sc: Scenes, preset: Preset) -> DomainSplit:
+    tr, va, te = time_blocks(sc, TEST_FRACTION[role], preset.val_fraction)
+    rule = (f"real: contiguous time blocks of the period, the last {TEST_FRACTION[role]:.0%} of its time for testing, "
+            f"the last {preset.val_fraction:.0%} of the rest for validation, one 8 s window of guard between blocks")
+    return DomainSplit(role, domain.label, "ngsim (real)", rule, sc.subset(tr), sc.subset(va), sc.subset(te))
+
+
+def _sim_split(role: str, domain: Domain, preset: Preset, cache: Path) -> DomainSplit:
+    a, b, c = SIM_SEEDS[role]
+    rule = f"simulated: independent SUMO runs, seed {a} for training, {b} for validation, {c} for testing"
+    return DomainSplit(role, domain.label, "sumo (simulated)", rule, *(_simulated(domain, preset, s, cache) for s in (a, b, c)))
+
+
+def load_domains(cfg: StudyConfig) -> StudyData:
+    """The study's source and target domains split leak-free, the augmentation, and the leak check."""
     preset = PRESETS[cfg.preset]
+    if cfg.study == "sim-to-real" and not cfg.ngsim:
+        raise ValueError("study sim-to-real needs --ngsim PATH (the real US-101 files or the metric subset)")
     cache = cfg.out / "cache"
     cache.mkdir(parents=True, exist_ok=True)
     src_d, tgt_d = STUDIES[cfg.study]
     if cfg.study == "sim-to-real":
-        if not cfg.ngsim:
-            raise ValueError("study sim-to-real needs --ngsim PATH (the real US-101 files or the metric subset)")
-        src, tgt = _simulated(src_d, preset, 0, cache), _real(tgt_d, cfg.ngsim, preset, cache)
-        prov = {"source": "sumo (simulated)", "target": "ngsim (real)"}
+        src = _sim_split("source", src_d, preset, cache)
+        tgt = _real_split("target", tgt_d, _real(tgt_d, cfg.ngsim, preset, cache), preset)
     elif cfg.ngsim:
-        src, tgt = _real(src_d, cfg.ngsim, preset, cache), _real(tgt_d, cfg.ngsim, preset, cache)
-        prov = {"source": "ngsim (real)", "target": "ngsim (real)"}
+        src = _real_split("source", src_d, _real(src_d, cfg.ngsim, preset, cache), preset)
+        tgt = _real_split("target", tgt_d, _real(tgt_d, cfg.ngsim, preset, cache), preset)
     else:
-        src, tgt = _simulated(src_d, preset, 0, cache), _simulated(tgt_d, preset, 1, cache)
-        prov = {"source": "sumo (simulated: no --ngsim files given)", "target": "sumo (simulated: no --ngsim files given)"}
-    aug = None
+        src, tgt = _sim_split("source", src_d, preset, cache), _sim_split("target", tgt_d, preset, cache)
+    aug, aug_label = None, ""
     if cfg.augment_levels:
-        aug = Scenes.concat([_simulated(src_d, preset, 100 + i, cache, lv) for i, lv in enumerate(cfg.augment_levels)])
-        prov["augment"] = f"sumo (simulated), {src_d.location} at congestion levels {cfg.augment_levels}"
-    return {"source": src, "target": tgt, "augment": aug, "provenance": prov, "domains": (src_d, tgt_d)}
+        aug = Scenes.concat([_simulated(src_d, preset, AUGMENT_SEED + i, cache, lv) for i, lv in enumerate(cfg.augment_levels)])
+        aug_label = (f"sumo (simulated), {src_d.location} at congestion levels {cfg.augment_levels}, "
+                     f"seeds {AUGMENT_SEED}..{AUGMENT_SEED + len(cfg.augment_levels) - 1} (training only)")
+    for d in (src, tgt):
+        for part in ("train", "val", "test"):
+            if len(getattr(d, part)) == 0:
+                raise ValueError(f"the {d.role} domain ({d.label}, {d.provenance}) has no {part} scenes: "
+                                 "give longer recordings or more simulated minutes")
+    seen = [src.train, src.val, tgt.train, tgt.val, aug]
+    leaks = {"source_test": leak_share(src.test, seen), "target_test": leak_share(tgt.test, seen)}
+    for name, lk in leaks.items():
+        if lk["windows"] > 0:
+            raise RuntimeError(f"the {name} split leaks: {lk['windows']:.1%} of its windows are seen in training")
+    return StudyData(src, tgt, aug, aug_label, leaks)
 
 
-REFERENCE_MODEL = "gcn_transformer"
-"""Trained on source only and on target only, as the two ends of the gap adaptation should close."""
-
-
-def cells(cfg: StudyConfig) -> list[tuple[str, str, int]]:
-    settings = ["real-source"] + (["real+sim-source"] if cfg.augment_levels else [])
-    out = [(s, m, k) for s in settings for m in cfg.models for k in range(cfg.seeds)]
-    if "gcn_transformer_da" in cfg.models:  # references for the share of the gap closed
-        out += [(s, REFERENCE_MODEL, k) for s in ("source-only", "target-only") for k in range(cfg.seeds)]
+def cells(cfg: StudyConfig) -> list[Cell]:
+    """Every cell of the study: each model in each setting at each labelled share and seed, plus
+    the references of the adapted model (source-only; target-only where labels exist; and the
+    paired GCN-Transformer on the same data, added where it was not asked for)."""
+    settings = ["source+target"] + (["source+sim+target"] if cfg.augment_levels else [])
+    models = list(cfg.models)
+    if "gcn_transformer_da" in models and REFERENCE_MODEL not in models:
+        models.insert(models.index("gcn_transformer_da"), REFERENCE_MODEL)
+    out = [Cell(s, m, k, f) for f in cfg.labelled for s in settings for m in models for k in cfg.seeds]
+    if "gcn_transformer_da" in cfg.models:
+        out += [Cell("source-only", REFERENCE_MODEL, k, None) for k in cfg.seeds]
+        out += [Cell("target-only", REFERENCE_MODEL, k, f) for f in cfg.labelled if f > 0 for k in cfg.seeds]
     return out
 
 
-def run_study(cfg: StudyConfig) -> Path:
+@dataclass
+class CellData:
+    """What one cell trains on."""
+
+    train: Scenes
+    val: Scenes
+    domain: np.ndarray
+    labelled: np.ndarray
+    info: dict
+
+
+def cell_data(cell: Cell, data: StudyData) -> CellData:
+    """The training and validation scenes of ``cell`` (labels per target vehicle, see
+    :func:`study.splits.mask_unlabelled`)."""
+    src, tgt = data.source, data.target
+    if cell.setting == "source-only":
+        return CellData(src.train, src.val, np.zeros(len(src.train)), np.ones(len(src.train), bool),
+                        {"target_labelled_vehicles": 0, "target_vehicles": 0})
+    lab_set = labelled_vehicles([tgt.train, tgt.val], cell.labelled, cell.seed)
+    t_tr, lab_tr = mask_unlabelled(tgt.train, lab_set)
+    t_va, lab_va = mask_unlabelled(tgt.val, lab_set)
+    n_veh = len(np.unique(np.concatenate([vehicle_keys(tgt.train), vehicle_keys(tgt.val)])))
+    info = {"target_labelled_vehicles": len(lab_set), "target_vehicles": int(n_veh),
+            "target_labelled_windows": int(lab_tr.sum()), "target_windows": int(len(t_tr))}
+    if cell.setting == "target-only":
+        return CellData(t_tr.subset(np.flatnonzero(lab_tr)), t_va.subset(np.flatnonzero(lab_va)),
+                        np.ones(int(lab_tr.sum())), np.ones(int(lab_tr.sum()), bool), info)
+    parts, dom, lab = [src.train], [np.zeros(len(src.train))], [np.ones(len(src.train), bool)]
+    if cell.setting == "source+sim+target":
+        parts.append(data.augment)
+        dom.append(np.zeros(len(data.augment)))
+        lab.append(np.ones(len(data.augment), bool))
+    parts.append(t_tr)
+    dom.append(np.ones(len(t_tr)))
+    lab.append(lab_tr)
+    val = Scenes.concat([src.val, t_va.subset(np.flatnonzero(lab_va))])
+    return CellData(Scenes.concat(parts), val, np.concatenate(dom), np.concatenate(lab), info)
+
+
+def cell_key(cfg: StudyConfig, cell: Cell, digests: dict, mcfg, tc: TrainConfig) -> dict:
+    """Everything the cell's result depends on (and nothing else)."""
+    return {"study": cfg.study, "preset": asdict(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
+            "seed": cell.seed, "labelled": cell.labelled, "model_config": asdict(mcfg), "train_config": asdict(tc),
+            "data": {k: v for k, v in digests.items() if k != "augment" or cell.setting == "source+sim+target"}}
+
+
+def cell_dir(out: Path, cell: Cell, key: dict) -> Path:
+    lab = "" if cell.labelled is None else f"lab{cell.labelled:g}-"
+    return out / "cells" / cell.setting / cell.model / f"{lab}seed{cell.seed}-{_hash(key)}"
+
+
+def _evaluate(model, norm, sc: Scenes) -> tuple[dict, WindowErrors]:
+    d2, scored = ego_errors(model, sc, norm)
+    m = TrajectoryMetrics(sc.future, sc.dt_s)
+    m.update_sq(d2, scored)
+    res = m.compute()
+    res["vehicles"] = int(len(np.unique(vehicle_keys(sc)))) if len(sc) else 0
+    return res, WindowErrors(d2, scored, vehicle_keys(sc), sc.frame.astype(np.int64), sc.dt_s)
+
+
+def run_cell(cfg: StudyConfig, cell: Cell, data: StudyData, d: Path, key: dict, mcfg, tc: TrainConfig, progress: bool) -> dict:
+    """Train and evaluate one cell into ``d``; returns its result."""
+    d.mkdir(parents=True, exist_ok=True)
+    cd = cell_data(cell, data)
+    t1 = time.perf_counter()
+    res = train(cell.model, mcfg, cd.train, cd.val, tc, d / "model.pt", domain=cd.domain, labelled=cd.labelled,
+                data={"study": cfg.study, "setting": cell.setting, "labelled": cell.labelled,
+                      "source": data.source.provenance, "target": data.target.provenance}, progress=progress)
+    model, norm, _ = load_checkpoint(d / "model.pt")
+    out = {"key": key, "cell": asdict(cell), "train_data": cd.info, "epochs": res.epochs_run,
+           "log": res.history, "train_wall_s": time.perf_counter() - t1}
+    for part, split in (("source_test", data.source), ("target_test", data.target)):
+        out[part], err = _evaluate(model, norm, split.test)
+        err.save(d / f"{part}_errors.npz")
+    if model.adversarial:
+        both = Scenes.concat([data.source.test, data.target.test])
+        dom = np.r_[np.zeros(len(data.source.test)), np.ones(len(data.target.test))]
+        out["domain_accuracy_test"] = domain_accuracy(model, both, dom, norm)
+    tmp = d / "result.json.tmp"
+    tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
+    tmp.replace(d / "result.json")
+    return out
+
+
+def _split_summary(s: DomainSplit) -> dict:
+    def part(sc: Scenes) -> dict:
+        n = len(sc)
+        return {"windows": n, "vehicles": int(len(np.unique(vehicle_keys(sc)))) if n else 0,
+                "agents_per_scene": float((sc.agent_id > 0).sum(1).mean()) if n else float("nan")}
+
+    return {"label": s.label, "provenance": s.provenance, "rule": s.rule,
+            "train": part(s.train), "val": part(s.val), "test": part(s.test)}
+
+
+def run_study(cfg: StudyConfig, progress: bool = True) -> Path:
     """Run every missing cell, then render the tables. Returns the output directory."""
     t0 = time.perf_counter()
     preset = PRESETS[cfg.preset]
     data = load_domains(cfg)
-    src, tgt = data["source"], data["target"]
-    s_tr, s_te = split_by_vehicle(src, 1 / 3, 0)
-    t_tr, t_te = split_by_vehicle(tgt, 1 / 2, 0)
-    counts = {"source_train": len(s_tr), "source_test": len(s_te), "target_train": len(t_tr), "target_test": len(t_te),
-              "augment": 0 if data["augment"] is None else len(data["augment"])}
-    print(f"study {cfg.study}: source {data['provenance']['source']}: {counts['source_train']} training / "
-          f"{counts['source_test']} test scenes; target {data['provenance']['target']}: {counts['target_train']} / "
-          f"{counts['target_test']}" + (f"; simulated augmentation {counts['augment']}" if counts["augment"] else ""), file=sys.stderr)
+    digests = {"source": [scenes_digest(x) for x in (data.source.train, data.source.val, data.source.test)],
+               "target": [scenes_digest(x) for x in (data.target.train, data.target.val, data.target.test)],
+               "augment": scenes_digest(data.augment)}
+    splits = {"source": _split_summary(data.source), "target": _split_summary(data.target),
+              "augment": {"label": data.augment_label, "windows": 0 if data.augment is None else len(data.augment)}}
+    lk = ", ".join(f"{k.replace('_', ' ')} {v['windows']:.1%} of {v['test_windows']} windows" for k, v in data.leaks.items())
+    print(f"study {cfg.study}: source {data.source.provenance}: {len(data.source.train)} training / {len(data.source.val)} "
+          f"validation / {len(data.source.test)} test windows; target {data.target.provenance}: {len(data.target.train)} / "
+          f"{len(data.target.val)} / {len(data.target.test)}"
+          + (f"; simulated augmentation {len(data.augment)}" if data.augment is not None else "")
+          + f"; leak share (test windows seen in training or validation): {lk}", file=sys.stderr)
     todo = cells(cfg)
-    for i, (setting, name, seed) in enumerate(todo):
-        d = cfg.out / "cells" / setting / name / f"seed{seed}"
-        if (d / "result.json").exists():
-            continue
-        print(f"[{i + 1}/{len(todo)}] {setting} {name} seed {seed}", file=sys.stderr)
-        d.mkdir(parents=True, exist_ok=True)
-        source, target = src.subset(s_tr), tgt.subset(t_tr)
-        if setting == "real+sim-source":
-            source = Scenes.concat([source, data["augment"]])
-        elif setting == "source-only":
-            target = None
-        elif setting == "target-only":
-            source, target = target, None
-        mcfg = registry.make_config(name, registry.TINY[name] if preset.tiny_models else None)
-        tc = TrainConfig(epochs=preset.epochs, seed=seed, max_batches_per_epoch=preset.max_batches_per_epoch,
-                         target_labelled_fraction=cfg.target_labelled_fraction, progress=cfg.progress)
-        t1 = time.perf_counter()
-        res = train(name, mcfg, source, target, tc, d / "model.pt",
-                    data={"study": cfg.study, "setting": setting, **data["provenance"]})
-        model, norm, _ = load_checkpoint(d / "model.pt")
-        out = {"study": cfg.study, "setting": setting, "model": name, "seed": seed, "provenance": data["provenance"],
-               "source_test": evaluate(model, src.subset(s_te), norm), "target_test": evaluate(model, tgt.subset(t_te), norm),
-               "epochs": res.epochs_run, "train_wall_s": time.perf_counter() - t1}
-        if model.adversarial:
-            both = Scenes.concat([src.subset(s_te), tgt.subset(t_te)])
-            dom = np.r_[np.zeros(len(s_te)), np.ones(len(t_te))]
-            out["domain_accuracy_test"] = domain_accuracy(model, both, dom, norm)
-        tmp = d / "result.json.tmp"
-        tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
-        tmp.replace(d / "result.json")
+    results = []
+    for i, cell in enumerate(todo):
+        mcfg = registry.make_config(cell.model, registry.TINY[cell.model] if preset.tiny_models else None)
+        tc = TrainConfig(epochs=preset.epochs, seed=cell.seed, lr=preset.lr, max_batches_per_epoch=preset.max_batches_per_epoch,
+                         teacher_forcing=cfg.teacher_forcing)
+        key = cell_key(cfg, cell, digests, mcfg, tc)
+        d = cell_dir(cfg.out, cell, key)
+        done = d / "result.json"
+        if done.exists() and all((d / f"{part}_errors.npz").exists() for part in ("source_test", "target_test")):
+            r = json.loads(done.read_text())
+            if r.get("key") == key:
+                results.append((cell, d, r))
+                continue
+        print(f"[{i + 1}/{len(todo)}] {cell.title()}", file=sys.stderr)
+        results.append((cell, d, run_cell(cfg, cell, data, d, key, mcfg, tc, progress)))
     from study.tables import render
 
-    render(cfg.out, {"study": cfg.study, "preset": cfg.preset, "counts": counts, "provenance": data["provenance"],
-                     "domains": [dataclasses.asdict(x) for x in data["domains"]], "wall_s": time.perf_counter() - t0})
+    summary = {"study": cfg.study, "preset": cfg.preset, "preset_settings": asdict(PRESETS[cfg.preset]),
+               "labelled": cfg.labelled, "seeds": cfg.seeds, "models": cfg.models, "teacher_forcing": cfg.teacher_forcing,
+               "splits": splits, "leaks": data.leaks, "wall_s": time.perf_counter() - t0}
+    render(cfg.out, summary, results)
     return cfg.out

@@ -1,5 +1,6 @@
-"""Render the paper's tables from the per-cell result files alone: Markdown, CSV and JSON (mean
-and spread over seeds), RMSE-against-horizon plots, and a run summary."""
+"""Render a study's tables from the result files of its own cells: Markdown, CSV and JSON (mean and
+spread over seeds), the paired adaptation differences with bootstrap intervals, RMSE-against-
+horizon plots, and the protocol every number was made under."""
 
 from __future__ import annotations
 
@@ -12,9 +13,13 @@ import numpy as np
 
 from model import registry
 from model.metrics import HORIZONS_S
+from study.paired import ROWS as PAIRED_ROWS, WindowErrors, paired_difference
+from study.runner import REFERENCE_MODEL
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
 ROW_TITLES = {**{f"{h}s": str(h) for h in HORIZONS_S}, "average": "Average", "ade": "ADE", "fde": "FDE"}
+PARTS = ("target_test", "source_test")
+SETTING_ORDER = ("source+target", "source+sim+target", "source-only", "target-only")
 
 
 def _values(res: dict, part: str) -> dict[str, float]:
@@ -22,63 +27,130 @@ def _values(res: dict, part: str) -> dict[str, float]:
     return {**r["rmse"], "average": r["rmse_average"], "ade": r["ade"], "fde": r["fde"]}
 
 
-def collect(out: Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted((out / "cells").glob("*/*/seed*/result.json"))]
+def table_name(setting: str, labelled: float | None, part: str) -> str:
+    lab = "" if labelled is None else f"_lab{labelled:g}"
+    return f"{setting}{lab}_{part}"
 
 
-def tables(results: list[dict]) -> dict:
-    """{(setting, part): {model: {row: (mean, std, n)}}}"""
+def tables(results: list) -> dict:
+    """{(setting, labelled, part): {model: {row: (mean, std, seeds)}}} from (cell, dir, result)."""
     acc: dict = {}
-    for r in results:
-        for part in ("source_test", "target_test"):
-            cell = acc.setdefault((r["setting"], part), {}).setdefault(r["model"], {})
+    for cell, _, r in results:
+        for part in PARTS:
+            rows = acc.setdefault((cell.setting, cell.labelled, part), {}).setdefault(cell.model, {})
             for row, v in _values(r, part).items():
-                cell.setdefault(row, []).append(v)
+                rows.setdefault(row, []).append(v)
     return {k: {m: {row: (float(np.mean(v)), float(np.std(v)), len(v)) for row, v in rows.items()} for m, rows in ms.items()}
             for k, ms in acc.items()}
 
 
-def gap_closed(tabs: dict) -> dict | None:
-    """(source-only - adapted) / (source-only - target-only) on the target test Average."""
+def _errors(results: list, setting: str, model: str, labelled, part: str = "target_test") -> list[WindowErrors]:
+    found = sorted(((c.seed, d) for c, d, _ in results if c.setting == setting and c.model == model and c.labelled == labelled))
+    return [WindowErrors.load(d / f"{part}_errors.npz") for _, d in found]
+
+
+def paired_rows(results: list, labelled: list[float]) -> dict:
+    """labelled share -> :class:`~study.paired.PairedDifference` of the target-test RMSE of
+    GCN-Transformer (DA) minus GCN-Transformer, both trained on source + target."""
+    out = {}
+    for f in labelled:
+        a = _errors(results, "source+target", "gcn_transformer_da", f)
+        b = _errors(results, "source+target", "gcn_transformer", f)
+        if a and len(a) == len(b):
+            out[f] = paired_difference(a, b)
+    return out
+
+
+def gap_closed(tabs: dict, labelled: float) -> dict | None:
+    """Share of the target gap closed by the adapted model on the target-test Average:
+    (ref - adapted) / (ref - target-only), with ref = source-only and ref = both domains without
+    adaptation."""
     try:
-        so = tabs[("source-only", "target_test")]["gcn_transformer"]["average"][0]
-        to = tabs[("target-only", "target_test")]["gcn_transformer"]["average"][0]
-        da = tabs[("real-source", "target_test")]["gcn_transformer_da"]["average"][0]
+        to = tabs[("target-only", labelled, "target_test")][REFERENCE_MODEL]["average"][0]
+        da = tabs[("source+target", labelled, "target_test")]["gcn_transformer_da"]["average"][0]
+        so = tabs[("source-only", None, "target_test")][REFERENCE_MODEL]["average"][0]
+        both = tabs[("source+target", labelled, "target_test")][REFERENCE_MODEL]["average"][0]
     except KeyError:
         return None
-    share = (so - da) / (so - to) if abs(so - to) > 1e-12 else float("nan")
-    return {"share": share, "source_only_m": so, "target_only_m": to, "adapted_m": da}
+
+    def share(ref):
+        return (ref - da) / (ref - to) if abs(ref - to) > 1e-12 else float("nan")
+
+    return {"vs_source_only": share(so), "vs_both_no_da": share(both), "source_only_m": so,
+            "both_no_da_m": both, "target_only_m": to, "adapted_m": da}
 
 
-def render(out: Path, summary: dict) -> None:
+def _fmt(v: float) -> str:
+    return f"{v:+.4f}"
+
+
+def protocol_lines(summary: dict) -> list[str]:
+    sp, lk, ps = summary["splits"], summary["leaks"], summary["preset_settings"]
+    out = ["## Protocol", ""]
+    for role in ("source", "target"):
+        s = sp[role]
+        out.append(f"- **{role.capitalize()}**: {s['label']}, {s['provenance']}. Split: {s['rule']}. "
+                   f"Windows (vehicles): training {s['train']['windows']} ({s['train']['vehicles']}), validation "
+                   f"{s['val']['windows']} ({s['val']['vehicles']}), test {s['test']['windows']} ({s['test']['vehicles']}); "
+                   f"vehicles per test scene, ego included: {s['test']['agents_per_scene']:.2f}.")
+    if sp["augment"]["windows"]:
+        out.append(f"- **Augmentation**: {sp['augment']['label']}: {sp['augment']['windows']} windows.")
+    out.append("- **Leak share** (test windows one of whose predicted (vehicle, frame) positions appears in any "
+               "training or validation scene, as ego or neighbour): "
+               + "; ".join(f"{k.replace('_', ' ')} {100 * v['windows']:.1f} % of {v['test_windows']}" for k, v in lk.items()) + ".")
+    out.append("- **Scored**: every vehicle with a complete 8 s window (3 s history, 5 s future at 5 Hz) at a current "
+               f"frame on a {ps['stride_s']:g} s grid is the ego of its own scene; each such window is trained on and "
+               "scored once, on the ego; neighbours within 30 m in the same and adjacent lanes are context.")
+    out.append("- **Units**: RMSE in metres per horizon (0 = the first predicted frame, 0.2 s ahead; 1-5 s), "
+               "Average = mean of the six horizon RMSEs, ADE and FDE in metres; the training loss is the egos' squared "
+               "error in m^2 (both axes in metres).")
+    out.append(f"- **Training**: every model {'with teacher forcing' if summary['teacher_forcing'] else 'free-running (its own predictions fed back, as scored)'}; "
+               f"Adam {ps['lr']:g}, batch 128, up to {ps['epochs']} epochs"
+               + (f" of at most {ps['max_batches_per_epoch']} batches" if ps["max_batches_per_epoch"] else "")
+               + ", early stopping on the validation ADE (patience 10); the reversal weight of the adapted model ramps over "
+               "10 epochs. Target labels: a share of the target vehicles is labelled (per vehicle); the futures of the "
+               "others are masked in every scene." + (" Shrunken (tiny) model sizes." if ps["tiny_models"] else " Paper model sizes."))
+    out.append(f"- **Seeds**: {len(summary['seeds'])} training seeds ({', '.join(map(str, summary['seeds']))}: initialisation, shuffles, labelled vehicles); the data are the same "
+               "for every seed. Tables give the mean ± std over seeds.")
+    out.append("- Absolute values are **not comparable with the paper's Tables I-IV**: their \"0 s\" RMSE of 2-7 m cannot "
+               "be a 0.2 s-ahead error (constant velocity gives 0.02-0.08 m there), and their data, splits and scoring differ.")
+    return out + [""]
+
+
+def render(out: Path, summary: dict, results: list) -> None:
+    """Write tables.md, tables.json and a CSV and PNG per table into ``out`` from ``results``
+    ((cell, directory, result) of the run's own cells)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    results = collect(out)
     tabs = tables(results)
     order = [m for m in registry.REGISTRY if any(m in t for t in tabs.values())]
-    prov = summary.get("provenance", {})
-    md = [f"# study {summary['study']} ({summary['preset']} preset)", "",
-          f"Source: {prov.get('source')}; target: {prov.get('target')}."
-          + (f" Augmentation: {prov['augment']}." if "augment" in prov else ""),
-          "RMSE in metres per prediction horizon (0 = first predicted frame, 0.2 s), mean over seeds "
-          "(± std); Average = mean of the six horizon RMSEs; ADE/FDE in metres. Computed by this code.", ""]
+    md = [f"# study {summary['study']} ({summary['preset']} preset)", ""] + protocol_lines(summary)
+    for part in PARTS:
+        s = summary["splits"]["target" if part == "target_test" else "source"]["test"]
+        r0 = next((r[part] for _, _, r in results), None)
+        if r0 is not None:
+            md.append(f"{part.replace('_', ' ').capitalize()}: {r0['vehicles']} vehicles, {r0['windows']} windows; "
+                      "scored positions per horizon: " + ", ".join(f"{h} {n}" for h, n in r0["count"].items()) + ".")
+    md.append("")
     js = {"summary": summary, "tables": {}}
-    for (setting, part), ms in sorted(tabs.items()):
-        name = f"{setting}_{part}"
+    keys = sorted(tabs, key=lambda k: (SETTING_ORDER.index(k[0]), -1 if k[1] is None else k[1], PARTS.index(k[2])))
+    for setting, lab, part in keys:
+        ms = tabs[(setting, lab, part)]
+        name = table_name(setting, lab, part)
         cols = [m for m in order if m in ms]
-        md += [f"## {setting}, {part.replace('_', ' ')}", "",
-               "| horizon (s) | " + " | ".join(registry.REGISTRY[m].title for m in cols) + " |",
+        title = f"{setting}" + ("" if lab is None else f", labelled target share {lab:g}") + f", {part.replace('_', ' ')}"
+        md += [f"## {title}", "", "| horizon (s) | " + " | ".join(registry.REGISTRY[m].title for m in cols) + " |",
                "|---|" + "---|" * len(cols)]
         csv = ["horizon," + ",".join(registry.REGISTRY[m].title for m in cols)]
         for row in ROWS:
             vals = [ms[m][row] for m in cols]
-            best = int(np.nanargmin([v[0] for v in vals])) if row in ("average",) and vals else -1
-            cells = [(f"**{v[0]:.4f}**" if i == best else f"{v[0]:.4f}") + (f" ± {v[1]:.4f}" if v[2] > 1 else "")
-                     for i, v in enumerate(vals)]
-            md.append(f"| {ROW_TITLES[row]} | " + " | ".join(cells) + " |")
+            best = int(np.nanargmin([v[0] for v in vals])) if row == "average" and vals else -1
+            cells_ = [(f"**{v[0]:.4f}**" if i == best else f"{v[0]:.4f}") + (f" ± {v[1]:.4f}" if v[2] > 1 else "")
+                      for i, v in enumerate(vals)]
+            md.append(f"| {ROW_TITLES[row]} | " + " | ".join(cells_) + " |")
             csv.append(ROW_TITLES[row] + "," + ",".join(f"{v[0]:.6f}" for v in vals))
         md.append("")
         (out / f"{name}.csv").write_text("\n".join(csv) + "\n")
@@ -89,30 +161,53 @@ def render(out: Path, summary: dict) -> None:
             ax.plot(list(HORIZONS_S), [ms[m][f"{h}s"][0] for h in HORIZONS_S], marker="o", label=registry.REGISTRY[m].title)
         ax.set_xlabel("prediction horizon (s)")
         ax.set_ylabel("RMSE (m)")
-        ax.set_title(f"{summary['study']}: {setting}, {part.replace('_', ' ')}", fontsize=9)
+        ax.set_title(f"{summary['study']}: {title}", fontsize=8)
         ax.legend(fontsize=7)
         fig.tight_layout()
         fig.savefig(out / f"{name}.png", dpi=100)
         plt.close(fig)
-    gap = gap_closed(tabs)
-    if gap is not None:
-        js["gap_closed"] = gap
-        md += [f"Share of the target gap closed by adaptation: {100 * gap['share']:.1f} % "
-               f"(target Average: {registry.REGISTRY['gcn_transformer'].title} trained on source only "
-               f"{gap['source_only_m']:.4f} m, on target only {gap['target_only_m']:.4f} m; "
-               f"{registry.REGISTRY['gcn_transformer_da'].title} on both {gap['adapted_m']:.4f} m; "
-               f"share = (source-only - adapted) / (source-only - target-only)).", ""]
-    da = [r for r in results if "domain_accuracy_test" in r]
+
+    paired = paired_rows(results, summary["labelled"])
+    if paired:
+        labs = sorted(paired)
+        first = paired[labs[0]]
+        md += ["## The adaptation effect: GCN-Transformer (DA) minus GCN-Transformer, target test", "",
+               "Both trained on source + target with the same data, labelled vehicles and seeds; RMSE difference in "
+               "metres (negative: adaptation helps), mean over seeds with a 95 % bootstrap interval over test vehicles "
+               f"and seeds ({first.n_boot} replicates; {first.vehicles} test vehicles, {first.windows} windows, "
+               f"{first.seeds} seeds).", "",
+               "| horizon (s) | " + " | ".join(f"labelled {f:g}" for f in labs) + " |", "|---|" + "---|" * len(labs)]
+        for row in PAIRED_ROWS:
+            md.append(f"| {ROW_TITLES[row]} | " + " | ".join(
+                f"{_fmt(paired[f].mean[row])} [{_fmt(paired[f].low[row])}, {_fmt(paired[f].high[row])}]" for f in labs) + " |")
+        md.append("")
+        js["paired_adaptation"] = {f"{f:g}": {"mean": p.mean, "low": p.low, "high": p.high, "seeds": p.seeds,
+                                              "vehicles": p.vehicles, "windows": p.windows, "n_boot": p.n_boot}
+                                   for f, p in paired.items()}
+    gaps = {f: g for f in summary["labelled"] if (g := gap_closed(tabs, f)) is not None}
+    if gaps:
+        js["gap_closed"] = {f"{f:g}": g for f, g in gaps.items()}
+        for f, g in gaps.items():
+            md.append(f"Share of the target gap closed by adaptation, labelled share {f:g} (target-test Average): "
+                      f"{100 * g['vs_source_only']:.1f} % against source-only, {100 * g['vs_both_no_da']:.1f} % against both "
+                      f"domains without adaptation (GCN-Transformer on source only {g['source_only_m']:.4f} m, on both "
+                      f"{g['both_no_da_m']:.4f} m, on the labelled target only {g['target_only_m']:.4f} m; adapted "
+                      f"{g['adapted_m']:.4f} m; share = (reference - adapted) / (reference - target-only)).")
+        md.append("")
+    da = [(c, r) for c, _, r in results if "domain_accuracy_test" in r]
     if da:
-        md += ["Domain classifier accuracy on held-out source and target scenes: "
-               + ", ".join(f"{r['setting']} seed {r['seed']}: {r['domain_accuracy_test']:.3f}" for r in da), ""]
+        md += ["Domain classifier accuracy on the test egos of both domains (0.5 = cannot tell them apart): "
+               + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['domain_accuracy_test']:.3f}" for c, r in da), ""]
     import torch
 
     summary = {**summary, "hardware": {"machine": platform.machine(), "cpus": os.cpu_count(),
                                        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None},
                "cells": len(results)}
-    md += [f"Run: {summary['cells']} cells, {summary.get('wall_s', 0):.0f} s wall, {summary['hardware']['cpus']} CPUs, "
-           f"CUDA: {summary['hardware']['cuda']}. Data counts: {summary.get('counts')}."]
+    train_s = sum(r.get("train_wall_s", 0.0) for _, _, r in results)
+    summary["cells_train_wall_s"] = train_s
+    md += [f"Run: {summary['cells']} cells, {train_s:.0f} s of training summed over the cells (whichever "
+           f"invocation trained them), this invocation {summary.get('wall_s', 0):.0f} s wall; {summary['hardware']['cpus']} CPUs, "
+           f"CUDA: {summary['hardware']['cuda']}."]
     (out / "tables.md").write_text("\n".join(md) + "\n")
     js["summary"] = summary
     (out / "tables.json").write_text(json.dumps(js, indent=2, sort_keys=True) + "\n")

@@ -162,13 +162,13 @@ def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
     from gen.calibrate import main
 
     for argv, msg in ((["--fix", "bogus=1"], "--fix 'bogus=1'"), (["--drivers"], "--drivers needs --pairs"),
-                      (["--pairs", str(tmp_path / "none.parquet")], "--pairs"), (["--search-seeds", "0,x"], "--search-seeds '0,x'"),
+                      (["--pairs", str(tmp_path / "none.parquet")], "--pairs"),
+                      (["--search-seeds", "0,x"], "argument --search-seeds: not comma-separated integers: '0,x'"),
                       (["--drivers-from", "i80:0400-0415"], "--drivers-from i80:0400-0415: no fit"),
                       (["--box", "tau_s=2:1"], "--box 'tau_s=2:1'"), (["--box", "tau_s=a:b"], "is not a number range"),
                       (["--start", "main_vph=9000"], "missing onramp_vph"), (["--start", "speed=3"], "'speed' is not one of")):
-        with pytest.raises(SystemExit) as e:
-            main(["--macro", str(tmp_path), "--out", str(tmp_path / "c.json"), *argv])
-        assert e.value.code == 2 and msg in capsys.readouterr().err
+        assert main(["--macro", str(tmp_path), "--out", str(tmp_path / "c.json"), *argv]) == 2
+        assert msg in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
 
 
@@ -186,14 +186,14 @@ def test_lane_shares():
     assert aux_error(0.04, 0.02) == pytest.approx(0.5)
 
 
-def test_validation_scores_as_the_rounds_did(tmp_path):
+def test_validation_scores_as_the_rounds_did(tmp_path, capsys):
     from gen.calibrate import main
 
     how = {"network": 2, "terms": ["macro", "headways"], "seeds": [0, 1], "minutes": 15.0}
     out = tmp_path / "c.json"
     out.write_text(json.dumps({"periods": {"i80:0400-0415": {"rounds": [{"scoring": how, "trials": []}]}}}))
-    with pytest.raises(SystemExit, match="scored headways: --validate needs --pairs"):
-        main(["--macro", str(tmp_path), "--out", str(out), "--validate", "3", "--workers", "1"])
+    assert main(["--macro", str(tmp_path), "--out", str(out), "--validate", "3", "--workers", "1"]) == 2
+    assert "scored headways: --validate needs --pairs" in capsys.readouterr().err
 
 
 def test_ramp_and_lane_change_parameters_reach_the_drivers():
@@ -266,10 +266,14 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
         map = staticmethod(lambda f, xs: [f(x) for x in xs])
 
     class Ctx:
-        Pool = staticmethod(lambda n: contextlib.nullcontext(Serial))
+        Pool = staticmethod(lambda n, **kw: contextlib.nullcontext(Serial))
 
     monkeypatch.setattr(cal, "score", fake_score)
     monkeypatch.setattr(cal.mp, "get_context", lambda how: Ctx)
+    from gen.macro import macro_files
+
+    for name in macro_files("us101", "0805-0820") + macro_files("i80", "0400-0415"):
+        (tmp_path / name).touch()  # the fields are looked for up front; the fake score reads none
     out = tmp_path / "c.json"
     start = "main_vph=8800,onramp_vph=250,offramp_share=0.04,bottleneck_speed_mps=13,tau_s=1.45"
     assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "us101:0805-0820", "--trials", "4", "--refine", "2",

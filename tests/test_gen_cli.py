@@ -13,16 +13,14 @@ from gen.cli import main
 @pytest.mark.parametrize("argv,msg", [
     (["--location", "lankershim"], "unknown location"),
     (["--period", "0750-0805"], "unknown period"),
-    (["--minutes", "0"], "--minutes must be > 0"),
-    (["--minutes", "-3"], "--minutes must be > 0"),
+    (["--minutes", "0"], "argument --minutes: must be > 0"),
+    (["--minutes", "-3"], "argument --minutes: must be > 0"),
     (["--congestion", "2"], "--congestion must be in [0, 1]"),
-    (["--replications", "0"], "--replications must be >= 1"),
+    (["--replications", "0"], "argument --replications: must be >= 1"),
 ])
 def test_bad_arguments_exit_nonzero_and_write_nothing(tmp_path, capsys, argv, msg):
     out = tmp_path / "out"
-    with pytest.raises(SystemExit) as e:
-        main(argv + ["--out", str(out)])
-    assert e.value.code != 0
+    assert main(argv + ["--out", str(out)]) == 2
     assert msg in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
 
@@ -30,11 +28,9 @@ def test_bad_arguments_exit_nonzero_and_write_nothing(tmp_path, capsys, argv, ms
 def test_unwritable_out(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("x")
-    with pytest.raises(SystemExit) as e:
-        main(["--out", str(blocker / "run")])
-    assert e.value.code != 0 and "is a file" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["--out", "/proc/trajadapt-run"])
+    assert main(["--out", str(blocker / "run")]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert main(["--out", "/proc/trajadapt-run"]) == 2
     assert "not writable" in capsys.readouterr().err
 
 

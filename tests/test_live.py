@@ -35,7 +35,7 @@ def checkpoints(tmp_path_factory, tiny_run):
     out = {}
     for name in ("const_vel", "gcn_transformer_da"):
         cfg = registry.make_config(name, registry.TINY[name])
-        train(name, cfg, scenes, scenes, TrainConfig(epochs=1, batch_size=32, progress=False), d / f"{name}.pt")
+        train(name, cfg, scenes, scenes, TrainConfig(epochs=1, batch_size=32), d / f"{name}.pt", progress=False)
         out[name] = d / f"{name}.pt"
     return out
 
@@ -110,7 +110,7 @@ def _check_in_browser(page, tmp_path):
 def test_checkpoint_with_other_windows_is_refused(tmp_path, scenario, checkpoints):
     import torch
 
-    ck = torch.load(checkpoints["const_vel"], weights_only=False)
+    ck = torch.load(checkpoints["const_vel"], weights_only=True)
     ck["history"] = 10
     torch.save(ck, tmp_path / "other.pt")
     model, norm, ck2 = load_checkpoint(tmp_path / "other.pt")
@@ -118,8 +118,9 @@ def test_checkpoint_with_other_windows_is_refused(tmp_path, scenario, checkpoint
         run_scenario(LiveConfig(tmp_path / "other.pt", progress=False), scenario, model, norm, ck2)
     from study.cli import main
 
-    with pytest.raises(SystemExit):
-        main(["live", "--checkpoint", str(tmp_path / "missing.pt")])
+    assert main(["live", "--checkpoint", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "o")]) == 2
+    assert main(["live", "--checkpoint", str(tmp_path / "other.pt"), "--out", str(tmp_path / "o")]) == 2  # before any run
+    assert not (tmp_path / "o").exists()
 
 
 def test_empty_section(tmp_path, checkpoints):

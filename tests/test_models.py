@@ -10,9 +10,9 @@ from gen.scenes import Scenes, WindowConfig, extract_scenes
 from model import registry
 from model.batch import Normalizer, make_batch
 from model.layers import grad_reverse
-from model.losses import grl_schedule, masked_mse
+from model.losses import ego_mse_m, grl_schedule
 from model.metrics import TrajectoryMetrics, horizon_frames
-from model.train import TrainConfig, evaluate, load_checkpoint, predict, train
+from model.train import CheckpointError, TrainConfig, evaluate, load_checkpoint, predict, train
 from tests.conftest import make_table, straight
 
 NAMES = list(REGISTRY := registry.REGISTRY)
@@ -50,8 +50,11 @@ def test_shapes_finite_backward(name, sc):
         assert out.pred.shape == b.fut.shape
         assert torch.isfinite(out.pred).all()
         assert (out.domain_logit is not None) == m.adversarial
+        ego = m.egos(b, teacher_forcing=tf, grl_lambda=0.3)
+        assert ego.pred.shape == b.fut[:, 0].shape
+        assert (ego.domain_logit is not None) == m.adversarial
     if m.trainable:
-        loss = masked_mse(m(b, teacher_forcing=True).pred, b)
+        loss = ego_mse_m(m.egos(b).pred, b)
         loss.backward()
         assert all(p.grad is None or torch.isfinite(p.grad).all() for p in m.parameters())
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.parameters())
@@ -63,16 +66,17 @@ def test_overfits_one_batch(name, sc):
     m = tiny(name)
     norm = Normalizer.fit(sc)
     b = make_batch(sc.subset(slice(0, 8)), norm)
-    opt = torch.optim.Adam(m.parameters(), lr=3e-3 if "transformer" in name else 5e-3)
+    opt = torch.optim.Adam(m.parameters(), lr=3e-3 if name == "grip" else 1e-3)
     m.train()
     losses = []
-    for _ in range(800):
-        loss = masked_mse(m(b, teacher_forcing=True).pred, b)
+    for _ in range(300):  # the training path: egos, free-running, loss in m^2
+        loss = ego_mse_m(m.egos(b).pred, b)
         losses.append(float(loss.detach()))
         opt.zero_grad()
         loss.backward()
         opt.step()
-    assert min(losses[-20:]) < 0.1 * losses[0], (losses[-20:], losses[0])
+    # free-running rollouts learn slower than teacher-forced ones (the Transformers reach ~0.3 here)
+    assert min(losses[-20:]) < 0.4 * losses[0], (losses[-20:], losses[0])
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -106,6 +110,7 @@ def test_constant_velocity_exact_on_straight_tracks():
     pred = predict(m, s, Normalizer.fit(s))
     mask = s.fut_mask & s.hist_mask[:, :, -1:]
     assert np.abs(pred - s.fut_pos)[mask].max() < 1e-3
+    assert s.agent_id.shape[1] > 1  # neighbours too, not only egos
     ev = evaluate(m, s, Normalizer.fit(s))
     assert ev["ade"] < 1e-3 and ev["rmse"]["5s"] < 1e-3
 
@@ -114,8 +119,10 @@ def test_constant_velocity_exact_on_straight_tracks():
 def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
     src, tgt = sc.subset(slice(0, len(sc) // 2)), sc.subset(slice(len(sc) // 2, None))
     cfg = registry.make_config(name, registry.TINY[name])
-    tc = TrainConfig(epochs=3, batch_size=16, lr=1e-3, progress=False, target_labelled_fraction=0.5)
-    r = train(name, cfg, src, tgt, tc, tmp_path / "a.pt", data={"what": "test"})
+    tc = TrainConfig(epochs=3, batch_size=16, lr=1e-3)
+    dom = np.r_[np.zeros(len(src) // 2), np.ones(len(src) - len(src) // 2)]
+    lab = np.arange(len(src)) % 2 == 0
+    r = train(name, cfg, src, tgt, tc, tmp_path / "a.pt", domain=dom, labelled=lab, data={"what": "test"}, progress=False)
     m, norm, ck = load_checkpoint(tmp_path / "a.pt")
     assert ck["model"] == name and ck["data"]["what"] == "test" and ck["history"] == 15
     p1 = predict(m, tgt, norm)
@@ -139,22 +146,22 @@ def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
 
     monkeypatch.setattr(mt, "_val_ade", dying_val)
     with pytest.raises(KeyboardInterrupt):
-        train(name, cfg, src, tgt, tc, tmp_path / "b.pt")
-    assert torch.load(tmp_path / "b.pt", weights_only=False)["train_state"]["epoch"] == 1
+        train(name, cfg, src, tgt, tc, tmp_path / "b.pt", domain=dom, labelled=lab, progress=False)
+    assert torch.load(tmp_path / "b.pt", weights_only=True)["train_state"]["epoch"] == 1
     monkeypatch.setattr(mt, "_val_ade", real_val)
-    train(name, cfg, src, tgt, tc, tmp_path / "b.pt")
+    train(name, cfg, src, tgt, tc, tmp_path / "b.pt", domain=dom, labelled=lab, progress=True)  # progress is display only
     mb, nb, _ = load_checkpoint(tmp_path / "b.pt")
     assert np.allclose(predict(mb, tgt, nb), p1, atol=1e-5)
 
 
 def test_metrics_hand_computed():
     m = TrajectoryMetrics(future=25, dt_s=0.2)
-    pred = np.zeros((1, 2, 25, 2))
-    true = np.zeros((1, 2, 25, 2))
-    true[0, 0, :, 0] = 3.0  # agent 0: 3 m off everywhere
-    true[0, 1, :, 1] = 4.0  # agent 1: 4 m off, but only scored for the first 10 frames
-    mask = np.ones((1, 2, 25), bool)
-    mask[0, 1, 10:] = False
+    pred = np.zeros((2, 25, 2))
+    true = np.zeros((2, 25, 2))
+    true[0, :, 0] = 3.0  # window 0: 3 m off everywhere
+    true[1, :, 1] = 4.0  # window 1: 4 m off, but only scored for the first 10 frames
+    mask = np.ones((2, 25), bool)
+    mask[1, 10:] = False
     m.update(pred, true, mask)
     out = m.compute()
     assert out["rmse"]["0s"] == pytest.approx(np.sqrt((9 + 16) / 2))
@@ -162,9 +169,52 @@ def test_metrics_hand_computed():
     assert out["rmse"]["3s"] == pytest.approx(3.0) and out["count"]["3s"] == 1
     assert out["fde"] == pytest.approx(3.0)
     assert out["ade"] == pytest.approx((25 * 3 + 10 * 4) / 35)
+    assert out["windows"] == 2
     r = [out["rmse"][f"{h}s"] for h in range(6)]
     assert out["rmse_average"] == pytest.approx(np.mean(r))
     assert horizon_frames(0.2, 25) == {0: 0, 1: 4, 2: 9, 3: 14, 4: 19, 5: 24}
+
+
+def test_loss_is_isotropic_in_metres(sc):
+    """A 1 m lateral and a 1 m longitudinal error cost the same, whatever the axis scales."""
+    norm = Normalizer(scale_x_m=10.0, scale_y_m=150.0)
+    b = make_batch(sc.subset(slice(0, 8)), norm)
+    true = b.fut[:, 0]
+    lat = true + torch.tensor([1.0 / 10.0, 0.0])  # +1 m lateral, in normalised units
+    lon = true + torch.tensor([0.0, 1.0 / 150.0])  # +1 m longitudinal
+    assert float(ego_mse_m(lat, b)) == pytest.approx(1.0, rel=1e-4)
+    assert float(ego_mse_m(lon, b)) == pytest.approx(1.0, rel=1e-4)
+    unl = dataclasses.replace(b, labelled=torch.zeros(len(b), dtype=torch.bool))
+    assert float(ego_mse_m(lat, unl)) == 0.0  # unlabelled scenes give the regression nothing
+
+
+def test_crafted_pickle_checkpoint_is_refused_without_running(tmp_path):
+    import pickle
+
+    flag = tmp_path / "ran"
+
+    class Payload:
+        def __reduce__(self):
+            import pathlib
+
+            return (pathlib.Path.touch, (flag,))
+
+    bad = tmp_path / "evil.pt"
+    torch.save({"format": "trajadapt-checkpoint-2", "x": Payload()}, bad)
+    with pytest.raises(CheckpointError, match="evil.pt"):
+        load_checkpoint(bad)
+    assert not flag.exists()
+    (tmp_path / "x.pt").write_text("not a checkpoint")
+    with pytest.raises(CheckpointError, match="x.pt"):
+        load_checkpoint(tmp_path / "x.pt")
+    with pytest.raises(CheckpointError, match="directory"):
+        load_checkpoint(tmp_path)
+    good = tmp_path / "good.pt"
+    train("const_vel", registry.make_config("const_vel"), scenes_fixture(), scenes_fixture(), TrainConfig(), good, progress=False)
+    (tmp_path / "cut.pt").write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="cut.pt"):
+        load_checkpoint(tmp_path / "cut.pt")
+    del pickle
 
 
 def test_unknown_model_and_setting():
@@ -188,6 +238,10 @@ def test_predict_egos_equals_the_full_scene(name, sc):
         full = m(b).pred[:, 0]
         ego = m.predict_egos(b)
         torch.testing.assert_close(ego, full, rtol=1e-4, atol=1e-5)
+        tf_full, tf_ego = m(b, teacher_forcing=True, grl_lambda=0.5), m.egos(b, teacher_forcing=True, grl_lambda=0.5)
+        torch.testing.assert_close(tf_ego.pred, tf_full.pred[:, 0], rtol=1e-4, atol=1e-5)
+        if m.adversarial:  # one logit per ego trajectory, the same on both paths
+            torch.testing.assert_close(tf_ego.domain_logit, tf_full.domain_logit, rtol=1e-4, atol=1e-5)
         if m.interacts and name != "const_vel":
             # not vacuous: the ego's path does depend on its neighbours
             moved = dataclasses.replace(b, hist=b.hist.clone())

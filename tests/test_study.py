@@ -13,45 +13,72 @@ from gen.table import conform
 from study.cli import main
 from tests.conftest import make_table, need_shared
 
-MODELS = "const_vel,lstm,gcn_transformer_da"
+MODELS = "const_vel,gcn_transformer_da"
 
 
 def _tables(out):
     return json.loads((out / "tables.json").read_text())["tables"]
 
 
+ARGS = ["cross-period", "--quick", "--seeds", "0,1", "--models", MODELS, "--labelled-target", "0,1", "--no-progress"]
+
+
 @pytest.fixture(scope="module")
 def cross_period(tmp_path_factory):
     out = tmp_path_factory.mktemp("cp") / "study"
-    assert main(["cross-period", "--quick", "--seeds", "2", "--models", MODELS, "--augment-source", "sumo:0.3",
-                 "--no-progress", "--out", str(out)]) == 0
+    assert main(ARGS + ["--out", str(out)]) == 0
     return out
 
 
 def test_cross_period_outputs(cross_period):
     out = cross_period
     t = _tables(out)
-    settings = ("real-source", "real+sim-source", "source-only", "target-only")
-    assert set(t) == {f"{s}_{p}" for s in settings for p in ("source_test", "target_test")}
+    want = {f"source+target_lab{f}_{p}" for f in (0, 1) for p in ("source_test", "target_test")}
+    want |= {f"source-only_{p}" for p in ("source_test", "target_test")}
+    want |= {f"target-only_lab1_{p}" for p in ("source_test", "target_test")}  # no target-only model without labels
+    assert set(t) == want
     for name, models in t.items():
-        want = {"gcn_transformer"} if name.startswith(("source-only", "target-only")) else set(MODELS.split(","))
-        assert set(models) == want
+        if name.startswith(("source-only", "target-only")):
+            assert set(models) == {"gcn_transformer"}
+        else:  # the paired GCN-Transformer is added beside the adapted model
+            assert set(models) == set(MODELS.split(",")) | {"gcn_transformer"}
         for m, rows in models.items():
             assert rows["average"]["seeds"] == 2
             assert rows["average"]["mean"] == pytest.approx(np.mean([rows[f"{h}s"]["mean"] for h in range(6)]))
         assert (out / f"{name}.png").stat().st_size > 1000
+    js = json.loads((out / "tables.json").read_text())
     md = (out / "tables.md").read_text()
-    assert "sumo (simulated: no --ngsim files given)" in md
+    assert "sumo (simulated)" in md and "independent SUMO runs" in md
+    assert js["summary"]["leaks"]["source_test"]["windows"] == 0.0
+    assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
+    assert "Leak share" in md and "0.0 % of" in md
+    assert "not comparable with the paper" in md
     assert "Domain classifier accuracy" in md
-    gap = json.loads((out / "tables.json").read_text())["gap_closed"]
-    assert gap["share"] == pytest.approx((gap["source_only_m"] - gap["adapted_m"]) / (gap["source_only_m"] - gap["target_only_m"]))
-    assert "Share of the target gap closed" in md
-    ck = list((out / "cells").glob("*/gcn_transformer_da/seed0/model.pt"))
-    assert len(ck) == 2
+    # the paired adaptation rows, one column per labelled share, with intervals
+    pa = js["paired_adaptation"]
+    assert set(pa) == {"0", "1"}
+    for f, p in pa.items():
+        assert p["seeds"] == 2 and p["vehicles"] > 10
+        for row in ("0s", "5s", "average"):
+            assert p["low"][row] <= p["mean"][row] <= p["high"][row]
+    assert "GCN-Transformer (DA) minus GCN-Transformer" in md and "labelled 0 | labelled 1" in md
+    gap = js["gap_closed"]["1"]
+    assert gap["vs_source_only"] == pytest.approx((gap["source_only_m"] - gap["adapted_m"]) / (gap["source_only_m"] - gap["target_only_m"]))
+    assert gap["vs_both_no_da"] == pytest.approx((gap["both_no_da_m"] - gap["adapted_m"]) / (gap["both_no_da_m"] - gap["target_only_m"]))
+    assert "0" not in js["gap_closed"]  # no target-only reference without labels
+    ck = list((out / "cells").glob("source+target/gcn_transformer_da/lab1-seed0-*/model.pt"))
+    assert len(ck) == 1
     from model.train import load_checkpoint
 
     model, norm, meta = load_checkpoint(ck[0])
-    assert meta["data"]["study"] == "cross-period"
+    assert meta["data"]["study"] == "cross-period" and meta["data"]["labelled"] == 1.0
+    # egos scored, each window once: the count per horizon is the number of test windows
+    r = json.loads(ck[0].with_name("result.json").read_text())
+    assert r["target_test"]["count"]["5s"] == r["target_test"]["windows"] == js["summary"]["splits"]["target"]["test"]["windows"]
+    assert r["train_data"]["target_labelled_vehicles"] == r["train_data"]["target_vehicles"]
+    r0 = json.loads(next((out / "cells").glob("source+target/gcn_transformer_da/lab0-seed0-*/result.json")).read_text())
+    assert r0["train_data"]["target_labelled_windows"] == 0
+    assert all("grl_lambda" in e for e in r0["log"])
 
 
 def test_tables_markdown_csv_json_agree(cross_period):
@@ -75,11 +102,10 @@ def test_tables_markdown_csv_json_agree(cross_period):
 def test_resume_after_interrupted_cell_gives_same_tables(cross_period, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(cross_period, copy)
-    cell = copy / "cells" / "real-source" / "lstm" / "seed1"
+    cell = next((copy / "cells" / "source+target" / "gcn_transformer_da").glob("lab1-seed1-*"))
     (cell / "result.json").unlink()  # the cell was interrupted: its result never written
     (copy / "tables.json").unlink()
-    assert main(["cross-period", "--quick", "--seeds", "2", "--models", MODELS, "--augment-source", "sumo:0.3",
-                 "--no-progress", "--out", str(copy)]) == 0
+    assert main(ARGS + ["--out", str(copy)]) == 0
     a, b = _tables(cross_period), _tables(copy)
     for name in a:
         for m in a[name]:
@@ -87,47 +113,120 @@ def test_resume_after_interrupted_cell_gives_same_tables(cross_period, tmp_path)
                 assert b[name][m][row]["mean"] == pytest.approx(a[name][m][row]["mean"], rel=1e-5), (name, m, row)
 
 
+def test_other_settings_are_never_reused(cross_period, tmp_path):
+    copy = tmp_path / "copy"
+    shutil.copytree(cross_period, copy)
+    before = {p: p.stat().st_mtime_ns for p in (copy / "cells").rglob("result.json")}
+    # another labelled share: new cells, the old ones untouched; the tables show this run's cells only
+    assert main(["cross-period", "--quick", "--seeds", "0", "--models", "const_vel,lstm", "--labelled-target", "0.5",
+                 "--no-progress", "--out", str(copy)]) == 0
+    t = _tables(copy)
+    assert set(t) == {"source+target_lab0.5_source_test", "source+target_lab0.5_target_test"}
+    assert set(t["source+target_lab0.5_target_test"]) == {"const_vel", "lstm"}
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert len(list((copy / "cells").glob("source+target/lstm/lab0.5-seed0-*/result.json"))) == 1
+    # fewer models: the tables do not show the others
+    assert main(["cross-period", "--quick", "--seeds", "0", "--models", "const_vel", "--labelled-target", "0.5",
+                 "--out", str(copy)]) == 0  # with progress bars: display only, the cells are reused
+    assert set(_tables(copy)["source+target_lab0.5_target_test"]) == {"const_vel"}
+    assert len(list((copy / "cells").glob("source+target/const_vel/lab0.5-seed0-*"))) == 1
+
+
 def test_cross_city_simulated(tmp_path):
     out = tmp_path / "cc"
-    assert main(["cross-city", "--quick", "--seeds", "1", "--models", "const_vel,grip", "--no-progress", "--out", str(out)]) == 0
+    assert main(["cross-city", "--quick", "--seeds", "0", "--models", "const_vel,grip", "--augment-source", "sumo:0.3",
+                 "--no-progress", "--out", str(out)]) == 0
     t = _tables(out)
-    assert set(t) == {"real-source_source_test", "real-source_target_test"}
+    assert set(t) == {f"{s}_lab1_{p}" for s in ("source+target", "source+sim+target") for p in ("source_test", "target_test")}
+    js = json.loads((out / "tables.json").read_text())
+    assert js["summary"]["splits"]["augment"]["windows"] > 0
+    assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
+    assert "Augmentation" in (out / "tables.md").read_text()
 
 
 def test_cross_period_on_real_format_files(tmp_path):
     """--ngsim: the user's raw files, read by the NGSIM readers."""
     parts = []
     for per in ("0400-0415", "0500-0515"):
-        tracks = {v: [(f, 1.83 + 3.66 * (v % 3), 5 + 7 * v + (0.8 + 0.05 * v) * f, 1 + v % 3) for f in range(1, 401)] for v in range(1, 10)}
+        tracks = {v: [(f, 1.83 + 3.66 * (v % 3), 5 + 7 * v + (0.3 + 0.02 * v) * f, 1 + v % 3) for f in range(1, 1201)] for v in range(1, 10)}
         parts.append(make_table(tracks, "i80", per))
     path = tmp_path / "trajectories-0400-0415.txt"
     write_raw(conform(pd.concat(parts, ignore_index=True)), path)
     out = tmp_path / "real"
-    assert main(["cross-period", "--quick", "--seeds", "1", "--models", "const_vel,lstm", "--ngsim", str(path),
+    assert main(["cross-period", "--quick", "--seeds", "0", "--models", "const_vel,lstm", "--ngsim", str(path),
                  "--no-progress", "--out", str(out)]) == 0
     md = (out / "tables.md").read_text()
     assert "ngsim (real)" in md
+    assert "contiguous time blocks" in md
     # constant velocity is exact on these straight constant-speed tracks (up to the files' 0.001 ft)
-    assert _tables(out)["real-source_target_test"]["const_vel"]["average"]["mean"] < 1e-2
+    assert _tables(out)["source+target_lab1_target_test"]["const_vel"]["average"]["mean"] < 1e-2
+    assert json.loads((out / "tables.json").read_text())["summary"]["leaks"]["target_test"]["windows"] == 0.0
 
 
 def test_sim_to_real_on_shared_subset(tmp_path):
     path = need_shared("ngsim", "us101_subset_metric.csv.gz")
     out = tmp_path / "s2r"
-    assert main(["sim-to-real", "--quick", "--seeds", "1", "--models", "const_vel", "--ngsim", str(path),
+    assert main(["sim-to-real", "--quick", "--seeds", "0", "--models", "const_vel", "--ngsim", str(path),
                  "--no-progress", "--out", str(out)]) == 0
     md = (out / "tables.md").read_text()
-    assert "Source: sumo (simulated); target: ngsim (real)" in md
+    js = json.loads((out / "tables.json").read_text())
+    assert js["summary"]["splits"]["source"]["provenance"] == "sumo (simulated)"
+    assert js["summary"]["splits"]["target"]["provenance"] == "ngsim (real)"
+    assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
+    assert "vehicles per test scene" in md
 
 
-def test_bad_arguments(tmp_path, capsys):
-    with pytest.raises(SystemExit):
-        main(["cross-town"])
-    with pytest.raises(SystemExit):
-        main(["cross-city", "--models", "cnn"])
-    assert "unknown model" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["cross-city", "--ngsim", str(tmp_path / "missing.txt")])
-    assert "no such file" in capsys.readouterr().err
-    assert main(["sim-to-real", "--quick", "--out", str(tmp_path / "x")]) == 2
-    assert "needs --ngsim" in capsys.readouterr().err
+def _one_line_error(capsys, prog, mentions):
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if x.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"{prog}: error:") and "Traceback" not in err, err
+    assert mentions in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("args,mentions", [
+    (["cross-town"], "invalid choice"),
+    (["cross-city", "--models", "cnn"], "unknown model"),
+    (["cross-city", "--models", ","], "--models"),
+    (["cross-city", "--ngsim", "MISSING"], "no such file"),
+    (["cross-city", "--ngsim", "DIR"], "not a file"),
+    (["cross-city", "--seeds", "-1"], "--seeds"),
+    (["cross-city", "--seeds", "0,0"], "--seeds"),
+    (["cross-city", "--augment-source", "sumo:1.5"], "--augment-source"),
+    (["cross-city", "--out", "FILE"], "not a directory"),
+    (["sim-to-real", "--quick"], "needs --ngsim"),
+] + [(["cross-city", "--labelled-target", bad], "--labelled-target") for bad in ("1.5", "-0.1", "nan", "0,x")])
+def test_bad_arguments(tmp_path, capsys, args, mentions):
+    (tmp_path / "DIR").mkdir()
+    (tmp_path / "FILE").write_text("mine")
+    args = [str(tmp_path / a) if a in ("MISSING", "DIR", "FILE") else a for a in args]
+    out = [] if "--out" in args else ["--out", str(tmp_path / "x")]
+    assert main(args + out) == 2
+    _one_line_error(capsys, "study", mentions)
+    assert not (tmp_path / "x").exists() and (tmp_path / "FILE").read_text() == "mine"
+
+
+@pytest.mark.parametrize("args,mentions", [
+    (["--checkpoint", "TEXT"], "TEXT"),
+    (["--checkpoint", "DIR"], "directory"),
+    (["--checkpoint", "MISSING"], "does not exist"),
+    (["--checkpoint", "TEXT", "--minutes", "nan"], "--minutes"),
+    (["--checkpoint", "TEXT", "--minutes", "0"], "--minutes"),
+    (["--checkpoint", "TEXT", "--drive", "-1"], "--drive"),
+    (["--checkpoint", "TEXT", "--overlay-s", "-5"], "--overlay-s"),
+    (["--checkpoint", "TEXT", "--predict-every", "0.3"], "--predict-every"),
+    (["--checkpoint", "TEXT", "--seed", "99999999999"], "--seed"),
+    (["--checkpoint", "TEXT", "--out", "FILE"], "not a directory"),
+    (["--checkpoint", "TEXT", "--location", "i405"], "i405"),
+])
+def test_live_bad_arguments(tmp_path, capsys, args, mentions):
+    (tmp_path / "DIR").mkdir()
+    (tmp_path / "FILE").write_text("mine")
+    (tmp_path / "TEXT").write_text("not a checkpoint")
+    names = {"TEXT": "x.pt", "DIR": "DIR", "MISSING": "missing.pt", "FILE": "FILE"}
+    if (tmp_path / "TEXT").exists():
+        (tmp_path / "TEXT").rename(tmp_path / "x.pt")
+    args = [str(tmp_path / names[a]) if a in names else a for a in args]
+    out = [] if "--out" in args else ["--out", str(tmp_path / "live")]
+    assert main(["live"] + args + out) == 2
+    _one_line_error(capsys, "study live", mentions if mentions not in names else names[mentions])
+    assert not (tmp_path / "live").exists() and (tmp_path / "FILE").read_text() == "mine"

@@ -1,0 +1,125 @@
+"""Command-line plumbing of the ``gen`` commands: a parser whose errors are one line, argument
+types that check range and finiteness before any work starts, and the top-level handler that turns
+expected errors into ``COMMAND: error: ...`` (exit 2) and Ctrl-C into one line (exit 130).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from typing import Callable
+
+SEED_MAX = 2**31 - 1
+"""SUMO reads ``--seed`` as a signed 32-bit integer."""
+
+MAX_SIM_S = 24 * 3600.0
+"""Longest simulated span a command accepts, s (recording or warm-up): 24 h. Beyond it a run
+takes days (a 15 min period takes about a minute), so a larger value is taken for a typo."""
+
+
+class UsageError(ValueError):
+    """A bad command line; the message names the argument."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors raise :class:`UsageError` (one line, exit 2 from
+    :func:`guarded`) instead of printing the usage and exiting; ``--help`` still exits 0."""
+
+    def error(self, message: str):
+        raise UsageError(message)
+
+
+def real(lo: float | None = None, hi: float | None = None, *, above: bool = False) -> Callable[[str], float]:
+    """An argparse type: a finite number in ``[lo, hi]`` (``above``: ``lo`` itself excluded)."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+        if lo is not None and (v <= lo if above else v < lo):
+            raise argparse.ArgumentTypeError(f"must be {'>' if above else '>='} {lo:g}, got {text}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"must be <= {hi:g}, got {text}")
+        return v
+
+    parse.__name__ = "number"
+    return parse
+
+
+def integer(lo: int | None = None, hi: int | None = None) -> Callable[[str], int]:
+    """An argparse type: a whole number in ``[lo, hi]``."""
+
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+        if lo is not None and v < lo:
+            raise argparse.ArgumentTypeError(f"must be >= {lo}, got {v}")
+        if hi is not None and v > hi:
+            raise argparse.ArgumentTypeError(f"must be <= {hi}, got {v}")
+        return v
+
+    parse.__name__ = "integer"
+    return parse
+
+
+seed = integer(0, SEED_MAX)
+"""An argparse type: a SUMO seed, 0 to 2**31 - 1."""
+
+
+def seed_list(text: str) -> list[int]:
+    """An argparse type: comma-separated SUMO seeds, none repeated (``0,1,2``)."""
+    try:
+        out = [int(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not comma-separated integers: {text!r}") from None
+    bad = [s for s in out if not 0 <= s <= SEED_MAX]
+    if bad:
+        raise argparse.ArgumentTypeError(f"{text!r}: seeds must be in [0, {SEED_MAX}], got {bad[0]}")
+    if len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"{text!r}: a seed is repeated")
+    return out
+
+
+def recorded_periods(text: str) -> list[tuple[str, str]]:
+    """An argparse type: comma-separated ``location:period`` of the recorded NGSIM periods
+    (``i80:0400-0415,us101:0750-0805``), each once."""
+    from gen.macro import REAL_FILES
+
+    out = []
+    for item in text.split(","):
+        loc, sep, per = item.strip().partition(":")
+        if not sep or (loc, per) not in REAL_FILES:
+            known = ", ".join(f"{a}:{b}" for a, b in REAL_FILES)
+            raise argparse.ArgumentTypeError(f"{item!r} is not a recorded period LOCATION:PERIOD; choose from {known}")
+        if (loc, per) in out:
+            raise argparse.ArgumentTypeError(f"{item!r} is given twice")
+        out.append((loc, per))
+    return out
+
+
+def quiet_worker() -> None:
+    """Initializer of pool workers: Ctrl-C is left to the parent, which stops the pool (and
+    removes what the workers left), so the workers print no tracebacks."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def guarded(prog: str, body: Callable[[], int], errors: tuple[type[BaseException], ...] = ()) -> int:
+    """``body()``'s exit code; :class:`UsageError`, ``ValueError``, ``OSError`` and ``errors``
+    print ``PROG: error: MESSAGE`` (one line, no traceback) and give 2, Ctrl-C gives 130. The
+    commands write under temporary names renamed when complete, so an interrupt leaves nothing
+    half-written."""
+    try:
+        return body()
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; nothing half-written was left", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, *errors) as e:
+        print(f"{prog}: error: {' '.join(str(e).splitlines())}", file=sys.stderr)
+        return 2

@@ -1,0 +1,123 @@
+"""Per-window errors of a cell, and paired differences between two models with bootstrap intervals.
+
+A cell saves the squared error of every test window (ego, future frame) with its vehicle, so any
+RMSE of the tables can be recomputed and resampled. :func:`paired_difference` compares two models
+on the same test windows and seeds (for instance GCN-Transformer (DA) against GCN-Transformer):
+the point estimate is the mean over seeds of ``RMSE_a - RMSE_b``; the 95 % interval comes from a
+bootstrap that resamples test vehicles (all windows of a vehicle together, the same draw for both
+models) and seeds.
+"""
+
+from __future__ import annotations
+
+import io
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from model.metrics import HORIZONS_S, horizon_frames
+
+ROWS = [f"{h}s" for h in HORIZONS_S] + ["average"]
+
+
+@dataclass
+class WindowErrors:
+    """Squared errors of one model on one test set, one row per test window (ego)."""
+
+    sq_m2: np.ndarray
+    """(S, F) float64 squared Euclidean error, m^2 (0 where not scored)."""
+    scored: np.ndarray
+    """(S, F) bool: the position counts."""
+    vehicle: np.ndarray
+    """(S,) str: the ego vehicle's key (source/location/period/seed/id)."""
+    frame: np.ndarray
+    """(S,) int: the window's current 10 Hz frame."""
+    dt_s: float = 0.2
+    """Time step of the future frames, s."""
+
+    def save(self, path: Path) -> None:
+        """Write to ``path`` (.npz) atomically, fixed timestamps (same errors, same bytes)."""
+        tmp = path.with_name(path.name + ".tmp")
+        arrays = {"sq_m2": self.sq_m2, "scored": self.scored, "vehicle": self.vehicle.astype(str),
+                  "frame": self.frame.astype(np.int64), "dt_s": np.array(self.dt_s)}
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            for name in sorted(arrays):
+                buf = io.BytesIO()
+                arr = arrays[name]
+                np.lib.format.write_array(buf, np.ascontiguousarray(arr) if arr.ndim else arr, allow_pickle=False)
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = zipfile.ZIP_DEFLATED
+                zf.writestr(info, buf.getvalue(), compresslevel=1)
+        tmp.replace(path)
+
+    @staticmethod
+    def load(path: Path) -> "WindowErrors":
+        with np.load(path, allow_pickle=False) as z:
+            return WindowErrors(z["sq_m2"], z["scored"], z["vehicle"], z["frame"], float(z["dt_s"]))
+
+    def per_vehicle(self, order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(sums (V, F) m^2, counts (V, F)) per vehicle of ``order`` (sorted unique keys)."""
+        vi = np.searchsorted(order, self.vehicle)
+        if not np.array_equal(order[np.minimum(vi, len(order) - 1)], self.vehicle):
+            raise ValueError("window errors hold a vehicle outside the given order")
+        V, F = len(order), self.sq_m2.shape[1]
+        sums, counts = np.zeros((V, F)), np.zeros((V, F))
+        np.add.at(sums, vi, np.where(self.scored, self.sq_m2, 0.0))
+        np.add.at(counts, vi, self.scored.astype(np.float64))
+        return sums, counts
+
+
+def _rmse_rows(sums: np.ndarray, counts: np.ndarray, w: np.ndarray, dt_s: float) -> np.ndarray:
+    """(B, 7) RMSE at the six horizons and their mean for vehicle weights ``w`` (B, V)."""
+    hz = horizon_frames(dt_s, sums.shape[1])
+    ks = [hz[h] for h in HORIZONS_S if h in hz]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.sqrt((w @ sums[:, ks]) / (w @ counts[:, ks]))  # (B, 6) m
+    return np.concatenate([r, r.mean(axis=1, keepdims=True)], axis=1)
+
+
+@dataclass
+class PairedDifference:
+    """RMSE of model a minus model b on the same test windows; negative: a is better."""
+
+    mean: dict[str, float]
+    """Row (``0s`` .. ``5s``, ``average``) -> mean over seeds of the paired difference, m."""
+    low: dict[str, float]
+    """Row -> 2.5th percentile of the bootstrap, m."""
+    high: dict[str, float]
+    """Row -> 97.5th percentile of the bootstrap, m."""
+    seeds: int
+    vehicles: int
+    windows: int
+    n_boot: int
+
+
+def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int = 2000, seed: int = 0) -> PairedDifference:
+    """Paired difference ``a - b``; ``a[k]`` and ``b[k]`` are the two models at seed k on the same
+    test windows. Bootstrap: each replicate draws the seeds with replacement and the test
+    vehicles with replacement (one draw shared by both models and all seeds)."""
+    if len(a) != len(b) or not a:
+        raise ValueError("paired difference needs the same number (>= 1) of seeds for both models")
+    for x, y in zip(a, b):
+        if not (np.array_equal(x.vehicle, y.vehicle) and np.array_equal(x.frame, y.frame)):
+            raise ValueError("paired difference needs both models scored on the same test windows")
+    order = np.unique(a[0].vehicle)
+    rng = np.random.default_rng([seed, 2718])
+    V, K = len(order), len(a)
+    w_all = np.ones((1, V))
+    w = rng.multinomial(V, np.full(V, 1.0 / V), size=n_boot).astype(np.float64) if V else np.zeros((n_boot, 0))
+    point, boot = [], []
+    for x, y in zip(a, b):
+        sa, ca = x.per_vehicle(order)
+        sb, cb = y.per_vehicle(order)
+        point.append(_rmse_rows(sa, ca, w_all, x.dt_s)[0] - _rmse_rows(sb, cb, w_all, y.dt_s)[0])
+        boot.append(_rmse_rows(sa, ca, w, x.dt_s) - _rmse_rows(sb, cb, w, y.dt_s))  # (B, 7)
+    boot = np.stack(boot)  # (K, B, 7)
+    pick = rng.integers(0, K, size=(n_boot, K))  # seeds drawn per replicate
+    reps = boot[pick, np.arange(n_boot)[:, None]].mean(axis=1)  # (B, 7)
+    mean = np.mean(point, axis=0)
+    lo, hi = np.nanpercentile(reps, 2.5, axis=0), np.nanpercentile(reps, 97.5, axis=0)
+    return PairedDifference({r: float(v) for r, v in zip(ROWS, mean)}, {r: float(v) for r, v in zip(ROWS, lo)},
+                            {r: float(v) for r, v in zip(ROWS, hi)}, K, V, int(len(a[0].vehicle)), n_boot)

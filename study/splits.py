@@ -1,0 +1,166 @@
+"""Leak-free splits, per-vehicle labels and the leak check of the studies.
+
+The rule, per domain:
+
+- **Simulated** domains: training, validation and test scenes come from different simulation seeds
+  (independent runs of the same period), so no simulated vehicle is in two of them.
+- **Real** domains: contiguous time blocks of each recorded period, by the scenes' current frame:
+  the last ``test_fraction`` of the period's time is the test block, the last ``val_fraction`` of
+  what precedes it the validation block, the rest training; consecutive blocks are separated by a
+  guard of one whole window (history + future, 8 s), so no frame of a test window is a frame of any
+  training or validation window.
+
+:func:`leak_share` checks the result on the scenes themselves: the share of test windows one of
+whose predicted (vehicle, frame) positions appears anywhere in a training or validation scene
+(as ego or neighbour, history or future). The studies print it; it must be 0.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gen.scenes import Scenes
+from gen.table import FRAME_DT_S
+
+
+@dataclass
+class DomainSplit:
+    """One domain's scenes, split three ways."""
+
+    role: str
+    """``source`` or ``target`` (the study's domains; ``augment`` for simulated extra source)."""
+    label: str
+    """Human-readable name of the domain, e.g. ``I-80 4:00-4:15 pm``."""
+    provenance: str
+    """``sumo (simulated)`` or ``ngsim (real)``: what the scenes are."""
+    rule: str
+    """How the split was made, in words (for the tables)."""
+    train: Scenes
+    val: Scenes
+    test: Scenes
+
+
+def guard_frames(scenes: Scenes) -> int:
+    """10 Hz frames between the last current frame of one block and the first of the next: one
+    whole window, so the two blocks' windows share no frame."""
+    step = int(round(scenes.dt_s / FRAME_DT_S))
+    return scenes.pos.shape[2] * step  # (H + F) scene steps, in 10 Hz frames
+
+
+def time_blocks(scenes: Scenes, test_fraction: float, val_fraction: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices (train, val, test) of contiguous time blocks per recorded period (see module doc).
+
+    Within each (source, location, period, seed) the span of current frames [f0, f1] is cut at
+    ``t = f1 - test_fraction (f1 - f0)``: test is ``frame >= t``; validation is the last
+    ``val_fraction`` of ``[f0, t - guard)``; training the rest, ``guard`` before validation."""
+    if not (0 < test_fraction < 1 and 0 <= val_fraction < 1):
+        raise ValueError("test_fraction must be in (0, 1) and val_fraction in [0, 1)")
+    g = guard_frames(scenes)
+    groups = _domain_ids(scenes, {})
+    role = np.full(len(scenes), -1, np.int8)  # 0 train, 1 val, 2 test, -1 in a guard
+    for d in np.unique(groups):
+        sel = groups == d
+        f = scenes.frame[sel].astype(np.int64)
+        f0, f1 = int(f.min()), int(f.max())
+        t_test = f1 - test_fraction * (f1 - f0)
+        end_tv = t_test - g  # train + val: frame < end_tv
+        t_val = end_tv - val_fraction * (end_tv - f0)
+        r = np.full(len(f), -1, np.int8)
+        r[f >= t_test] = 2
+        if val_fraction > 0:
+            r[(f >= t_val) & (f < end_tv)] = 1
+            r[f < t_val - g] = 0
+        else:
+            r[f < end_tv] = 0
+        role[sel] = r
+    return np.flatnonzero(role == 0), np.flatnonzero(role == 1), np.flatnonzero(role == 2)
+
+
+def _domain_ids(scenes: Scenes, table: dict) -> np.ndarray:
+    """(S,) int id of each scene's (source, location, period, seed), shared through ``table``."""
+    keys = [f"{s}/{l}/{p}/{k}" for s, l, p, k in zip(scenes.source, scenes.location, scenes.period, scenes.seed)]
+    return np.array([table.setdefault(k, len(table)) for k in keys], np.int64)
+
+
+def _keys(dom: np.ndarray, vid: np.ndarray, frame: np.ndarray) -> np.ndarray:
+    """One int64 per (domain, vehicle, 10 Hz frame)."""
+    if (vid >= 2**24).any() or (frame >= 2**24).any() or (frame < 0).any():
+        raise ValueError("vehicle id or frame out of the leak check's key range")
+    return (dom.astype(np.int64) << 48) | (vid.astype(np.int64) << 24) | frame.astype(np.int64)
+
+
+def _frames(scenes: Scenes) -> np.ndarray:
+    """(S, T) 10 Hz frame of every window step."""
+    step = int(round(scenes.dt_s / FRAME_DT_S))
+    t = np.arange(scenes.pos.shape[2]) - (scenes.history - 1)
+    return scenes.frame[:, None].astype(np.int64) + t[None, :] * step
+
+
+def leak_share(test: Scenes, seen: list[Scenes]) -> dict:
+    """How much of ``test`` was seen in ``seen`` (training and validation scenes, every role).
+
+    ``windows``: share of test windows (egos) with at least one predicted (vehicle, frame) that
+    is an observed position of any agent of any scene in ``seen``; ``positions``: the same share
+    over the predicted positions. Both must be 0 for a leak-free split."""
+    table: dict = {}
+    seen_keys = []
+    for s in seen:
+        if s is None or len(s) == 0:
+            continue
+        dom = _domain_ids(s, table)
+        fr = _frames(s)  # (S, T)
+        m = s.mask  # (S, N, T)
+        ii, nn, tt = np.nonzero(m)
+        seen_keys.append(np.unique(_keys(dom[ii], s.agent_id[ii, nn], fr[ii, tt])))
+    n = len(test)
+    if n == 0:
+        return {"windows": 0.0, "positions": 0.0, "test_windows": 0}
+    dom = _domain_ids(test, table)
+    fm = test.fut_mask[:, 0]  # (S, F) the ego's predicted frames
+    fr = _frames(test)[:, test.history:]
+    ii, tt = np.nonzero(fm)
+    if not seen_keys or len(ii) == 0:
+        return {"windows": 0.0, "positions": 0.0, "test_windows": n}
+    allseen = np.unique(np.concatenate(seen_keys))
+    hit = np.isin(_keys(dom[ii], test.agent_id[ii, 0], fr[ii, tt]), allseen, assume_unique=False)
+    per_window = np.zeros(n, bool)
+    per_window[ii[hit]] = True
+    return {"windows": float(per_window.mean()), "positions": float(hit.mean()), "test_windows": n}
+
+
+def vehicle_keys(scenes: Scenes) -> np.ndarray:
+    """(S,) str key of each scene's ego vehicle: source/location/period/seed/id."""
+    return np.array([f"{s}/{l}/{p}/{k}/{v}" for s, l, p, k, v in
+                     zip(scenes.source, scenes.location, scenes.period, scenes.seed, scenes.agent_id[:, 0])])
+
+
+def labelled_vehicles(parts: list[Scenes], fraction: float, seed: int) -> set[str]:
+    """A share ``fraction`` of the distinct ego vehicles of ``parts`` (chosen with ``seed``):
+    the target vehicles whose futures may be used."""
+    if not 0.0 <= fraction <= 1.0:
+        raise ValueError(f"labelled fraction {fraction} is outside [0, 1]")
+    keys = np.unique(np.concatenate([vehicle_keys(p) for p in parts if p is not None and len(p)] or [np.zeros(0, str)]))
+    rng = np.random.default_rng([seed, 7919])
+    k = int(round(fraction * len(keys)))
+    return set(keys[rng.permutation(len(keys))[:k]].tolist())
+
+
+def mask_unlabelled(scenes: Scenes, labelled: set[str]) -> tuple[Scenes, np.ndarray]:
+    """(scenes, ego_labelled (S,) bool): every unlabelled vehicle's future is masked (and zeroed)
+    in every scene that holds it, as ego or neighbour; the histories stay (they are inputs)."""
+    if len(scenes) == 0:
+        return scenes, np.zeros(0, bool)
+    pre = np.char.add(np.char.add(np.char.add(np.char.add(np.char.add(np.char.add(np.char.add(
+        scenes.source.astype(str), "/"), scenes.location.astype(str)), "/"), scenes.period.astype(str)), "/"),
+        scenes.seed.astype(str)), "/")  # (S,)
+    agent = np.char.add(np.repeat(pre[:, None], scenes.agent_id.shape[1], 1), scenes.agent_id.astype(str))  # (S, N)
+    lab = np.isin(agent, np.array(sorted(labelled), dtype=agent.dtype)) & (scenes.agent_id > 0)  # (S, N)
+    out = scenes.subset(np.arange(len(scenes)))
+    out.mask = scenes.mask.copy()
+    out.pos = scenes.pos.copy()
+    H = scenes.history
+    out.mask[:, :, H:] &= lab[:, :, None]
+    out.pos[:, :, H:] *= out.mask[:, :, H:, None]
+    return out, lab[:, 0].copy()
