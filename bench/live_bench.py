@@ -44,7 +44,7 @@ def main(argv=None) -> int:
         cks = {}
         for name in ("const_vel", "gcn_transformer_da"):
             train(name, registry.make_config(name), scenes, scenes,
-                  TrainConfig(epochs=1, max_batches_per_epoch=1), td / f"{name}.pt", progress=False)
+                  TrainConfig(epochs=1, steps_per_epoch=1), td / f"{name}.pt", progress=False)
             cks[name] = td / f"{name}.pt"
         # the floor: libsumo stepping the same scenario with no subscription and no Python work
         scn = build_scenario(site, settings, 0, a.minutes, td / "bare")

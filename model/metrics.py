@@ -83,14 +83,20 @@ class TrajectoryMetrics:
 
 @dataclass
 class DomainAccuracy:
-    """Accuracy of the domain classifier (logit > 0 means target)."""
+    """Balanced accuracy of the domain classifier (logit > 0 means target): the mean of the two
+    domains' recalls, so 0.5 means it cannot tell them apart whatever the domains' sizes."""
 
-    correct: int = 0
-    total: int = 0
+    correct: np.ndarray = field(default_factory=lambda: np.zeros(2, np.int64))
+    total: np.ndarray = field(default_factory=lambda: np.zeros(2, np.int64))
 
     def update(self, logit: np.ndarray, domain: np.ndarray) -> None:
-        self.correct += int(((logit > 0) == (domain > 0.5)).sum())
-        self.total += int(len(logit))
+        d = (np.asarray(domain) > 0.5).astype(np.int64)
+        hit = (np.asarray(logit) > 0) == (d == 1)
+        np.add.at(self.correct, d, hit.astype(np.int64))
+        np.add.at(self.total, d, 1)
 
     def compute(self) -> float:
-        return self.correct / self.total if self.total else float("nan")
+        seen = self.total > 0
+        if not seen.any():
+            return float("nan")
+        return float(np.mean(self.correct[seen] / self.total[seen]))

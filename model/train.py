@@ -30,6 +30,7 @@ from model import registry
 from model.batch import Normalizer, make_batch, to_metres
 from model.losses import domain_bce, ego_mse_m, grl_schedule
 from model.metrics import DomainAccuracy, TrajectoryMetrics
+from model.precision import autocast, resolve
 
 CHECKPOINT_FORMAT = "trajadapt-checkpoint-2"
 
@@ -54,6 +55,10 @@ class TrainConfig:
     """Seed for initialisation, shuffles and dropout."""
     device: str = "auto"
     """``auto`` (CUDA when present, else CPU), ``cpu`` or ``cuda``."""
+    precision: str = "fp32"
+    """Forward-pass precision in training: ``fp32``, ``bf16`` (autocast; losses in fp32) or
+    ``auto`` (bf16 where the device runs it fast: :mod:`model.precision`). Callers that key
+    results by this config resolve ``auto`` first (:func:`model.precision.resolve`)."""
     teacher_forcing: bool = False
     """Feed the decoders the true previous positions in training. Off (the default), every model
     family trains free-running, on the rollouts it is scored on, so no family is favoured or
@@ -67,9 +72,13 @@ class TrainConfig:
     epoch), capped by ``epochs``); a fixed count, so early stopping cannot leave it half-way
     unknowingly: the value reached is logged per epoch."""
     domain_weight: float = 1.0
-    """Weight of the BCE domain loss beside the MSE."""
-    max_batches_per_epoch: int = 0
-    """Cap on batches per epoch (0 = all); for quick runs."""
+    """Weight of the BCE domain loss beside the regression loss. The regression loss is the egos'
+    MSE in m^2 divided by constant velocity's MSE on the same labelled training windows (a fixed
+    number per run), so it starts near 1 beside a BCE near 0.69 whatever the traffic's scale."""
+    steps_per_epoch: int = 0
+    """Optimiser steps per epoch: 0 = one pass over the training set; N = N batches drawn from
+    successive reshuffles of it, so settings with more or fewer training windows train for the
+    same number of steps."""
 
 
 def pick_device(name: str) -> torch.device:
@@ -91,6 +100,30 @@ def _batches(n: int, size: int, rng: np.random.Generator | None):
     order = rng.permutation(n) if rng is not None else np.arange(n)
     for s in range(0, n, size):
         yield order[s : s + size]
+
+
+def _epoch_batches(n: int, size: int, steps: int, rng: np.random.Generator):
+    """``steps`` batches of indices from successive permutations of ``range(n)``."""
+    need = steps * size
+    order = np.concatenate([rng.permutation(n) for _ in range(max(1, math.ceil(need / max(n, 1))))])
+    for k in range(steps):
+        idx = order[k * size : (k + 1) * size]
+        if len(idx):
+            yield idx
+
+
+def constant_velocity_mse_m2(scenes: Scenes, labelled: np.ndarray) -> float:
+    """Constant velocity's MSE (m^2) on the labelled egos' futures of ``scenes`` (1.0 if none):
+    the fixed scale of the regression loss."""
+    H = scenes.history
+    ego = scenes.pos[:, 0].astype(np.float64)  # (S, T, 2) m
+    vel = ego[:, H - 1] - ego[:, H - 2]  # (S, 2) m per frame
+    k = np.arange(1, scenes.future + 1)[None, :, None]
+    pred = ego[:, H - 1 : H] + k * vel[:, None]  # (S, F, 2)
+    m = scenes.fut_mask[:, 0] & np.asarray(labelled, bool)[:, None]
+    if not m.any():
+        return 1.0
+    return float(max(((pred - ego[:, H:]) ** 2).sum(-1)[m].mean(), 1e-6))
 
 
 def _save(path: Path, obj: dict) -> None:
@@ -122,6 +155,7 @@ def train(
     checkpoint = Path(checkpoint)
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
     device = pick_device(cfg.device)
+    precision = resolve(cfg.precision, device)
     torch.manual_seed(cfg.seed)
     model = registry.build(model_name, model_config, train_set.future).to(device)
     dom_tr = np.zeros(len(train_set), np.float32) if domain is None else np.asarray(domain, np.float32)
@@ -129,6 +163,7 @@ def train(
     if len(dom_tr) != len(train_set) or len(lab_tr) != len(train_set):
         raise ValueError("domain and labelled need one value per training scene")
     norm = Normalizer.fit(train_set)
+    reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
 
     meta = {
         "format": CHECKPOINT_FORMAT,
@@ -138,6 +173,7 @@ def train(
         "history": train_set.history,
         "dt_s": train_set.dt_s,
         "norm": norm.to_dict(),
+        "reg_scale_m2": reg_scale,
         "train_config": asdict(cfg),
         "data": {**(data or {}), "train_scenes": int(len(train_set)), "val_scenes": int(len(val_set)),
                  "train_target_scenes": int(dom_tr.sum()), "train_labelled_scenes": int(lab_tr.sum())},
@@ -163,9 +199,7 @@ def train(
                            "train_state": state, "done": True})
         return TrainResult(checkpoint, 0, state["best_val"], [], time.perf_counter() - t0)
 
-    n_batches = math.ceil(len(train_set) / cfg.batch_size)
-    if cfg.max_batches_per_epoch:
-        n_batches = min(n_batches, cfg.max_batches_per_epoch)
+    n_batches = cfg.steps_per_epoch or math.ceil(len(train_set) / cfg.batch_size)
     ramp_steps = max(1, min(cfg.epochs, cfg.grl_ramp_epochs) * n_batches)
     while state["epoch"] < cfg.epochs and state["bad_epochs"] < cfg.patience:
         ep = state["epoch"]
@@ -180,13 +214,13 @@ def train(
             from tqdm import tqdm
 
             bar = tqdm(total=n_batches, desc=f"{model_name} epoch {ep + 1}", leave=False, file=sys.stderr)
-        for k, idx in enumerate(_batches(len(train_set), cfg.batch_size, rng)):
-            if k >= n_batches:
-                break
+        for k, idx in enumerate(_epoch_batches(len(train_set), cfg.batch_size, n_batches, rng)):
             batch = make_batch(train_set.subset(idx), norm, dom_tr[idx], lab_tr[idx]).to(device)
             lam = grl_schedule((ep * n_batches + k) / ramp_steps, cfg.grl_gamma, cfg.grl_max)
-            out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2)
-            loss = mse = ego_mse_m(out.pred, batch)  # m^2
+            with autocast(precision, device):
+                out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2)
+            mse = ego_mse_m(out.pred, batch)  # m^2, fp32
+            loss = mse / reg_scale
             if out.domain_logit is not None:
                 bce = domain_bce(out.domain_logit, batch)
                 loss = loss + cfg.domain_weight * bce
@@ -203,10 +237,10 @@ def train(
         if bar is not None:
             bar.close()
         val = _val_ade(model, val_set, norm, cfg.batch_size)
-        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]), "val_ade_m": val}
+        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]), "val_ade_m": val, "steps": n_batches}
         if model.adversarial:
             entry["train_bce"] = sums["bce"] / max(1, sums["n"])
-            entry["domain_acc"] = acc.compute()
+            entry["domain_balanced_acc"] = acc.compute()
             entry["grl_lambda"] = lam
         state["log"].append(entry)
         if progress:

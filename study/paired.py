@@ -92,6 +92,8 @@ class PairedDifference:
     vehicles: int
     windows: int
     n_boot: int
+    per_seed_average: list[float]
+    """The paired difference of the Average at each seed, m."""
 
 
 def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int = 2000, seed: int = 0) -> PairedDifference:
@@ -120,4 +122,5 @@ def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int 
     mean = np.mean(point, axis=0)
     lo, hi = np.nanpercentile(reps, 2.5, axis=0), np.nanpercentile(reps, 97.5, axis=0)
     return PairedDifference({r: float(v) for r, v in zip(ROWS, mean)}, {r: float(v) for r, v in zip(ROWS, lo)},
-                            {r: float(v) for r, v in zip(ROWS, hi)}, K, V, int(len(a[0].vehicle)), n_boot)
+                            {r: float(v) for r, v in zip(ROWS, hi)}, K, V, int(len(a[0].vehicle)), n_boot,
+                            [float(p[-1]) for p in point])

@@ -28,10 +28,12 @@ import numpy as np
 
 from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes
 from model import registry
-from model.train import TrainConfig, domain_accuracy, ego_errors, load_checkpoint, train
+from model.precision import resolve
+from model.train import TrainConfig, domain_accuracy, ego_errors, load_checkpoint, pick_device, train
 from model.metrics import TrajectoryMetrics
 from study.paired import WindowErrors
-from study.splits import DomainSplit, labelled_vehicles, leak_share, mask_unlabelled, time_blocks, vehicle_keys
+from study.splits import (DomainSplit, duplicate_share, labelled_vehicles, leak_share, mask_unlabelled, time_blocks,
+                          vehicle_keys)
 
 
 @dataclass(frozen=True)
@@ -61,6 +63,10 @@ SIM_SEEDS = {"source": (0, 1, 2), "target": (10, 11, 12)}
 AUGMENT_SEED = 100
 """First simulation seed of the augmentation runs (one per congestion level, training only)."""
 
+PROTOCOL_VERSION = 2
+"""Part of every cell key and data cache key: raise it when a change to the splits, windows,
+training or scoring code changes results under unchanged configs, so no stale cell is reused."""
+
 
 @dataclass(frozen=True)
 class Preset:
@@ -76,19 +82,22 @@ class Preset:
     """Share of a real domain's training time held out (as a later block) for validation."""
     epochs: int = 100
     """Maximum epochs."""
-    max_batches_per_epoch: int = 0
-    """Batches per epoch cap (0 = all)."""
+    steps_per_epoch: int = 100
+    """Optimiser steps (batches of 128) per epoch, the same for every setting whatever its data."""
     lr: float = 1e-4
     """Adam learning rate (paper: 1e-4)."""
     tiny_models: bool = False
     """Use the registry's shrunken model sizes."""
+    precision: str = "auto"
+    """Training forward-pass precision (:mod:`model.precision`): ``auto`` is resolved on the
+    machine (bf16 where it runs fast) before it enters the cell key."""
     augment_minutes: float = 15.0
     """Simulated minutes per congestion level for --augment-source."""
 
 
 PRESETS = {
     "full": Preset(),
-    "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, max_batches_per_epoch=12, lr=1e-3, tiny_models=True,
+    "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, steps_per_epoch=12, lr=1e-3, tiny_models=True, precision="fp32",
                     augment_minutes=0.5),
 }
 
@@ -199,7 +208,8 @@ def _real(domain: Domain, paths: list[Path], preset: Preset, cache: Path) -> Sce
     """Scenes of a real period from the user's NGSIM files (cached by the files' contents)."""
     from gen.ngsim import read_ngsim
 
-    key = _hash({"files": [file_digest(p) for p in paths], "d": asdict(domain), "s": preset.stride_s})
+    key = _hash({"files": [file_digest(p) for p in paths], "d": asdict(domain), "s": preset.stride_s,
+                 "window": asdict(WindowConfig(stride_s=preset.stride_s)), "protocol": PROTOCOL_VERSION})
     f = cache / f"ngsim-{domain.key()}-{key}.npz"
     if f.exists():
         return Scenes.load(f)
@@ -248,17 +258,28 @@ def load_domains(cfg: StudyConfig) -> StudyData:
     if cfg.augment_levels:
         aug = Scenes.concat([_simulated(src_d, preset, AUGMENT_SEED + i, cache, lv) for i, lv in enumerate(cfg.augment_levels)])
         aug_label = (f"sumo (simulated), {src_d.location} at congestion levels {cfg.augment_levels}, "
-                     f"seeds {AUGMENT_SEED}..{AUGMENT_SEED + len(cfg.augment_levels) - 1} (training only)")
+                     f"seeds {AUGMENT_SEED}..{AUGMENT_SEED + len(cfg.augment_levels) - 1} (training only, every future labelled)")
+        if tgt_d.location == src_d.location:
+            from sumo_scenarios.periods import resolve_period
+
+            lv = resolve_period(tgt_d.location, tgt_d.period).congestion
+            near = [x for x in cfg.augment_levels if x >= lv - 0.15]
+            if near:
+                aug_label += (f"; the target period sits at congestion {lv:.2f} of the same site, so levels {near} simulate "
+                              "target-like traffic: this setting trains on labelled simulated target-domain data whatever "
+                              "--labelled-target says")
     for d in (src, tgt):
         for part in ("train", "val", "test"):
             if len(getattr(d, part)) == 0:
                 raise ValueError(f"the {d.role} domain ({d.label}, {d.provenance}) has no {part} scenes: "
                                  "give longer recordings or more simulated minutes")
     seen = [src.train, src.val, tgt.train, tgt.val, aug]
-    leaks = {"source_test": leak_share(src.test, seen), "target_test": leak_share(tgt.test, seen)}
-    for name, lk in leaks.items():
-        if lk["windows"] > 0:
-            raise RuntimeError(f"the {name} split leaks: {lk['windows']:.1%} of its windows are seen in training")
+    leaks = {}
+    for name, test in (("source_test", src.test), ("target_test", tgt.test)):
+        leaks[name] = {**leak_share(test, seen), "duplicated_windows": duplicate_share(test, seen)}
+        if leaks[name]["windows"] > 0 or leaks[name]["duplicated_windows"] > 0:
+            raise RuntimeError(f"the {name} split leaks: {leaks[name]['windows']:.1%} of its windows are seen in training or "
+                               f"validation, {leaks[name]['duplicated_windows']:.1%} duplicate a seen trajectory")
     return StudyData(src, tgt, aug, aug_label, leaks)
 
 
@@ -318,7 +339,7 @@ def cell_data(cell: Cell, data: StudyData) -> CellData:
 
 def cell_key(cfg: StudyConfig, cell: Cell, digests: dict, mcfg, tc: TrainConfig) -> dict:
     """Everything the cell's result depends on (and nothing else)."""
-    return {"study": cfg.study, "preset": asdict(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
+    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": asdict(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
             "seed": cell.seed, "labelled": cell.labelled, "model_config": asdict(mcfg), "train_config": asdict(tc),
             "data": {k: v for k, v in digests.items() if k != "augment" or cell.setting == "source+sim+target"}}
 
@@ -388,11 +409,12 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> Path:
           + (f"; simulated augmentation {len(data.augment)}" if data.augment is not None else "")
           + f"; leak share (test windows seen in training or validation): {lk}", file=sys.stderr)
     todo = cells(cfg)
+    precision = resolve(preset.precision, pick_device("auto"))
     results = []
     for i, cell in enumerate(todo):
         mcfg = registry.make_config(cell.model, registry.TINY[cell.model] if preset.tiny_models else None)
-        tc = TrainConfig(epochs=preset.epochs, seed=cell.seed, lr=preset.lr, max_batches_per_epoch=preset.max_batches_per_epoch,
-                         teacher_forcing=cfg.teacher_forcing)
+        tc = TrainConfig(epochs=preset.epochs, seed=cell.seed, lr=preset.lr, steps_per_epoch=preset.steps_per_epoch,
+                         teacher_forcing=cfg.teacher_forcing, precision=precision)
         key = cell_key(cfg, cell, digests, mcfg, tc)
         d = cell_dir(cfg.out, cell, key)
         done = d / "result.json"
@@ -407,6 +429,7 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> Path:
 
     summary = {"study": cfg.study, "preset": cfg.preset, "preset_settings": asdict(PRESETS[cfg.preset]),
                "labelled": cfg.labelled, "seeds": cfg.seeds, "models": cfg.models, "teacher_forcing": cfg.teacher_forcing,
+               "precision": precision,
                "splits": splits, "leaks": data.leaks, "wall_s": time.perf_counter() - t0}
     render(cfg.out, summary, results)
     return cfg.out

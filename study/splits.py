@@ -164,3 +164,36 @@ def mask_unlabelled(scenes: Scenes, labelled: set[str]) -> tuple[Scenes, np.ndar
     out.mask[:, :, H:] &= lab[:, :, None]
     out.pos[:, :, H:] *= out.mask[:, :, H:, None]
     return out, lab[:, 0].copy()
+
+
+def duplicate_share(test: Scenes, seen: list[Scenes], tol_m: float = 0.01) -> float:
+    """Share of test windows whose whole predicted future (every future frame of the ego) repeats
+    observed positions of ``seen`` at the same frames, within ``tol_m`` (positions rounded to it),
+    whatever the vehicles' ids or runs. :func:`leak_share` keys vehicles by run, so two runs that
+    were not independent (the same seed under two names, a copied table) would pass it; they
+    fail here. Independent runs give 0: 25 chance coincidences in a row do not happen."""
+    if len(test) == 0:
+        return 0.0
+    off = 1 << 19  # lateral offsets may be slightly negative
+
+    def keys(frames: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        q = np.round(xy / tol_m).astype(np.int64) + off  # (..., 2) in units of tol_m
+        q = np.clip(q, 0, (1 << 20) - 1)
+        return (frames.astype(np.int64) << 40) | (q[..., 0] << 20) | q[..., 1]
+
+    parts = []
+    for s in seen:
+        if s is None or len(s) == 0:
+            continue
+        ii, nn, tt = np.nonzero(s.mask)
+        parts.append(np.unique(keys(_frames(s)[ii, tt], s.pos[ii, nn, tt].astype(np.float64))))
+    if not parts:
+        return 0.0
+    allseen = np.unique(np.concatenate(parts))
+    fm = test.fut_mask[:, 0]
+    ii, tt = np.nonzero(fm)
+    hit = np.isin(keys(_frames(test)[:, test.history:][ii, tt], test.fut_pos[ii, 0, tt].astype(np.float64)), allseen)
+    miss = np.zeros(len(test), bool)
+    miss[ii[~hit]] = True
+    has = fm.any(axis=1)
+    return float((has & ~miss).mean())

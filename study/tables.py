@@ -40,13 +40,14 @@ def tables(results: list) -> dict:
             rows = acc.setdefault((cell.setting, cell.labelled, part), {}).setdefault(cell.model, {})
             for row, v in _values(r, part).items():
                 rows.setdefault(row, []).append(v)
-    return {k: {m: {row: (float(np.mean(v)), float(np.std(v)), len(v)) for row, v in rows.items()} for m, rows in ms.items()}
-            for k, ms in acc.items()}
+    return {k: {m: {row: (float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, len(v)) for row, v in rows.items()}
+                for m, rows in ms.items()} for k, ms in acc.items()}
 
 
-def _errors(results: list, setting: str, model: str, labelled, part: str = "target_test") -> list[WindowErrors]:
-    found = sorted(((c.seed, d) for c, d, _ in results if c.setting == setting and c.model == model and c.labelled == labelled))
-    return [WindowErrors.load(d / f"{part}_errors.npz") for _, d in found]
+def _errors(results: list, setting: str, model: str, labelled, part: str = "target_test") -> dict[int, WindowErrors]:
+    """seed -> the cell's per-window errors."""
+    return {c.seed: WindowErrors.load(d / f"{part}_errors.npz") for c, d, _ in results
+            if c.setting == setting and c.model == model and c.labelled == labelled}
 
 
 def paired_rows(results: list, labelled: list[float]) -> dict:
@@ -56,8 +57,9 @@ def paired_rows(results: list, labelled: list[float]) -> dict:
     for f in labelled:
         a = _errors(results, "source+target", "gcn_transformer_da", f)
         b = _errors(results, "source+target", "gcn_transformer", f)
-        if a and len(a) == len(b):
-            out[f] = paired_difference(a, b)
+        seeds = sorted(set(a) & set(b))  # pairs by seed
+        if seeds:
+            out[f] = paired_difference([a[k] for k in seeds], [b[k] for k in seeds])
     return out
 
 
@@ -73,8 +75,8 @@ def gap_closed(tabs: dict, labelled: float) -> dict | None:
     except KeyError:
         return None
 
-    def share(ref):
-        return (ref - da) / (ref - to) if abs(ref - to) > 1e-12 else float("nan")
+    def share(ref):  # only where there is a gap: the reference is worse than target-only
+        return (ref - da) / (ref - to) if ref - to > 1e-12 else float("nan")
 
     return {"vs_source_only": share(so), "vs_both_no_da": share(both), "source_only_m": so,
             "both_no_da_m": both, "target_only_m": to, "adapted_m": da}
@@ -96,8 +98,11 @@ def protocol_lines(summary: dict) -> list[str]:
     if sp["augment"]["windows"]:
         out.append(f"- **Augmentation**: {sp['augment']['label']}: {sp['augment']['windows']} windows.")
     out.append("- **Leak share** (test windows one of whose predicted (vehicle, frame) positions appears in any "
-               "training or validation scene, as ego or neighbour): "
-               + "; ".join(f"{k.replace('_', ' ')} {100 * v['windows']:.1f} % of {v['test_windows']}" for k, v in lk.items()) + ".")
+               "training or validation scene, as ego or neighbour; vehicles keyed by run): "
+               + "; ".join(f"{k.replace('_', ' ')} {100 * v['windows']:.1f} % of {v['test_windows']}" for k, v in lk.items())
+               + ". **Duplicated windows** (whose whole 5 s future repeats seen positions at the same frames within 1 cm, "
+               "whatever the ids or runs): "
+               + "; ".join(f"{k.replace('_', ' ')} {100 * v.get('duplicated_windows', 0.0):.1f} %" for k, v in lk.items()) + ".")
     out.append("- **Scored**: every vehicle with a complete 8 s window (3 s history, 5 s future at 5 Hz) at a current "
                f"frame on a {ps['stride_s']:g} s grid is the ego of its own scene; each such window is trained on and "
                "scored once, on the ego; neighbours within 30 m in the same and adjacent lanes are context.")
@@ -105,13 +110,19 @@ def protocol_lines(summary: dict) -> list[str]:
                "Average = mean of the six horizon RMSEs, ADE and FDE in metres; the training loss is the egos' squared "
                "error in m^2 (both axes in metres).")
     out.append(f"- **Training**: every model {'with teacher forcing' if summary['teacher_forcing'] else 'free-running (its own predictions fed back, as scored)'}; "
-               f"Adam {ps['lr']:g}, batch 128, up to {ps['epochs']} epochs"
-               + (f" of at most {ps['max_batches_per_epoch']} batches" if ps["max_batches_per_epoch"] else "")
-               + ", early stopping on the validation ADE (patience 10); the reversal weight of the adapted model ramps over "
-               "10 epochs. Target labels: a share of the target vehicles is labelled (per vehicle); the futures of the "
-               "others are masked in every scene." + (" Shrunken (tiny) model sizes." if ps["tiny_models"] else " Paper model sizes."))
-    out.append(f"- **Seeds**: {len(summary['seeds'])} training seeds ({', '.join(map(str, summary['seeds']))}: initialisation, shuffles, labelled vehicles); the data are the same "
-               "for every seed. Tables give the mean ± std over seeds.")
+               f"Adam {ps['lr']:g}, batch 128, up to {ps['epochs']} epochs of {ps['steps_per_epoch']} steps in every setting, "
+               "early stopping on the validation ADE (patience 10); regression loss = MSE in m^2 / constant velocity's MSE on "
+               "the same training windows, plus the BCE of the domain classifier for the adapted model, whose reversal weight "
+               f"ramps over the first {min(ps['epochs'], 10) * ps['steps_per_epoch']} steps. Target labels: a share of the "
+               "target vehicles is labelled (per vehicle); the futures of the others are masked in every scene."
+               + (" Shrunken (tiny) model sizes." if ps["tiny_models"] else " Paper model sizes.")
+               + f" Forward pass in training: {summary.get('precision', 'fp32')} (losses and metrics in fp32).")
+    if "real" in sp["target"]["provenance"] and "simulated" in sp["source"]["provenance"]:
+        out.append("- The simulated source is calibrated to the real period's macroscopic fields (speed, flow, density over "
+                   "the whole recorded quarter-hour, test block included): aggregate statistics, no trajectory.")
+    out.append(f"- **Seeds**: {len(summary['seeds'])} training seeds ({', '.join(map(str, summary['seeds']))}: initialisation, "
+               "shuffles and the draw of labelled target vehicles); the scenes are the same for every seed. Tables give the "
+               "mean ± sample std (ddof 1) over seeds.")
     out.append("- Absolute values are **not comparable with the paper's Tables I-IV**: their \"0 s\" RMSE of 2-7 m cannot "
                "be a 0.2 s-ahead error (constant velocity gives 0.02-0.08 m there), and their data, splits and scoring differ.")
     return out + [""]
@@ -180,23 +191,29 @@ def render(out: Path, summary: dict, results: list) -> None:
         for row in PAIRED_ROWS:
             md.append(f"| {ROW_TITLES[row]} | " + " | ".join(
                 f"{_fmt(paired[f].mean[row])} [{_fmt(paired[f].low[row])}, {_fmt(paired[f].high[row])}]" for f in labs) + " |")
-        md.append("")
+        md.append("| Average, per seed | " + " | ".join(", ".join(_fmt(v) for v in paired[f].per_seed_average) for f in labs) + " |")
+        md += ["", f"With {first.seeds} seeds the seed part of the interval is coarse: read it beside the per-seed row.", ""]
         js["paired_adaptation"] = {f"{f:g}": {"mean": p.mean, "low": p.low, "high": p.high, "seeds": p.seeds,
+                                              "per_seed_average": p.per_seed_average,
                                               "vehicles": p.vehicles, "windows": p.windows, "n_boot": p.n_boot}
                                    for f, p in paired.items()}
     gaps = {f: g for f in summary["labelled"] if (g := gap_closed(tabs, f)) is not None}
     if gaps:
         js["gap_closed"] = {f"{f:g}": g for f, g in gaps.items()}
         for f, g in gaps.items():
+            def pct(v):
+                return f"{100 * v:.1f} %" if np.isfinite(v) else "none (no gap: the reference is not worse than target-only)"
+
             md.append(f"Share of the target gap closed by adaptation, labelled share {f:g} (target-test Average): "
-                      f"{100 * g['vs_source_only']:.1f} % against source-only, {100 * g['vs_both_no_da']:.1f} % against both "
+                      f"{pct(g['vs_source_only'])} against source-only, {pct(g['vs_both_no_da'])} against both "
                       f"domains without adaptation (GCN-Transformer on source only {g['source_only_m']:.4f} m, on both "
                       f"{g['both_no_da_m']:.4f} m, on the labelled target only {g['target_only_m']:.4f} m; adapted "
                       f"{g['adapted_m']:.4f} m; share = (reference - adapted) / (reference - target-only)).")
         md.append("")
     da = [(c, r) for c, _, r in results if "domain_accuracy_test" in r]
     if da:
-        md += ["Domain classifier accuracy on the test egos of both domains (0.5 = cannot tell them apart): "
+        md += ["Domain classifier balanced accuracy (mean of the two domains' recalls; 0.5 = cannot tell them apart) on "
+               "the test egos of both domains: "
                + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['domain_accuracy_test']:.3f}" for c, r in da), ""]
     import torch
 

@@ -132,7 +132,7 @@ def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
         return
     assert len(r.history) == 3
     if name == "gcn_transformer_da":
-        assert 0.0 <= r.history[-1]["domain_acc"] <= 1.0
+        assert 0.0 <= r.history[-1]["domain_balanced_acc"] <= 1.0
     # killed during epoch 2, resumed: the same final weights as the uninterrupted run
     import model.train as mt
 
@@ -249,3 +249,53 @@ def test_predict_egos_equals_the_full_scene(name, sc):
             assert not torch.allclose(m.predict_egos(moved), ego)
     out = predict(m, sc, Normalizer.fit(sc), egos_only=True)
     np.testing.assert_allclose(out, predict(m, sc, Normalizer.fit(sc))[:, 0], rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("name", ["lstm", "gcn_transformer_da"])
+def test_bf16_autocast_gives_the_fp32_metrics(name, sc):
+    """Training's bf16 forward pass: the same egos' errors as fp32 within 1 % (+1 cm), loss in fp32."""
+    from model.precision import autocast, resolve
+
+    assert resolve("fp32", torch.device("cpu")) == "fp32" and resolve("auto", torch.device("cpu")) in ("fp32", "bf16")
+    torch.manual_seed(2)
+    m = tiny(name).eval()
+    with torch.no_grad():
+        for p in m.parameters():
+            p.normal_(0, 0.2)
+    norm = Normalizer.fit(sc)
+    b = make_batch(sc, norm)
+    with torch.no_grad():
+        full = m.egos(b).pred
+        with autocast("bf16", torch.device("cpu")):
+            half = m.egos(b).pred
+        loss = ego_mse_m(half, b)
+    assert loss.dtype == torch.float32
+    err32 = ((full - b.fut[:, 0]) * b.scale_m).norm(dim=-1)  # (B, F) m
+    err16 = ((half.float() - b.fut[:, 0]) * b.scale_m).norm(dim=-1)
+    ade32, ade16 = float(err32.mean()), float(err16.mean())
+    assert abs(ade16 - ade32) < 0.01 * ade32 + 0.01, (ade16, ade32)
+    assert float(((half.float() - full) * b.scale_m).norm(dim=-1).max()) < 0.05 * float(err32.max()) + 0.05
+
+
+def test_domain_accuracy_is_balanced():
+    from model.metrics import DomainAccuracy
+
+    acc = DomainAccuracy()
+    acc.update(np.full(9, -1.0), np.r_[np.zeros(6), np.ones(3)])  # always "source" on 6 source + 3 target
+    assert acc.compute() == pytest.approx(0.5)  # plain accuracy would say 0.67
+    acc.update(np.array([1.0]), np.array([1.0]))
+    assert acc.compute() == pytest.approx((1.0 + 0.25) / 2)
+
+
+def test_steps_per_epoch_and_regression_scale(tmp_path, sc):
+    from model.train import constant_velocity_mse_m2
+
+    cfg = registry.make_config("lstm", registry.TINY["lstm"])
+    small = sc.subset(slice(0, 5))
+    r = train("lstm", cfg, small, sc, TrainConfig(epochs=2, batch_size=4, steps_per_epoch=7), tmp_path / "s.pt", progress=False)
+    assert [e["steps"] for e in r.history] == [7, 7]  # 5 windows, 7 steps: batches cycle through reshuffles
+    ck = torch.load(tmp_path / "s.pt", weights_only=True)
+    assert ck["reg_scale_m2"] == pytest.approx(constant_velocity_mse_m2(small, np.ones(5, bool)))
+    cv = registry.build("const_vel")
+    d2 = ((predict(cv, small, Normalizer.fit(small), egos_only=True) - small.fut_pos[:, 0]) ** 2).sum(-1)
+    assert ck["reg_scale_m2"] == pytest.approx(float(d2[small.fut_mask[:, 0]].mean()), rel=1e-4)

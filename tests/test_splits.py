@@ -7,7 +7,8 @@ import pytest
 
 from gen.scenes import WindowConfig, extract_scenes
 from study.paired import WindowErrors, paired_difference
-from study.splits import guard_frames, labelled_vehicles, leak_share, mask_unlabelled, time_blocks, vehicle_keys
+from study.splits import (duplicate_share, guard_frames, labelled_vehicles, leak_share, mask_unlabelled, time_blocks,
+                          vehicle_keys)
 from tests.conftest import make_table, need_shared
 
 WINDOW = dataclasses.replace(WindowConfig(), stride_s=2.0)
@@ -64,6 +65,26 @@ def test_simulated_seeds_are_different_vehicles():
     b = dataclasses.replace(a, seed=np.full(len(sc), 1, np.int32))
     assert leak_share(b, [a])["windows"] == 0.0  # the same ids in another run are other vehicles
     assert leak_share(a, [a])["windows"] == 1.0
+    # ... but a run that is the same run under another seed label repeats every trajectory: caught
+    assert duplicate_share(b, [a]) == 1.0
+    shifted = dataclasses.replace(b, pos=b.pos + np.float32(0.5))  # other positions: independent
+    assert duplicate_share(shifted, [a]) == 0.0
+    half = dataclasses.replace(a, pos=np.where(np.arange(len(a))[:, None, None, None] % 2 == 0, a.pos, a.pos + 1.0).astype(np.float32))
+    assert duplicate_share(half, [a]) == pytest.approx(np.mean(np.arange(len(a)) % 2 == 0), abs=0.02)
+
+
+def test_independent_simulation_seeds_share_no_trajectory(tiny_run):
+    from gen.sumo_run import record
+    from sumo_scenarios.build import build_scenario
+
+    sc, table, _ = tiny_run
+    other = build_scenario(sc.site, sc.settings, seed=4, minutes=1.0, directory=sc.directory.parent / "seed4")
+    t2, _ = record(other, progress=False)
+    a = extract_scenes(table, WINDOW, seed=3, site=sc.site)
+    b = extract_scenes(t2, WINDOW, seed=4, site=sc.site)
+    assert len(a) > 20 and len(b) > 20
+    assert duplicate_share(b, [a]) == 0.0 and leak_share(b, [a])["windows"] == 0.0
+    assert duplicate_share(a, [a]) == 1.0
 
 
 def supervised(scenes):
@@ -118,3 +139,12 @@ def test_paired_difference_hand_made():
     assert 0.0 <= d.low["average"] < expect < d.high["average"] <= 2.0  # all-a: 0 m, all-b: 2 m
     with pytest.raises(ValueError, match="same test windows"):
         paired_difference([a], [errors(np.ones((S, F)), ["a"] * S)])
+    # the same model against itself: exactly 0, whatever the vehicles' spread (pairing is per window)
+    spread = np.repeat(np.array([[0.1], [50.0], [3.0], [9.0], [0.5], [70.0]]), F, axis=1)
+    d = paired_difference([errors(spread, veh)] * 2, [errors(spread, veh)] * 2, n_boot=500)
+    assert d.mean["average"] == 0.0 and d.low["average"] == 0.0 and d.high["average"] == 0.0
+    # seeds that disagree: +1 m and -1 m; the point estimate is 0, the interval spans both seeds
+    d = paired_difference([a, b], [b, a], n_boot=2000)
+    assert d.mean["average"] == pytest.approx(0.0, abs=1e-12)
+    assert d.per_seed_average == pytest.approx([1.0, -1.0])
+    assert d.low["average"] == pytest.approx(-1.0) and d.high["average"] == pytest.approx(1.0)

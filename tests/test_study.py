@@ -53,7 +53,9 @@ def test_cross_period_outputs(cross_period):
     assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
     assert "Leak share" in md and "0.0 % of" in md
     assert "not comparable with the paper" in md
-    assert "Domain classifier accuracy" in md
+    assert "Domain classifier balanced accuracy" in md
+    for c in (out / "cells").glob("source+target/gcn_transformer_da/*/result.json"):
+        assert 0.0 <= json.loads(c.read_text())["domain_accuracy_test"] <= 1.0
     # the paired adaptation rows, one column per labelled share, with intervals
     pa = js["paired_adaptation"]
     assert set(pa) == {"0", "1"}
@@ -63,8 +65,11 @@ def test_cross_period_outputs(cross_period):
             assert p["low"][row] <= p["mean"][row] <= p["high"][row]
     assert "GCN-Transformer (DA) minus GCN-Transformer" in md and "labelled 0 | labelled 1" in md
     gap = js["gap_closed"]["1"]
-    assert gap["vs_source_only"] == pytest.approx((gap["source_only_m"] - gap["adapted_m"]) / (gap["source_only_m"] - gap["target_only_m"]))
-    assert gap["vs_both_no_da"] == pytest.approx((gap["both_no_da_m"] - gap["adapted_m"]) / (gap["both_no_da_m"] - gap["target_only_m"]))
+    for share, ref in (("vs_source_only", "source_only_m"), ("vs_both_no_da", "both_no_da_m")):
+        if gap[ref] > gap["target_only_m"]:
+            assert gap[share] == pytest.approx((gap[ref] - gap["adapted_m"]) / (gap[ref] - gap["target_only_m"]))
+        else:  # no gap to close: no share
+            assert gap[share] != gap[share] and "no gap" in md
     assert "0" not in js["gap_closed"]  # no target-only reference without labels
     ck = list((out / "cells").glob("source+target/gcn_transformer_da/lab1-seed0-*/model.pt"))
     assert len(ck) == 1
@@ -78,7 +83,12 @@ def test_cross_period_outputs(cross_period):
     assert r["train_data"]["target_labelled_vehicles"] == r["train_data"]["target_vehicles"]
     r0 = json.loads(next((out / "cells").glob("source+target/gcn_transformer_da/lab0-seed0-*/result.json")).read_text())
     assert r0["train_data"]["target_labelled_windows"] == 0
-    assert all("grl_lambda" in e for e in r0["log"])
+    lam = [e["grl_lambda"] for e in r0["log"]]
+    assert lam == sorted(lam) and lam[-1] > 0.99 and lam[0] < 0.95  # the ramp ends within the run (48 steps)
+    assert all(e["steps"] == 12 for e in r0["log"])
+    rt = json.loads(next((out / "cells").glob("target-only/gcn_transformer/lab1-seed0-*/result.json")).read_text())
+    assert [e["steps"] for e in rt["log"]] == [e["steps"] for e in r0["log"]]  # every setting trains as long
+    assert js["summary"]["leaks"]["target_test"]["duplicated_windows"] == 0.0
 
 
 def test_tables_markdown_csv_json_agree(cross_period):
@@ -147,8 +157,9 @@ def test_cross_city_simulated(tmp_path):
 def test_cross_period_on_real_format_files(tmp_path):
     """--ngsim: the user's raw files, read by the NGSIM readers."""
     parts = []
-    for per in ("0400-0415", "0500-0515"):
-        tracks = {v: [(f, 1.83 + 3.66 * (v % 3), 5 + 7 * v + (0.3 + 0.02 * v) * f, 1 + v % 3) for f in range(1, 1201)] for v in range(1, 10)}
+    for k, per in enumerate(("0400-0415", "0500-0515")):  # the two periods' vehicles move differently
+        tracks = {v: [(f, 1.83 + 3.66 * (v % 3), 5 + 7 * v + (0.3 + 0.02 * v - 0.05 * k) * f, 1 + v % 3) for f in range(1, 1201)]
+                  for v in range(1, 10)}
         parts.append(make_table(tracks, "i80", per))
     path = tmp_path / "trajectories-0400-0415.txt"
     write_raw(conform(pd.concat(parts, ignore_index=True)), path)
