@@ -30,7 +30,8 @@ def main(argv=None) -> int:
     from gen.scenes import WindowConfig, extract_scenes
     from gen.sumo_run import record
     from model import registry
-    from model.train import TrainConfig, load_checkpoint, train
+    from model.checkpoint import load_checkpoint
+    from model.train import TrainConfig, train
     from study.live import LiveConfig, run_scenario
     from sumo_scenarios import build_scenario, get_site, resolve_period
 

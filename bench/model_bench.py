@@ -53,7 +53,7 @@ def main(argv=None) -> int:
 
     run = Path(a.run)
     if not (run / "scenes.npz").exists():
-        from gen.cli import RunSpec, run_one
+        from gen.simulate import RunSpec, run_one
 
         run = Path("data/sumo/bench-i80-0500-0515-3min-s0")
         run_one(RunSpec("i80", "0500-0515", None, 3.0, 0, run, progress=False))

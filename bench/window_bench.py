@@ -29,7 +29,8 @@ def peak_rss_mb() -> float:
 
 
 def ngsim_only(path: Path) -> None:
-    from gen.ngsim import RAW_COLUMNS, read_raw
+    from gen.ngsim_format import RAW_COLUMNS
+    from gen.ngsim_read import read_raw
     from gen.scenes import extract_scenes
 
     base_rss = peak_rss_mb()
@@ -54,7 +55,7 @@ def main(argv=None) -> int:
         ngsim_only(Path(argv[1]))
         return 0
     run = Path(argv[0] if argv else "data/sumo/i80-0500-0515-s0")
-    from gen.ngsim import write_raw
+    from gen.ngsim_write import write_raw
     from gen.scenes import extract_scenes
     from gen.table import conform
 

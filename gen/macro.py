@@ -10,7 +10,8 @@ Edie's generalised definitions over a space-time region of length L and duration
 The fields use NGSIM's published grid (20 ft x 5 s cells): speed = mean of the speed samples in
 a cell (as the published speed field), density and flow by Edie's definitions per cell. The real
 fields in ``shared/ngsim/macro`` are in ft/s, veh/ft and veh/s; :func:`read_real_fields` converts
-them to m/s, veh/m and veh/s and cuts each 15-minute period out.
+them to m/s, veh/m and veh/s and cuts each 15-minute period out. The calibration
+(:mod:`gen.calibration`) scores runs with these figures.
 """
 
 from __future__ import annotations
@@ -22,11 +23,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.table import FRAME_DT_S
+from gen.table import FRAME_DT_S, FT_M
 
-FT = 0.3048
-CELL_M = 20 * FT  # 20 ft
-CELL_S = 5.0
+CELL_M = 20 * FT_M  # 20 ft, m
+CELL_S = 5.0  # s
 
 
 @dataclass
@@ -97,8 +97,8 @@ def read_real_fields(macro_dir: str | Path, location: str, period: str) -> Field
     stem, k = REAL_FILES[(location, period)]
     d = Path(macro_dir)
     cols = slice(180 * k, 180 * (k + 1))
-    v = np.loadtxt(d / f"{stem}_Velocity_Data.txt.gz")[:, cols] * FT
-    rho = np.loadtxt(d / f"{stem}_Density_Data.txt.gz")[:, cols] / FT
+    v = np.loadtxt(d / f"{stem}_Velocity_Data.txt.gz")[:, cols] * FT_M  # ft/s -> m/s
+    rho = np.loadtxt(d / f"{stem}_Density_Data.txt.gz")[:, cols] / FT_M  # veh/ft -> veh/m
     q = np.loadtxt(d / f"{stem}_Flow_Data.txt.gz")[:, cols]
     return Fields(v, rho, q)
 

@@ -5,9 +5,10 @@
 Reads the raw 18-column text files (plain, .gz, .zip), the data.transportation.gov CSV export or
 the metric subset files, told apart by their first line. Writes ``trajectories.parquet``,
 ``scenes.npz``, ``meta.json`` (with a ``summary`` of what was read: rows, vehicles, periods,
-duplicates dropped, rows rejected and why) into ``data/ngsim/<location>/`` by default. One run is
-one location: inputs holding two are refused unless ``--location`` keeps one. Any bad input stops
-the run with the file, line and column named, and nothing is written. An existing ``--out`` is
+duplicates dropped, rows of other locations and periods skipped) into ``data/ngsim/<location>/``
+by default. One run is one location: inputs holding two are refused unless ``--location`` keeps
+one. Any bad input stops the run with the file, line and column named (no row is dropped
+silently), and nothing is written. An existing ``--out`` is
 replaced only when it holds a ``gen-ngsim`` run of the same inputs and settings (or with
 ``--overwrite``, any run directory of the tools); a directory holding files the tools did not
 write is never replaced.
@@ -21,9 +22,10 @@ from dataclasses import asdict
 from pathlib import Path
 
 from gen.args import Parser, guarded, real
-from gen.ngsim import NgsimFormatError, read_ngsim, smooth_positions
+from gen.ngsim_read import NgsimFormatError, read_ngsim
 from gen.output import NoDataError, check_replaceable, check_writable, staged_dir, versions, write_run
 from gen.scenes import WindowConfig, extract_scenes
+from gen.smooth import smooth_positions
 from sumo_scenarios.periods import ALIASES, period_names
 
 MAX_SMOOTH_S = 60.0

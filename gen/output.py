@@ -1,7 +1,7 @@
-"""Run directories: written under a temporary name and renamed, so a killed run leaves nothing
-half-written; the rules that decide whether an existing ``--out`` may be replaced (never a
-directory holding files the tools did not write); and the ``meta.json`` that makes a run
-reproducible."""
+"""Run directories and files: written under a temporary name and renamed, so a killed run leaves
+nothing half-written (:func:`staged_dir` for a directory, :func:`atomic_path` for one file); the
+rules that decide whether an existing ``--out`` may be replaced (never a directory holding files
+the tools did not write); and the ``meta.json`` that makes a run reproducible."""
 
 from __future__ import annotations
 
@@ -14,11 +14,12 @@ import tempfile
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, Iterator
 
-import pandas as pd
+if TYPE_CHECKING:  # annotations only: gen.scenes itself writes through atomic_path
+    import pandas as pd
 
-from gen.scenes import Scenes
+    from gen.scenes import Scenes
 
 
 class OutputError(RuntimeError):
@@ -215,14 +216,30 @@ def staged_dir(out: Path, guard: Callable[[], None] | None = None):
         shutil.rmtree(old, ignore_errors=True)
 
 
-def write_json(path: Path, obj: dict) -> None:
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """Yield ``NAME.tmp`` beside ``path`` to write; on success it replaces ``path`` (one rename, so
+    readers see the old file or the new one, never half of one), on failure or Ctrl-C it is
+    removed and ``path`` is left as it was."""
+    path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     try:
-        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
+        yield tmp
         tmp.replace(path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """``path.write_text(text)`` through :func:`atomic_path`."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
+
+
+def write_json(path: Path, obj: dict) -> None:
+    """``obj`` as indented, key-sorted JSON, atomically."""
+    write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n")
 
 
 def write_run(directory: Path, table: pd.DataFrame, scenes: Scenes, meta: dict) -> None:

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gen.output import atomic_path
 from gen.table import FRAME_DT_S
 from sumo_scenarios.sites import SiteSpec, get_site
 
@@ -175,12 +176,10 @@ class Scenes:
 
     def save(self, path: str | Path) -> None:
         """Write to ``path`` (``.npz``) atomically and byte-reproducibly."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".tmp")
         arrays = self._arrays()
         arrays["history"] = np.array(self.history, np.int32)
         arrays["dt_s"] = np.array(self.dt_s, np.float64)
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             for name in sorted(arrays):
                 arr = arrays[name]
                 if arr.dtype.kind == "O":
@@ -190,7 +189,6 @@ class Scenes:
                 info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
                 info.compress_type = zipfile.ZIP_DEFLATED
                 zf.writestr(info, buf.getvalue(), compresslevel=1)
-        tmp.replace(path)
 
     @staticmethod
     def load(path: str | Path) -> "Scenes":

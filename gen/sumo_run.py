@@ -10,7 +10,6 @@ calls, which is what lets a run cost little more than bare ``sumo``.
 from __future__ import annotations
 
 import functools
-import re
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -50,8 +49,11 @@ class RunStats:
 
 
 def _internal_edges(net_file: Path) -> list[str]:
-    text = net_file.read_text()
-    return sorted(set(re.findall(r'<edge id="(:[^"]+)" function="internal"', text)))
+    """The network's junction-internal edges (``function="internal"``), sorted."""
+    import sumolib.xml
+
+    return sorted({e.id for e in sumolib.xml.parse(str(net_file), "edge")
+                   if e.getAttributeSecure("function") == "internal"})
 
 
 def sumo_command(scenario: Scenario, fcd_file: Path | None, stats_file: Path | None) -> list[str]:
@@ -139,11 +141,10 @@ class IdState:
 @functools.lru_cache(maxsize=16)
 def _internal_lane_map(net_file: str, mtime_ns: int) -> dict[str, str]:
     """Junction-internal lane -> the normal lane it leads from (``via`` of each connection)."""
-    out = {}
-    for m in re.finditer(r'<connection from="([^"]+)" to="[^"]+" fromLane="(\d+)" toLane="\d+" via="([^"]+)"',
-                         Path(net_file).read_text()):
-        out[m.group(3)] = f"{m.group(1)}_{m.group(2)}"
-    return out
+    import sumolib.xml
+
+    return {c.via: f"{c.attr_from}_{c.fromLane}"  # sumolib names the attribute ``from`` attr_from
+            for c in sumolib.xml.parse(net_file, "connection") if c.hasAttribute("via")}
 
 
 def adapter_maps(scenario: Scenario) -> tuple[dict[str, float], dict[str, tuple[float, float, int]]]:

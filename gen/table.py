@@ -1,7 +1,7 @@
 """The canonical trajectory table: one row per vehicle and 10 Hz frame, SI units, NGSIM coordinates.
 
 Every source is an adapter onto this table (the SUMO recorder in :mod:`gen.sumo_run`, the NGSIM
-readers in :mod:`gen.ngsim`); everything downstream (windowing, reports, studies) sees only it.
+readers in :mod:`gen.ngsim_read`); everything downstream (windowing, reports, studies) sees only it.
 Unit conversion happens inside the adapters, never after.
 
 Coordinates: ``local_y_m`` is the distance along the section from its upstream edge (front of the
@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 FRAME_DT_S = 0.1  # NGSIM and the SUMO recorder: 10 Hz
+FT_M = 0.3048  # m per (international) foot: NGSIM's unit, converted only inside its adapters
 
 # column -> dtype, in order. This list is the contract.
 COLUMNS: dict[str, str] = {

@@ -77,7 +77,7 @@ class CNNLSTM(Predictor):
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         am = batch.agent_mask
-        x = pack_agents(agent_inputs(batch), am)  # (M, H, F)
+        x = pack_agents(agent_inputs(batch), am)  # (M, H, C), C = 5 input features
         _, (h, _) = self.enc(torch.relu(self.embed(x)))
         enc = h[-1]  # (M, C)
         grid = pack_agents(self.social_grid(unpack_agents(enc, am), batch), am)  # (M, C, 13, 3)

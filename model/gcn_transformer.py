@@ -2,7 +2,8 @@
 
 A graph convolution network builds each time step's input embeddings from the scene graph (the
 scene's vehicles as nodes, linked within ``radius_m``), then the Transformer of
-:mod:`model.transformer` models time. With ``adversarial=True`` the encoder's latent of a trajectory (its mean over the observed history
+:mod:`model.transformer` (:class:`~model.transformer.TransformerCore`) models time. With
+``adversarial=True`` the encoder's latent of a trajectory (its mean over the observed history
 frames) passes a gradient-reversal layer into an MLP domain classifier trained with binary
 cross-entropy beside the MSE regression (Ganin et al.), one classification per trajectory as in the
 paper, so the encoder learns features the classifier cannot tell apart between domains. The
@@ -22,11 +23,10 @@ from dataclasses import dataclass
 
 import torch
 
-from model.base import N_FEATURES, Prediction, Predictor, agent_inputs, metres
+from model.base import N_FEATURES, Prediction, agent_inputs, metres
 from model.batch import Batch
-from model.layers import (DomainClassifier, GraphConv, Seq2SeqTransformer, adjacency, grad_reverse,
-                          init_weights, pack_agents, unpack_agents)
-from model.transformer import Transformer
+from model.layers import DomainClassifier, GraphConv, adjacency, grad_reverse, pack_agents, unpack_agents
+from model.transformer import TransformerCore
 
 
 @dataclass
@@ -56,26 +56,26 @@ class GCNTransformerConfig:
     """Hidden size of the domain classifier MLP."""
 
 
-class GCNTransformer(Transformer):
+class GCNTransformer(TransformerCore):
     """The Transformer of :mod:`model.transformer` with GCN input embeddings (and the DA head)."""
 
     interacts = True  # through the GCN; time is modelled per vehicle
 
     def __init__(self, cfg: GCNTransformerConfig = GCNTransformerConfig(), future: int = 25):
-        Predictor.__init__(self)
-        self.cfg, self.future = cfg, future
+        super().__init__(cfg, future)  # gc1, gc2, core, disc, in this order
         self.adversarial = cfg.adversarial
+
+    def add_embedding(self, cfg: GCNTransformerConfig) -> None:
         self.gc1 = GraphConv(N_FEATURES, cfg.gcn_hidden)
         self.gc2 = GraphConv(cfg.gcn_hidden, cfg.d_model, act=False)
-        self.core = Seq2SeqTransformer(cfg.d_model, cfg.heads, cfg.d_ff, cfg.enc_layers, cfg.dec_layers, cfg.dropout)
+
+    def add_heads(self, cfg: GCNTransformerConfig) -> None:
         self.disc = DomainClassifier(cfg.d_model, cfg.disc_hidden) if cfg.adversarial else None
-        init_weights(self)
-        self.core.zero_output()
 
     def tokens(self, batch: Batch) -> torch.Tensor:
         """GCN embeddings per vehicle and history frame, packed to real agents: (M, H, d)."""
         a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
-        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, F)
+        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, C), C = 5 input features
         h = self.gc2(self.gc1(x, a), a).permute(0, 2, 1, 3)  # (B, N, H, d)
         return pack_agents(h, batch.agent_mask)
 
@@ -85,7 +85,7 @@ class GCNTransformer(Transformer):
         Transformer, which attends along time within a vehicle, on the ego's tokens alone - a
         scene of N agents costs one vehicle's Transformer pass instead of N."""
         a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
-        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, F)
+        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, C), C = 5 input features
         h = self.gc2.rows(self.gc1(x, a), a[:, :, :1])  # (B, H, 1, d)
         ego = batch.first_agent()
         tok = pack_agents(h.permute(0, 2, 1, 3), ego.agent_mask)  # (E, H, d)

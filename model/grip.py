@@ -2,9 +2,9 @@
 
 The scene's vehicles are the nodes of a graph linked within ``radius_m`` at each history frame.
 Graph-operation blocks (a one- and two-hop graph convolution followed by a temporal convolution,
-with batch normalisation and residuals) turn the (x, y, observed) inputs into interaction-aware
-features; a GRU encoder-decoder per vehicle then predicts the future displacements of all agents
-at once.
+with layer normalisation and residuals) turn the 5 input features (x, y, dx, dy, observed:
+:func:`model.base.agent_inputs`) into interaction-aware features; a GRU encoder-decoder per
+vehicle then predicts the future displacements of all agents at once.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ class GraphBlock(nn.Module):
         super().__init__()
         self.g = nn.Linear(2 * c_in, c_out)
         self.t = nn.Conv1d(c_out, c_out, 3, padding=1)
-        self.bn = nn.LayerNorm(c_out)
+        self.bn = nn.LayerNorm(c_out)  # a layer norm; named bn in stored checkpoints
         self.res = nn.Linear(c_in, c_out) if c_in != c_out else nn.Identity()
         self.drop = nn.Dropout(dropout)
 
@@ -66,7 +66,7 @@ class GRIP(Predictor):
         zero_init(self.out)
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
-        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, F)
+        x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, C), C = 5 input features
         m = batch.hist_mask.permute(0, 2, 1).float()[..., None]  # (B, H, N, 1)
         a1 = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
         a2 = a1 @ a1

@@ -42,7 +42,7 @@ class LSTMEncDec(Predictor):
         zero_init(self.out)
 
     def encode(self, x: torch.Tensor):
-        """x (M, H, 3) -> context (M, hidden) and the encoder state."""
+        """x (M, H, 5) -> context (M, hidden) and the encoder state."""
         _, (h, c) = self.enc(torch.relu(self.embed(x)))
         return h[-1], (h, c)
 
@@ -60,7 +60,7 @@ class LSTMEncDec(Predictor):
 
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         am = batch.agent_mask
-        x = pack_agents(agent_inputs(batch), am)  # (M, H, F)
+        x = pack_agents(agent_inputs(batch), am)  # (M, H, C), C = 5 input features
         last = pack_agents(last_observed(batch), am)  # (M, 2)
         ctx, state = self.encode(x)
         fut = pack_agents(batch.fut, am) if teacher_forcing else None  # see TrainConfig.teacher_forcing

@@ -12,6 +12,9 @@ Errors are Euclidean distances in metres between the predicted and true (local_x
 - ``average``: the mean of the six horizon RMSEs (0..5 s), which is how the paper's "Average" row
   follows from its six rows.
 - ADE: mean error over all counted (agent, frame); FDE: mean error at the last future frame.
+
+:meth:`TrajectoryMetrics.result` gives them as a :class:`MetricsResult`; its ``to_dict`` is the form
+written into result files.
 """
 
 from __future__ import annotations
@@ -65,20 +68,56 @@ class TrajectoryMetrics:
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.sqrt(self.sq / self.n)
 
-    def compute(self) -> dict:
+    def result(self) -> "MetricsResult":
+        """The figures over everything added so far."""
         r = self.rmse_per_frame()
         hz = horizon_frames(self.dt_s, self.future)
         rmse = {f"{h}s": float(r[k]) for h, k in hz.items()}
         vals = [v for v in rmse.values() if np.isfinite(v)]
         n_tot = self.n.sum()
-        return {
-            "rmse": rmse,
-            "rmse_average": float(np.mean(vals)) if vals else float("nan"),
-            "ade": float(self.err.sum() / n_tot) if n_tot else float("nan"),
-            "fde": float(self.err[-1] / self.n[-1]) if self.n[-1] else float("nan"),
-            "count": {f"{h}s": int(self.n[k]) for h, k in hz.items()},
-            "windows": int(self.windows),
-        }
+        return MetricsResult(
+            rmse=rmse,
+            rmse_average=float(np.mean(vals)) if vals else float("nan"),
+            ade=float(self.err.sum() / n_tot) if n_tot else float("nan"),
+            fde=float(self.err[-1] / self.n[-1]) if self.n[-1] else float("nan"),
+            count={f"{h}s": int(self.n[k]) for h, k in hz.items()},
+            windows=int(self.windows),
+        )
+
+    def compute(self) -> dict:
+        """:meth:`result` as the plain dict written into result files (:meth:`MetricsResult.to_dict`)."""
+        return self.result().to_dict()
+
+
+@dataclass
+class MetricsResult:
+    """Trajectory figures of :class:`TrajectoryMetrics` (metres; nan where nothing was scored)."""
+
+    rmse: dict[str, float]
+    """RMSE per horizon, m, keyed ``"0s"`` .. ``"5s"`` (those within the future)."""
+    rmse_average: float
+    """Mean of the finite horizon RMSEs, m (the paper's "Average")."""
+    ade: float
+    """Mean error over every counted (agent, future frame), m."""
+    fde: float
+    """Mean error at the last future frame, m."""
+    count: dict[str, int]
+    """Counted positions per horizon, keyed as ``rmse``."""
+    windows: int
+    """Windows with at least one counted position."""
+
+    def to_dict(self) -> dict:
+        """The plain dict of result files and tables (key order as written)."""
+        return {"rmse": dict(self.rmse), "rmse_average": self.rmse_average, "ade": self.ade, "fde": self.fde,
+                "count": dict(self.count), "windows": self.windows}
+
+    @staticmethod
+    def from_dict(d: dict) -> "MetricsResult":
+        """Back from :meth:`to_dict`'s form; other keys beside it (a study's ``vehicles``) are
+        ignored."""
+        return MetricsResult(rmse={k: float(v) for k, v in d["rmse"].items()}, rmse_average=float(d["rmse_average"]),
+                             ade=float(d["ade"]), fde=float(d["fde"]), count={k: int(v) for k, v in d["count"].items()},
+                             windows=int(d["windows"]))
 
 
 @dataclass

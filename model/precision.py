@@ -1,5 +1,6 @@
-"""Compute precision of training: bf16 autocast where the hardware runs bf16 matmuls fast (CUDA
-with bf16 support; CPUs with AMX or AVX512-BF16), fp32 elsewhere.
+"""Where and how precisely the models compute: the device (:func:`pick_device`), and the precision
+of training: bf16 autocast where the hardware runs bf16 matmuls fast (CUDA with bf16 support;
+CPUs with AMX or AVX512-BF16), fp32 elsewhere.
 
 Only the forward pass of training runs under autocast: matmuls and convolutions in bf16, while
 positions are accumulated in fp32 (each step adds a bf16 correction to fp32 positions), and the
@@ -14,6 +15,13 @@ from functools import lru_cache
 import torch
 
 PRECISIONS = ("auto", "fp32", "bf16")
+
+
+def pick_device(name: str) -> torch.device:
+    """``auto`` -> CUDA when present, else CPU; ``cpu`` or ``cuda`` as named."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
 
 
 @lru_cache(maxsize=1)

@@ -7,15 +7,15 @@ context. Which scenes train, validate and test is the caller's business (:mod:`s
 makes leak-free ones); the trainer takes a training set with a domain (0 source, 1 target) and a
 labelled flag per scene, and a validation set of labelled scenes.
 
-A checkpoint holds the model name and config, the window and normalisation settings, the training
-config and a description of the data as plain values (it loads with ``torch.load(weights_only=True)``,
-so opening one never runs code from it), and :func:`load_checkpoint` rebuilds the model from the
-file alone. Training after an interruption resumes from the last finished epoch and reproduces the
-uninterrupted run (shuffles and dropout are seeded per epoch).
+After every epoch the trainer writes a :class:`model.checkpoint.Checkpoint` (the format, and
+:func:`~model.checkpoint.load_checkpoint`, live there; inference and metrics in
+:mod:`model.evaluate`). Training after an interruption resumes from the last finished epoch and
+reproduces the uninterrupted run (shuffles and dropout are seeded per epoch).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -27,16 +27,13 @@ import torch
 
 from gen.scenes import Scenes
 from model import registry
-from model.batch import Normalizer, make_batch, to_metres
+from model.batch import Normalizer, make_batch
+from model.checkpoint import Checkpoint
+from model.evaluate import evaluate
 from model.losses import domain_bce, ego_mse_m, grl_schedule
-from model.metrics import DomainAccuracy, TrajectoryMetrics
-from model.precision import autocast, resolve
+from model.metrics import DomainAccuracy
+from model.precision import autocast, pick_device, resolve
 
-CHECKPOINT_FORMAT = "trajadapt-checkpoint-2"
-
-
-class CheckpointError(ValueError):
-    """A file that is not a loadable trajadapt checkpoint."""
 
 
 @dataclass(frozen=True)
@@ -81,12 +78,6 @@ class TrainConfig:
     same number of steps."""
 
 
-def pick_device(name: str) -> torch.device:
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
-
-
 @dataclass
 class TrainResult:
     checkpoint: Path
@@ -94,12 +85,6 @@ class TrainResult:
     best_val_ade_m: float
     history: list[dict]
     wall_s: float
-
-
-def _batches(n: int, size: int, rng: np.random.Generator | None):
-    order = rng.permutation(n) if rng is not None else np.arange(n)
-    for s in range(0, n, size):
-        yield order[s : s + size]
 
 
 def _epoch_batches(n: int, size: int, steps: int, rng: np.random.Generator):
@@ -119,17 +104,11 @@ def constant_velocity_mse_m2(scenes: Scenes, labelled: np.ndarray) -> float:
     ego = scenes.pos[:, 0].astype(np.float64)  # (S, T, 2) m
     vel = ego[:, H - 1] - ego[:, H - 2]  # (S, 2) m per frame
     k = np.arange(1, scenes.future + 1)[None, :, None]
-    pred = ego[:, H - 1 : H] + k * vel[:, None]  # (S, F, 2)
+    pred = ego[:, H - 1 : H] + k * vel[:, None]  # (S, F, 2) m, F future frames
     m = scenes.fut_mask[:, 0] & np.asarray(labelled, bool)[:, None]
     if not m.any():
         return 1.0
     return float(max(((pred - ego[:, H:]) ** 2).sum(-1)[m].mean(), 1e-6))
-
-
-def _save(path: Path, obj: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    tmp.replace(path)
 
 
 def train(
@@ -165,38 +144,35 @@ def train(
     norm = Normalizer.fit(train_set)
     reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
 
-    meta = {
-        "format": CHECKPOINT_FORMAT,
-        "model": model_name,
-        "config": asdict(model.cfg),
-        "future": train_set.future,
-        "history": train_set.history,
-        "dt_s": train_set.dt_s,
-        "norm": norm.to_dict(),
-        "reg_scale_m2": reg_scale,
-        "train_config": asdict(cfg),
-        "data": {**(data or {}), "train_scenes": int(len(train_set)), "val_scenes": int(len(val_set)),
-                 "train_target_scenes": int(dom_tr.sum()), "train_labelled_scenes": int(lab_tr.sum())},
-    }
+    meta = Checkpoint(
+        model=model_name, config=asdict(model.cfg), future=train_set.future, history=train_set.history,
+        dt_s=train_set.dt_s, norm=norm, state_dict={}, reg_scale_m2=reg_scale, train_config=asdict(cfg),
+        data={**(data or {}), "train_scenes": int(len(train_set)), "val_scenes": int(len(val_set)),
+              "train_target_scenes": int(dom_tr.sum()), "train_labelled_scenes": int(lab_tr.sum())},
+    )
     state = {"epoch": 0, "best_val": math.inf, "bad_epochs": 0, "log": [], "done": False}
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr) if model.trainable else None
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
     if checkpoint.exists():
-        ck = _read(checkpoint)
-        if ck.get("model") != model_name or ck.get("config") != meta["config"] or ck.get("train_config") != meta["train_config"]:
+        ck = Checkpoint.load(checkpoint)
+        if ck.model != model_name or ck.config != meta.config or ck.train_config != meta.train_config:
             raise ValueError(f"{checkpoint}: exists with other model or settings; remove it or choose another path")
-        if ck.get("done"):
-            return TrainResult(checkpoint, ck["train_state"]["epoch"], ck["train_state"]["best_val"], ck["train_state"]["log"], 0.0)
-        model.load_state_dict(ck["last_state"])
-        best_state = ck["state_dict"]
-        if opt is not None and ck.get("optimizer"):
-            opt.load_state_dict(ck["optimizer"])
-        state = ck["train_state"]
+        if ck.done:
+            return TrainResult(checkpoint, ck.train_state["epoch"], ck.train_state["best_val"], ck.train_state["log"], 0.0)
+        model.load_state_dict(ck.last_state)
+        best_state = ck.state_dict
+        if opt is not None and ck.optimizer:
+            opt.load_state_dict(ck.optimizer)
+        state = ck.train_state
+
+    def save(best: dict, done: bool) -> None:
+        last, opt_state = (model.state_dict(), opt.state_dict()) if opt is not None else (None, None)
+        dataclasses.replace(meta, state_dict=best, last_state=last, optimizer=opt_state, train_state=state,
+                            done=done).save(checkpoint)
 
     if not model.trainable:
         state.update(done=True, best_val=_val_ade(model, val_set, norm, cfg.batch_size))
-        _save(checkpoint, {**meta, "state_dict": model.state_dict(), "last_state": None, "optimizer": None,
-                           "train_state": state, "done": True})
+        save(model.state_dict(), True)
         return TrainResult(checkpoint, 0, state["best_val"], [], time.perf_counter() - t0)
 
     n_batches = cfg.steps_per_epoch or math.ceil(len(train_set) / cfg.batch_size)
@@ -218,7 +194,7 @@ def train(
             batch = make_batch(train_set.subset(idx), norm, dom_tr[idx], lab_tr[idx]).to(device)
             lam = grl_schedule((ep * n_batches + k) / ramp_steps, cfg.grl_gamma, cfg.grl_max)
             with autocast(precision, device):
-                out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2)
+                out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2), F future frames
             mse = ego_mse_m(out.pred, batch)  # m^2, fp32
             loss = mse / reg_scale
             if out.domain_logit is not None:
@@ -252,101 +228,14 @@ def train(
             state["bad_epochs"] += 1
         state["epoch"] = ep + 1
         state["done"] = state["epoch"] >= cfg.epochs or state["bad_epochs"] >= cfg.patience
-        _save(checkpoint, {**meta, "state_dict": best_state, "last_state": model.state_dict(),
-                           "optimizer": opt.state_dict(), "train_state": state, "done": state["done"]})
+        save(best_state, state["done"])
     if not state["done"]:
         state["done"] = True
-        _save(checkpoint, {**meta, "state_dict": best_state, "last_state": model.state_dict(),
-                           "optimizer": opt.state_dict(), "train_state": state, "done": True})
+        save(best_state, True)
     return TrainResult(checkpoint, state["epoch"], state["best_val"], state["log"], time.perf_counter() - t0)
-
-
-@torch.no_grad()
-def predict(model, scenes: Scenes, norm: Normalizer, device=None, batch_size: int = 256,
-            egos_only: bool = False) -> np.ndarray:
-    """(S, N, F, 2) predicted positions in metres (section coordinates) for every agent, or with
-    ``egos_only`` (S, F, 2) for each scene's ego (:meth:`Predictor.predict_egos`)."""
-    device = device or next((p.device for p in model.parameters()), torch.device("cpu"))
-    model.eval()
-    if egos_only and not getattr(model, "interacts", True):
-        scenes = scenes.first_agents(1)  # the ego's path needs no neighbour: batch the egos alone
-    shape = scenes.fut_pos.shape
-    out = np.zeros((shape[0],) + shape[2:] if egos_only else shape, np.float32)
-    for idx in _batches(len(scenes), batch_size, None):
-        b = make_batch(scenes.subset(idx), norm).to(device)
-        if egos_only:
-            out[idx] = to_metres(model.predict_egos(b)[:, None], b, norm)[:, 0].cpu().numpy()
-        else:
-            out[idx] = to_metres(model(b).pred, b, norm).cpu().numpy()
-    return out
-
-
-@torch.no_grad()
-def domain_accuracy(model, scenes: Scenes, domain: np.ndarray, norm: Normalizer, batch_size: int = 256) -> float:
-    """Accuracy of an adversarial model's domain classifier on the egos' trajectories of ``scenes``."""
-    device = next(model.parameters()).device
-    model.eval()
-    acc = DomainAccuracy()
-    for idx in _batches(len(scenes), batch_size, None):
-        b = make_batch(scenes.subset(idx), norm, domain[idx]).to(device)
-        out = model.egos(b)
-        acc.update(out.domain_logit.float().cpu().numpy(), b.domain.cpu().numpy())
-    return acc.compute()
-
-
-def ego_errors(model, scenes: Scenes, norm: Normalizer, batch_size: int = 256) -> tuple[np.ndarray, np.ndarray]:
-    """(squared error (S, F) m^2, scored (S, F) bool) of each scene's ego at every future frame:
-    the per-window errors the metrics and the bootstrap intervals are made of."""
-    if len(scenes) == 0:
-        return np.zeros((0, scenes.future), np.float64), np.zeros((0, scenes.future), bool)
-    pred = predict(model, scenes, norm, batch_size=batch_size, egos_only=True)  # (S, F, 2) m
-    d2 = ((pred.astype(np.float64) - scenes.fut_pos[:, 0]) ** 2).sum(-1)  # (S, F) m^2
-    mask = scenes.fut_mask[:, 0] & scenes.hist_mask[:, 0, -1:]
-    return np.where(mask, d2, 0.0), mask
-
-
-def evaluate(model, scenes: Scenes, norm: Normalizer, batch_size: int = 256) -> dict:
-    """Metrics of :mod:`model.metrics` on the egos of ``scenes``: each window scored once."""
-    m = TrajectoryMetrics(scenes.future, scenes.dt_s)
-    d2, mask = ego_errors(model, scenes, norm, batch_size)
-    m.update_sq(d2, mask)
-    return m.compute()
 
 
 def _val_ade(model, val: Scenes, norm: Normalizer, batch_size: int) -> float:
     if len(val) == 0:
         return float("nan")
-    return evaluate(model, val, norm, batch_size)["ade"]
-
-
-def _read(path: Path) -> dict:
-    """The checkpoint's contents, unpickled with ``weights_only=True`` (tensors and plain values
-    only: a file carrying code is refused, never run)."""
-    if path.is_dir():
-        raise CheckpointError(f"checkpoint {path}: is a directory, not a checkpoint file")
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a foreign, truncated or code-carrying file: one clear line
-        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-        raise CheckpointError(f"checkpoint {path}: cannot be read as a trajadapt checkpoint ({type(e).__name__}: {msg[:200]})") from None
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-        fmt = ck.get("format") if isinstance(ck, dict) else type(ck).__name__
-        raise CheckpointError(f"checkpoint {path}: not a {CHECKPOINT_FORMAT} file (format {fmt!r})")
-    return ck
-
-
-def load_checkpoint(path: str | Path, device: str = "auto"):
-    """(model, normalizer, checkpoint dict) from a self-describing checkpoint; never runs code
-    from the file (see :func:`_read`)."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"checkpoint {path} does not exist")
-    ck = _read(path)
-    try:
-        cfg = registry.make_config(ck["model"], ck["config"])
-        model = registry.build(ck["model"], cfg, ck["future"])
-        model.load_state_dict(ck["state_dict"])
-    except (KeyError, TypeError, RuntimeError, ValueError) as e:
-        raise CheckpointError(f"checkpoint {path}: inconsistent contents ({type(e).__name__}: {str(e)[:200]})") from None
-    model.to(pick_device(device)).eval()
-    return model, Normalizer(**ck["norm"]), ck
+    return evaluate(model, val, norm, batch_size).ade

@@ -1,10 +1,11 @@
 """Transformer: sequence-to-sequence with multi-head self-attention in encoder and decoder
 (Vaswani et al., 2017), one token per vehicle and history frame.
 
-Tokens: each agent's (x, y, observed) at a frame is linearly embedded; attention runs along time
-within each agent. Training feeds the decoder the last observed position followed by the
-right-shifted future; inference decodes the 25 frames iteratively from its own predictions, with
-cached keys and values so each step costs one token.
+Tokens: each agent's 5 input features at a frame (x, y, dx, dy, observed:
+:func:`model.base.agent_inputs`) are linearly embedded; attention runs along time within each
+agent. Training feeds the decoder the last observed position followed by the right-shifted
+future; inference decodes the 25 frames iteratively from its own predictions, with cached keys
+and values so each step costs one token.
 """
 
 from __future__ import annotations
@@ -38,18 +39,33 @@ class TransformerConfig:
     """Dropout."""
 
 
-class Transformer(Predictor):
-    interacts = False  # agents are encoded and decoded independently
-    def __init__(self, cfg: TransformerConfig = TransformerConfig(), future: int = 25):
+class TransformerCore(Predictor):
+    """What both Transformers share: the encoder-decoder over per-vehicle token sequences and the
+    rollout from the last observed position. A subclass embeds the tokens (:meth:`tokens`).
+
+    Construction registers, in this order, the subclass's embedding (:meth:`add_embedding`), the
+    encoder-decoder ``core``, the subclass's heads (:meth:`add_heads`), then re-initialises every
+    linear layer: the order fixes the parameters' order and so a seed's initial weights."""
+
+    def __init__(self, cfg, future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future
-        self.embed = nn.Linear(N_FEATURES, cfg.d_model)
+        self.add_embedding(cfg)
         self.core = Seq2SeqTransformer(cfg.d_model, cfg.heads, cfg.d_ff, cfg.enc_layers, cfg.dec_layers, cfg.dropout)
+        self.add_heads(cfg)
         init_weights(self)
         self.core.zero_output()
 
+    def add_embedding(self, cfg) -> None:
+        """Register the modules turning inputs into ``cfg.d_model``-wide tokens."""
+        raise NotImplementedError
+
+    def add_heads(self, cfg) -> None:
+        """Register modules reading the encoder latent (none by default)."""
+
     def tokens(self, batch: Batch) -> torch.Tensor:
-        return pack_agents(self.embed(agent_inputs(batch)), batch.agent_mask)  # (M, H, d)
+        """(M, H, d) one token per real agent and history frame."""
+        raise NotImplementedError
 
     def encode_decode(self, batch: Batch, teacher_forcing: bool,
                       tokens: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -69,3 +85,18 @@ class Transformer(Predictor):
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         y, _ = self.encode_decode(batch, teacher_forcing)
         return Prediction(unpack_agents(y, batch.agent_mask))
+
+
+class Transformer(TransformerCore):
+    """The Transformer with linear token embeddings."""
+
+    interacts = False  # agents are encoded and decoded independently
+
+    def __init__(self, cfg: TransformerConfig = TransformerConfig(), future: int = 25):
+        super().__init__(cfg, future)
+
+    def add_embedding(self, cfg: TransformerConfig) -> None:
+        self.embed = nn.Linear(N_FEATURES, cfg.d_model)
+
+    def tokens(self, batch: Batch) -> torch.Tensor:
+        return pack_agents(self.embed(agent_inputs(batch)), batch.agent_mask)  # (M, H, d)

@@ -76,7 +76,7 @@ def live_main(argv: list[str]) -> int:
         from study.live import LiveConfig, closed_loop_report, run_live, write_outputs
         from sumo_scenarios.periods import resolve_period
         from sumo_scenarios.sites import get_site
-        from model.train import load_checkpoint
+        from model.checkpoint import load_checkpoint
 
         a = p.parse_args(argv)
         k = a.predict_every / 0.2
@@ -90,15 +90,15 @@ def live_main(argv: list[str]) -> int:
                          warmup_s=a.warmup_s, predict_every_s=a.predict_every, drive=a.drive, overlay_s=a.overlay_s,
                          out=a.out, progress=not a.no_progress, gui=a.gui)
         res = run_live(cfg, model, norm, ck)
-        extra = {"title": f"{a.location} {a.period}, seed {a.seed}, {ck['model']} (SUMO, simulated)",
-                 "checkpoint": str(a.checkpoint), "model": ck["model"], "drive": a.drive}
+        extra = {"title": f"{a.location} {a.period}, seed {a.seed}, {ck.model} (SUMO, simulated)",
+                 "checkpoint": str(a.checkpoint), "model": ck.model, "drive": a.drive}
         if a.drive:
             from gen.sumo_run import record_with_ids
 
             base, ids = record_with_ids(a.location, a.period, a.seed, a.minutes, a.warmup_s)
             extra["closed_loop"] = closed_loop_report(res, base, ids, site)
         write_outputs(res, a.out, extra)
-        print(json.dumps({"metrics": res.metrics, "real_time_factor": res.rtf,
+        print(json.dumps({"metrics": res.metrics.to_dict(), "real_time_factor": res.rtf,
                           **({"closed_loop": extra["closed_loop"]} if a.drive else {})}, indent=2, default=str))
         return 0
 

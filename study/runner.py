@@ -28,8 +28,10 @@ import numpy as np
 
 from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes
 from model import registry
-from model.precision import resolve
-from model.train import TrainConfig, domain_accuracy, ego_errors, load_checkpoint, pick_device, train
+from model.checkpoint import load_checkpoint
+from model.evaluate import domain_accuracy, ego_errors
+from model.precision import pick_device, resolve
+from model.train import TrainConfig, train
 from model.metrics import TrajectoryMetrics
 from study.paired import WindowErrors
 from study.splits import (DomainSplit, duplicate_share, labelled_vehicles, leak_share, mask_unlabelled, time_blocks,
@@ -192,7 +194,7 @@ def file_digest(path: Path) -> str:
 
 def _simulated(domain: Domain, preset: Preset, seed: int, cache: Path, congestion: float | None = None) -> Scenes:
     """Scenes of one simulated run (cached under a name keyed by its settings)."""
-    from gen.cli import RunSpec, run_one
+    from gen.simulate import RunSpec, run_one
 
     minutes = preset.minutes if congestion is None else preset.augment_minutes
     tag = f"c{congestion:.2f}" if congestion is not None else "p"
@@ -206,7 +208,7 @@ def _simulated(domain: Domain, preset: Preset, seed: int, cache: Path, congestio
 
 def _real(domain: Domain, paths: list[Path], preset: Preset, cache: Path) -> Scenes:
     """Scenes of a real period from the user's NGSIM files (cached by the files' contents)."""
-    from gen.ngsim import read_ngsim
+    from gen.ngsim_read import read_ngsim
 
     key = _hash({"files": [file_digest(p) for p in paths], "d": asdict(domain), "s": preset.stride_s,
                  "window": asdict(WindowConfig(stride_s=preset.stride_s)), "protocol": PROTOCOL_VERSION})

@@ -5,9 +5,10 @@ vehicle mix, the distribution of driver types for car following (IDM) and lane c
 and the downstream bottleneck that makes the queue that spills back into the section.
 
 ``FIRST_SETTINGS`` are taken from the facts in ``shared/ngsim/README.md`` (flows, the IDM fit on the
-I-80 car-following pairs, vehicle mix); ``PERIODS``, the presets, are those with the parameters
-fitted by ``calibrate`` (``gen/calibrate.py``) to the real macroscopic fields applied, read from
-``calibrated.json`` beside this file.
+I-80 car-following pairs, vehicle mix); ``PERIODS``, the presets, are those with each period's
+fitted parameters applied (:func:`with_params`), read from the plain file :data:`PRESETS_FILE`
+(``presets.json`` beside this file). The parameters are fitted to the real macroscopic fields by
+``calibrate`` (:mod:`gen.calibration`), whose ``calibrate --install FILE`` alone writes that file.
 """
 
 from __future__ import annotations
@@ -122,7 +123,9 @@ FIRST_SETTINGS: dict[tuple[str, str], PeriodSettings] = {
     ),
 }
 
-CALIBRATED_FILE = Path(__file__).with_name("calibrated.json")
+PRESETS_FILE = Path(__file__).with_name("presets.json")
+"""The presets: ``{"LOCATION:PERIOD": {parameter: value}}``, each recorded period's fitted
+parameters (:data:`FITTED_PARAMS`), applied on top of :data:`FIRST_SETTINGS` by :func:`with_params`."""
 
 
 FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
@@ -152,39 +155,27 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
         hov_share=float(params.get("hov_share", base.hov_share)), drivers=drivers)
 
 
-def preset_params(entry: dict) -> dict:
-    """The macroscopic parameters a period's calibration entry makes the preset: the candidate
-    with the best mean objective over several seeds where ``calibrate --validate`` has run on the
-    current rounds, else the best single trial."""
-    val = entry.get("validation")
-    if val and val.get("trials_of_rounds") == len(entry.get("rounds", [])):
-        return val["best"]["params"]
-    return entry["best"]["params"]
-
-
-def fitted_params(entry: dict) -> dict:
-    """Every fitted parameter of a period's entry: :func:`preset_params`, and the driver stage's
-    drivers on top where that stage was run on this same macroscopic fit."""
-    params = dict(preset_params(entry))
-    drv = entry.get("drivers")
-    if drv and drv.get("base_params") == params:
-        params.update(drv["best"]["params"])
-    return params
-
-
-def _calibrated(path: Path = CALIBRATED_FILE) -> dict[tuple[str, str], PeriodSettings]:
-    """The presets: first settings with the fitted parameters of ``calibrated.json`` applied."""
-    out = dict(FIRST_SETTINGS)
-    if path.exists():
-        fitted = json.loads(path.read_text()).get("periods", {})
-        for key, entry in fitted.items():
-            loc, per = key.split(":")
-            if (loc, per) in out:
-                out[(loc, per)] = with_params(out[(loc, per)], fitted_params(entry))
+def read_presets(path: Path = PRESETS_FILE) -> dict[tuple[str, str], dict]:
+    """The fitted parameters of each period in a presets file (none where there is no file)."""
+    if not path.exists():
+        return {}
+    out = {}
+    for key, params in json.loads(path.read_text()).items():
+        loc, _, per = key.partition(":")
+        if (loc, per) not in FIRST_SETTINGS:
+            raise ValueError(f"{path}: {key!r} is not a recorded period LOCATION:PERIOD")
+        if bad := sorted(set(params) - set(FITTED_PARAMS)):
+            raise ValueError(f"{path}: {key!r} sets unknown parameter(s) {bad}")
+        out[(loc, per)] = params
     return out
 
 
-PERIODS: dict[tuple[str, str], PeriodSettings] = _calibrated()
+def apply_presets(presets: dict[tuple[str, str], dict]) -> dict[tuple[str, str], PeriodSettings]:
+    """Every recorded period's settings: :data:`FIRST_SETTINGS` with ``presets``' parameters applied."""
+    return {key: with_params(s, presets[key]) if key in presets else s for key, s in FIRST_SETTINGS.items()}
+
+
+PERIODS: dict[tuple[str, str], PeriodSettings] = apply_presets(read_presets())
 
 ALIASES: dict[str, dict[str, str]] = {
     "uncongested": {"i80": "0400-0415", "us101": "0750-0805"},

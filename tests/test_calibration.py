@@ -1,5 +1,6 @@
 """Edie's definitions against hand-made trajectories, the calibration report on a short run, the
-congestion knob's ends, and the shipped calibration."""
+congestion knob's ends, the calibration records (typed trials and rounds, merging), the search's
+draws, and the shipped calibration: its round log, and the presets installed from it."""
 
 import json
 
@@ -7,8 +8,10 @@ import numpy as np
 import pytest
 
 from gen.macro import edie, fields, profile_kmh, speed_percentiles
-from sumo_scenarios.periods import CALIBRATED_FILE, FIRST_SETTINGS, PERIODS, congestion_settings, preset_params
-from tests.conftest import make_table, need_shared
+from gen.calibration.install import ROUNDS_FILE
+from gen.calibration.records import Round, Trial, fitted_params, preset_params
+from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
+from tests.factories import make_table, need_shared
 
 
 def two_vehicles():
@@ -40,8 +43,9 @@ def test_fields_hand_computed():
     assert p["p10_kmh"] <= p["p50_kmh"] <= p["p90_kmh"]
 
 
+@pytest.mark.slow
 def test_congestion_knob_ends_on_the_same_seed(tmp_path):
-    from gen.cli import RunSpec, run_one
+    from gen.simulate import RunSpec, run_one
     import pandas as pd
 
     speeds = {}
@@ -53,14 +57,15 @@ def test_congestion_knob_ends_on_the_same_seed(tmp_path):
 
 
 def test_shipped_calibration_is_applied():
-    assert CALIBRATED_FILE.exists()
-    fitted = json.loads(CALIBRATED_FILE.read_text())["periods"]
+    assert ROUNDS_FILE.exists() and PRESETS_FILE.exists()
+    fitted = json.loads(ROUNDS_FILE.read_text())["periods"]
     assert len(fitted) == 6
     for key, entry in fitted.items():
         loc, per = key.split(":")
         params = preset_params(entry)
         assert PERIODS[(loc, per)].bottleneck_lanes == params["bottleneck_lanes"]
         assert PERIODS[(loc, per)].main_vph == pytest.approx(params["main_vph"])
+        assert PERIODS[(loc, per)] == with_params(FIRST_SETTINGS[(loc, per)], fitted_params(entry))
         if "validation" in entry and entry["validation"]["trials_of_rounds"] == len(entry["rounds"]):
             v = entry["validation"]
             assert v["best"]["mean_objective"] == min(c["mean_objective"] for c in v["candidates"])
@@ -73,38 +78,90 @@ def test_shipped_calibration_is_applied():
     assert lo.main_vph < hi.main_vph
 
 
-def test_merge_keeps_every_round_and_the_best():
-    from gen.calibrate import merge_entry
+def test_shipped_presets_are_the_install_of_the_shipped_round_log(tmp_path, capsys):
+    """The presets the sites read are exactly what ``calibrate --install`` makes of the round log
+    beside them (so the two cannot drift apart), and the round log reinstalls byte for byte."""
+    from gen.calibration.install import install, presets_of
+    from sumo_scenarios.periods import apply_presets, read_presets
 
-    r1 = {"best": {"objective": 0.3}, "trials": [{"objective": 0.3}, {"objective": 0.5}], "command": "a", "search": {}}
-    r2 = {"best": {"objective": 0.4}, "trials": [{"objective": 0.4}], "command": "b", "search": {}}
+    presets, rounds = tmp_path / "presets.json", tmp_path / "rounds.json"
+    assert install(ROUNDS_FILE, presets=presets, rounds=rounds) == 0
+    assert presets.read_bytes() == PRESETS_FILE.read_bytes()
+    assert rounds.read_bytes() == ROUNDS_FILE.read_bytes()
+    result = json.loads(ROUNDS_FILE.read_text())
+    assert json.loads(PRESETS_FILE.read_text()) == presets_of(result)
+    assert apply_presets(read_presets(presets)) == PERIODS
+
+
+def test_presets_are_plain_parameters(tmp_path):
+    """The sites read parameters only: a results file (rounds, trials) is not a presets file."""
+    from sumo_scenarios.periods import read_presets
+
+    assert read_presets(tmp_path / "absent.json") == {}
+    with pytest.raises(ValueError, match="not a recorded period"):
+        read_presets(ROUNDS_FILE)
+    (tmp_path / "p.json").write_text(json.dumps({"i80:0400-0415": {"rounds": []}}))
+    with pytest.raises(ValueError, match="unknown parameter"):
+        read_presets(tmp_path / "p.json")
+
+
+def test_trials_and_rounds_read_and_write_the_shipped_json():
+    result = json.loads(ROUNDS_FILE.read_text())
+    for entry in result["periods"].values():
+        for r in entry["rounds"] + entry.get("superseded", []):
+            assert Round.from_dict(r).to_dict() == r
+        assert Trial.from_dict(entry["best"]).to_dict() == entry["best"]
+        for t in entry.get("drivers", {}).get("trials", []):
+            assert Trial.from_dict(t).to_dict() == t
+        for c in entry["validation"]["candidates"]:
+            assert all(Trial.from_dict(t).to_dict() == t for t in c["runs"])
+    with pytest.raises(ValueError, match="unknown key"):
+        Trial.from_dict(dict(entry["best"], speed=1))
+    with pytest.raises(ValueError, match="lacks"):
+        Round.from_dict({"command": "c", "trials": []})
+
+
+def _trial(objective: float) -> Trial:
+    return Trial(params={}, objective=objective, sim={}, real={}, teleports=0, collisions=0, wall_s=0.0)
+
+
+def _round(command: str, *objectives: float, **kw) -> Round:
+    return Round(**{"command": command, "seed": 0, "minutes": 5.0, "search": {}, "trials": [_trial(o) for o in objectives], **kw})
+
+
+def test_merge_keeps_every_round_and_the_best():
+    from gen.calibration.records import merge_entry
+
+    r1 = _round("a", 0.3, 0.5)
+    r2 = _round("b", 0.4)
     m = merge_entry(merge_entry(None, r1), r2)
     assert m["best"]["objective"] == 0.3 and [r["command"] for r in m["rounds"]] == ["a", "b"]
     # a round on a newer network sets the older ones aside, whatever their objective
-    r3 = {"best": {"objective": 0.9}, "trials": [{"objective": 0.9}], "command": "c", "search": {}, "network": 2}
+    r3 = _round("c", 0.9, network=2)
     m3 = merge_entry(m, r3)
     assert m3["best"]["objective"] == 0.9 and [r["command"] for r in m3["rounds"]] == ["c"]
     assert [r["command"] for r in m3["superseded"]] == ["a", "b"]
     # another seed set is another scoring: the earlier rounds and their validation are set aside
     how = {"network": 2, "terms": ["macro"], "seeds": [0, 1], "minutes": 15.0}
     m3["validation"] = {"trials_of_rounds": 1}
-    r4 = {"best": {"objective": 1.2}, "trials": [{"objective": 1.2}], "command": "d", "search": {}, "network": 2, "scoring": how}
+    r4 = _round("d", 1.2, network=2, scoring=how)
     m4 = merge_entry(m3, r4)
     assert m4["best"]["objective"] == 1.2 and [r["command"] for r in m4["rounds"]] == ["d"]
     assert [r["command"] for r in m4["superseded"]] == ["a", "b", "c"] and "validation" not in m4
     assert m4["superseded_validation"] == {"trials_of_rounds": 1}
-    r5 = dict(r4, command="e", trials=[{"objective": 1.1}])
+    r5 = _round("e", 1.1, network=2, scoring=how)
     assert [r["command"] for r in merge_entry(m4, r5)["rounds"]] == ["d", "e"]
 
 
 def test_candidates_scored_on_several_seeds(monkeypatch):
-    import gen.calibrate as cal
+    import gen.calibration.runs as cal
+    from gen.calibration.search import JOINT_DRIVERS, candidates
 
     def fake_score(args):
         _, _, params, seed, *_ = args
         v = params["main_vph"] / 100 + seed
-        return {"params": params, "seed": seed, "objective": v, "sim": {"speed_kmh": 10.0 * v}, "real": {"speed_kmh": 1.0},
-                "teleports": seed, "collisions": 0, "wall_s": 1.0}
+        return Trial(params=params, seed=seed, objective=v, sim={"speed_kmh": 10.0 * v}, real={"speed_kmh": 1.0},
+                     teleports=seed, collisions=0, wall_s=1.0)
 
     class Serial:
         map = staticmethod(lambda f, xs: [f(x) for x in xs])
@@ -112,26 +169,27 @@ def test_candidates_scored_on_several_seeds(monkeypatch):
     monkeypatch.setattr(cal, "score", fake_score)
     cands = [{"main_vph": 100.0}, {"main_vph": 300.0}]
     one = cal.score_candidates(Serial, "i80", "0400-0415", cands, [4], 15.0, "m")
-    assert [t["objective"] for t in one] == [5.0, 7.0] and "runs" not in one[0]
+    assert [t.objective for t in one] == [5.0, 7.0] and "runs" not in one[0].to_dict()
     two = cal.score_candidates(Serial, "i80", "0400-0415", cands, [0, 2], 15.0, "m")
-    assert [t["objective"] for t in two] == [2.0, 4.0] and two[1]["objective_by_seed"] == {"0": 3.0, "2": 5.0}
-    assert two[0]["sim"]["speed_kmh"] == 20.0 and two[0]["teleports"] == 2
-    assert cal.runs_by_seed(two[1], {"seed": 9}) == {0: two[1]["runs"][0], 2: two[1]["runs"][1]}
-    assert cal.runs_by_seed(one[0], {"seed": 4}) == {4: one[0]}
+    assert [t.objective for t in two] == [2.0, 4.0] and two[1].objective_by_seed == {"0": 3.0, "2": 5.0}
+    assert two[0].sim["speed_kmh"] == 20.0 and two[0].teleports == 2 and "seed" not in two[0].to_dict()
+    assert cal.runs_by_seed(two[1], _round("r", seed=9)) == {0: two[1].runs[0], 2: two[1].runs[1]}
+    assert cal.runs_by_seed(one[0], Round("r", 4, 15.0, {}, [])) == {4: one[0]}
     # the joint driver fit draws the spread and jam distance too, inside their box
     from sumo_scenarios.periods import resolve_period
 
     base = resolve_period("i80", "0400-0415", calibrated=False)
-    drawn = cal.candidates(base, 6, np.random.default_rng(0), 20, drivers=True)
-    assert all(cal.JOINT_DRIVERS["min_gap_m"][0] <= c["min_gap_m"] <= cal.JOINT_DRIVERS["min_gap_m"][1] for c in drawn)
-    near = cal.candidates(base, 6, np.random.default_rng(1), 5, around=drawn[0])
+    drawn = candidates(base, 6, np.random.default_rng(0), 20, drivers=True)
+    assert all(JOINT_DRIVERS["min_gap_m"][0] <= c["min_gap_m"] <= JOINT_DRIVERS["min_gap_m"][1] for c in drawn)
+    near = candidates(base, 6, np.random.default_rng(1), 5, around=drawn[0])
     assert all(set(c) == set(drawn[0]) for c in near)
 
 
+@pytest.mark.slow
 def test_report_on_a_short_run(tmp_path, capsys):
     macro = need_shared("ngsim", "macro")
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
-    from gen.calibration_report import main
+    from gen.calibration.report_cli import main
 
     out = tmp_path / "report"
     assert main(["--macro", str(macro), "--pairs", str(pairs), "--periods", "i80:0400-0415,us101:0750-0805",
@@ -147,19 +205,21 @@ def test_report_on_a_short_run(tmp_path, capsys):
 
 
 def test_driver_fit_applies_only_on_its_own_macroscopic_fit(tmp_path):
-    from sumo_scenarios.periods import _calibrated
+    from gen.calibration.install import presets_of
+    from sumo_scenarios.periods import apply_presets, read_presets
 
     fit = {"main_vph": 8000.0, "onramp_vph": 700.0, "bottleneck_lanes": 5, "bottleneck_speed_mps": 15.0, "tau_s": 1.2}
     drivers = {"base_params": fit, "best": {"params": dict(fit, tau_s=1.1, tau_sd=0.3, min_gap_m=2.2)}}
-    f = tmp_path / "c.json"
+    f = tmp_path / "presets.json"
     for base, applied in ((fit, True), (dict(fit, main_vph=9000.0), False)):
-        f.write_text(json.dumps({"periods": {"i80:0400-0415": {"best": {"params": base}, "drivers": drivers}}}))
-        d = _calibrated(f)[("i80", "0400-0415")].drivers
+        result = {"periods": {"i80:0400-0415": {"best": {"params": base}, "drivers": drivers}}}
+        f.write_text(json.dumps(presets_of(result)))
+        d = apply_presets(read_presets(f))[("i80", "0400-0415")].drivers
         assert (d.tau_s[:2], d.min_gap_m[0]) == (((1.1, 0.3), 2.2) if applied else ((1.2, 0.57), 1.7))
 
 
 def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
-    from gen.calibrate import main
+    from gen.calibration.cli import main
 
     for argv, msg in ((["--fix", "bogus=1"], "--fix 'bogus=1'"), (["--drivers"], "--drivers needs --pairs"),
                       (["--pairs", str(tmp_path / "none.parquet")], "--pairs"),
@@ -174,7 +234,7 @@ def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
 
 def test_lane_shares():
     macro = need_shared("ngsim", "macro")
-    from gen.calibrate import aux_error
+    from gen.calibration.objective import aux_error
     from gen.macro import lane_shares
 
     # vehicle time: lane 1 40 rows, lane 3 20, lane 6 20, lanes 7 and 8 10 each (lane 6-8 together)
@@ -187,17 +247,17 @@ def test_lane_shares():
 
 
 def test_validation_scores_as_the_rounds_did(tmp_path, capsys):
-    from gen.calibrate import main
+    from gen.calibration.cli import main
 
     how = {"network": 2, "terms": ["macro", "headways"], "seeds": [0, 1], "minutes": 15.0}
     out = tmp_path / "c.json"
-    out.write_text(json.dumps({"periods": {"i80:0400-0415": {"rounds": [{"scoring": how, "trials": []}]}}}))
+    out.write_text(json.dumps({"periods": {"i80:0400-0415": {"rounds": [_round("r", scoring=how).to_dict()]}}}))
     assert main(["--macro", str(tmp_path), "--out", str(out), "--validate", "3", "--workers", "1"]) == 2
     assert "scored headways: --validate needs --pairs" in capsys.readouterr().err
 
 
 def test_ramp_and_lane_change_parameters_reach_the_drivers():
-    import gen.calibrate as cal
+    import gen.calibration.search as cal
     from sumo_scenarios.build import driver_types
     from sumo_scenarios.periods import resolve_period, with_params
 
@@ -224,12 +284,11 @@ def test_shipped_i80_rounds_are_reproducible():
     parameters added later leave the earlier rounds' draws alone)."""
     import zlib
 
-    import gen.calibrate as cal
+    import gen.calibration.search as cal
     from sumo_scenarios.periods import resolve_period
-
     from sumo_scenarios.sites import get_site
 
-    fitted = json.loads(CALIBRATED_FILE.read_text())["periods"]
+    fitted = json.loads(ROUNDS_FILE.read_text())["periods"]
     for key, entry in fitted.items():
         loc, per = key.split(":")
         base = resolve_period(loc, per, calibrated=False)
@@ -254,13 +313,16 @@ def test_congestion_knob_passes_through_the_recorded_periods():
 def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
     import contextlib
 
-    import gen.calibrate as cal
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    import gen.calibration.stages
+    from gen.calibration.search import LANE_CHANGE_SEARCH
 
     def fake_score(args):
         _, _, params, seed, *_ = args
         obj = abs(params["tau_s"] - 1.45) + seed  # the start (tau_s 1.45) is the best candidate
-        return {"params": params, "seed": seed, "objective": obj, "sim": {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0},
-                "real": {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}, "teleports": 0, "collisions": 0, "wall_s": 0.0}
+        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
+        return Trial(params=params, seed=seed, objective=obj, sim=fig, real=fig, teleports=0, collisions=0, wall_s=0.0)
 
     class Serial:
         map = staticmethod(lambda f, xs: [f(x) for x in xs])
@@ -268,8 +330,8 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
     class Ctx:
         Pool = staticmethod(lambda n, **kw: contextlib.nullcontext(Serial))
 
-    monkeypatch.setattr(cal, "score", fake_score)
-    monkeypatch.setattr(cal.mp, "get_context", lambda how: Ctx)
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    monkeypatch.setattr(gen.calibration.stages.mp, "get_context", lambda how: Ctx)
     from gen.macro import macro_files
 
     for name in macro_files("us101", "0805-0820") + macro_files("i80", "0400-0415"):
@@ -282,7 +344,7 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
     entry = json.loads(out.read_text())["periods"]["us101:0805-0820"]
     (r,) = entry["rounds"]
     assert r["search"]["tau_s"] == [1.2, 1.3] and r["search"]["offramp_share"] == [0.02, 0.03]
-    assert r["search"]["lc_strategic"] == list(cal.LANE_CHANGE_SEARCH["lc_strategic"])
+    assert r["search"]["lc_strategic"] == list(LANE_CHANGE_SEARCH["lc_strategic"])
     assert r["starts"] == [{"main_vph": 8800.0, "onramp_vph": 250.0, "offramp_share": 0.04, "bottleneck_speed_mps": 13.0, "tau_s": 1.45}]
     drawn = r["trials"][:4]
     assert all(1.2 <= t["params"]["tau_s"] <= 1.3 and t["params"]["bottleneck_lanes"] == 5 for t in drawn)

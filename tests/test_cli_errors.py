@@ -12,14 +12,14 @@ from pathlib import Path
 
 import pytest
 
-from gen.calibrate import main as calibrate_main
-from gen.calibration_report import main as report_main
+from gen.calibration.cli import main as calibrate_main
+from gen.calibration.report_cli import main as report_main
 from gen.cli import main as scenes_main
 from gen.macro import REAL_FILES, macro_files
-from gen.ngsim import write_raw
+from gen.ngsim_write import write_raw
 from gen.ngsim_cli import main as ngsim_main
 from gen.scenes import WindowConfig
-from tests.conftest import make_table
+from tests.factories import make_table
 from tests.test_ngsim import three_period_table, write_export
 
 PROGS = {scenes_main: "gen-scenes", ngsim_main: "gen-ngsim", calibrate_main: "calibrate", report_main: "calibration-report"}
@@ -347,28 +347,34 @@ def _calibrate_cases():
 
 @pytest.mark.parametrize("case", range(len(_calibrate_cases())))
 def test_calibrate_bad_arguments(work, macro, capsys, case):
-    from sumo_scenarios.periods import CALIBRATED_FILE
+    from gen.calibration.install import ROUNDS_FILE
+    from sumo_scenarios.periods import PRESETS_FILE
 
     make, needle = _calibrate_cases()[case]
     argv = compose({"--macro": str(macro), "--out": str(work / "results" / "c.json")}, make(work, macro))
-    presets = CALIBRATED_FILE.read_bytes()
+    shipped = PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()
     before = snapshot(work.parent)
     refused(calibrate_main, argv, capsys, needle)
     assert snapshot(work.parent) == before
-    assert CALIBRATED_FILE.read_bytes() == presets
+    assert (PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()) == shipped
 
 
 def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, monkeypatch, capsys):
     import contextlib
 
-    import gen.calibrate as cal
-    from sumo_scenarios.periods import CALIBRATED_FILE
+    import gen.calibration.cli as cal
+    import gen.calibration.install
+    import gen.calibration.runs
+    import gen.calibration.stages
+    from gen.calibration.install import ROUNDS_FILE
+    from gen.calibration.records import Trial
+    from sumo_scenarios.periods import PRESETS_FILE
 
     def fake_score(args):
         _, _, params, seed, *_ = args
         fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
-        return {"params": params, "seed": seed, "objective": abs(params["tau_s"] - 1.45), "sim": fig, "real": fig,
-                "teleports": 0, "collisions": 0, "wall_s": 0.0}
+        return Trial(params=params, seed=seed, objective=abs(params["tau_s"] - 1.45), sim=fig, real=fig,
+                     teleports=0, collisions=0, wall_s=0.0)
 
     class Serial:
         map = staticmethod(lambda f, xs: [f(x) for x in xs])
@@ -376,9 +382,9 @@ def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, m
     class Ctx:
         Pool = staticmethod(lambda n, **kw: contextlib.nullcontext(Serial))
 
-    monkeypatch.setattr(cal, "score", fake_score)
-    monkeypatch.setattr(cal.mp, "get_context", lambda how: Ctx)
-    presets = CALIBRATED_FILE.read_bytes()
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    monkeypatch.setattr(gen.calibration.stages.mp, "get_context", lambda how: Ctx)
+    shipped = PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()
     before = snapshot(work.parent)
     out = work / "runs" / "calibration" / "calibrated.json"
     round_ = ["--macro", str(macro), "--periods", "i80:0400-0415", "--trials", "2", "--refine", "1"]
@@ -386,20 +392,27 @@ def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, m
     after = snapshot(work.parent)
     assert set(after) - set(before) == {"work/runs", "work/runs/calibration", "work/runs/calibration/calibrated.json"}
     assert all(after[k] == v for k, v in before.items())
-    assert CALIBRATED_FILE.read_bytes() == presets
-    refused(cal.main, round_ + ["--out", str(CALIBRATED_FILE)], capsys, "is the presets file")
+    assert (PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()) == shipped
+    refused(cal.main, round_ + ["--out", str(PRESETS_FILE)], capsys, "is the presets file")
+    refused(cal.main, round_ + ["--out", str(ROUNDS_FILE)], capsys, "is the presets' round log")
     # install: checked first; a file that fits fewer periods than the presets is refused
-    target = work / "presets.json"
-    target.write_bytes(presets)
-    monkeypatch.setattr(cal, "CALIBRATED", target)
+    presets, rounds = work / "presets.json", work / "rounds.json"
+    presets.write_bytes(shipped[0])
+    rounds.write_bytes(shipped[1])
+    monkeypatch.setattr(gen.calibration.install, "PRESETS_FILE", presets)
+    monkeypatch.setattr(gen.calibration.install, "ROUNDS_FILE", rounds)
     refused(cal.main, ["--install", str(out)], capsys, "lacks fits of")
-    assert target.read_bytes() == presets
+    assert (presets.read_bytes(), rounds.read_bytes()) == shipped
     full = work / "full.json"
     assert cal.main(round_ + ["--out", str(full), "--from-presets"]) == 0
     assert cal.main(["--install", str(full)]) == 0
-    assert json.loads(target.read_text()) == json.loads(full.read_text())
-    assert len(json.loads(target.read_text())["periods"]) == 6
-    assert CALIBRATED_FILE.read_bytes() == presets
+    # the round log is the installed file; the presets are its fitted parameters alone
+    assert json.loads(rounds.read_text()) == json.loads(full.read_text())
+    assert len(json.loads(rounds.read_text())["periods"]) == 6
+    assert json.loads(presets.read_text()) == gen.calibration.install.presets_of(json.loads(full.read_text()))
+    assert json.loads(presets.read_text())["us101:0750-0805"] == json.loads(shipped[0])["us101:0750-0805"]
+    assert not list(work.glob("*.tmp"))
+    assert (PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()) == shipped
 
 
 # ------------------------------------------------------------------ calibration-report

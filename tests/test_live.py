@@ -12,11 +12,12 @@ import pytest
 from gen.scenes import WindowConfig, extract_scenes
 from gen.sumo_run import record
 from model import registry
-from model.train import TrainConfig, load_checkpoint, train
+from model.checkpoint import Checkpoint, load_checkpoint
+from model.train import TrainConfig, train
 from study.live import LiveConfig, closed_loop_report, offline_metrics, run_scenario, write_outputs
 from sumo_scenarios.build import build_scenario
 from sumo_scenarios.sites import tiny_site
-from tests.conftest import tiny_settings
+from tests.factories import tiny_settings
 
 SETTINGS = tiny_settings(main_vph=3000.0, bottleneck_lanes=1, bottleneck_speed_mps=8.0)
 
@@ -44,18 +45,19 @@ def checkpoints(tmp_path_factory, tiny_run):
 def test_streaming_equals_offline(scenario, checkpoints, name, every):
     model, norm, ck = load_checkpoint(checkpoints[name])
     res = run_scenario(LiveConfig(checkpoints[name], progress=False, predict_every_s=every), scenario, model, norm, ck)
-    assert res.metrics["count"]["1s"] > (50 if every == 0.2 else 10)
-    assert res.metrics["count"]["0s"] > 0  # every horizon (0s: the first 0.2 s step) is scored, whatever the prediction interval
+    assert res.metrics.count["1s"] > (50 if every == 0.2 else 10)
+    assert res.metrics.count["0s"] > 0  # every horizon (0s: the first 0.2 s step) is scored, whatever the prediction interval
     table, _ = record(scenario, progress=False)
     frames = np.arange(0, int(table["frame"].max()) + 1, int(round(every * 10)))
     off = offline_metrics(table, frames, model, norm, scenario.site, WindowConfig(stride_s=0.2))
-    assert res.metrics["count"] == off["count"]
-    for h, v in off["rmse"].items():
-        assert res.metrics["rmse"][h] == pytest.approx(v, rel=1e-4, abs=1e-5), h
-    assert res.metrics["ade"] == pytest.approx(off["ade"], rel=1e-4)
+    assert res.metrics.count == off.count
+    for h, v in off.rmse.items():
+        assert res.metrics.rmse[h] == pytest.approx(v, rel=1e-4, abs=1e-5), h
+    assert res.metrics.ade == pytest.approx(off.ade, rel=1e-4)
     assert res.rtf > 0 and len(res.step_latency_ms) > 10
 
 
+@pytest.mark.slow
 def test_closed_loop_and_overlay(tmp_path, scenario, checkpoints):
     model, norm, ck = load_checkpoint(checkpoints["const_vel"])
     res = run_scenario(LiveConfig(checkpoints["const_vel"], drive=3, progress=False), scenario, model, norm, ck)
@@ -108,11 +110,7 @@ def _check_in_browser(page, tmp_path):
 
 
 def test_checkpoint_with_other_windows_is_refused(tmp_path, scenario, checkpoints):
-    import torch
-
-    ck = torch.load(checkpoints["const_vel"], weights_only=True)
-    ck["history"] = 10
-    torch.save(ck, tmp_path / "other.pt")
+    dataclasses.replace(Checkpoint.load(checkpoints["const_vel"]), history=10).save(tmp_path / "other.pt")
     model, norm, ck2 = load_checkpoint(tmp_path / "other.pt")
     with pytest.raises(ValueError, match="trained on 10 history"):
         run_scenario(LiveConfig(tmp_path / "other.pt", progress=False), scenario, model, norm, ck2)
@@ -128,7 +126,7 @@ def test_empty_section(tmp_path, checkpoints):
     sc = build_scenario(tiny_site(), tiny_settings(main_vph=0.0, onramp_vph=0.0), 1, 0.2, tmp_path)
     model, norm, ck = load_checkpoint(checkpoints["const_vel"])
     res = run_scenario(LiveConfig(checkpoints["const_vel"], progress=False), sc, model, norm, ck)
-    assert res.metrics["count"]["1s"] == 0 and not np.isfinite(res.metrics["ade"])
+    assert res.metrics.count["1s"] == 0 and not np.isfinite(res.metrics.ade)
 
 
 def test_gui_draws_predicted_paths(scenario, checkpoints, monkeypatch):
@@ -174,3 +172,23 @@ def test_section_circle_holds_the_section_lanes(scenario):
                     seen += 1
                     assert np.hypot(x - cx, y - cy) < r
     assert seen > 100 and r < site.section_length_m / 2 + 30
+
+
+def test_path_drawer_updates_and_removes_polygons():
+    """The ``--gui`` drawing without sumo-gui: paths are added once, then reshaped, then removed
+    when their vehicle is no longer predicted (a stand-in records the TraCI calls)."""
+    from types import SimpleNamespace
+
+    from study.live_gui import PathDrawer
+
+    calls = []
+    polygon = SimpleNamespace(add=lambda pid, shape, *a, **k: calls.append(("add", pid, shape[0])),
+                              setShape=lambda pid, shape: calls.append(("set", pid, shape[0])),
+                              remove=lambda pid: calls.append(("remove", pid)))
+    d = PathDrawer(SimpleNamespace(polygon=polygon), tiny_site())
+    origin = tiny_site().origin_x_m
+    d.draw({1: np.array([[1.0, 10.0]]), 2: np.array([[2.0, 20.0]])})
+    d.draw({2: np.array([[3.0, 30.0]])})
+    assert calls == [("add", "pred_1", (10.0 + origin, -1.0)), ("add", "pred_2", (20.0 + origin, -2.0)),
+                     ("set", "pred_2", (30.0 + origin, -3.0)), ("remove", "pred_1")]
+    assert d.drawn == {"pred_2"} and d.most == 2

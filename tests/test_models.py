@@ -11,9 +11,11 @@ from model import registry
 from model.batch import Normalizer, make_batch
 from model.layers import grad_reverse
 from model.losses import ego_mse_m, grl_schedule
-from model.metrics import TrajectoryMetrics, horizon_frames
-from model.train import CheckpointError, TrainConfig, evaluate, load_checkpoint, predict, train
-from tests.conftest import make_table, straight
+from model.metrics import MetricsResult, TrajectoryMetrics, horizon_frames
+from model.checkpoint import CheckpointError, load_checkpoint
+from model.evaluate import evaluate, predict
+from model.train import TrainConfig, train
+from tests.factories import make_table, straight
 
 NAMES = list(REGISTRY := registry.REGISTRY)
 
@@ -60,6 +62,7 @@ def test_shapes_finite_backward(name, sc):
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in m.parameters())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", [n for n in NAMES if n != "const_vel"])
 def test_overfits_one_batch(name, sc):
     torch.manual_seed(0)
@@ -112,7 +115,7 @@ def test_constant_velocity_exact_on_straight_tracks():
     assert np.abs(pred - s.fut_pos)[mask].max() < 1e-3
     assert s.agent_id.shape[1] > 1  # neighbours too, not only egos
     ev = evaluate(m, s, Normalizer.fit(s))
-    assert ev["ade"] < 1e-3 and ev["rmse"]["5s"] < 1e-3
+    assert ev.ade < 1e-3 and ev.rmse["5s"] < 1e-3
 
 
 @pytest.mark.parametrize("name", ["gcn_transformer_da", "lstm", "const_vel"])
@@ -124,7 +127,7 @@ def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
     lab = np.arange(len(src)) % 2 == 0
     r = train(name, cfg, src, tgt, tc, tmp_path / "a.pt", domain=dom, labelled=lab, data={"what": "test"}, progress=False)
     m, norm, ck = load_checkpoint(tmp_path / "a.pt")
-    assert ck["model"] == name and ck["data"]["what"] == "test" and ck["history"] == 15
+    assert ck.model == name and ck.data["what"] == "test" and ck.history == 15
     p1 = predict(m, tgt, norm)
     m2, norm2, _ = load_checkpoint(tmp_path / "a.pt")
     assert np.array_equal(p1, predict(m2, tgt, norm2))
@@ -173,6 +176,9 @@ def test_metrics_hand_computed():
     r = [out["rmse"][f"{h}s"] for h in range(6)]
     assert out["rmse_average"] == pytest.approx(np.mean(r))
     assert horizon_frames(0.2, 25) == {0: 0, 1: 4, 2: 9, 3: 14, 4: 19, 5: 24}
+    res = m.result()  # the typed result is the dict written into result files, key for key
+    assert res.to_dict() == out and list(res.to_dict()) == list(out) and MetricsResult.from_dict(out) == res
+    assert res.ade == out["ade"] and res.count["3s"] == 1
 
 
 def test_loss_is_isotropic_in_metres(sc):

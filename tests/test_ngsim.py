@@ -7,13 +7,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gen.ngsim import (EXPORT_EXTRA, RAW_COLUMNS, NgsimFormatError, lanes_from_local_x, read_export,
-                       read_metric_subset, read_ngsim, read_raw, smooth_positions, write_raw)
 from gen.ngsim_cli import main as ngsim_main
+from gen.ngsim_format import EXPORT_EXTRA, RAW_COLUMNS
+from gen.ngsim_read import NgsimFormatError, lanes_from_local_x, read_export, read_metric_subset, read_ngsim, read_raw
+from gen.ngsim_write import write_raw
+from gen.smooth import smooth_positions
 from gen.table import conform
-from tests.conftest import make_table, need_shared
-
-FT = 0.3048
+from tests.factories import make_table, need_shared
 
 
 def three_period_table(location="i80", periods=("0400-0415", "0500-0515", "0515-0530")):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes
-from tests.conftest import make_table, straight
+from tests.factories import make_table, straight
 
 CFG = WindowConfig()  # 3 s + 5 s at 5 Hz, 30 m, stride 8 s
 
@@ -88,6 +88,21 @@ def test_save_load_round_trip_is_byte_reproducible(tmp_path):
     assert back.history == 15 and back.future == 25
     both = Scenes.concat([sc, back])
     assert len(both) == 2 * len(sc)
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path):
+    """:func:`gen.output.atomic_path`, which every single-file writer in gen/ goes through."""
+    from gen.output import atomic_path, write_text_atomic
+
+    target = tmp_path / "out.txt"
+    write_text_atomic(target, "old\n")
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_path(target) as tmp:
+            tmp.write_text("half")
+            raise KeyboardInterrupt
+    assert target.read_text() == "old\n" and sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
+    write_text_atomic(target, "new\n")
+    assert target.read_text() == "new\n" and sorted(p.name for p in tmp_path.iterdir()) == ["out.txt"]
 
 
 def test_tiny_run_windows(tiny_run):

@@ -9,7 +9,7 @@ from gen.scenes import WindowConfig, extract_scenes
 from study.paired import WindowErrors, paired_difference
 from study.splits import (duplicate_share, guard_frames, labelled_vehicles, leak_share, mask_unlabelled, time_blocks,
                           vehicle_keys)
-from tests.conftest import make_table, need_shared
+from tests.factories import make_table, need_shared
 
 WINDOW = dataclasses.replace(WindowConfig(), stride_s=2.0)
 
@@ -48,7 +48,7 @@ def test_time_blocks_leak_nothing_where_the_old_rule_leaks():
 
 
 def test_real_subset_splits_do_not_leak():
-    from gen.ngsim import read_ngsim
+    from gen.ngsim_read import read_ngsim
 
     table, _ = read_ngsim([need_shared("ngsim", "us101_subset_metric.csv.gz")], "us101")
     table = table[table["period"].astype(str) == "0750-0805"]

@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gen.ngsim import write_raw
+from gen.ngsim_write import write_raw
 from gen.table import conform
 from study.cli import main
-from tests.conftest import make_table, need_shared
+from tests.factories import make_table, need_shared
 
 MODELS = "const_vel,gcn_transformer_da"
 
@@ -30,6 +30,7 @@ def cross_period(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_cross_period_outputs(cross_period):
     out = cross_period
     t = _tables(out)
@@ -73,10 +74,10 @@ def test_cross_period_outputs(cross_period):
     assert "0" not in js["gap_closed"]  # no target-only reference without labels
     ck = list((out / "cells").glob("source+target/gcn_transformer_da/lab1-seed0-*/model.pt"))
     assert len(ck) == 1
-    from model.train import load_checkpoint
+    from model.checkpoint import load_checkpoint
 
     model, norm, meta = load_checkpoint(ck[0])
-    assert meta["data"]["study"] == "cross-period" and meta["data"]["labelled"] == 1.0
+    assert meta.data["study"] == "cross-period" and meta.data["labelled"] == 1.0
     # egos scored, each window once: the count per horizon is the number of test windows
     r = json.loads(ck[0].with_name("result.json").read_text())
     assert r["target_test"]["count"]["5s"] == r["target_test"]["windows"] == js["summary"]["splits"]["target"]["test"]["windows"]
@@ -91,6 +92,7 @@ def test_cross_period_outputs(cross_period):
     assert js["summary"]["leaks"]["target_test"]["duplicated_windows"] == 0.0
 
 
+@pytest.mark.slow
 def test_tables_markdown_csv_json_agree(cross_period):
     out = cross_period
     t = _tables(out)
@@ -109,6 +111,7 @@ def test_tables_markdown_csv_json_agree(cross_period):
                 assert f"{models[m][key]['mean']:.4f}" in md
 
 
+@pytest.mark.slow
 def test_resume_after_interrupted_cell_gives_same_tables(cross_period, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(cross_period, copy)
@@ -123,6 +126,7 @@ def test_resume_after_interrupted_cell_gives_same_tables(cross_period, tmp_path)
                 assert b[name][m][row]["mean"] == pytest.approx(a[name][m][row]["mean"], rel=1e-5), (name, m, row)
 
 
+@pytest.mark.slow
 def test_other_settings_are_never_reused(cross_period, tmp_path):
     copy = tmp_path / "copy"
     shutil.copytree(cross_period, copy)
@@ -142,6 +146,7 @@ def test_other_settings_are_never_reused(cross_period, tmp_path):
     assert len(list((copy / "cells").glob("source+target/const_vel/lab0.5-seed0-*"))) == 1
 
 
+@pytest.mark.slow
 def test_cross_city_simulated(tmp_path):
     out = tmp_path / "cc"
     assert main(["cross-city", "--quick", "--seeds", "0", "--models", "const_vel,grip", "--augment-source", "sumo:0.3",

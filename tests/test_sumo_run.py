@@ -3,12 +3,13 @@
 import numpy as np
 import pandas as pd
 
-from gen.ngsim import read_raw, write_raw
+from gen.ngsim_read import read_raw
+from gen.ngsim_write import write_raw
 from gen.sumo_run import record
 from gen.table import COLUMNS
 from sumo_scenarios.build import build_scenario
 from sumo_scenarios.sites import tiny_site
-from tests.conftest import tiny_settings
+from tests.factories import tiny_settings
 
 
 def test_recorded_table_is_canonical_and_plausible(tiny_run):

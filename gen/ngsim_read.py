@@ -1,4 +1,4 @@
-"""NGSIM formats: adapters from the public files onto the canonical table, and the raw-format writer.
+"""NGSIM readers: adapters from the public files onto the canonical table.
 
 Readers (all return the canonical table of :mod:`gen.table`, SI units, plus a :class:`ReadSummary`):
 
@@ -9,12 +9,12 @@ Readers (all return the canonical table of :mod:`gen.table`, SI units, plus a :c
 - the partial metric files (``local_x(m)``-style columns, metres, lanes dropped), as shipped in
   ``shared/ngsim/us101_subset_metric.csv.gz``.
 
-Periods are told apart by ``Global_Time - 100 * Frame_ID`` (constant within a period): the
-recording's start, in Pacific daylight time (UTC-7 on both recording days), is matched to the
-NGSIM period that starts within 5 minutes of it.
+Periods are told apart by ``Global_Time - 100 * Frame_ID`` (constant within a period), matched to
+the NGSIM period that starts within 5 minutes of it (:func:`gen.ngsim_format.period_from_start`).
 
-Bad input raises :class:`NgsimFormatError` naming the file, line and column; repairs (duplicates
-dropped, NaN rows dropped) are counted in the summary, never silent.
+Bad input (a missing or NaN value, text, a truncated line, feet given as metres) raises
+:class:`NgsimFormatError` naming the file, line and column: no row is rejected silently. The one
+repair, dropping exact duplicate rows, is counted in the :class:`ReadSummary`.
 """
 
 from __future__ import annotations
@@ -29,23 +29,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.table import FRAME_DT_S, categorical, conform, derive_leaders
-from sumo_scenarios.periods import period_names
-
-FT = 0.3048  # m per ft
-PDT_OFFSET_MS = -7 * 3600 * 1000  # both recording days fall in daylight saving time
-
-RAW_COLUMNS = [
-    "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",
-    "Global_Y", "v_Length", "v_Width", "v_Class", "v_Vel", "v_Acc", "Lane_ID", "Preceding",
-    "Following", "Space_Headway", "Time_Headway",
-]
-EXPORT_EXTRA = ["O_Zone", "D_Zone", "Int_ID", "Section_ID", "Direction", "Movement", "Location"]
-LOCATIONS = {"i-80": "i80", "us-101": "us101", "i80": "i80", "us101": "us101"}
-NO_HEADWAY = 9999.99
-
-# Recording dates at local midnight, ms since epoch (UTC), for the raw-format export.
-RECORDING_DAY_MS = {"i80": 1113350400000, "us101": 1118793600000}  # 2005-04-13, 2005-06-15 (UTC 00:00)
+from gen.ngsim_format import EXPORT_EXTRA, LOCATIONS, NO_HEADWAY, RAW_COLUMNS, period_from_start
+from gen.table import FRAME_DT_S, FT_M, categorical, conform, derive_leaders
 
 
 class NgsimFormatError(ValueError):
@@ -61,6 +46,8 @@ class ReadSummary:
     rows_kept: int = 0
     duplicates_dropped: int = 0
     rows_rejected: dict[str, int] = field(default_factory=dict)
+    """Always empty: no row is rejected, a bad one stops the read (:class:`NgsimFormatError`).
+    Kept so that ``meta.json``'s ``summary`` keeps the keys it has always had."""
     other_locations_skipped: int = 0
     other_periods_skipped: int = 0
     """Rows of periods other than the one asked for (``gen-ngsim --period``), not counted in
@@ -72,28 +59,6 @@ class ReadSummary:
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
-
-
-# ---------------------------------------------------------------- period names
-
-
-def _period_from_start(location: str, start_ms: int) -> str | None:
-    """NGSIM period whose start is within 5 minutes of ``start_ms`` (epoch ms), 12-hour clock."""
-    local_min = ((start_ms + PDT_OFFSET_MS) // 60000) % (24 * 60)
-    for name in period_names(location):
-        hh, mm = int(name[:2]), int(name[2:4])
-        for h24 in (hh, hh + 12):
-            if abs(local_min - (h24 * 60 + mm)) <= 5:
-                return name
-    return None
-
-
-def period_start_ms(location: str, period: str) -> int:
-    """Epoch ms of frame 0 of an NGSIM period (pm for I-80, am for US-101), for the export."""
-    hh, mm = int(period[:2]), int(period[2:4])
-    if location == "i80":
-        hh += 12
-    return RECORDING_DAY_MS[location] - PDT_OFFSET_MS + (hh * 60 + mm) * 60000
 
 
 # ---------------------------------------------------------------- opening files
@@ -262,7 +227,7 @@ def _check_frames(df: pd.DataFrame, pcode: np.ndarray, name: str, header_lines: 
 
 def _to_table(df: pd.DataFrame, location: str, periods, metres: bool) -> pd.DataFrame:
     """Raw NGSIM columns (feet unless ``metres``) -> canonical table."""
-    k = 1.0 if metres else FT
+    k = 1.0 if metres else FT_M
     th = df["Time_Headway"].to_numpy(np.float64)
     sh = df["Space_Headway"].to_numpy(np.float64) * k
     pre = df["Preceding"].to_numpy(np.int64)
@@ -296,7 +261,7 @@ def _periods(df: pd.DataFrame, location: str, name: str, header_lines: int, peri
     inv, uniq = pd.factorize(const)
     per_const = []
     for j, c in enumerate(uniq):
-        p = period or _period_from_start(location, int(c))
+        p = period or period_from_start(location, int(c))
         if p is None:
             i = int(np.flatnonzero(inv == j)[0])
             raise NgsimFormatError(
@@ -492,8 +457,6 @@ def read_ngsim(paths, location: str | None = None, period: str | None = None) ->
         total.duplicates_dropped += s.duplicates_dropped
         total.other_locations_skipped += s.other_locations_skipped
         total.lanes_from_local_x |= s.lanes_from_local_x
-        for k, v in s.rows_rejected.items():
-            total.rows_rejected[k] = total.rows_rejected.get(k, 0) + v
         for k, v in s.periods.items():
             total.periods[k] = total.periods.get(k, 0) + v
     table = conform(pd.concat(tables, ignore_index=True))
@@ -504,84 +467,3 @@ def read_ngsim(paths, location: str | None = None, period: str | None = None) ->
     total.rows_kept = len(table)
     total.vehicles = int(table.groupby(["location", "period"], observed=True)["vehicle_id"].nunique().sum())
     return table, total
-
-
-# ---------------------------------------------------------------- smoothing
-
-
-def smooth_positions(table: pd.DataFrame, window_s: float = 1.0) -> tuple[pd.DataFrame, str]:
-    """Symmetric moving average of positions per vehicle: ``window_s`` wide, narrowing
-    symmetrically at the track ends (so straight tracks are kept exactly), vectorised with one
-    cumulative sum. Speed and acceleration are re-derived from the smoothed ``local_y`` by central
-    differences (one-sided at the ends). Returns the table and a description for the metadata."""
-    half = int(round(window_s / FRAME_DT_S)) // 2
-    w = 2 * half + 1
-    out = conform(table)  # sorted by vehicle and frame
-    key = out.groupby(["location", "period", "vehicle_id"], observed=True, sort=False).ngroup().to_numpy()
-    n = len(out)
-    start = np.r_[0, np.flatnonzero(key[1:] != key[:-1]) + 1]
-    size = np.diff(np.r_[start, n])
-    first = np.repeat(start, size)
-    last = first + np.repeat(size, size) - 1
-    i = np.arange(n)
-    k = np.minimum(half, np.minimum(i - first, last - i))
-    for col in ("local_x_m", "local_y_m"):
-        v = out[col].to_numpy(np.float64)
-        cs = np.r_[0.0, np.cumsum(v)]
-        out[col] = ((cs[i + k + 1] - cs[i - k]) / (2 * k + 1)).astype("float32")
-    y = out["local_y_m"].to_numpy(np.float64)
-    lo, hi = np.maximum(i - 1, first), np.minimum(i + 1, last)
-    span = np.maximum(hi - lo, 1) * FRAME_DT_S
-    v = (y[hi] - y[lo]) / span
-    a = (v[hi] - v[lo]) / span
-    out["speed_mps"] = np.where(hi > lo, v, 0.0).astype("float32")
-    out["accel_mps2"] = np.where(hi > lo, a, 0.0).astype("float32")
-    return out, (f"symmetric moving average of local_x/local_y over {w} frames ({w * FRAME_DT_S:.1f} s), "
-                 f"narrowing at track ends; speed and acceleration by central differences")
-
-
-# ---------------------------------------------------------------- writer
-
-
-def write_raw(table: pd.DataFrame, path: str | Path) -> None:
-    """The canonical table in NGSIM's 18-column raw text format (feet), atomically.
-
-    ``Global_Time`` is the recording day's clock time of the period's start plus 100 ms per frame
-    (so ``Global_Time - 100*Frame_ID`` tells the period as in the real files); ``Global_X/Y`` carry
-    the local coordinates, since a simulated run has no state-plane position.
-    """
-    path = Path(path)
-    t = table.sort_values(["location", "period", "vehicle_id", "frame"], kind="stable")
-    loc = t["location"].astype(str).to_numpy()
-    per = t["period"].astype(str).to_numpy()
-    base = np.zeros(len(t), np.int64)
-    for (lo, pe) in set(zip(loc, per)):
-        sel = (loc == lo) & (per == pe)
-        try:
-            base[sel] = period_start_ms(lo, pe)
-        except ValueError:
-            base[sel] = RECORDING_DAY_MS.get(lo, 0)
-    frame = t["frame"].to_numpy(np.int64)
-    total = t.groupby(["location", "period", "vehicle_id"], observed=True)["frame"].transform("size").to_numpy()
-    pre = t["preceding_id"].to_numpy()
-    th = t["time_headway_s"].to_numpy(np.float64)
-    sh = t["space_headway_m"].to_numpy(np.float64)
-    cols = [
-        t["vehicle_id"].to_numpy(), frame, total, base + 100 * frame,
-        t["local_x_m"].to_numpy(np.float64) / FT, t["local_y_m"].to_numpy(np.float64) / FT,
-        t["local_x_m"].to_numpy(np.float64) / FT, t["local_y_m"].to_numpy(np.float64) / FT,
-        t["length_m"].to_numpy(np.float64) / FT, t["width_m"].to_numpy(np.float64) / FT,
-        t["v_class"].to_numpy(), t["speed_mps"].to_numpy(np.float64) / FT,
-        t["accel_mps2"].to_numpy(np.float64) / FT, t["lane_id"].to_numpy(), pre,
-        t["following_id"].to_numpy(), np.where(np.isfinite(sh), sh / FT, 0.0),
-        np.where(np.isfinite(th), th, NO_HEADWAY),
-    ]
-    fmt = ["%d", "%d", "%d", "%d", "%.3f", "%.3f", "%.3f", "%.3f", "%.2f", "%.2f", "%d", "%.2f", "%.2f",
-           "%d", "%d", "%d", "%.2f", "%.2f"]
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as fh:
-        block = 200_000
-        for s in range(0, len(t), block):
-            chunk = np.column_stack([np.asarray(c[s : s + block], dtype=np.float64) for c in cols])
-            np.savetxt(fh, chunk, fmt=fmt, delimiter=" ")
-    tmp.replace(path)

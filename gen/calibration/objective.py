@@ -1,0 +1,49 @@
+"""The calibration objective: how far one run's macroscopic figures are from the real period's.
+
+Every term is a relative error, so the terms add without units. Objectives are compared only
+within one scoring (:func:`scoring`: network version, terms, seeds and minutes).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gen.macro import AUX_LANES
+from sumo_scenarios.build import NETWORK_VERSION
+
+
+def objective(sim: dict, real: dict, sim_profile: np.ndarray, real_profile: np.ndarray) -> float:
+    """Mean relative error of speed, flow and density, plus half the mean relative error of the
+    10/50/90th cell-speed percentiles, plus half the relative RMS error of the speed profile."""
+    main = np.mean([abs(sim[k] - real[k]) / real[k] for k in ("speed_kmh", "flow_vph", "density_vpkm")])
+    pct = np.mean([abs(sim[k] - real[k]) / real[k] for k in ("p10_kmh", "p50_kmh", "p90_kmh")])
+    n = min(len(sim_profile), len(real_profile))
+    prof = np.sqrt(np.nanmean((sim_profile[:n] - real_profile[:n]) ** 2)) / np.nanmean(real_profile[:n])
+    return float(main + 0.5 * pct + 0.5 * prof)
+
+
+def aux_error(sim: float, real: float) -> float:
+    """US-101: half the relative error of the share of time spent in the auxiliary and ramp lanes."""
+    return 0.5 * abs(sim - real) / real
+
+
+def headway_error(sim: dict, real: dict) -> float:
+    """Mean relative error of the 10/50/90th percentiles of time headway and spacing (lanes 1-3)."""
+    return float(np.mean([abs(sim[k] - real[k]) / real[k] for k in real]))
+
+
+def describe() -> str:
+    """The objective in words (the three terms' docstrings), as a results file records it."""
+    return " ".join(f.__doc__.strip().replace("\n    ", " ") for f in (objective, aux_error, headway_error))
+
+
+DRIVER_PERIODS = (("i80", "0400-0415"),)
+"""Periods with real car-following pairs (``shared/ngsim/i80_0400-0415_carfollowing_pairs.parquet``)."""
+
+
+def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs) -> dict:
+    """How a round's objectives are made: network version, objective terms, seeds and minutes.
+    Objectives of two scorings are not comparable (another seed set alone moves a noisy mean)."""
+    terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (
+        ["headways"] if pairs is not None and (location, period) in DRIVER_PERIODS else [])
+    return {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}

@@ -1,0 +1,104 @@
+"""One calibration candidate run in SUMO and scored against the real fields, on one or several seeds.
+
+:func:`score` is what a pool worker runs (one candidate, one seed: a :class:`Trial`);
+:func:`score_candidates` runs every candidate on every seed and folds each candidate's runs into
+one trial whose objective is their mean.
+"""
+
+from __future__ import annotations
+
+import functools
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gen.calibration.objective import aux_error, headway_error, objective
+from gen.calibration.records import Round, Trial
+from gen.macro import AUX_LANES, CELL_M, field_figures, fields, lane_shares, profile_kmh, read_real_fields, table_figures
+from sumo_scenarios.periods import with_params
+
+
+def simulate(location: str, settings, seed: int, minutes: float):
+    """(table, seconds recorded, run statistics) of one run in a temporary directory."""
+    from gen.sumo_run import record
+    from sumo_scenarios.build import build_scenario
+    from sumo_scenarios.sites import get_site
+
+    with tempfile.TemporaryDirectory() as td:
+        sc = build_scenario(get_site(location), settings, seed, minutes, Path(td))
+        table, stats = record(sc, progress=False)
+    return table, minutes * 60.0, stats
+
+
+def score(args) -> Trial:
+    """One run of ``(location, period, params, seed, minutes, macro[, pairs])`` scored: the
+    period's first settings with ``params`` applied, against the real fields in ``macro`` (and,
+    with ``pairs``, the real car-following pairs' headways)."""
+    location, period, params, seed, minutes, macro, *rest = args
+    pairs = rest[0] if rest else None
+    from sumo_scenarios.periods import resolve_period
+
+    base = resolve_period(location, period, calibrated=False)
+    settings = with_params(base, params)
+    real_f = read_real_fields(macro, location, period)
+    length = real_f.speed_mps.shape[0] * CELL_M
+    t0 = time.perf_counter()
+    table, dur, stats = simulate(location, settings, seed, minutes)
+    sim = table_figures(table, length, dur)
+    real = field_figures(real_f)
+    sim_prof = profile_kmh(fields(table, length, dur))
+    obj = objective(sim, real, sim_prof, profile_kmh(real_f))
+    out = Trial(params=params, seed=seed, objective=obj, sim=sim, real=real, teleports=stats.teleports,
+                collisions=stats.collisions, wall_s=time.perf_counter() - t0)
+    if location in AUX_LANES:
+        sim_l, real_l = lane_shares(table, macro, location, period)
+        out.aux_share = {"sim": float(sim_l[-1]), "real": float(real_l[-1])}
+        out.lane_shares = {"sim": sim_l.tolist(), "real": real_l.tolist()}
+        out.objective = obj = obj + aux_error(sim_l[-1], real_l[-1])
+    if pairs is not None:
+        from gen.macro import table_headways
+
+        hs, hr = table_headways(table), _real_headways(pairs)
+        out.macro_objective, out.objective = obj, obj + headway_error(hs, hr)
+        out.sim_headways, out.real_headways = hs, hr
+    return out
+
+
+@functools.lru_cache(maxsize=2)
+def _real_headways(pairs: str) -> dict[str, float]:
+    """:func:`gen.macro.pairs_headways` of the pairs file, read once per worker process."""
+    import pandas as pd
+
+    from gen.macro import pairs_headways
+
+    return pairs_headways(pd.read_parquet(pairs))
+
+
+def score_candidates(pool, location: str, period: str, cands: list[dict], seeds: list[int], minutes: float,
+                     macro: str, pairs: str | None = None) -> list[Trial]:
+    """Trials of ``cands``, each run on every seed. With one seed a trial is :func:`score`'s
+    result; with several its objective is the mean over the seeds (``objective_by_seed``), its
+    ``sim`` figures the mean of the runs', and every run is kept in ``runs``."""
+    extra = (pairs,) if pairs is not None else ()
+    res = pool.map(score, [(location, period, c, sd, minutes, macro) + extra for c in cands for sd in seeds])
+    out = []
+    for i, c in enumerate(cands):
+        runs = res[i * len(seeds):(i + 1) * len(seeds)]
+        if len(runs) == 1:
+            out.append(runs[0])
+            continue
+        out.append(Trial(params=c, objective=float(np.mean([r.objective for r in runs])),
+                         objective_by_seed={str(r.seed): r.objective for r in runs},
+                         sim={k: float(np.mean([r.sim[k] for r in runs])) for k in runs[0].sim},
+                         real=runs[0].real, teleports=sum(r.teleports for r in runs),
+                         collisions=sum(r.collisions for r in runs), wall_s=sum(r.wall_s for r in runs), runs=runs))
+    return out
+
+
+def runs_by_seed(trial: Trial, rnd: Round) -> dict[int, Trial]:
+    """A trial's single-seed runs by seed (a one-seed trial is its own run)."""
+    if trial.runs is not None:
+        return {r.seed: r for r in trial.runs}
+    return {rnd.seed: trial}

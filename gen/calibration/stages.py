@@ -1,0 +1,168 @@
+"""The three calibration stages, each over a pool of SUMO workers and writing the results file
+after every period: a search round (:func:`search_rounds`), the validation of the best trials on
+several seeds (:func:`validate`) and the driver stage (:func:`fit_drivers`).
+
+The options are checked by :mod:`gen.calibration.cli` before a stage starts.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import sys
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gen.args import quiet_worker
+from gen.calibration import runs
+from gen.calibration.objective import scoring
+from gen.calibration.records import Round, Trial, entry_rounds, fitted_params, merge_entry, preset_params, write_results
+from gen.calibration.search import DRIVER_SEARCH, LANE_CHANGE_SEARCH, candidates, driver_candidates, search_box
+from gen.macro import AUX_LANES
+from sumo_scenarios.build import NETWORK_VERSION
+
+
+@dataclass(frozen=True)
+class SearchRound:
+    """What a search round draws and how it scores (``calibrate`` without ``--validate`` or ``--drivers``)."""
+
+    macro: Path
+    """Folder of the real fields."""
+    seed: int = 0
+    """Search seed (and the SUMO seed of one-seed scoring)."""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    """Seeds each candidate runs on (``--search-seeds``, default the search seed)."""
+    trials: int = 12
+    """Random draws per period."""
+    refine: int = 6
+    """Perturbations of the best draw per period."""
+    minutes: float = 5.0
+    """Simulated minutes per run."""
+    workers: int = 2
+    """Parallel SUMO processes."""
+    pairs: Path | None = None
+    """Real car-following pairs: headways scored (and drivers drawn) where the period has them."""
+    fixed: dict = field(default_factory=dict)
+    """Parameters held at these values."""
+    box: dict = field(default_factory=dict)
+    """Ranges replacing the search box's."""
+    starts: list[dict] = field(default_factory=list)
+    """Starting candidates given by hand."""
+    lane_change: bool = False
+    """Draw the LC2013 eagerness on every site, not only where lane use is scored."""
+
+
+def _pool(workers: int):
+    return mp.get_context("spawn").Pool(workers, initializer=quiet_worker)
+
+
+def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *, command: str, out: Path) -> None:
+    """One round per period of ``todo``: draws, starts and the site's other fits, then the
+    refinement around the best; merged into ``result`` (:func:`merge_entry`) and written to ``out``."""
+    from sumo_scenarios.periods import resolve_period
+    from sumo_scenarios.sites import get_site
+
+    fixed = opt.fixed
+    with _pool(opt.workers) as pool:
+        for loc, per in todo:
+            base = resolve_period(loc, per, calibrated=False)
+            site = get_site(loc)
+            n_lanes = len(site.main_lanes)
+            how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs)
+            pairs = str(opt.pairs) if "headways" in how["terms"] else None
+            joint = pairs is not None and not {"tau_sd", "min_gap_m"} & fixed.keys()
+            hov = site.hov_lane is not None and "hov_share" not in fixed
+            ramps = any(r.kind == "off" for r in site.ramps) and "offramp_share" not in fixed
+            lanes = (loc in AUX_LANES or opt.lane_change) and not set(LANE_CHANGE_SEARCH) & fixed.keys()
+            rng = np.random.default_rng([opt.seed, zlib.crc32(f"{loc}:{per}".encode())])
+            first = candidates(base, n_lanes, rng, opt.trials, drivers=joint, hov=hov, ramps=ramps, lanes=lanes, box=opt.box)
+            first += [dict(st) for st in opt.starts]
+            # the fits of the site's other periods are starting points too (traffic of neighbouring
+            # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
+            first += [fitted_params(e) for k, e in sorted(result["periods"].items())
+                      if k.startswith(f"{loc}:") and k != f"{loc}:{per}" and entry_rounds(e)[-1].network == NETWORK_VERSION]
+            first = [c | fixed for c in first]
+            trials = runs.score_candidates(pool, loc, per, first, opt.seeds, opt.minutes, str(opt.macro), pairs)
+            best = min(trials, key=lambda t: t.objective)
+            near = [c | fixed for c in candidates(base, n_lanes, rng, opt.refine, around=best.params, box=opt.box)]
+            trials += runs.score_candidates(pool, loc, per, near, opt.seeds, opt.minutes, str(opt.macro), pairs)
+            new = Round(command=command, seed=opt.seed, minutes=opt.minutes, trials=trials, seeds=opt.seeds,
+                        search={k: list(v) for k, v in search_box(joint, hov, ramps, lanes, opt.box).items()},
+                        starts=opt.starts, network=NETWORK_VERSION, fixed=fixed, scoring=how)
+            result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
+            best = result["periods"][f"{loc}:{per}"]["best"]
+            print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
+                  f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
+                  f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "
+                  f"density {best['sim']['density_vpkm']:.0f} vs {best['real']['density_vpkm']:.0f} veh/km)", file=sys.stderr)
+            write_results(result, out)
+
+
+def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes: float, macro: Path,
+             pairs: Path | None, workers: int, command: str, out: Path) -> None:
+    """Near capacity one run is a noisy estimate (flow breaks down on some seeds and not on
+    others): rerun each period's ``k`` best trials with every seed of ``seeds`` and keep the best
+    mean. Each run is scored as the period's rounds were (with the pairs where they scored headways)."""
+    with _pool(workers) as pool:
+        for key in todo:
+            loc, per = key.split(":")
+            entry = result["periods"][key]
+            rounds = entry_rounds(entry)
+            scored_pairs = str(pairs) if "headways" in (rounds[-1].effective_scoring()["terms"] or []) else None
+            seen, top = set(), []
+            for t, rnd in sorted(((t, r) for r in rounds for t in r.trials), key=lambda tr: tr[0].objective):
+                p = json.dumps(t.params, sort_keys=True)
+                if p not in seen and len(top) < k:
+                    seen.add(p)
+                    top.append((t, rnd))
+            jobs, cands = [], []
+            for t, rnd in top:
+                by_seed: dict[int, Trial] = {}
+                done = runs.runs_by_seed(t, rnd) if rnd.minutes == minutes else {}
+                for sd in seeds:
+                    if sd in done:
+                        by_seed[sd] = done[sd]  # this seed's run was made in the search
+                    else:
+                        jobs.append((len(cands), sd, (loc, per, t.params, sd, minutes, str(macro))
+                                     + ((scored_pairs,) if scored_pairs else ())))
+                cands.append({"params": t.params, "runs": by_seed})
+            for (i, sd, _), res in zip(jobs, pool.map(runs.score, [j[2] for j in jobs])):
+                cands[i]["runs"][sd] = res
+            for c in cands:
+                c["objective_by_seed"] = {str(sd): c["runs"][sd].objective for sd in seeds}
+                c["mean_objective"] = float(np.mean(list(c["objective_by_seed"].values())))
+                c["runs"] = [c["runs"][sd].to_dict() for sd in seeds]
+            best = min(cands, key=lambda c: c["mean_objective"])
+            entry["validation"] = dict(seeds=seeds, minutes=minutes, command=command, network=NETWORK_VERSION,
+                                       trials_of_rounds=len(rounds), candidates=cands, best=best)
+            print(f"{loc} {per}: preset {best['params']} mean objective {best['mean_objective']:.3f} over seeds "
+                  f"{seeds} ({', '.join(f'{v:.3f}' for v in best['objective_by_seed'].values())})", file=sys.stderr)
+            write_results(result, out)
+
+
+def fit_drivers(result: dict, todo: list[tuple[str, str]], *, trials: int, seed: int, minutes: float, macro: Path,
+                pairs: Path, workers: int, command: str, out: Path) -> None:
+    """The driver stage: keep each period's fitted demand and bottleneck and search the drivers'
+    time-headway distribution (median and log-spread) and median jam distance, scored with the
+    headways against the real ``pairs``; kept beside the macroscopic fit in the entry's ``drivers``."""
+    with _pool(workers) as pool:
+        for loc, per in todo:
+            entry = result["periods"][f"{loc}:{per}"]
+            fitted = preset_params(entry)
+            rng = np.random.default_rng([seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
+            cands = [dict(fitted)] + driver_candidates(fitted, rng, trials)  # the fit as it is, first
+            scored = pool.map(runs.score, [(loc, per, c, seed, minutes, str(macro), str(pairs)) for c in cands])
+            best = min(scored, key=lambda t: t.objective)
+            entry["drivers"] = dict(base_params=fitted, best=best.to_dict(), trials=[t.to_dict() for t in scored],
+                                    minutes=minutes, seed=seed, search=DRIVER_SEARCH, command=command,
+                                    network=NETWORK_VERSION,
+                                    objective="objective() of the macroscopic fit + headway_error() against the pairs")
+            hs, hr = best.sim_headways, best.real_headways
+            print(f"{loc} {per} drivers: objective {best.objective:.3f} (fit as it is: {scored[0].objective:.3f}) "
+                  f"with T {best.params['tau_s']} s, spread {best.params.get('tau_sd')}, s0 {best.params.get('min_gap_m')}; "
+                  f"time headway p10/50/90 {hs['th_p10']:.2f}/{hs['th_p50']:.2f}/{hs['th_p90']:.2f} vs "
+                  f"{hr['th_p10']:.2f}/{hr['th_p50']:.2f}/{hr['th_p90']:.2f} s", file=sys.stderr)
+            write_results(result, out)

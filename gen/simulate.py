@@ -1,0 +1,182 @@
+"""The simulated run: :class:`RunSpec` says what one run is (site, period or congestion level,
+minutes, seed, window, output directory) and :func:`run_one` builds the SUMO scenario, records it
+with libsumo, cuts its scenes and writes the run directory (``trajectories.parquet``,
+``scenes.npz``, ``meta.json``, optionally ``trajectories.txt``). ``gen-scenes`` (:mod:`gen.cli`),
+the study runner and calibration call it.
+
+A run is keyed by everything its output depends on (:meth:`RunSpec.key`): a finished run of the
+same key is skipped, so interrupted replications resume; :func:`preflight` tells, before anything
+is built, whether ``out`` may be written.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import numbers
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from gen.args import MAX_SIM_S, SEED_MAX
+from gen.output import (NoDataError, OutputError, check_replaceable, check_writable, read_meta, staged_dir, versions,
+                        write_run)
+from gen.scenes import WindowConfig, extract_scenes
+from sumo_scenarios.periods import congestion_settings, resolve_period
+from sumo_scenarios.sites import get_site
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One simulated run."""
+
+    location: str
+    period: str | None
+    congestion: float | None
+    minutes: float
+    seed: int
+    out: Path
+    ngsim_txt: bool = False
+    window: WindowConfig = WindowConfig()
+    progress: bool = True
+    warmup_s: float | None = None
+    overwrite: bool = False
+    """Replace an existing run directory of other settings or kind in ``out`` (never one holding
+    files the tools did not write). Not part of :meth:`key`."""
+
+    def settings(self):
+        if self.congestion is not None:
+            s = congestion_settings(self.location, self.congestion)
+        else:
+            s = resolve_period(self.location, self.period)
+        return s if self.warmup_s is None else dataclasses.replace(s, warmup_s=self.warmup_s)
+
+    def key(self) -> str:
+        from sumo_scenarios.build import NETWORK_VERSION
+
+        blob = json.dumps({"settings": self.settings().to_dict(), "minutes": self.minutes, "seed": self.seed,
+                           "site": repr(get_site(self.location)), "network": NETWORK_VERSION,
+                           "window": asdict(self.window), "ngsim_txt": self.ngsim_txt, "versions": versions()},
+                          sort_keys=True, default=str)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+    def validate(self) -> None:
+        """``ValueError`` naming the argument where the run cannot be made: unknown site or
+        period, a time that is not finite or out of range, a seed SUMO cannot take, a recording
+        shorter than one scene window. Costs milliseconds: nothing is built or run."""
+        get_site(self.location)
+        settings = self.settings()
+        if not (math.isfinite(self.minutes) and 0 < self.minutes <= MAX_SIM_S / 60):
+            raise ValueError(f"--minutes must be in (0, {MAX_SIM_S / 60:g}] (24 h), got {self.minutes}")
+        if not (math.isfinite(settings.warmup_s) and 0 <= settings.warmup_s <= MAX_SIM_S):
+            raise ValueError(f"--warmup-s must be in [0, {MAX_SIM_S:g}] s, got {settings.warmup_s}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or not 0 <= self.seed <= SEED_MAX:
+            raise ValueError(f"--seed must be a whole number in [0, {SEED_MAX}] (SUMO's 32-bit seed), got {self.seed}")
+        span_s = self.window.history_s + self.window.future_s
+        if self.minutes * 60 < span_s:
+            raise ValueError(f"--minutes {self.minutes:g}: {self.minutes * 60:g} s of recording is shorter than one scene "
+                             f"window ({self.window.history_s:g} s history + {self.window.future_s:g} s future): "
+                             f"no scene could be cut; give at least --minutes {math.ceil(span_s / 60 * 1000) / 1000:g}")
+
+    def request(self) -> dict:
+        """What the run's output depends on, as the command gives it (compared with
+        :meth:`recorded` to tell a rerun of the same run from another run in the same ``out``)."""
+        s = self.settings()
+        return {"location": self.location, "period": s.period, "congestion": self.congestion, "minutes": self.minutes,
+                "seed": self.seed, "warmup_s": s.warmup_s, "window": asdict(self.window), "ngsim_txt": self.ngsim_txt}
+
+    @staticmethod
+    def recorded(meta: dict) -> dict:
+        """:meth:`request` of the run a ``meta.json`` describes."""
+        period = meta.get("period")
+        return {"location": meta.get("location"), "period": period,
+                "congestion": meta.get("congestion") if str(period).startswith("congestion-") else None,
+                "minutes": meta.get("minutes"), "seed": meta.get("seed"), "warmup_s": meta.get("warmup_s"),
+                "window": meta.get("window"), "ngsim_txt": "trajectories.txt" in (meta.get("files") or [])}
+
+
+def preflight(spec: RunSpec, flag: str = "--out") -> dict | None:
+    """The meta of the finished identical run in ``spec.out`` (to skip), or None when the run is
+    to be made; :class:`OutputError` (naming ``flag``) when ``spec.out`` may not be written (see
+    :func:`gen.output.check_replaceable`)."""
+    try:
+        meta = read_meta(spec.out)
+    except OutputError:
+        meta = None
+    if meta is not None and meta.get("source") == "sumo" and meta.get("key") == spec.key():
+        return meta
+    check_writable(spec.out, flag)
+    check_replaceable(spec.out, "sumo", spec.request(), RunSpec.recorded, spec.overwrite, flag)
+    return None
+
+
+def run_one(spec: RunSpec) -> dict:
+    """Simulate, record, window and write one run; returns its meta. A finished run of the same
+    key in ``spec.out`` is returned as it is; :class:`NoDataError` where the run records no
+    vehicle or no complete window (nothing is written)."""
+    from gen.ngsim_write import write_raw
+    from gen.sumo_run import record
+    from sumo_scenarios.build import build_scenario
+
+    spec.validate()
+    done = preflight(spec)
+    if done is not None:
+        print(f"{spec.out}: already complete, skipped", file=sys.stderr)
+        return done
+    settings = spec.settings()
+    key = spec.key()
+    site = get_site(spec.location)
+    t0 = time.perf_counter()
+
+    def still_replaceable() -> None:  # a user's file may have been put there while the run was made
+        check_replaceable(spec.out, "sumo", spec.request(), RunSpec.recorded, spec.overwrite)
+
+    with staged_dir(spec.out, guard=still_replaceable) as tmp:
+        scenario = build_scenario(site, settings, spec.seed, spec.minutes, tmp / "scenario")
+        table, stats = record(scenario, progress=spec.progress)
+        if len(table) == 0:
+            raise NoDataError(f"{spec.out}: no vehicle entered the section in {spec.minutes:g} min after a "
+                              f"{settings.warmup_s:g} s warm-up; nothing written (record longer: --minutes, --warmup-s)")
+        scenes = extract_scenes(table, spec.window, source="sumo", seed=spec.seed, congestion=settings.congestion)
+        if len(scenes) == 0:
+            raise NoDataError(f"{spec.out}: {table['vehicle_id'].nunique()} vehicles but no complete "
+                              f"{spec.window.history_s + spec.window.future_s:g} s scene window in {spec.minutes:g} min; "
+                              f"nothing written (record longer: --minutes)")
+        meta = {
+            "key": key,
+            "source": "sumo",
+            "simulated": True,
+            "location": spec.location,
+            "period": settings.period,
+            "period_label": settings.label,
+            "congestion": settings.congestion,
+            "seed": spec.seed,
+            "minutes": spec.minutes,
+            "warmup_s": settings.warmup_s,
+            "step_length_s": 0.1,
+            "sumo_config": "scenario/site.sumocfg",
+            "settings": settings.to_dict(),
+            "window": asdict(spec.window),
+            "versions": versions(),
+            "counts": {
+                "vehicles": int(table["vehicle_id"].nunique()),
+                "rows": int(len(table)),
+                "scenes": int(len(scenes)),
+                "flagged_vehicles": int(table.loc[table["flagged"], "vehicle_id"].nunique()),
+                **stats.to_dict(),
+            },
+            "files": ["trajectories.parquet", "scenes.npz", "meta.json"] + (["trajectories.txt"] if spec.ngsim_txt else []),
+        }
+        write_run(tmp, table, scenes, meta)
+        if spec.ngsim_txt:
+            write_raw(table, tmp / "trajectories.txt")
+    c = meta["counts"]
+    print(
+        f"{spec.out}: {c['vehicles']} vehicles, {c['rows']} rows, {c['scenes']} scenes, "
+        f"{c['teleports']} teleports, {c['collisions']} collisions ({time.perf_counter() - t0:.1f} s)",
+        file=sys.stderr,
+    )
+    return meta
