@@ -404,7 +404,8 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> Path:
                "augment": scenes_digest(data.augment)}
     splits = {"source": _split_summary(data.source), "target": _split_summary(data.target),
               "augment": {"label": data.augment_label, "windows": 0 if data.augment is None else len(data.augment)}}
-    lk = ", ".join(f"{k.replace('_', ' ')} {v['windows']:.1%} of {v['test_windows']} windows" for k, v in data.leaks.items())
+    lk = ", ".join(f"{k.replace('_', ' ')} {v['windows']:.1%} of {v['test_windows']} windows "
+                   f"({v['duplicated_windows']:.1%} duplicated)" for k, v in data.leaks.items())
     print(f"study {cfg.study}: source {data.source.provenance}: {len(data.source.train)} training / {len(data.source.val)} "
           f"validation / {len(data.source.test)} test windows; target {data.target.provenance}: {len(data.target.train)} / "
           f"{len(data.target.val)} / {len(data.target.test)}"
