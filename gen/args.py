@@ -6,6 +6,7 @@ expected errors into ``COMMAND: error: ...`` (exit 2) and Ctrl-C into one line (
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import signal
 import sys
@@ -123,3 +124,85 @@ def guarded(prog: str, body: Callable[[], int], errors: tuple[type[BaseException
     except (ValueError, OSError, *errors) as e:
         print(f"{prog}: error: {' '.join(str(e).splitlines())}", file=sys.stderr)
         return 2
+
+
+# ---------------------------------------------------------------- CLIs built from config dataclasses
+
+
+def field_docs(cls) -> dict[str, str]:
+    """The docstring under each field of a dataclass (read from its source), whitespace folded."""
+    import ast
+    import inspect
+    import textwrap
+
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    out = {}
+    for a, b in zip(body, body[1:]):
+        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
+                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+            out[a.target.id] = " ".join(b.value.value.replace("``", "").split())
+    return out
+
+
+_UNSET = object()
+
+
+@dataclasses.dataclass(frozen=True)
+class Opt:
+    """How one config field appears on a command line; everything else (name, default, help) comes
+    from the field itself."""
+
+    flag: str | None = None
+    """The option's name (default ``--field-name``); ``""`` for a positional argument."""
+    type: Callable[[str], object] | None = None
+    """Parser of the option's text (default: by the field's annotation)."""
+    extra: dict = dataclasses.field(default_factory=dict)
+    """More ``add_argument`` keywords (``nargs``, ``choices``, ``metavar``)."""
+    show_default: str | None = None
+    """The default as written in the help, where the value itself would read badly."""
+    default: object = _UNSET
+    """A default for the option where the field has none (the caller fills it in)."""
+
+
+def add_config_args(parser: argparse.ArgumentParser, cls, opts: dict[str, Opt] | None = None,
+                    skip: tuple[str, ...] = ()) -> None:
+    """One option per field of dataclass ``cls``: ``--field-name``, the field's default, its
+    docstring (with the default) as the help; a bool field that defaults to True becomes
+    ``--no-field-name``, one that defaults to False ``--field-name``. ``opts`` overrides the flag,
+    the parser or adds keywords for some fields; ``skip`` leaves fields out."""
+    opts = opts or {}
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        o = opts.get(f.name, Opt())
+        doc = docs.get(f.name, "").rstrip(".")
+        if o.default is not _UNSET:
+            default, required = o.default, False
+        elif f.default is not dataclasses.MISSING:
+            default, required = f.default, False
+        elif f.default_factory is not dataclasses.MISSING:
+            default, required = f.default_factory(), False
+        else:
+            default, required = None, True
+        shown = o.show_default if o.show_default is not None else (
+            ",".join(map(str, default)) if isinstance(default, (list, tuple)) else default)
+        if f.type in (bool, "bool"):
+            flag = o.flag or ("--no-" if default else "--") + f.name.replace("_", "-")
+            help_ = f"do not: {doc[:1].lower()}{doc[1:]}" if default else doc
+            parser.add_argument(flag, dest=f.name, action="store_false" if default else "store_true", help=help_)
+            continue
+        name = o.flag if o.flag is not None else "--" + f.name.replace("_", "-")
+        help_ = doc + ("" if required else f" (default {shown})")
+        kw = dict(type=o.type, help=help_, **o.extra)
+        if name == "":
+            parser.add_argument(f.name, **kw)
+        else:
+            parser.add_argument(name, dest=f.name, default=default, required=required, **kw)
+
+
+def config_from_args(cls, ns: argparse.Namespace, **given):
+    """An instance of dataclass ``cls`` from the parsed options of :func:`add_config_args` (and
+    ``given`` values for skipped fields)."""
+    kw = {f.name: getattr(ns, f.name) for f in dataclasses.fields(cls) if hasattr(ns, f.name)}
+    return cls(**{**kw, **given})

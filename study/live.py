@@ -63,7 +63,7 @@ class LiveConfig:
     seed: int = 0
     """SUMO seed."""
     warmup_s: float | None = None
-    """Simulated seconds before recording (None: the period's)."""
+    """Simulated seconds before recording (None: the period's own warm-up)."""
     predict_every_s: float = 0.2
     """Seconds between predictions, a multiple of the scene frame (0.2 s)."""
     drive: int = 0

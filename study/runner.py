@@ -121,23 +121,27 @@ class StudyConfig:
     """Everything a study run's results depend on."""
 
     study: str
-    """One of :data:`STUDIES`."""
+    """The study: cross-period, cross-city or sim-to-real."""
     out: Path
-    """Output directory."""
+    """Output directory: tables, cells, the data cache."""
     ngsim: list[Path] = field(default_factory=list)
-    """The user's NGSIM files (the real domains)."""
+    """The user's NGSIM files (the real domains, the paper's protocol); without them the domains are
+    simulated."""
     augment_levels: list[float] = field(default_factory=list)
-    """Congestion levels of the simulated augmentation (empty: none)."""
+    """Congestion levels in [0, 1] of simulated source-site runs added to training, given as
+    ``sumo[:L1,L2,...]`` (``sumo`` alone: 0.2, 0.5, 0.8)."""
     models: list[str] = field(default_factory=lambda: list(registry.REGISTRY))
-    """Registry names of the models."""
+    """Registry names of the models, comma-separated."""
     seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
-    """Training seeds of every cell."""
+    """Training seeds of every cell, comma-separated."""
     preset: str = "full"
-    """One of :data:`PRESETS`."""
+    """Data volume, model sizes and training length: full (15-minute domains, paper sizes) or quick
+    (1-minute domains, tiny models, seconds of training)."""
     labelled: list[float] = field(default_factory=lambda: [1.0])
-    """Labelled shares of the target vehicles, each in [0, 1]."""
+    """Labelled shares of the target vehicles, each in [0, 1], comma-separated (e.g. 0,0.1,1); the
+    others' futures are masked everywhere."""
     teacher_forcing: bool = False
-    """Train every model with teacher forcing (the ablation; default free-running)."""
+    """Ablation: train every model with teacher forcing (default: every model free-running)."""
 
 
 @dataclass(frozen=True)

@@ -246,3 +246,32 @@ def test_live_bad_arguments(tmp_path, capsys, args, mentions):
     assert main(["live"] + args + out) == 2
     _one_line_error(capsys, "study live", mentions if mentions not in names else names[mentions])
     assert not (tmp_path / "live").exists() and (tmp_path / "FILE").read_text() == "mine"
+
+
+def test_clis_are_built_from_the_config_dataclasses(capsys):
+    """Every field of StudyConfig and LiveConfig is an option whose help is the field's docstring
+    and whose default is the field's default: the CLI and the dataclasses cannot drift."""
+    import dataclasses
+
+    from gen.args import field_docs
+    from study.live import LiveConfig
+    from study.runner import StudyConfig
+
+    for argv, cls in ((["--help"], StudyConfig), (["live", "--help"], LiveConfig)):
+        with pytest.raises(SystemExit):
+            main(argv)
+        text = " ".join(capsys.readouterr().out.split())
+        docs = field_docs(cls)
+        assert set(docs) == {f.name for f in dataclasses.fields(cls)}  # every field documented
+        for name, doc in docs.items():
+            words = doc.rstrip(".").split()
+            assert " ".join(words[:6]).lower() in text.lower(), (cls.__name__, name)
+    from study.cli import LIVE_OPTIONS, Parser, add_config_args
+
+    p = Parser(prog="x")
+    add_config_args(p, LiveConfig, LIVE_OPTIONS)
+    a = p.parse_args(["--checkpoint", "m.pt"])
+    from gen.args import config_from_args
+    from pathlib import Path
+
+    assert config_from_args(LiveConfig, a) == LiveConfig(checkpoint=Path("m.pt"))
