@@ -60,6 +60,8 @@ class StreamingScore:
         self.metrics.sq[k] += d2.sum()
         self.metrics.err[k] += np.sqrt(d2).sum()
         self.metrics.n[k] += int(hit.sum())
+        if k == 0:  # a window counts once it is scored at all: vehicles that leave do not come back
+            self.metrics.windows += int(hit.sum())
 
     def expire(self, frame: int) -> None:
         """Forget prediction batches whose horizon has passed."""

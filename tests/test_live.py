@@ -51,6 +51,7 @@ def test_streaming_equals_offline(scenario, checkpoints, name, every):
     frames = np.arange(0, int(table["frame"].max()) + 1, int(round(every * 10)))
     off = offline_metrics(table, frames, model, norm, scenario.site, WindowConfig(stride_s=0.2))
     assert res.metrics.count == off.count
+    assert res.metrics.windows == off.windows > 0  # each ego window counted once, live as offline
     for h, v in off.rmse.items():
         assert res.metrics.rmse[h] == pytest.approx(v, rel=1e-4, abs=1e-5), h
     assert res.metrics.ade == pytest.approx(off.ade, rel=1e-4)
