@@ -5,16 +5,20 @@ the tools did not write); and the ``meta.json`` that makes a run reproducible.""
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import platform
 import re
 import shutil
 import tempfile
+import zipfile
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Iterator
+
+import numpy as np
 
 if TYPE_CHECKING:  # annotations only: gen.scenes itself writes through atomic_path
     import pandas as pd
@@ -235,6 +239,21 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     """``path.write_text(text)`` through :func:`atomic_path`."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
+    """``arrays`` as one ``.npz`` (deflated, members in name order, fixed timestamps, no pickles),
+    atomically: the same arrays give the same bytes."""
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        for name in sorted(arrays):
+            arr = np.asarray(arrays[name])
+            if arr.dtype.kind == "O":
+                arr = arr.astype(str)
+            buf = io.BytesIO()
+            np.lib.format.write_array(buf, np.ascontiguousarray(arr) if arr.ndim else arr, allow_pickle=False)
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = zipfile.ZIP_DEFLATED
+            zf.writestr(info, buf.getvalue(), compresslevel=1)
 
 
 def write_json(path: Path, obj: dict) -> None:

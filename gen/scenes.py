@@ -13,15 +13,13 @@ same bytes).
 
 from __future__ import annotations
 
-import io
-import zipfile
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from gen.output import atomic_path
+from gen.output import write_npz
 from gen.table import FRAME_DT_S
 from sumo_scenarios.sites import SiteSpec, get_site
 
@@ -179,16 +177,7 @@ class Scenes:
         arrays = self._arrays()
         arrays["history"] = np.array(self.history, np.int32)
         arrays["dt_s"] = np.array(self.dt_s, np.float64)
-        with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            for name in sorted(arrays):
-                arr = arrays[name]
-                if arr.dtype.kind == "O":
-                    arr = arr.astype(str)
-                buf = io.BytesIO()
-                np.lib.format.write_array(buf, np.ascontiguousarray(arr) if arr.ndim else arr, allow_pickle=False)
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED
-                zf.writestr(info, buf.getvalue(), compresslevel=1)
+        write_npz(path, arrays)
 
     @staticmethod
     def load(path: str | Path) -> "Scenes":

@@ -16,11 +16,10 @@ from model.batch import Normalizer, make_batch, to_metres
 from model.metrics import DomainAccuracy, MetricsResult, TrajectoryMetrics
 
 
-def index_batches(n: int, size: int, rng: np.random.Generator | None = None):
-    """Index arrays of ``size`` (the last shorter) covering ``range(n)``, shuffled by ``rng`` if given."""
-    order = rng.permutation(n) if rng is not None else np.arange(n)
+def index_batches(n: int, size: int):
+    """Index arrays of ``size`` (the last shorter) covering ``range(n)`` in order."""
     for s in range(0, n, size):
-        yield order[s : s + size]
+        yield np.arange(s, min(s + size, n))
 
 
 @torch.no_grad()

@@ -10,12 +10,12 @@ models) and seeds.
 
 from __future__ import annotations
 
-import io
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from gen.output import write_npz
 
 from model.metrics import HORIZONS_S, horizon_frames
 
@@ -39,18 +39,8 @@ class WindowErrors:
 
     def save(self, path: Path) -> None:
         """Write to ``path`` (.npz) atomically, fixed timestamps (same errors, same bytes)."""
-        tmp = path.with_name(path.name + ".tmp")
-        arrays = {"sq_m2": self.sq_m2, "scored": self.scored, "vehicle": self.vehicle.astype(str),
-                  "frame": self.frame.astype(np.int64), "dt_s": np.array(self.dt_s)}
-        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            for name in sorted(arrays):
-                buf = io.BytesIO()
-                arr = arrays[name]
-                np.lib.format.write_array(buf, np.ascontiguousarray(arr) if arr.ndim else arr, allow_pickle=False)
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = zipfile.ZIP_DEFLATED
-                zf.writestr(info, buf.getvalue(), compresslevel=1)
-        tmp.replace(path)
+        write_npz(path, {"sq_m2": self.sq_m2, "scored": self.scored, "vehicle": self.vehicle.astype(str),
+                         "frame": self.frame.astype(np.int64), "dt_s": np.array(self.dt_s)})
 
     @staticmethod
     def load(path: Path) -> "WindowErrors":

@@ -21,7 +21,7 @@ import hashlib
 import json
 import sys
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -417,11 +417,12 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> Path:
           + f"; leak share (test windows seen in training or validation): {lk}", file=sys.stderr)
     todo = cells(cfg)
     precision = resolve(preset.precision, pick_device("auto"))
+    base_tc = TrainConfig(epochs=preset.epochs, lr=preset.lr, steps_per_epoch=preset.steps_per_epoch,
+                          teacher_forcing=cfg.teacher_forcing, precision=precision)
     results = []
     for i, cell in enumerate(todo):
         mcfg = registry.make_config(cell.model, registry.TINY[cell.model] if preset.tiny_models else None)
-        tc = TrainConfig(epochs=preset.epochs, seed=cell.seed, lr=preset.lr, steps_per_epoch=preset.steps_per_epoch,
-                         teacher_forcing=cfg.teacher_forcing, precision=precision)
+        tc = replace(base_tc, seed=cell.seed)
         key = cell_key(cfg, cell, digests, mcfg, tc)
         d = cell_dir(cfg.out, cell, key)
         done = d / "result.json"
@@ -436,7 +437,7 @@ def run_study(cfg: StudyConfig, progress: bool = True) -> Path:
 
     summary = {"study": cfg.study, "preset": cfg.preset, "preset_settings": asdict(PRESETS[cfg.preset]),
                "labelled": cfg.labelled, "seeds": cfg.seeds, "models": cfg.models, "teacher_forcing": cfg.teacher_forcing,
-               "precision": precision,
+               "precision": precision, "train_config": asdict(base_tc),
                "splits": splits, "leaks": data.leaks, "wall_s": time.perf_counter() - t0}
     render(cfg.out, summary, results)
     return cfg.out

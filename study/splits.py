@@ -152,14 +152,16 @@ def mask_unlabelled(scenes: Scenes, labelled: set[str]) -> tuple[Scenes, np.ndar
     in every scene that holds it, as ego or neighbour; the histories stay (they are inputs)."""
     if len(scenes) == 0:
         return scenes, np.zeros(0, bool)
-    pre = np.char.add(np.char.add(np.char.add(np.char.add(np.char.add(np.char.add(np.char.add(
-        scenes.source.astype(str), "/"), scenes.location.astype(str)), "/"), scenes.period.astype(str)), "/"),
-        scenes.seed.astype(str)), "/")  # (S,)
-    agent = np.char.add(np.repeat(pre[:, None], scenes.agent_id.shape[1], 1), scenes.agent_id.astype(str))  # (S, N)
-    lab = np.isin(agent, np.array(sorted(labelled), dtype=agent.dtype)) & (scenes.agent_id > 0)  # (S, N)
-    out = scenes.subset(np.arange(len(scenes)))
-    out.mask = scenes.mask.copy()
-    out.pos = scenes.pos.copy()
+    table: dict = {}
+    dom = _domain_ids(scenes, table)  # (S,) run of each scene
+    want = []  # the labelled vehicles as (run, id) keys of this table; other runs' keys do not occur
+    for key in labelled:
+        run, _, vid = key.rpartition("/")
+        if run in table:
+            want.append((table[run] << 32) | int(vid))
+    agent = (dom[:, None] << 32) | scenes.agent_id.astype(np.int64)  # (S, N)
+    lab = np.isin(agent, np.array(want, np.int64)) & (scenes.agent_id > 0)  # (S, N)
+    out = scenes.subset(np.arange(len(scenes)))  # fancy indexing: its own copies
     H = scenes.history
     out.mask[:, :, H:] &= lab[:, :, None]
     out.pos[:, :, H:] *= out.mask[:, :, H:, None]

@@ -87,7 +87,7 @@ def _fmt(v: float) -> str:
 
 
 def protocol_lines(summary: dict) -> list[str]:
-    sp, lk, ps = summary["splits"], summary["leaks"], summary["preset_settings"]
+    sp, lk, ps, tc = summary["splits"], summary["leaks"], summary["preset_settings"], summary["train_config"]
     out = ["## Protocol", ""]
     for role in ("source", "target"):
         s = sp[role]
@@ -109,14 +109,14 @@ def protocol_lines(summary: dict) -> list[str]:
     out.append("- **Units**: RMSE in metres per horizon (0 = the first predicted frame, 0.2 s ahead; 1-5 s), "
                "Average = mean of the six horizon RMSEs, ADE and FDE in metres; the training loss is the egos' squared "
                "error in m^2 (both axes in metres).")
-    out.append(f"- **Training**: every model {'with teacher forcing' if summary['teacher_forcing'] else 'free-running (its own predictions fed back, as scored)'}; "
-               f"Adam {ps['lr']:g}, batch 128, up to {ps['epochs']} epochs of {ps['steps_per_epoch']} steps in every setting, "
-               "early stopping on the validation ADE (patience 10); regression loss = MSE in m^2 / constant velocity's MSE on "
+    out.append(f"- **Training**: every model {'with teacher forcing' if tc['teacher_forcing'] else 'free-running (its own predictions fed back, as scored)'}; "
+               f"Adam {tc['lr']:g}, batch {tc['batch_size']}, up to {tc['epochs']} epochs of {tc['steps_per_epoch']} steps in "
+               f"every setting, early stopping on the validation ADE (patience {tc['patience']}); regression loss = MSE in m^2 / constant velocity's MSE on "
                "the same training windows, plus the BCE of the domain classifier for the adapted model, whose reversal weight "
-               f"ramps over the first {min(ps['epochs'], 10) * ps['steps_per_epoch']} steps. Target labels: a share of the "
+               f"ramps over the first {min(tc['epochs'], tc['grl_ramp_epochs']) * tc['steps_per_epoch']} steps. Target labels: a share of the "
                "target vehicles is labelled (per vehicle); the futures of the others are masked in every scene."
                + (" Shrunken (tiny) model sizes." if ps["tiny_models"] else " Paper model sizes.")
-               + f" Forward pass in training: {summary.get('precision', 'fp32')} (losses and metrics in fp32).")
+               + f" Forward pass in training: {tc['precision']} (losses and metrics in fp32).")
     if "real" in sp["target"]["provenance"] and "simulated" in sp["source"]["provenance"]:
         out.append("- The simulated source is calibrated to the real period's macroscopic fields (speed, flow, density over "
                    "the whole recorded quarter-hour, test block included): aggregate statistics, no trajectory.")

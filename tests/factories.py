@@ -51,3 +51,17 @@ def straight(vid_lane_y0_v: list[tuple[int, int, float, float]], frames: range, 
     for vid, lane, y0, v in vid_lane_y0_v:
         out[vid] = [(f, (lane - 0.5) * lane_w, y0 + v * f / 10, lane) for f in frames]
     return out
+
+
+class SerialPool:
+    """A process pool's ``map`` run in this process (tests of the calibration stages)."""
+
+    map = staticmethod(lambda f, xs: [f(x) for x in xs])
+
+
+def serial_context(how: str = "spawn"):
+    """A stand-in for ``multiprocessing.get_context(how)`` whose ``Pool`` is :class:`SerialPool`."""
+    import contextlib
+    import types
+
+    return types.SimpleNamespace(Pool=lambda n, **kw: contextlib.nullcontext(SerialPool))

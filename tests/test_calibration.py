@@ -11,7 +11,7 @@ from gen.macro import edie, fields, profile_kmh, speed_percentiles
 from gen.calibration.install import ROUNDS_FILE
 from gen.calibration.records import Round, Trial, fitted_params, preset_params
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
-from tests.factories import make_table, need_shared
+from tests.factories import SerialPool, make_table, need_shared, serial_context
 
 
 def two_vehicles():
@@ -163,14 +163,11 @@ def test_candidates_scored_on_several_seeds(monkeypatch):
         return Trial(params=params, seed=seed, objective=v, sim={"speed_kmh": 10.0 * v}, real={"speed_kmh": 1.0},
                      teleports=seed, collisions=0, wall_s=1.0)
 
-    class Serial:
-        map = staticmethod(lambda f, xs: [f(x) for x in xs])
-
     monkeypatch.setattr(cal, "score", fake_score)
     cands = [{"main_vph": 100.0}, {"main_vph": 300.0}]
-    one = cal.score_candidates(Serial, "i80", "0400-0415", cands, [4], 15.0, "m")
+    one = cal.score_candidates(SerialPool, "i80", "0400-0415", cands, [4], 15.0, "m")
     assert [t.objective for t in one] == [5.0, 7.0] and "runs" not in one[0].to_dict()
-    two = cal.score_candidates(Serial, "i80", "0400-0415", cands, [0, 2], 15.0, "m")
+    two = cal.score_candidates(SerialPool, "i80", "0400-0415", cands, [0, 2], 15.0, "m")
     assert [t.objective for t in two] == [2.0, 4.0] and two[1].objective_by_seed == {"0": 3.0, "2": 5.0}
     assert two[0].sim["speed_kmh"] == 20.0 and two[0].teleports == 2 and "seed" not in two[0].to_dict()
     assert cal.runs_by_seed(two[1], _round("r", seed=9)) == {0: two[1].runs[0], 2: two[1].runs[1]}
@@ -311,7 +308,6 @@ def test_congestion_knob_passes_through_the_recorded_periods():
 
 
 def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
-    import contextlib
 
     import gen.calibration.cli as cal
     import gen.calibration.runs
@@ -324,14 +320,8 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
         fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
         return Trial(params=params, seed=seed, objective=obj, sim=fig, real=fig, teleports=0, collisions=0, wall_s=0.0)
 
-    class Serial:
-        map = staticmethod(lambda f, xs: [f(x) for x in xs])
-
-    class Ctx:
-        Pool = staticmethod(lambda n, **kw: contextlib.nullcontext(Serial))
-
     monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
-    monkeypatch.setattr(gen.calibration.stages.mp, "get_context", lambda how: Ctx)
+    monkeypatch.setattr(gen.calibration.stages.mp, "get_context", serial_context)
     from gen.macro import macro_files
 
     for name in macro_files("us101", "0805-0820") + macro_files("i80", "0400-0415"):

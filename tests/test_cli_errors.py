@@ -19,7 +19,7 @@ from gen.macro import REAL_FILES, macro_files
 from gen.ngsim_write import write_raw
 from gen.ngsim_cli import main as ngsim_main
 from gen.scenes import WindowConfig
-from tests.factories import make_table
+from tests.factories import make_table, serial_context
 from tests.test_ngsim import three_period_table, write_export
 
 PROGS = {scenes_main: "gen-scenes", ngsim_main: "gen-ngsim", calibrate_main: "calibrate", report_main: "calibration-report"}
@@ -360,7 +360,6 @@ def test_calibrate_bad_arguments(work, macro, capsys, case):
 
 
 def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, monkeypatch, capsys):
-    import contextlib
 
     import gen.calibration.cli as cal
     import gen.calibration.install
@@ -376,14 +375,8 @@ def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, m
         return Trial(params=params, seed=seed, objective=abs(params["tau_s"] - 1.45), sim=fig, real=fig,
                      teleports=0, collisions=0, wall_s=0.0)
 
-    class Serial:
-        map = staticmethod(lambda f, xs: [f(x) for x in xs])
-
-    class Ctx:
-        Pool = staticmethod(lambda n, **kw: contextlib.nullcontext(Serial))
-
     monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
-    monkeypatch.setattr(gen.calibration.stages.mp, "get_context", lambda how: Ctx)
+    monkeypatch.setattr(gen.calibration.stages.mp, "get_context", serial_context)
     shipped = PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()
     before = snapshot(work.parent)
     out = work / "runs" / "calibration" / "calibrated.json"

@@ -112,6 +112,7 @@ def model_figures() -> dict:
 
 def table_figures(directory: Path) -> dict:
     """tables.md rendered from hand-made cells (no training), minus its timing line."""
+    from model.train import TrainConfig
     from study.paired import WindowErrors
     from study.runner import Cell
     from study.tables import render
@@ -139,6 +140,7 @@ def table_figures(directory: Path) -> dict:
     split = {"label": "L", "provenance": "sumo (simulated)", "rule": "R", "train": part, "val": part, "test": part}
     summary = {"study": "cross-period", "preset": "quick", "labelled": [1.0], "seeds": [0, 1], "models": ["const_vel"],
                "teacher_forcing": False, "precision": "fp32",
+               "train_config": dataclasses.asdict(TrainConfig(epochs=4, lr=1e-3, steps_per_epoch=12)),
                "preset_settings": {"stride_s": 2.0, "lr": 1e-3, "epochs": 4, "steps_per_epoch": 12, "tiny_models": True},
                "splits": {"source": split, "target": split, "augment": {"label": "", "windows": 0}},
                "leaks": {"source_test": {"windows": 0.0, "test_windows": 30, "duplicated_windows": 0.0},
@@ -180,9 +182,9 @@ def main(argv=None) -> int:
         print(line)
     if a.check:
         return 1 if changes else 0
-    tmp = GOLDEN.with_name(GOLDEN.name + ".tmp")
-    tmp.write_text(json.dumps(new, indent=2, sort_keys=True) + "\n")
-    tmp.replace(GOLDEN)
+    from gen.output import write_text_atomic
+
+    write_text_atomic(GOLDEN, json.dumps(new, indent=2, sort_keys=True) + "\n")
     print(f"{GOLDEN}: {len(changes)} change(s) written" if changes else f"{GOLDEN}: unchanged")
     return 0
 
