@@ -31,12 +31,12 @@ def cell_jobs(cfg, data):
     digests = {"source": [scenes_digest(x) for x in (data.source.train, data.source.val, data.source.test)],
                "target": [scenes_digest(x) for x in (data.target.train, data.target.val, data.target.test)],
                "augment": scenes_digest(data.augment)}
-    base_tc = preset_train_config(preset, cfg.teacher_forcing, resolve(preset.precision, pick_device("auto")))
+    precision = resolve(preset.precision, pick_device("auto"))
     todo = cells(cfg)
     jobs = []
     for i, cell in enumerate(todo):
         mcfg = registry.make_config(cell.model, registry.SIZES[preset.sizes][cell.model])
-        tc = replace(base_tc, seed=cell.seed)
+        tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed)
         key = cell_key(cfg, cell, digests, mcfg, tc)
         jobs.append((cfg, cell, cell_dir(cfg.out, cell, key).absolute(), key, mcfg, tc, False, f"[{i + 1}/{len(todo)}]"))
     return jobs

@@ -111,19 +111,38 @@ def quiet_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command is (:func:`guarded`)."""
+
+
+def _terminated(*_) -> None:
+    raise _Terminated
+
+
 def guarded(prog: str, body: Callable[[], int], errors: tuple[type[BaseException], ...] = ()) -> int:
     """``body()``'s exit code; :class:`UsageError`, ``ValueError``, ``OSError`` and ``errors``
     print ``PROG: error: MESSAGE`` (one line, no traceback) and give 2, Ctrl-C gives 130. The
     commands write under temporary names renamed when complete, so an interrupt leaves nothing
-    half-written."""
+    half-written. SIGTERM (``kill``, a scheduler ending the job) unwinds like Ctrl-C and gives 143,
+    so the command's worker processes are stopped with it instead of running on."""
+    import threading
+
+    main = threading.current_thread() is threading.main_thread()
+    before = signal.signal(signal.SIGTERM, _terminated) if main else None
     try:
         return body()
+    except _Terminated:
+        print(f"{prog}: terminated; nothing half-written was left", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"{prog}: interrupted; nothing half-written was left", file=sys.stderr)
         return 130
     except (ValueError, OSError, *errors) as e:
         print(f"{prog}: error: {' '.join(str(e).splitlines())}", file=sys.stderr)
         return 2
+    finally:
+        if main and before is not None:
+            signal.signal(signal.SIGTERM, before)
 
 
 # ---------------------------------------------------------------- CLIs built from config dataclasses

@@ -32,6 +32,7 @@ import os
 import signal
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
@@ -193,18 +194,25 @@ class Executor:
             self._open_ray()
         elif self.workers > 1:
             threads = max(1, cores() // self.workers) if self.torch else None
-            self._pool = mp.get_context("spawn").Pool(self.workers, initializer=_init_local,
-                                                      initargs=(threads, self.shared is not _NO_SHARED,
-                                                                self.shared if self.shared is not _NO_SHARED else None))
+            # concurrent.futures rather than multiprocessing.Pool: a worker that dies (killed for
+            # memory, say) fails the run with BrokenProcessPool instead of leaving it waiting
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_init_local,
+                                             initargs=(threads, self.shared is not _NO_SHARED,
+                                                       self.shared if self.shared is not _NO_SHARED else None))
         return self
 
     def __exit__(self, *exc) -> None:
         if self._pool is not None:
             if exc[0] is None:
-                self._pool.close()
-            else:
-                self._pool.terminate()
-            self._pool.join()
+                self._pool.shutdown(wait=True)
+            else:  # SIGTERM the workers: their units unwind through their finally clauses
+                procs = list((self._pool._processes or {}).values())
+                self._pool.shutdown(wait=False, cancel_futures=True)
+                for p in procs:
+                    if p.is_alive():
+                        p.terminate()
+                for p in procs:
+                    p.join()
             self._pool = None
         if self._ray is not None and self._ray_started:
             self._ray.shutdown()
@@ -298,7 +306,9 @@ class Executor:
                 if on_result is not None:
                     on_result(i, out[i])
             return out
-        for i, r in self._pool.imap_unordered(_local_unit, [(i, fn, u) for i, u in enumerate(units)]):
+        futures = [self._pool.submit(_local_unit, (i, fn, u)) for i, u in enumerate(units)]
+        for f in as_completed(futures):
+            i, r = f.result()
             out[i] = r
             if on_result is not None:
                 on_result(i, r)

@@ -48,11 +48,21 @@ class TrainConfig:
     """Adam learning rate (the peak, under ``schedule = cosine``)."""
     schedule: str = "constant"
     """Learning-rate schedule: ``constant`` (the paper's) or ``cosine`` (from ``lr`` down to 0 over the
-    maximum epochs' steps, stepped per batch)."""
+    maximum epochs' steps after the warm-up, stepped per batch)."""
+    warmup_steps: int = 0
+    """Optimiser steps over which the rate rises linearly from 0 to ``lr`` before the schedule
+    (the cosine then runs over the remaining steps); 0 = none."""
     clip_grad_norm: float = 0.0
     """Clip the gradient's global norm to this value before each step; 0 = no clipping."""
     patience: int = 10
     """Epochs without validation improvement before stopping."""
+    val_metric: str = "rmse_average"
+    """The validation figure that picks the kept epoch and drives early stopping: ``rmse_average``
+    (the mean of the horizon RMSEs 0..5 s, the paper's Average, in step with the squared-error
+    loss) or ``ade``. The egos' errors are heavy-tailed (most vehicles cruise, a few meet a
+    wave), so a model that cuts the squared error can raise the median error and with it the
+    ADE: selected by ADE, such a model is kept at an epoch nearer constant velocity. Both figures
+    are logged every epoch."""
     seed: int = 0
     """Seed for initialisation, shuffles and dropout."""
     device: str = "auto"
@@ -87,7 +97,8 @@ class TrainConfig:
 class TrainResult:
     checkpoint: Path
     epochs_run: int
-    best_val_ade_m: float
+    best_val_m: float
+    """The best epoch's validation figure (``TrainConfig.val_metric``), m."""
     history: list[dict]
     wall_s: float
 
@@ -128,8 +139,8 @@ def train(
     data: dict | None = None,
     progress: bool = True,
 ) -> TrainResult:
-    """Train ``model_name`` on ``train_set``; early-stop on the egos' ADE over ``val_set``; write
-    or resume ``checkpoint``.
+    """Train ``model_name`` on ``train_set``; early-stop on the egos' validation figure
+    (``cfg.val_metric``) over ``val_set``; write or resume ``checkpoint``.
 
     ``domain`` (S,) 0 source / 1 target per training scene (all 0 if not given); ``labelled`` (S,)
     whether the scene's ego future enters the regression loss (all if not given; unlabelled
@@ -141,6 +152,8 @@ def train(
     device = pick_device(cfg.device)
     precision = resolve(cfg.precision, device)
     lr_at(cfg, 0, 1)  # an unknown schedule fails before any work
+    if cfg.val_metric not in VAL_METRICS:
+        raise ValueError(f"unknown validation metric {cfg.val_metric!r}; choose one of {', '.join(VAL_METRICS)}")
     torch.manual_seed(cfg.seed)
     model = registry.build(model_name, model_config, train_set.future).to(device)
     dom_tr = np.zeros(len(train_set), np.float32) if domain is None else np.asarray(domain, np.float32)
@@ -177,7 +190,7 @@ def train(
                             done=done).save(checkpoint)
 
     if not model.trainable:
-        state.update(done=True, best_val=_val_ade(model, val_set, norm, cfg.batch_size))
+        state.update(done=True, best_val=_validate(model, val_set, norm, cfg)[cfg.val_metric])
         save(model.state_dict(), True)
         return TrainResult(checkpoint, 0, state["best_val"], [], time.perf_counter() - t0)
 
@@ -222,8 +235,10 @@ def train(
                 bar.update(1)
         if bar is not None:
             bar.close()
-        val = _val_ade(model, val_set, norm, cfg.batch_size)
-        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]), "val_ade_m": val, "steps": n_batches}
+        scores = _validate(model, val_set, norm, cfg)
+        val = scores[cfg.val_metric]
+        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]), "val_ade_m": scores["ade"],
+                 "val_rmse_average_m": scores["rmse_average"], "steps": n_batches}
         if model.adversarial:
             entry["train_bce"] = sums["bce"] / max(1, sums["n"])
             entry["domain_balanced_acc"] = acc.compute()
@@ -231,7 +246,8 @@ def train(
         state["log"].append(entry)
         if progress:
             print(f"{model_name} epoch {ep + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in entry.items() if k != "epoch"), file=sys.stderr)
-        if not math.isfinite(val) or val < state["best_val"] - 1e-6:  # no validation data: keep the latest
+        if len(val_set) == 0 or val < state["best_val"] - 1e-6:  # no validation data: keep the latest
+            # (a diverged epoch's nan never compares below the best, so it is never kept)
             state["best_val"], state["bad_epochs"] = val, 0
             best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
         else:
@@ -246,15 +262,26 @@ def train(
 
 
 def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
-    """The learning rate of optimiser step ``step`` (0-based) of ``total``."""
+    """The learning rate of optimiser step ``step`` (0-based) of ``total``: the linear warm-up
+    over ``cfg.warmup_steps``, then the schedule over the remaining steps."""
+    if cfg.schedule not in ("constant", "cosine"):
+        raise ValueError(f"unknown learning-rate schedule {cfg.schedule!r}; choose constant or cosine")
+    w = max(0, cfg.warmup_steps)
+    if step < w:
+        return cfg.lr * (step + 1) / w
     if cfg.schedule == "constant":
         return cfg.lr
-    if cfg.schedule == "cosine":
-        return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / max(1, total)))
-    raise ValueError(f"unknown learning-rate schedule {cfg.schedule!r}; choose constant or cosine")
+    step, total = step - w, max(1, total - w)
+    return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
 
 
-def _val_ade(model, val: Scenes, norm: Normalizer, batch_size: int) -> float:
+VAL_METRICS = ("rmse_average", "ade")
+"""The validation figures early stopping can select by (:attr:`TrainConfig.val_metric`)."""
+
+
+def _validate(model, val: Scenes, norm: Normalizer, cfg: TrainConfig) -> dict[str, float]:
+    """The validation figures of :data:`VAL_METRICS`, m (nan without validation data)."""
     if len(val) == 0:
-        return float("nan")
-    return evaluate(model, val, norm, batch_size).ade
+        return {k: float("nan") for k in VAL_METRICS}
+    r = evaluate(model, val, norm, cfg.batch_size)
+    return {"rmse_average": r.rmse_average, "ade": r.ade}

@@ -93,8 +93,13 @@ class Preset:
     """Optimiser steps (batches of 128) per epoch, the same for every setting whatever its data."""
     lr: float = 1e-4
     """Adam learning rate (paper: 1e-4), the peak under a cosine schedule."""
+    model_lr: tuple[tuple[str, float], ...] = ()
+    """``(model, rate)`` pairs: the models whose measured best rate (``study sweep``) differs from
+    ``lr``."""
     schedule: str = "constant"
     """Learning-rate schedule (:attr:`model.train.TrainConfig.schedule`)."""
+    warmup_steps: int = 0
+    """Linear learning-rate warm-up steps before the schedule (:attr:`model.train.TrainConfig.warmup_steps`)."""
     clip_grad_norm: float = 0.0
     """Gradient-norm clipping (0 = none)."""
     sizes: str = "paper"
@@ -106,16 +111,20 @@ class Preset:
     """Simulated minutes per congestion level for --augment-source."""
 
 
-def preset_train_config(preset: Preset, teacher_forcing: bool, precision: str) -> TrainConfig:
-    """The training settings of a preset's cells (the seed is the cell's)."""
-    return TrainConfig(epochs=preset.epochs, lr=preset.lr, schedule=preset.schedule, clip_grad_norm=preset.clip_grad_norm,
+def preset_train_config(preset: Preset, teacher_forcing: bool, precision: str, model: str | None = None) -> TrainConfig:
+    """The training settings of a preset's cells of ``model`` (the seed is the cell's; without a
+    model, the preset's common rate)."""
+    lr = dict(preset.model_lr).get(model, preset.lr)
+    return TrainConfig(epochs=preset.epochs, lr=lr, schedule=preset.schedule, warmup_steps=preset.warmup_steps,
+                       clip_grad_norm=preset.clip_grad_norm,
                        steps_per_epoch=preset.steps_per_epoch, teacher_forcing=teacher_forcing, precision=precision)
 
 
 PRESETS = {
     "full": Preset(),
     "standard": Preset(minutes=15.0, warmup_s=300.0, stride_s=2.0, epochs=8, steps_per_epoch=50, lr=1e-3, schedule="cosine",
-                         clip_grad_norm=1.0, val_windows=2000, test_windows=20000, sizes="standard", precision="fp32"),
+                         model_lr=(("cnn_lstm", 3e-3), ("grip", 3e-3), ("transformer", 3e-4)),
+                         warmup_steps=40, clip_grad_norm=1.0, val_windows=2000, test_windows=20000, sizes="standard", precision="fp32"),
     "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, steps_per_epoch=12, lr=1e-3, sizes="tiny", precision="fp32",
                     augment_minutes=0.5),
 }
@@ -507,7 +516,7 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
     results, jobs = [], []
     for i, cell in enumerate(todo):
         mcfg = registry.make_config(cell.model, registry.SIZES[preset.sizes][cell.model])
-        tc = replace(base_tc, seed=cell.seed)
+        tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed)
         key = cell_key(cfg, cell, digests, mcfg, tc)
         d = cell_dir(cfg.out, cell, key)
         done = d / "result.json"

@@ -48,12 +48,11 @@ class Trial:
 
 
 DEFAULT_TRIALS = (
-    # the recipe: the paper's Adam 1e-4 constant against cosine schedules from higher peaks
-    [Trial("lstm", "paper", lr, sch) for lr, sch in ((1e-4, "constant"), (1e-3, "cosine"), (3e-3, "cosine"))]
-    + [Trial("gcn_transformer", "d64", lr, sch) for lr, sch in ((1e-4, "constant"), (1e-3, "cosine"))]
-    # the sizes, under cosine from 1e-3
-    + [Trial(m, s, 1e-3, "cosine") for m, s in (("lstm", "h64"), ("grip", "c32"), ("grip", "paper"), ("cnn_lstm", "paper"),
-                                               ("transformer", "d64"), ("gcn_transformer", "d128"))]
+    # the recipe (every trial: linear warm-up over the preset's 40 steps, gradient norm clipped at 1):
+    # the Graph Embedded Transformer's peak rate, then each other family at a rate of its kind
+    [Trial("gcn_transformer", "d64", lr, "cosine") for lr in (3e-4, 1e-3)]
+    + [Trial("transformer", "d64", 3e-4, "cosine"), Trial("grip", "c32", 3e-3, "cosine"), Trial("cnn_lstm", "paper", 3e-3, "cosine")]
+    + [Trial("lstm", "paper", lr, "cosine") for lr in (3e-3, 1e-3)]
 )
 """The sweep of the standard preset (docs/models.md)."""
 
@@ -138,7 +137,9 @@ def cost(model: str, size: str, scenes, steps: int = 3) -> dict:
 
 
 def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
-    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": asdict(PRESETS[cfg.preset]), "trial": asdict(t),
+    # the trial's own rate replaces the preset's per-model rates (chosen from trials like this one)
+    preset = {k: v for k, v in asdict(PRESETS[cfg.preset]).items() if k != "model_lr"}
+    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset, "trial": asdict(t),
             "model_config": asdict(registry.make_config(t.model, registry.LADDER[t.model][t.size])),
             "train_config": asdict(tc), "data": digests}
 
@@ -159,12 +160,12 @@ def _run_trial(args) -> dict:
     mcfg = registry.make_config(t.model, registry.LADDER[t.model][t.size])
     t0 = time.perf_counter()
     res = train(t.model, mcfg, train_set, val_set, tc, d / "model.pt", domain=domain, labelled=labelled, progress=False)
-    out = {"key": key, "trial": asdict(t), "best_val_ade_m": res.best_val_ade_m, "epochs": res.epochs_run, "log": res.history,
+    out = {"key": key, "trial": asdict(t), "best_val_m": res.best_val_m, "val_metric": tc.val_metric, "epochs": res.epochs_run, "log": res.history,
            "wall_s": time.perf_counter() - t0}
     tmp = d / "result.json.tmp"
     tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
     tmp.replace(done)
-    print(f"sweep: {t.name()} best validation ADE {res.best_val_ade_m:.3f} m after {res.epochs_run} epochs "
+    print(f"sweep: {t.name()} best validation {tc.val_metric} {res.best_val_m:.3f} m after {res.epochs_run} epochs "
           f"({out['wall_s']:.0f} s)", file=sys.stderr, flush=True)
     return out
 
@@ -211,22 +212,33 @@ def run_sweep(cfg: SweepConfig) -> Path:
     # each worker gets cores // workers torch threads (gen.executor)
     results = map_units(ExecutorSpec(workers=cfg.workers), _run_trial, jobs, torch=True)
     # constant velocity's validation ADE: the floor every trial is read against
-    from model.evaluate import evaluate
     from model.batch import Normalizer
+    from model.evaluate import ego_errors, evaluate
 
-    cv = evaluate(registry.build("const_vel"), cd.val, Normalizer.fit(cd.train)).ade
-    render(root, cfg, preset, precision, costs, results, cv, len(cd.train), len(cd.val))
+    cv_model, cv_norm = registry.build("const_vel"), Normalizer.fit(cd.train)
+    cv = evaluate(cv_model, cd.val, cv_norm)
+    d2, scored = ego_errors(cv_model, cd.val, cv_norm)
+    e5 = np.sqrt(d2[scored[:, -1], -1])  # each window's error at the last future frame (5 s), m
+    tail = {"median_m": float(np.median(e5)), "p90_m": float(np.percentile(e5, 90))} if len(e5) else {}
+    render(root, cfg, preset, precision, costs, results, cv, tc.val_metric, len(cd.train), len(cd.val), tail)
     return root
 
 
-def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, results: list[dict], cv_ade: float,
-           n_train: int, n_val: int) -> None:
+def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, results: list[dict], cv, metric: str,
+           n_train: int, n_val: int, cv_tail: dict | None = None) -> None:
+    """``sweep.md`` and ``sweep.json``: the cost table and the trials ranked by the validation
+    figure early stopping selects by (``metric``), beside constant velocity's (``cv``)."""
     steps = preset.epochs * preset.steps_per_epoch
+    cv_score = getattr(cv, metric)
+    col = {"rmse_average": "val_rmse_average_m", "ade": "val_ade_m"}[metric]
     lines = [f"# Sweep: {cfg.study}, preset {cfg.preset}", "",
              f"Trained like `source+target` cells (labelled share 1, seed 0) on {n_train} training windows; scored on "
              f"{n_val} validation windows of both domains after every epoch (no test window is used). Up to "
              f"{preset.epochs} epochs of {preset.steps_per_epoch} steps (batch 128), free-running, {precision} forward pass, "
-             f"gradient-norm clip {preset.clip_grad_norm:g}. Constant velocity's validation ADE: {cv_ade:.3f} m.", "",
+             f"gradient-norm clip {preset.clip_grad_norm:g}; the best epoch by validation `{metric}`. Constant velocity on "
+             f"the same validation windows: RMSE average {cv.rmse_average:.3f} m, ADE {cv.ade:.3f} m"
+             + (f"; its error at 5 s has median {cv_tail['median_m']:.2f} m and 90th percentile {cv_tail['p90_m']:.2f} m "
+                "(heavy-tailed: the squared error, and so the RMSE, is dominated by the tail)" if cv_tail else "") + ".", "",
              "## Cost per size (one torch thread)", "",
              "| model | size | parameters | train s/step fp32 | bf16 | projected cell training (fp32), s | inference scenes/s |",
              "|---|---|---|---|---|---|---|"]
@@ -236,20 +248,24 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
         lines.append(f"| {c['model']} | {c['size']} | {c['params']:,} | {'-' if sps is None else f'{sps:.3f}'} | "
                      f"{'-' if s16 is None else f'{s16:.3f}'} | {'-' if sps is None else f'{sps * steps:.0f}'} | "
                      f"{c['infer_scenes_per_s']:.0f} |")
-    lines += ["", "## Trials (validation ADE, m)", "",
-              "| model | size | lr | schedule | best validation ADE | vs constant velocity | epochs | wall s | curve (ADE per epoch) |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for r in sorted(results, key=lambda r: (r["trial"]["model"], r["best_val_ade_m"])):
+    lines += ["", f"## Trials (validation {metric}, m)", "",
+              f"| model | size | lr | schedule | best validation {metric} | vs constant velocity | ADE at that epoch | epochs | "
+              f"wall s | curve ({metric} per epoch) |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(results, key=lambda r: (r["trial"]["model"], r["best_val_m"])):
         t = r["trial"]
-        curve = " ".join(f"{e['val_ade_m']:.2f}" for e in r["log"])
-        lines.append(f"| {t['model']} | {t['size']} | {t['lr']:g} | {t['schedule']} | {r['best_val_ade_m']:.3f} | "
-                     f"{100 * (r['best_val_ade_m'] / cv_ade - 1):+.1f} % | {r['epochs']} | {r['wall_s']:.0f} | {curve} |")
+        best = min(r["log"], key=lambda e: e[col]) if r["log"] else {"val_ade_m": float("nan")}
+        curve = " ".join(f"{e[col]:.3f}" for e in r["log"])
+        lines.append(f"| {t['model']} | {t['size']} | {t['lr']:g} | {t['schedule']} | {r['best_val_m']:.3f} | "
+                     f"{100 * (r['best_val_m'] / cv_score - 1):+.1f} % | {best['val_ade_m']:.3f} | {r['epochs']} | "
+                     f"{r['wall_s']:.0f} | {curve} |")
     cmd = "study sweep " + cfg.study + f" --preset {cfg.preset}" + "".join(f" --ngsim {p}" for p in cfg.ngsim)
     lines += ["", f"Command: `{cmd} --trials {','.join(t.name() for t in cfg.trials)}`", ""]
     tmp = root / "sweep.md.tmp"
     tmp.write_text("\n".join(lines))
     tmp.replace(root / "sweep.md")
     tmp = root / "sweep.json.tmp"
-    tmp.write_text(json.dumps({"study": cfg.study, "preset": cfg.preset, "precision": precision, "const_vel_val_ade_m": cv_ade,
+    tmp.write_text(json.dumps({"study": cfg.study, "preset": cfg.preset, "precision": precision, "val_metric": metric,
+                               "const_vel_val": cv.to_dict(), "const_vel_val_5s_error": cv_tail or {},
                                "costs": costs, "trials": results}, indent=2, sort_keys=True))
     tmp.replace(root / "sweep.json")

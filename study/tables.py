@@ -24,6 +24,25 @@ SIZE_TEXT = {"paper": "the paper's", "standard": "the standard preset's (chosen 
 SETTING_ORDER = ("source+target", "source+sim+target", "source-only", "target-only")
 
 
+VAL_TEXT = {"rmse_average": "RMSE Average", "ade": "ADE"}
+"""How the tables name :attr:`model.train.TrainConfig.val_metric`."""
+
+
+def _model_lr_text(ps: dict) -> str:
+    """The models trained at their own rate (``Preset.model_lr`` of a run's preset settings)."""
+    pairs = ps.get("model_lr") or []
+    return "" if not pairs else " (" + ", ".join(f"{m} {lr:g}" for m, lr in pairs) + ")"
+
+
+def _schedule_text(tc: dict) -> str:
+    """The learning-rate schedule and clipping of a run's TrainConfig (as a dict), in words."""
+    sch = "constant" if tc.get("schedule", "constant") == "constant" else "cosine schedule from the peak to 0"
+    warm = tc.get("warmup_steps", 0)
+    clip = tc.get("clip_grad_norm", 0.0)
+    return ((f"linear warm-up over {warm} steps, then " if warm else "") + sch
+            + (f", gradient norm clipped at {clip:g}" if clip else ""))
+
+
 def _values(res: dict, part: str) -> dict[str, float]:
     r = res[part]
     return {**r["rmse"], "average": r["rmse_average"], "ade": r["ade"], "fde": r["fde"]}
@@ -157,8 +176,9 @@ def protocol_lines(summary: dict) -> list[str]:
                "Average = mean of the six horizon RMSEs, ADE and FDE in metres; the training loss is the egos' squared "
                "error in m^2 (both axes in metres).")
     out.append(f"- **Training**: every model {'with teacher forcing' if tc['teacher_forcing'] else 'free-running (its own predictions fed back, as scored)'}; "
-               f"Adam {tc['lr']:g}, batch {tc['batch_size']}, up to {tc['epochs']} epochs of {tc['steps_per_epoch']} steps in "
-               f"every setting, early stopping on the validation ADE (patience {tc['patience']}); regression loss = MSE in m^2 / constant velocity's MSE on "
+               f"Adam {tc['lr']:g}{_model_lr_text(ps)} ({_schedule_text(tc)}), batch {tc['batch_size']}, up to {tc['epochs']} epochs of "
+               f"{tc['steps_per_epoch']} steps in every setting, the best epoch by the validation "
+               f"{VAL_TEXT[tc.get('val_metric', 'ade')]} (patience {tc['patience']}); regression loss = MSE in m^2 / constant velocity's MSE on "
                "the same training windows, plus the BCE of the domain classifier for the adapted model, whose reversal weight "
                f"ramps over the first {min(tc['epochs'], tc['grl_ramp_epochs']) * tc['steps_per_epoch']} steps. Target labels: a share of the "
                "target vehicles is labelled (per vehicle); the futures of the others are masked in every scene."
@@ -187,7 +207,6 @@ def render(out: Path, summary: dict, results: list) -> None:
     order = [m for m in registry.REGISTRY if any(m in t for t in tabs.values())]
     md = [f"# study {summary['study']} ({summary['preset']} preset)", ""] + protocol_lines(summary)
     for part in PARTS:
-        s = summary["splits"]["target" if part == "target_test" else "source"]["test"]
         r0 = next((r[part] for _, _, r in results), None)
         if r0 is not None:
             md.append(f"{part.replace('_', ' ').capitalize()}: {r0['vehicles']} vehicles, {r0['windows']} windows; "

@@ -37,6 +37,23 @@ def test_local_results_in_unit_order():
     assert map_units(ExecutorSpec(workers=2), abs, []) == []
 
 
+def _killed_for_memory(unit):
+    """A unit whose worker is killed outright (as the kernel's out-of-memory killer would)."""
+    import os
+    import signal
+
+    if unit == 1:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return unit
+
+
+def test_a_killed_worker_fails_the_run_instead_of_hanging():
+    from concurrent.futures.process import BrokenProcessPool
+
+    with pytest.raises(BrokenProcessPool):
+        map_units(ExecutorSpec(workers=2), _killed_for_memory, [0, 1, 2, 3])
+
+
 @pytest.mark.parametrize("prog", ["gen-scenes", "calibrate", "study"])
 def test_without_ray_the_executor_names_the_extra(tmp_path, monkeypatch, capsys, prog):
     """Ray absent (its import fails): ``--executor ray`` is one line naming the extra, exit 2,
@@ -138,3 +155,29 @@ def test_study_on_ray_renders_the_local_tables(ray_cluster, tmp_path):
     for c in cells:  # the same cells, keyed alike, the same scores
         a, b = json.loads((local / c).read_text()), json.loads((ray / c).read_text())
         assert a["key"] == b["key"] and a["target_test"] == b["target_test"] and a["log"] == b["log"]
+
+
+def test_sigterm_unwinds_a_command_like_ctrl_c(capsys):
+    """kill (SIGTERM) on a command: its body unwinds (pools stopped, finally clauses run), one
+    line, exit 143, and the previous SIGTERM handler is back afterwards."""
+    import os
+    import signal
+    import time
+
+    from gen.args import guarded
+
+    before = signal.getsignal(signal.SIGTERM)
+    cleaned = []
+
+    def body():
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(10)  # the handler raises before this returns
+        finally:
+            cleaned.append(True)
+        return 0
+
+    assert guarded("prog", body) == 143
+    assert cleaned == [True]
+    assert capsys.readouterr().err.strip() == "prog: terminated; nothing half-written was left"
+    assert signal.getsignal(signal.SIGTERM) is before

@@ -139,7 +139,7 @@ def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
     # killed during epoch 2, resumed: the same final weights as the uninterrupted run
     import model.train as mt
 
-    real_val, calls = mt._val_ade, []
+    real_val, calls = mt._validate, []
 
     def dying_val(*a, **k):
         calls.append(1)
@@ -147,11 +147,11 @@ def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
             raise KeyboardInterrupt
         return real_val(*a, **k)
 
-    monkeypatch.setattr(mt, "_val_ade", dying_val)
+    monkeypatch.setattr(mt, "_validate", dying_val)
     with pytest.raises(KeyboardInterrupt):
         train(name, cfg, src, tgt, tc, tmp_path / "b.pt", domain=dom, labelled=lab, progress=False)
     assert torch.load(tmp_path / "b.pt", weights_only=True)["train_state"]["epoch"] == 1
-    monkeypatch.setattr(mt, "_val_ade", real_val)
+    monkeypatch.setattr(mt, "_validate", real_val)
     train(name, cfg, src, tgt, tc, tmp_path / "b.pt", domain=dom, labelled=lab, progress=True)  # progress is display only
     mb, nb, _ = load_checkpoint(tmp_path / "b.pt")
     assert np.allclose(predict(mb, tgt, nb), p1, atol=1e-5)
@@ -305,3 +305,32 @@ def test_steps_per_epoch_and_regression_scale(tmp_path, sc):
     cv = registry.build("const_vel")
     d2 = ((predict(cv, small, Normalizer.fit(small), egos_only=True) - small.fut_pos[:, 0]) ** 2).sum(-1)
     assert ck["reg_scale_m2"] == pytest.approx(float(d2[small.fut_mask[:, 0]].mean()), rel=1e-4)
+
+
+@pytest.mark.parametrize("metric", ["rmse_average", "ade"])
+def test_the_best_epoch_is_chosen_by_the_validation_metric(tmp_path, sc, metric):
+    cfg = registry.make_config("lstm", registry.TINY["lstm"])
+    tc = TrainConfig(epochs=4, batch_size=8, lr=3e-3, steps_per_epoch=3, val_metric=metric)
+    r = train("lstm", cfg, sc, sc, tc, tmp_path / "m.pt", progress=False)
+    col = {"rmse_average": "val_rmse_average_m", "ade": "val_ade_m"}[metric]
+    assert r.best_val_m == min(e[col] for e in r.history)
+    best = min(range(len(r.history)), key=lambda i: r.history[i][col])
+    m, norm, _ = load_checkpoint(tmp_path / "m.pt")  # the kept weights are that epoch's
+    assert getattr(evaluate(m, sc, norm), metric) == pytest.approx(r.history[best][col], rel=1e-5)
+    with pytest.raises(ValueError, match="unknown validation metric 'fde'"):
+        train("lstm", cfg, sc, sc, dataclasses.replace(tc, val_metric="fde"), tmp_path / "x.pt", progress=False)
+
+
+def test_learning_rate_warmup_then_schedule():
+    from model.train import lr_at
+
+    tc = TrainConfig(lr=1e-3, schedule="cosine", warmup_steps=4)
+    got = [lr_at(tc, k, 12) for k in range(12)]
+    assert got[:4] == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3])  # linear to the peak
+    assert got[4] == pytest.approx(1e-3) and got[8] == pytest.approx(5e-4)  # the cosine over the other 8 steps
+    assert all(a > b for a, b in zip(got[4:], got[5:]))
+    assert [lr_at(dataclasses.replace(tc, warmup_steps=0), k, 12) for k in (0, 6)] == pytest.approx([1e-3, 5e-4])
+    const = dataclasses.replace(tc, schedule="constant")
+    assert [lr_at(const, k, 12) for k in (0, 3, 4, 11)] == pytest.approx([2.5e-4, 1e-3, 1e-3, 1e-3])
+    with pytest.raises(ValueError, match="unknown learning-rate schedule"):
+        lr_at(dataclasses.replace(tc, schedule="step"), 0, 12)

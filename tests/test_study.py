@@ -368,3 +368,16 @@ def test_a_shipped_cell_reloads_and_reproduces_its_card(cross_period, tmp_path):
     model, _, ck = load_checkpoint(path)  # weights-only load
     assert ck.optimizer is None and ck.last_state is None and ck.model == "gcn_transformer_da"
     assert (models / "test-da.md").read_text().startswith("# test-da")
+
+
+def test_the_standard_preset_trains_each_model_at_its_measured_rate():
+    from model import registry
+    from study.runner import PRESETS, preset_train_config
+
+    p = PRESETS["standard"]
+    lr = {m: preset_train_config(p, False, "fp32", m).lr for m in registry.REGISTRY}
+    assert lr["gcn_transformer"] == lr["gcn_transformer_da"] == lr["lstm"] == p.lr == 1e-3  # the paired models alike
+    assert lr["cnn_lstm"] == lr["grip"] == 3e-3 and lr["transformer"] == 3e-4
+    tc = preset_train_config(p, False, "fp32", "grip")
+    assert (tc.schedule, tc.warmup_steps, tc.clip_grad_norm, tc.val_metric) == ("cosine", 40, 1.0, "rmse_average")
+    assert {m for m, _ in p.model_lr} <= set(registry.REGISTRY)

@@ -17,10 +17,11 @@ def test_sweep_trials_cost_and_resume(tmp_path, capsys):
     assert sorted((r["trial"]["lr"], r["trial"]["schedule"]) for r in js["trials"]) == [(1e-4, "constant"), (1e-3, "cosine")]
     for r in js["trials"]:
         assert set(r["key"]["data"]) == {"source", "target"} and all(len(v) == 2 for v in r["key"]["data"].values())  # train, val
-        assert len(r["log"]) == r["epochs"] and all("val_ade_m" in e for e in r["log"])
+        assert len(r["log"]) == r["epochs"] and all("val_ade_m" in e and "val_rmse_average_m" in e for e in r["log"])
+        assert r["val_metric"] == "rmse_average" and r["best_val_m"] == min(e["val_rmse_average_m"] for e in r["log"])
     assert {(c["model"], c["size"]) for c in js["costs"].values()} == {("lstm", "paper"), ("lstm", "h64"), ("const_vel", "paper")}
     md = (out / "sweep" / "sweep.md").read_text()
-    assert "Constant velocity's validation ADE" in md and md.count("| lstm | h64 |") == 3  # 1 cost row + 2 trials
+    assert "Constant velocity on the same validation windows: RMSE average" in md and md.count("| lstm | h64 |") == 3  # 1 cost row + 2 trials
     first = sorted(p.stat().st_mtime_ns for p in (out / "sweep" / "trials").rglob("model.pt"))
     assert main(["sweep", "cross-period", "--preset", "quick", "--trials", trials, "--out", str(out)]) == 0
     assert sorted(p.stat().st_mtime_ns for p in (out / "sweep" / "trials").rglob("model.pt")) == first  # nothing retrained
