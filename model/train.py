@@ -237,8 +237,8 @@ def train(
             bar.close()
         scores = _validate(model, val_set, norm, cfg)
         val = scores[cfg.val_metric]
-        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]), "val_ade_m": scores["ade"],
-                 "val_rmse_average_m": scores["rmse_average"], "steps": n_batches}
+        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]),
+                 **{VAL_METRICS[k]: v for k, v in scores.items()}, "steps": n_batches}
         if model.adversarial:
             entry["train_bce"] = sums["bce"] / max(1, sums["n"])
             entry["domain_balanced_acc"] = acc.compute()
@@ -275,8 +275,9 @@ def lr_at(cfg: TrainConfig, step: int, total: int) -> float:
     return cfg.lr * 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
 
 
-VAL_METRICS = ("rmse_average", "ade")
-"""The validation figures early stopping can select by (:attr:`TrainConfig.val_metric`)."""
+VAL_METRICS = {"rmse_average": "val_rmse_average_m", "ade": "val_ade_m"}
+"""The validation figures early stopping can select by (:attr:`TrainConfig.val_metric`) -> their
+key in each epoch's log entry."""
 
 
 def _validate(model, val: Scenes, norm: Normalizer, cfg: TrainConfig) -> dict[str, float]:
@@ -284,4 +285,4 @@ def _validate(model, val: Scenes, norm: Normalizer, cfg: TrainConfig) -> dict[st
     if len(val) == 0:
         return {k: float("nan") for k in VAL_METRICS}
     r = evaluate(model, val, norm, cfg.batch_size)
-    return {"rmse_average": r.rmse_average, "ade": r.ade}
+    return {k: getattr(r, k) for k in VAL_METRICS}

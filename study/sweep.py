@@ -30,6 +30,7 @@ import numpy as np
 from gen.executor import ExecutorSpec, cores, map_units, set_torch_threads
 from gen.output import write_npz
 from model import registry
+from model.train import VAL_METRICS
 from study.runner import (PRESETS, PROTOCOL_VERSION, Cell, StudyConfig, _hash, cell_data, load_domains, preset_train_config,
                           scenes_digest)
 
@@ -211,13 +212,15 @@ def run_sweep(cfg: SweepConfig) -> Path:
         jobs.append((t, d, key, replace(tc, lr=t.lr, schedule=t.schedule), data_dir))
     # each worker gets cores // workers torch threads (gen.executor)
     results = map_units(ExecutorSpec(workers=cfg.workers), _run_trial, jobs, torch=True)
-    # constant velocity's validation ADE: the floor every trial is read against
+    # constant velocity on the validation windows: the floor every trial is read against
     from model.batch import Normalizer
-    from model.evaluate import ego_errors, evaluate
+    from model.evaluate import ego_errors
+    from model.metrics import TrajectoryMetrics
 
-    cv_model, cv_norm = registry.build("const_vel"), Normalizer.fit(cd.train)
-    cv = evaluate(cv_model, cd.val, cv_norm)
-    d2, scored = ego_errors(cv_model, cd.val, cv_norm)
+    d2, scored = ego_errors(registry.build("const_vel"), cd.val, Normalizer.fit(cd.train))  # (S, F) m^2, scored
+    acc = TrajectoryMetrics(cd.val.future, cd.val.dt_s)
+    acc.update_sq(d2, scored)
+    cv = acc.result()
     e5 = np.sqrt(d2[scored[:, -1], -1])  # each window's error at the last future frame (5 s), m
     tail = {"median_m": float(np.median(e5)), "p90_m": float(np.percentile(e5, 90))} if len(e5) else {}
     render(root, cfg, preset, precision, costs, results, cv, tc.val_metric, len(cd.train), len(cd.val), tail)
@@ -230,7 +233,7 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
     figure early stopping selects by (``metric``), beside constant velocity's (``cv``)."""
     steps = preset.epochs * preset.steps_per_epoch
     cv_score = getattr(cv, metric)
-    col = {"rmse_average": "val_rmse_average_m", "ade": "val_ade_m"}[metric]
+    col = VAL_METRICS[metric]
     lines = [f"# Sweep: {cfg.study}, preset {cfg.preset}", "",
              f"Trained like `source+target` cells (labelled share 1, seed 0) on {n_train} training windows; scored on "
              f"{n_val} validation windows of both domains after every epoch (no test window is used). Up to "
