@@ -130,12 +130,33 @@ _SHARED: Any = _NO_SHARED
 """A local pool worker's shared object (set once by its initializer)."""
 
 
+class _Stopped(BaseException):
+    """SIGTERM in a local pool worker (the pool's terminate)."""
+
+
+_IN_UNIT = False
+"""Whether a local pool worker is running a unit now (set by :func:`_local_unit`)."""
+
+
+def _stop(*_) -> None:
+    if _IN_UNIT:  # unwind the unit; _local_unit then ends the worker
+        raise _Stopped
+    _exit_worker()  # idle, or between units: nothing to unwind
+
+
+def _exit_worker() -> None:
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(143)
+
+
 def _init_local(threads: int | None, has_shared: bool, shared: Any) -> None:
     """Initializer of a local pool worker: Ctrl-C is left to the parent, SIGTERM (the pool's
-    terminate) unwinds the unit so its ``finally`` clauses clean up, torch threads set."""
+    terminate) unwinds the unit so its ``finally`` clauses clean up, then ends the worker
+    (:func:`_local_unit`), torch threads set."""
     global _SHARED
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    signal.signal(signal.SIGTERM, _stop)
     if threads is not None:
         set_torch_threads(threads)
     _SHARED = shared if has_shared else _NO_SHARED
@@ -146,8 +167,17 @@ def _call(fn: Callable, shared: Any, unit: Any) -> Any:
 
 
 def _local_unit(job: tuple[int, Callable, Any]) -> tuple[int, Any]:
+    global _IN_UNIT
     i, fn, unit = job
-    return i, _call(fn, _SHARED, unit)
+    _IN_UNIT = True
+    try:
+        return i, _call(fn, _SHARED, unit)
+    except _Stopped:
+        # concurrent.futures' worker loop would catch an exception (SystemExit included), send it
+        # back and take the next queued unit: once the unit has unwound, the worker ends here
+        _exit_worker()
+    finally:
+        _IN_UNIT = False
 
 
 def _ray_unit(fn: Callable, shared: Any, has_shared: bool, unit: Any, threads: int | None) -> Any:

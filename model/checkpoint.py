@@ -124,7 +124,7 @@ class Checkpoint:
         """The model with its best weights, in eval mode on ``device`` (``auto``: CUDA when
         present)."""
         try:
-            cfg = registry.make_config(self.model, self.config)
+            cfg = registry.stored_config(self.model, self.config)
             model = registry.build(self.model, cfg, self.future)
             model.load_state_dict(self.state_dict)
         except (KeyError, TypeError, RuntimeError, ValueError) as e:

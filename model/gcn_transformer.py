@@ -22,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from torch import nn
 
 from model.base import N_FEATURES, Prediction, agent_inputs, metres
 from model.batch import Batch
@@ -50,6 +51,11 @@ class GCNTransformerConfig:
     """Width of the first graph convolution."""
     radius_m: float = 30.0
     """Link distance of the scene graph, m."""
+    self_skip: bool = True
+    """Add a linear embedding of the vehicle's own features to the graph convolutions' output
+    (as GRIP's blocks add theirs). Without it a vehicle's token is the symmetric-normalised
+    average over its neighbourhood, its own motion weighted ~1/(neighbours + 1): docs/models.md
+    gives the validation error with and without it."""
     adversarial: bool = False
     """Add the gradient-reversal domain classifier on the encoder latent."""
     disc_hidden: int = 128
@@ -62,12 +68,13 @@ class GCNTransformer(TransformerCore):
     interacts = True  # through the GCN; time is modelled per vehicle
 
     def __init__(self, cfg: GCNTransformerConfig = GCNTransformerConfig(), future: int = 25):
-        super().__init__(cfg, future)  # gc1, gc2, core, disc, in this order
+        super().__init__(cfg, future)  # gc1, gc2, skip, core, disc, in this order
         self.adversarial = cfg.adversarial
 
     def add_embedding(self, cfg: GCNTransformerConfig) -> None:
         self.gc1 = GraphConv(N_FEATURES, cfg.gcn_hidden)
         self.gc2 = GraphConv(cfg.gcn_hidden, cfg.d_model, act=False)
+        self.skip = nn.Linear(N_FEATURES, cfg.d_model) if cfg.self_skip else None
 
     def add_heads(self, cfg: GCNTransformerConfig) -> None:
         self.disc = DomainClassifier(cfg.d_model, cfg.disc_hidden) if cfg.adversarial else None
@@ -76,8 +83,10 @@ class GCNTransformer(TransformerCore):
         """GCN embeddings per vehicle and history frame, packed to real agents: (M, H, d)."""
         a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
         x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, C), C = 5 input features
-        h = self.gc2(self.gc1(x, a), a).permute(0, 2, 1, 3)  # (B, N, H, d)
-        return pack_agents(h, batch.agent_mask)
+        h = self.gc2(self.gc1(x, a), a)  # (B, H, N, d)
+        if self.skip is not None:
+            h = h + self.skip(x)
+        return pack_agents(h.permute(0, 2, 1, 3), batch.agent_mask)
 
     def egos(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         """Egos only, exactly: the first graph convolution runs on every agent of the scene (its
@@ -87,6 +96,8 @@ class GCNTransformer(TransformerCore):
         a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
         x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, C), C = 5 input features
         h = self.gc2.rows(self.gc1(x, a), a[:, :, :1])  # (B, H, 1, d)
+        if self.skip is not None:
+            h = h + self.skip(x[:, :, :1])
         ego = batch.first_agent()
         tok = pack_agents(h.permute(0, 2, 1, 3), ego.agent_mask)  # (E, H, d)
         y, mem = self.encode_decode(ego, teacher_forcing, tokens=tok)  # (E, F, 2), (E, H, d)

@@ -62,7 +62,8 @@ LADDER: dict[str, dict[str, dict]] = {
     "grip": {"paper": {}, "c32": {"channels": 32, "hidden": 64}},
     "cnn_lstm": {"paper": {}},
     "transformer": {"paper": {}, "d128": _widths(128), "d64": _widths(64)},
-    "gcn_transformer": {"paper": {}, "d256": _widths(256), "d128": _widths(128), "d64": _widths(64)},
+    "gcn_transformer": {"paper": {}, "d256": _widths(256), "d128": _widths(128), "d64": _widths(64),
+                        "d64-noskip": _widths(64, self_skip=False)},
     "gcn_transformer_da": {"paper": {}, "d256": _widths(256), "d128": _widths(128), "d64": _widths(64)},
 }
 """Named sizes per model that ``study sweep`` measures (overrides of the paper config; the
@@ -73,6 +74,19 @@ STANDARD.update(grip=LADDER["grip"]["c32"], transformer=LADDER["transformer"]["d
 
 SIZES: dict[str, dict[str, dict]] = {"paper": {name: {} for name in REGISTRY}, "standard": STANDARD, "tiny": TINY}
 """Named size sets: per model, the overrides of its paper config."""
+
+
+ABSENT_MEANS: dict[str, dict] = {
+    "gcn_transformer": {"self_skip": False},
+    "gcn_transformer_da": {"self_skip": False},
+}
+"""Settings added to a model after files of it were stored, as a stored config that lacks them
+was trained: a Graph Embedded Transformer checkpoint without ``self_skip`` has no self term."""
+
+
+def stored_config(name: str, stored: dict):
+    """The config of a model file's stored settings (:data:`ABSENT_MEANS` fills what it lacks)."""
+    return make_config(name, {**ABSENT_MEANS.get(name, {}), **stored})
 
 
 def make_config(name: str, overrides: dict | None = None):

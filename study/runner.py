@@ -35,7 +35,7 @@ from model.train import TrainConfig, train
 from model.metrics import TrajectoryMetrics
 from study.paired import WindowErrors
 from study.splits import (DomainSplit, duplicate_share, labelled_vehicles, leak_share, mask_unlabelled, seen_positions,
-                          time_blocks, vehicle_keys)
+                          seen_vehicle_frames, time_blocks, vehicle_keys)
 
 
 @dataclass(frozen=True)
@@ -123,7 +123,7 @@ def preset_train_config(preset: Preset, teacher_forcing: bool, precision: str, m
 PRESETS = {
     "full": Preset(),
     "standard": Preset(minutes=15.0, warmup_s=300.0, stride_s=2.0, epochs=8, steps_per_epoch=50, lr=1e-3, schedule="cosine",
-                         model_lr=(("cnn_lstm", 3e-3), ("grip", 3e-3), ("transformer", 3e-4)),
+                         model_lr=(("cnn_lstm", 3e-3), ("grip", 3e-3)),
                          warmup_steps=40, clip_grad_norm=1.0, val_windows=2000, test_windows=20000, sizes="standard", precision="fp32"),
     "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, steps_per_epoch=12, lr=1e-3, sizes="tiny", precision="fp32",
                     augment_minutes=0.5),
@@ -209,6 +209,12 @@ class StudyData:
 
 def _hash(obj) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def same_key(stored, key: dict) -> bool:
+    """Whether a key read back from a result file is ``key``: compared as JSON holds it (a tuple
+    is stored as a list), so a finished result is found again after a restart."""
+    return stored == json.loads(json.dumps(key, sort_keys=True, default=str))
 
 
 def scenes_digest(sc: Scenes | None) -> str:
@@ -330,9 +336,9 @@ def load_domains(cfg: StudyConfig) -> StudyData:
                                  "give longer recordings or more simulated minutes")
     seen = [src.train, src.val, tgt.train, tgt.val, aug]
     leaks = {}
-    positions = seen_positions(seen)  # once for both test sets
+    positions, vehicles = seen_positions(seen), seen_vehicle_frames(seen)  # once for both test sets
     for name, test in (("source_test", src.test), ("target_test", tgt.test)):
-        leaks[name] = {**leak_share(test, seen), "duplicated_windows": duplicate_share(test, seen_keys=positions)}
+        leaks[name] = {**leak_share(test, seen_vehicles=vehicles), "duplicated_windows": duplicate_share(test, seen_keys=positions)}
         if leaks[name]["windows"] > 0 or leaks[name]["duplicated_windows"] > 0:
             raise RuntimeError(f"the {name} split leaks: {leaks[name]['windows']:.1%} of its windows are seen in training or "
                                f"validation, {leaks[name]['duplicated_windows']:.1%} duplicate a seen trajectory")
@@ -424,9 +430,15 @@ def cell_data(cell: Cell, data: StudyData) -> CellData:
     return CellData(Scenes.concat(parts), val, np.concatenate(dom), np.concatenate(lab), info)
 
 
+def preset_key(preset: Preset) -> dict:
+    """The preset's part of a cell's key: its settings without the per-model rates, of which a
+    cell's own is in its training config (so setting another model's rate retrains nothing)."""
+    return {k: v for k, v in asdict(preset).items() if k != "model_lr"}
+
+
 def cell_key(cfg: StudyConfig, cell: Cell, digests: dict, mcfg, tc: TrainConfig) -> dict:
     """Everything the cell's result depends on (and nothing else)."""
-    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": asdict(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
+    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset_key(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
             "seed": cell.seed, "labelled": cell.labelled, "model_config": asdict(mcfg), "train_config": asdict(tc),
             "data": {k: v for k, v in digests.items()
                      if k != "augment" or cell.setting == "source+sim+target" or volume_of(cell.setting) is not None}}
@@ -522,7 +534,7 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
         done = d / "result.json"
         if done.exists() and all((d / f"{part}_errors.npz").exists() for part in ("source_test", "target_test")):
             r = json.loads(done.read_text())
-            if r.get("key") == key:
+            if same_key(r.get("key"), key):
                 results.append((cell, d, r))
                 continue
         results.append((cell, d, None))

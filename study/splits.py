@@ -98,12 +98,17 @@ def _frames(scenes: Scenes) -> np.ndarray:
     return scenes.frame[:, None].astype(np.int64) + t[None, :] * step
 
 
-def leak_share(test: Scenes, seen: list[Scenes]) -> dict:
-    """How much of ``test`` was seen in ``seen`` (training and validation scenes, every role).
+@dataclass(frozen=True)
+class SeenVehicles:
+    """Sorted unique (domain, vehicle, frame) keys of every observed position of some scenes, and
+    the domain ids they were keyed with: what :func:`leak_share` compares with."""
 
-    ``windows``: share of test windows (egos) with at least one predicted (vehicle, frame) that
-    is an observed position of any agent of any scene in ``seen``; ``positions``: the same share
-    over the predicted positions. Both must be 0 for a leak-free split."""
+    keys: np.ndarray
+    domains: dict
+
+
+def seen_vehicle_frames(seen: list[Scenes]) -> SeenVehicles:
+    """The keys :func:`leak_share` checks test windows against (compute once for several test sets)."""
     table: dict = {}
     seen_keys = []
     for s in seen:
@@ -114,6 +119,20 @@ def leak_share(test: Scenes, seen: list[Scenes]) -> dict:
         m = s.mask  # (S, N, T)
         ii, nn, tt = np.nonzero(m)
         seen_keys.append(np.unique(_keys(dom[ii], s.agent_id[ii, nn], fr[ii, tt])))
+    return SeenVehicles(np.unique(np.concatenate(seen_keys)) if seen_keys else np.zeros(0, np.int64), table)
+
+
+def leak_share(test: Scenes, seen: list[Scenes] | None = None, seen_vehicles: SeenVehicles | None = None) -> dict:
+    """How much of ``test`` was seen in ``seen`` (training and validation scenes, every role;
+    or their :func:`seen_vehicle_frames`).
+
+    ``windows``: share of test windows (egos) with at least one predicted (vehicle, frame) that
+    is an observed position of any agent of any scene in ``seen``; ``positions``: the same share
+    over the predicted positions. Both must be 0 for a leak-free split."""
+    if seen is not None and seen_vehicles is not None:
+        raise ValueError("leak_share: give the seen scenes or their seen_vehicle_frames, not both")
+    sv = seen_vehicle_frames(seen or []) if seen_vehicles is None else seen_vehicles
+    table = dict(sv.domains)  # the test's own domains are added to a copy
     n = len(test)
     if n == 0:
         return {"windows": 0.0, "positions": 0.0, "test_windows": 0}
@@ -121,10 +140,9 @@ def leak_share(test: Scenes, seen: list[Scenes]) -> dict:
     fm = test.fut_mask[:, 0]  # (S, F) the ego's predicted frames
     fr = _frames(test)[:, test.history:]
     ii, tt = np.nonzero(fm)
-    if not seen_keys or len(ii) == 0:
+    if len(sv.keys) == 0 or len(ii) == 0:
         return {"windows": 0.0, "positions": 0.0, "test_windows": n}
-    allseen = np.unique(np.concatenate(seen_keys))
-    hit = np.isin(_keys(dom[ii], test.agent_id[ii, 0], fr[ii, tt]), allseen, assume_unique=False)
+    hit = np.isin(_keys(dom[ii], test.agent_id[ii, 0], fr[ii, tt]), sv.keys, assume_unique=False)
     per_window = np.zeros(n, bool)
     per_window[ii[hit]] = True
     return {"windows": float(per_window.mean()), "positions": float(hit.mean()), "test_windows": n}

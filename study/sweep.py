@@ -31,7 +31,7 @@ from gen.executor import ExecutorSpec, cores, map_units, set_torch_threads
 from gen.output import write_npz
 from model import registry
 from model.train import VAL_METRICS
-from study.runner import (PRESETS, PROTOCOL_VERSION, Cell, StudyConfig, _hash, cell_data, load_domains, preset_train_config,
+from study.runner import (PRESETS, PROTOCOL_VERSION, Cell, StudyConfig, _hash, same_key, cell_data, preset_key, load_domains, preset_train_config,
                           scenes_digest)
 
 
@@ -52,7 +52,10 @@ DEFAULT_TRIALS = (
     # the recipe (every trial: linear warm-up over the preset's 40 steps, gradient norm clipped at 1):
     # the Graph Embedded Transformer's peak rate, then each other family at a rate of its kind
     [Trial("gcn_transformer", "d64", lr, "cosine") for lr in (3e-4, 1e-3)]
-    + [Trial("transformer", "d64", 3e-4, "cosine"), Trial("grip", "c32", 3e-3, "cosine"), Trial("cnn_lstm", "paper", 3e-3, "cosine")]
+    + [Trial("gcn_transformer", "d64-noskip", 1e-3, "cosine")]  # the graph embedding without the self term
+    + [Trial("transformer", "d64", lr, "cosine") for lr in (3e-4, 1e-3)]
+    + [Trial("grip", "c32", lr, "cosine") for lr in (3e-3, 1e-3)]
+    + [Trial("cnn_lstm", "paper", lr, "cosine") for lr in (3e-3, 1e-3)]
     + [Trial("lstm", "paper", lr, "cosine") for lr in (3e-3, 1e-3)]
 )
 """The sweep of the standard preset (docs/models.md)."""
@@ -139,7 +142,7 @@ def cost(model: str, size: str, scenes, steps: int = 3) -> dict:
 
 def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
     # the trial's own rate replaces the preset's per-model rates (chosen from trials like this one)
-    preset = {k: v for k, v in asdict(PRESETS[cfg.preset]).items() if k != "model_lr"}
+    preset = preset_key(PRESETS[cfg.preset])
     return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset, "trial": asdict(t),
             "model_config": asdict(registry.make_config(t.model, registry.LADDER[t.model][t.size])),
             "train_config": asdict(tc), "data": digests}
@@ -152,7 +155,7 @@ def _run_trial(args) -> dict:
     from model.train import train
 
     done = d / "result.json"
-    if done.exists() and json.loads(done.read_text()).get("key") == key:
+    if done.exists() and same_key(json.loads(done.read_text()).get("key"), key):
         return json.loads(done.read_text())
     train_set, val_set = Scenes.load(data_dir / "train.npz"), Scenes.load(data_dir / "val.npz")
     with np.load(data_dir / "labels.npz") as z:
@@ -188,9 +191,11 @@ def run_sweep(cfg: SweepConfig) -> Path:
     costs = json.loads(cost_f.read_text()) if cost_f.exists() else {}
     set_torch_threads(max(1, cores() // 2))
     models = sorted({t.model for t in cfg.trials} | {"const_vel"})
+    current = []  # the sizes as the registry has them now (cost.json may hold older configs too)
     for m in models:
         for size in registry.LADDER[m]:
             k = f"{m}:{size}:{_hash(asdict(registry.make_config(m, registry.LADDER[m][size])))}"
+            current.append(k)
             if k not in costs:
                 costs[k] = {"model": m, "size": size, **cost(m, size, data.source.train)}
                 tmp = cost_f.with_suffix(".tmp")
@@ -223,7 +228,8 @@ def run_sweep(cfg: SweepConfig) -> Path:
     cv = acc.result()
     e5 = np.sqrt(d2[scored[:, -1], -1])  # each window's error at the last future frame (5 s), m
     tail = {"median_m": float(np.median(e5)), "p90_m": float(np.percentile(e5, 90))} if len(e5) else {}
-    render(root, cfg, preset, precision, costs, results, cv, tc.val_metric, len(cd.train), len(cd.val), tail)
+    render(root, cfg, preset, precision, {k: costs[k] for k in current}, results, cv, tc.val_metric, len(cd.train),
+           len(cd.val), tail)
     return root
 
 

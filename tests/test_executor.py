@@ -54,6 +54,60 @@ def test_a_killed_worker_fails_the_run_instead_of_hanging():
         map_units(ExecutorSpec(workers=2), _killed_for_memory, [0, 1, 2, 3])
 
 
+def _long_unit(job):
+    """A unit that marks its start, runs ~60 s and marks its end in a finally clause."""
+    import time
+    from pathlib import Path
+
+    d, i = job
+    (Path(d) / f"start-{i}").touch()
+    try:
+        for _ in range(600):
+            time.sleep(0.1)
+    finally:
+        (Path(d) / f"end-{i}").touch()
+    return i
+
+
+_STOPPED_COMMAND = """
+import sys
+from gen.args import guarded
+from gen.executor import ExecutorSpec, map_units
+from tests.test_executor import _long_unit
+d = sys.argv[1]
+sys.exit(guarded("prog", lambda: map_units(ExecutorSpec(workers=2), _long_unit, [(d, i) for i in range(6)]) and 0))
+"""
+
+
+def test_sigterm_stops_a_local_pool_and_starts_no_queued_unit(tmp_path):
+    """kill on a command running a pool: the running units unwind (their finally clauses run),
+    no queued unit starts, and the command ends with 143 within seconds."""
+    import os
+    import signal
+    import subprocess
+    import time
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.Popen([sys.executable, "-c", _STOPPED_COMMAND, str(tmp_path)], cwd=root, stderr=subprocess.PIPE,
+                         text=True, env={**os.environ, "PYTHONPATH": str(root)}, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(list(tmp_path.glob("start-*"))) < 2 and time.monotonic() < deadline and p.poll() is None:
+            time.sleep(0.1)
+        assert len(list(tmp_path.glob("start-*"))) == 2
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGTERM)
+        _, err = p.communicate(timeout=30)
+    finally:
+        if p.poll() is None:  # the pool did not stop: leave no process behind
+            os.killpg(p.pid, signal.SIGKILL)
+    assert p.returncode == 143 and time.monotonic() - t0 < 20
+    assert err.strip().splitlines()[-1] == "prog: terminated; nothing half-written was left" and "Traceback" not in err
+    time.sleep(0.5)
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["end-0", "end-1", "start-0", "start-1"]
+
+
 @pytest.mark.parametrize("prog", ["gen-scenes", "calibrate", "study"])
 def test_without_ray_the_executor_names_the_extra(tmp_path, monkeypatch, capsys, prog):
     """Ray absent (its import fails): ``--executor ray`` is one line naming the extra, exit 2,

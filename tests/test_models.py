@@ -157,6 +157,21 @@ def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
     assert np.allclose(predict(mb, tgt, nb), p1, atol=1e-5)
 
 
+def test_a_graph_transformer_file_without_the_self_term_setting_loads_as_trained(tmp_path, sc):
+    """A Graph Embedded Transformer file whose stored config has no ``self_skip`` (written before
+    the setting existed) was trained without the self term: it loads as that model."""
+    from model.checkpoint import Checkpoint
+
+    cfg = registry.make_config("gcn_transformer", {**registry.TINY["gcn_transformer"], "self_skip": False})
+    train("gcn_transformer", cfg, sc, sc, TrainConfig(epochs=1, batch_size=16, lr=1e-3), tmp_path / "a.pt", progress=False)
+    ck = Checkpoint.load(tmp_path / "a.pt")
+    old = dataclasses.replace(ck, config={k: v for k, v in ck.config.items() if k != "self_skip"})
+    old.save(tmp_path / "old.pt")
+    m, norm, _ = load_checkpoint(tmp_path / "old.pt")
+    m0, norm0, _ = load_checkpoint(tmp_path / "a.pt")
+    assert m.skip is None and np.array_equal(predict(m, sc, norm), predict(m0, sc, norm0))
+
+
 def test_metrics_hand_computed():
     m = TrajectoryMetrics(future=25, dt_s=0.2)
     pred = np.zeros((2, 25, 2))

@@ -157,8 +157,10 @@ def test_other_settings_are_never_reused(cross_period, tmp_path):
     assert {p: p.stat().st_mtime_ns for p in before} == before
     assert len(list((copy / "cells").glob("source+target/lstm/lab0.5-seed0-*/result.json"))) == 1
     # fewer models: the tables do not show the others
+    done = {p: p.stat().st_mtime_ns for p in (copy / "cells").rglob("result.json")}
     assert main(["cross-period", "--quick", "--seeds", "0", "--models", "const_vel", "--labelled-target", "0.5",
                  "--out", str(copy)]) == 0  # with progress bars: display only, the cells are reused
+    assert {p: p.stat().st_mtime_ns for p in done} == done  # found again, not re-evaluated
     assert set(_tables(copy)["source+target_lab0.5_target_test"]) == {"const_vel"}
     assert len(list((copy / "cells").glob("source+target/const_vel/lab0.5-seed0-*"))) == 1
 
@@ -370,6 +372,17 @@ def test_a_shipped_cell_reloads_and_reproduces_its_card(cross_period, tmp_path):
     assert (models / "test-da.md").read_text().startswith("# test-da")
 
 
+def test_a_finished_cell_is_found_again_when_its_key_holds_tuples():
+    """Keys are stored as JSON (tuples become lists): the per-model rates of a preset, a tuple of
+    pairs, must not make a finished cell look missing after a restart."""
+    from study.runner import PRESETS, same_key
+
+    key = {"preset": {"model_lr": PRESETS["standard"].model_lr, "none": ()}, "seed": 0}
+    stored = json.loads(json.dumps(key))
+    assert stored != key and same_key(stored, key)
+    assert not same_key({**stored, "seed": 1}, key) and not same_key(None, key)
+
+
 def test_the_standard_preset_trains_each_model_at_its_measured_rate():
     from model import registry
     from study.runner import PRESETS, preset_train_config
@@ -377,7 +390,28 @@ def test_the_standard_preset_trains_each_model_at_its_measured_rate():
     p = PRESETS["standard"]
     lr = {m: preset_train_config(p, False, "fp32", m).lr for m in registry.REGISTRY}
     assert lr["gcn_transformer"] == lr["gcn_transformer_da"] == lr["lstm"] == p.lr == 1e-3  # the paired models alike
-    assert lr["cnn_lstm"] == lr["grip"] == 3e-3 and lr["transformer"] == 3e-4
+    assert lr["cnn_lstm"] == lr["grip"] == 3e-3 and lr["transformer"] == 1e-3
     tc = preset_train_config(p, False, "fp32", "grip")
     assert (tc.schedule, tc.warmup_steps, tc.clip_grad_norm, tc.val_metric) == ("cosine", 40, 1.0, "rmse_average")
     assert {m for m, _ in p.model_lr} <= set(registry.REGISTRY)
+
+
+def test_another_models_rate_leaves_a_cells_key_alone(monkeypatch):
+    """A cell's key holds its own rate (its training config), not the preset's table of rates:
+    setting one model's rate retrains that model's cells only."""
+    from dataclasses import replace
+
+    from model import registry
+    from study import runner
+
+    cfg = runner.StudyConfig(study="cross-period", out=None, preset="standard")
+    p = runner.PRESETS["standard"]
+
+    def key(model):
+        cell = runner.Cell("source+target", model, 0, 1.0)
+        tc = runner.preset_train_config(runner.PRESETS["standard"], False, "fp32", model)
+        return runner.cell_key(cfg, cell, {"source": ["a"], "target": ["b"]}, registry.make_config(model), tc)
+
+    before = {m: key(m) for m in ("lstm", "grip")}
+    monkeypatch.setitem(runner.PRESETS, "standard", replace(p, model_lr=(*p.model_lr, ("lstm", 3e-4))))
+    assert key("grip") == before["grip"] and key("lstm") != before["lstm"]

@@ -23,6 +23,13 @@ def test_sweep_trials_cost_and_resume(tmp_path, capsys):
     md = (out / "sweep" / "sweep.md").read_text()
     assert "Constant velocity on the same validation windows: RMSE average" in md and md.count("| lstm | h64 |") == 3  # 1 cost row + 2 trials
     first = sorted(p.stat().st_mtime_ns for p in (out / "sweep" / "trials").rglob("model.pt"))
+    # a cost measured for a config the registry no longer has stays in cost.json, off the page
+    cost_f = out / "sweep" / "cost.json"
+    costs = json.loads(cost_f.read_text())
+    stale = next(k for k in costs if k.startswith("lstm:h64:"))
+    cost_f.write_text(json.dumps({**costs, "lstm:h64:0000000000000000": {**costs[stale], "params": 1}}))
     assert main(["sweep", "cross-period", "--preset", "quick", "--trials", trials, "--out", str(out)]) == 0
     assert sorted(p.stat().st_mtime_ns for p in (out / "sweep" / "trials").rglob("model.pt")) == first  # nothing retrained
-    assert json.loads((out / "sweep" / "sweep.json").read_text())["trials"] == js["trials"]
+    js2 = json.loads((out / "sweep" / "sweep.json").read_text())
+    assert js2["trials"] == js["trials"] and js2["costs"] == js["costs"]
+    assert (out / "sweep" / "sweep.md").read_text().count("| lstm | h64 |") == 3
