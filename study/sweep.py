@@ -155,8 +155,10 @@ def _run_trial(args) -> dict:
     from model.train import train
 
     done = d / "result.json"
-    if done.exists() and same_key(json.loads(done.read_text()).get("key"), key):
-        return json.loads(done.read_text())
+    if done.exists():
+        finished = json.loads(done.read_text())
+        if same_key(finished.get("key"), key):
+            return finished
     train_set, val_set = Scenes.load(data_dir / "train.npz"), Scenes.load(data_dir / "val.npz")
     with np.load(data_dir / "labels.npz") as z:
         domain, labelled = z["domain"], z["labelled"]
