@@ -69,7 +69,7 @@ LADDER: dict[str, dict[str, dict]] = {
 """Named sizes per model that ``study sweep`` measures (overrides of the paper config; the
 Transformers keep the paper's 4 heads, layers and d_ff = 4 d_model)."""
 
-STANDARD.update(grip=LADDER["grip"]["c32"], transformer=LADDER["transformer"]["d64"],
+STANDARD.update(transformer=LADDER["transformer"]["d64"],
                 gcn_transformer=LADDER["gcn_transformer"]["d64"], gcn_transformer_da=LADDER["gcn_transformer_da"]["d64"])
 
 SIZES: dict[str, dict[str, dict]] = {"paper": {name: {} for name in REGISTRY}, "standard": STANDARD, "tiny": TINY}

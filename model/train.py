@@ -138,6 +138,7 @@ def train(
     labelled: np.ndarray | None = None,
     data: dict | None = None,
     progress: bool = True,
+    on_epoch=None,
 ) -> TrainResult:
     """Train ``model_name`` on ``train_set``; early-stop on the egos' validation figure
     (``cfg.val_metric``) over ``val_set``; write or resume ``checkpoint``.
@@ -145,7 +146,8 @@ def train(
     ``domain`` (S,) 0 source / 1 target per training scene (all 0 if not given); ``labelled`` (S,)
     whether the scene's ego future enters the regression loss (all if not given; unlabelled
     scenes still train the domain classifier). ``val_set`` must hold labelled scenes only.
-    ``data`` (plain values) describes the data in the checkpoint; ``progress`` shows bars."""
+    ``data`` (plain values) describes the data in the checkpoint; ``progress`` shows bars;
+    ``on_epoch(entry)`` is called with each epoch's log entry once its checkpoint is written."""
     t0 = time.perf_counter()
     checkpoint = Path(checkpoint)
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
@@ -255,6 +257,8 @@ def train(
         state["epoch"] = ep + 1
         state["done"] = state["epoch"] >= cfg.epochs or state["bad_epochs"] >= cfg.patience
         save(best_state, state["done"])
+        if on_epoch is not None:
+            on_epoch(entry)
     if not state["done"]:
         state["done"] = True
         save(best_state, True)

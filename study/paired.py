@@ -3,9 +3,12 @@
 A cell saves the squared error of every test window (ego, future frame) with its vehicle, so any
 RMSE of the tables can be recomputed and resampled. :func:`paired_difference` compares two models
 on the same test windows and seeds (for instance GCN-Transformer (DA) against GCN-Transformer):
-the point estimate is the mean over seeds of ``RMSE_a - RMSE_b``; the 95 % interval comes from a
-bootstrap that resamples test vehicles (all windows of a vehicle together, the same draw for both
-models) and seeds.
+the point estimate is the mean over seeds of ``RMSE_a - RMSE_b``. Its 95 % interval adds two
+parts of its uncertainty: the test vehicles' (a bootstrap that resamples them, all windows of a
+vehicle together, the same draw for both models and every seed) and the training seeds' (Student's
+t over the per-seed differences, K - 1 degrees of freedom: with three seeds its factor is 4.30,
+which a bootstrap of three seeds would understate). The half-width is the root of the sum of
+both half-widths squared.
 """
 
 from __future__ import annotations
@@ -20,6 +23,14 @@ from gen.output import write_npz
 from model.metrics import HORIZONS_S, horizon_frames
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average"]
+
+T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131,
+        2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056, 2.052, 2.048, 2.045, 2.042)
+"""Student's t, 97.5th percentile, 1 to 30 degrees of freedom (1.96 beyond)."""
+
+
+def t975(df: int) -> float:
+    return T975[df - 1] if df <= len(T975) else 1.96
 
 
 @dataclass
@@ -75,9 +86,9 @@ class PairedDifference:
     mean: dict[str, float]
     """Row (``0s`` .. ``5s``, ``average``) -> mean over seeds of the paired difference, m."""
     low: dict[str, float]
-    """Row -> 2.5th percentile of the bootstrap, m."""
+    """Row -> lower end of the 95 % interval (vehicles and seeds, module docstring), m."""
     high: dict[str, float]
-    """Row -> 97.5th percentile of the bootstrap, m."""
+    """Row -> upper end of the 95 % interval, m."""
     seeds: int
     vehicles: int
     windows: int
@@ -88,8 +99,9 @@ class PairedDifference:
 
 def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int = 2000, seed: int = 0) -> PairedDifference:
     """Paired difference ``a - b``; ``a[k]`` and ``b[k]`` are the two models at seed k on the same
-    test windows. Bootstrap: each replicate draws the seeds with replacement and the test
-    vehicles with replacement (one draw shared by both models and all seeds)."""
+    test windows. The interval (module docstring): the vehicle bootstrap's 2.5-97.5th percentiles
+    of the mean over seeds (each replicate draws the test vehicles with replacement, one draw shared
+    by both models and all seeds), widened by the seeds' t interval."""
     if len(a) != len(b) or not a:
         raise ValueError("paired difference needs the same number (>= 1) of seeds for both models")
     for x, y in zip(a, b):
@@ -106,11 +118,12 @@ def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int 
         sb, cb = y.per_vehicle(order)
         point.append(_rmse_rows(sa, ca, w_all, x.dt_s)[0] - _rmse_rows(sb, cb, w_all, y.dt_s)[0])
         boot.append(_rmse_rows(sa, ca, w, x.dt_s) - _rmse_rows(sb, cb, w, y.dt_s))  # (B, 7)
-    boot = np.stack(boot)  # (K, B, 7)
-    pick = rng.integers(0, K, size=(n_boot, K))  # seeds drawn per replicate
-    reps = boot[pick, np.arange(n_boot)[:, None]].mean(axis=1)  # (B, 7)
+    reps = np.stack(boot).mean(axis=0)  # (B, 7): vehicles resampled, every seed kept
     mean = np.mean(point, axis=0)
-    lo, hi = np.nanpercentile(reps, 2.5, axis=0), np.nanpercentile(reps, 97.5, axis=0)
+    lo_v, hi_v = np.nanpercentile(reps, 2.5, axis=0), np.nanpercentile(reps, 97.5, axis=0)
+    seed_half = t975(K - 1) * np.std(point, axis=0, ddof=1) / np.sqrt(K) if K > 1 else np.zeros_like(mean)
+    lo = mean - np.hypot(mean - lo_v, seed_half)
+    hi = mean + np.hypot(hi_v - mean, seed_half)
     return PairedDifference({r: float(v) for r, v in zip(ROWS, mean)}, {r: float(v) for r, v in zip(ROWS, lo)},
                             {r: float(v) for r, v in zip(ROWS, hi)}, K, V, int(len(a[0].vehicle)), n_boot,
                             [float(p[-1]) for p in point])

@@ -81,9 +81,11 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
             best = min(learned, key=learned.get)
             gain = 100 * (1 - learned[best] / cv)
             goal = 5 if real else 25
+            da = (f"; the adapted GCN-Transformer {learned['gcn_transformer_da']:.3f} m, "
+                  f"{100 * (1 - learned['gcn_transformer_da'] / cv):+.1f} %" if "gcn_transformer_da" in learned and best != "gcn_transformer_da" else "")
             out.append(f"- **{name}** ({summary['splits']['target']['provenance']} target): best learned model at 5 s "
                        f"{registry.REGISTRY[best].title} {learned[best]:.3f} m against constant velocity {cv:.3f} m: "
-                       f"{gain:+.1f} % ({'meets' if gain >= goal else 'misses'} the goal of {goal} %).")
+                       f"{gain:+.1f} % ({'meets' if gain >= goal else 'misses'} the goal of {goal} %){da}.")
     st = _errors(cells, "source+target", "gcn_transformer", lab)
     to = _errors(cells, "target-only", "gcn_transformer", lab)
     p = _paired(st, to)

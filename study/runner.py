@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gen.output import write_text_atomic
 from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes
 from model import registry
 from model.checkpoint import load_checkpoint
@@ -123,7 +124,6 @@ def preset_train_config(preset: Preset, teacher_forcing: bool, precision: str, m
 PRESETS = {
     "full": Preset(),
     "standard": Preset(minutes=15.0, warmup_s=300.0, stride_s=2.0, epochs=8, steps_per_epoch=50, lr=1e-3, schedule="cosine",
-                         model_lr=(("cnn_lstm", 3e-3), ("grip", 3e-3)),
                          warmup_steps=40, clip_grad_norm=1.0, val_windows=2000, test_windows=20000, sizes="standard", precision="fp32"),
     "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, steps_per_epoch=12, lr=1e-3, sizes="tiny", precision="fp32",
                     augment_minutes=0.5),
@@ -462,13 +462,26 @@ def run_cell(cfg: StudyConfig, cell: Cell, data: StudyData, d: Path, key: dict, 
     """Train and evaluate one cell into ``d``; returns its result."""
     d.mkdir(parents=True, exist_ok=True)
     cd = cell_data(cell, data)
+    # training time over every invocation that trained the cell (the checkpoint stays free of it,
+    # so a cell's files hold the same bytes for the same seed)
+    wall_f = d / "train_wall_s.json"
+    before = float(json.loads(wall_f.read_text())["train_wall_s"]) if wall_f.is_file() else 0.0
     t1 = time.perf_counter()
+
+    def trained_s(_entry=None) -> float:
+        s = before + time.perf_counter() - t1
+        write_text_atomic(wall_f, json.dumps({"train_wall_s": s}) + "\n")
+        return s
+
     res = train(cell.model, mcfg, cd.train, cd.val, tc, d / "model.pt", domain=cd.domain, labelled=cd.labelled,
                 data={"study": cfg.study, "setting": cell.setting, "labelled": cell.labelled,
-                      "source": data.source.provenance, "target": data.target.provenance}, progress=progress)
+                      "source": data.source.provenance, "target": data.target.provenance}, progress=progress,
+                on_epoch=trained_s)
+    wall = trained_s() if res.wall_s > 0 else before
     model, norm, _ = load_checkpoint(d / "model.pt")
+    t2 = time.perf_counter()
     out = {"key": key, "cell": asdict(cell), "train_data": cd.info, "epochs": res.epochs_run,
-           "log": res.history, "train_wall_s": time.perf_counter() - t1}
+           "log": res.history, "train_wall_s": wall}
     for part, split in (("source_test", data.source), ("target_test", data.target)):
         out[part], err = _evaluate(model, norm, split.test)
         err.save(d / f"{part}_errors.npz")
@@ -476,6 +489,7 @@ def run_cell(cfg: StudyConfig, cell: Cell, data: StudyData, d: Path, key: dict, 
         both = Scenes.concat([data.source.test, data.target.test])
         dom = np.r_[np.zeros(len(data.source.test)), np.ones(len(data.target.test))]
         out["domain_accuracy_test"] = domain_accuracy(model, both, dom, norm)
+    out["eval_wall_s"] = time.perf_counter() - t2
     tmp = d / "result.json.tmp"
     tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
     tmp.replace(d / "result.json")

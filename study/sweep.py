@@ -54,7 +54,7 @@ DEFAULT_TRIALS = (
     [Trial("gcn_transformer", "d64", lr, "cosine") for lr in (3e-4, 1e-3)]
     + [Trial("gcn_transformer", "d64-noskip", 1e-3, "cosine")]  # the graph embedding without the self term
     + [Trial("transformer", "d64", lr, "cosine") for lr in (3e-4, 1e-3)]
-    + [Trial("grip", "c32", lr, "cosine") for lr in (3e-3, 1e-3)]
+    + [Trial("grip", "c32", lr, "cosine") for lr in (3e-3, 1e-3)] + [Trial("grip", "paper", 1e-3, "cosine")]
     + [Trial("cnn_lstm", "paper", lr, "cosine") for lr in (3e-3, 1e-3)]
     + [Trial("lstm", "paper", lr, "cosine") for lr in (3e-3, 1e-3)]
 )

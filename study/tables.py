@@ -19,7 +19,7 @@ from study.runner import REFERENCE_MODEL, volume_of
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
 ROW_TITLES = {**{f"{h}s": str(h) for h in HORIZONS_S}, "average": "Average", "ade": "ADE", "fde": "FDE"}
 PARTS = ("target_test", "source_test")
-SIZE_TEXT = {"paper": "the paper's", "standard": "the standard preset's (chosen by the measured sweep, docs/models.md)",
+SIZE_TEXT = {"paper": "the paper's", "standard": "the standard preset's (the paper's where a cell's training fits the study budget, docs/models.md)",
              "tiny": "shrunken (tiny)"}
 SETTING_ORDER = ("source+target", "source+sim+target", "source-only", "target-only")
 
@@ -223,7 +223,9 @@ def render(out: Path, summary: dict, results: list) -> None:
         ms = tabs[(setting, lab, part)]
         name = table_name(setting, lab, part)
         cols = [m for m in order if m in ms]
-        title = f"{setting}" + ("" if lab is None else f", labelled target share {lab:g}") + f", {part.replace('_', ' ')}"
+        dom = summary["splits"]["source" if part == "source_test" else "target"]
+        title = (f"{setting}" + ("" if lab is None else f", labelled target share {lab:g}") + f", {part.replace('_', ' ')}"
+                 f" ({dom['label']}, {dom['provenance']})")
         md += [f"## {title}", "", "| horizon (s) | " + " | ".join(registry.REGISTRY[m].title for m in cols) + " |",
                "|---|" + "---|" * len(cols)]
         csv = ["horizon," + ",".join(registry.REGISTRY[m].title for m in cols)]
@@ -256,15 +258,16 @@ def render(out: Path, summary: dict, results: list) -> None:
         first = paired[labs[0]]
         md += ["## The adaptation effect: GCN-Transformer (DA) minus GCN-Transformer, target test", "",
                "Both trained on source + target with the same data, labelled vehicles and seeds; RMSE difference in "
-               "metres (negative: adaptation helps), mean over seeds with a 95 % bootstrap interval over test vehicles "
-               f"and seeds ({first.n_boot} replicates; {first.vehicles} test vehicles, {first.windows} windows, "
-               f"{first.seeds} seeds).", "",
+               "metres (negative: adaptation helps), mean over seeds with a 95 % interval of two parts: a bootstrap over "
+               f"test vehicles ({first.n_boot} replicates; {first.vehicles} test vehicles, {first.windows} windows) and "
+               f"Student's t over the {first.seeds} seeds' differences (docs/studies.md).", "",
                "| horizon (s) | " + " | ".join(f"labelled {f:g}" for f in labs) + " |", "|---|" + "---|" * len(labs)]
         for row in PAIRED_ROWS:
             md.append(f"| {ROW_TITLES[row]} | " + " | ".join(
                 f"{_fmt(paired[f].mean[row])} [{_fmt(paired[f].low[row])}, {_fmt(paired[f].high[row])}]" for f in labs) + " |")
         md.append("| Average, per seed | " + " | ".join(", ".join(_fmt(v) for v in paired[f].per_seed_average) for f in labs) + " |")
-        md += ["", f"With {first.seeds} seeds the seed part of the interval is coarse: read it beside the per-seed row.", ""]
+        md += ["", "Differences of one sign at every seed, with an interval that holds 0, are consistent but not "
+               "established at this number of seeds.", ""]
         js["paired_adaptation"] = {f"{f:g}": {"mean": p.mean, "low": p.low, "high": p.high, "seeds": p.seeds,
                                               "per_seed_average": p.per_seed_average,
                                               "vehicles": p.vehicles, "windows": p.windows, "n_boot": p.n_boot}
@@ -276,27 +279,37 @@ def render(out: Path, summary: dict, results: list) -> None:
             def pct(v):
                 return f"{100 * v:.1f} %" if np.isfinite(v) else "none (no gap: the reference is not worse than target-only)"
 
-            md.append(f"Share of the target gap closed by adaptation, labelled share {f:g} (target-test Average): "
-                      f"{pct(g['vs_source_only'])} against source-only, {pct(g['vs_both_no_da'])} against both "
-                      f"domains without adaptation (GCN-Transformer on source only {g['source_only_m']:.4f} m, on both "
+            md.append(f"Share of the target gap closed by the adapted model, labelled share {f:g} (target-test Average): "
+                      f"{pct(g['vs_source_only'])} against source-only (the target labels and the adaptation together), "
+                      f"{pct(g['vs_both_no_da'])} against both domains without adaptation (the adaptation alone) "
+                      f"(GCN-Transformer on source only {g['source_only_m']:.4f} m, on both "
                       f"{g['both_no_da_m']:.4f} m, on the labelled target only {g['target_only_m']:.4f} m; adapted "
-                      f"{g['adapted_m']:.4f} m; share = (reference - adapted) / (reference - target-only)).")
+                      f"{g['adapted_m']:.4f} m; share = (reference - adapted) / (reference - target-only); a gap "
+                      f"smaller than the seeds' spread makes the share noise).")
         md.append("")
     da = [(c, r) for c, _, r in results if "domain_accuracy_test" in r]
     if da:
         md += ["Domain classifier balanced accuracy (mean of the two domains' recalls; 0.5 = cannot tell them apart) on "
                "the test egos of both domains: "
-               + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['domain_accuracy_test']:.3f}" for c, r in da), ""]
+               + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['domain_accuracy_test']:.3f}" for c, r in da)
+               + ". In training, last epoch (binary cross-entropy; ln 2 = 0.693 is a classifier at chance): "
+               + ", ".join(f"seed {c.seed} {r['log'][-1]['train_bce']:.3f}, balanced accuracy "
+                           f"{r['log'][-1]['domain_balanced_acc']:.3f}" for c, r in da if r.get("log") and "train_bce" in r["log"][-1])
+               + ". A classifier at chance in training as well as in test says the encoder's latent carries no domain "
+                 "signal it could find, not that adaptation aligned two separable domains.", ""]
     import torch
 
     summary = {**summary, "hardware": {"machine": platform.machine(), "cpus": os.cpu_count(),
                                        "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None},
                "cells": len(results)}
     train_s = sum(r.get("train_wall_s", 0.0) for _, _, r in results)
+    timed = [r["eval_wall_s"] for _, _, r in results if "eval_wall_s" in r]
     summary["cells_train_wall_s"] = train_s
-    md += [f"Run: {summary['cells']} cells, {train_s:.0f} s of training summed over the cells (whichever "
-           f"invocation trained them), this invocation {summary.get('wall_s', 0):.0f} s wall; {summary['hardware']['cpus']} CPUs, "
-           f"CUDA: {summary['hardware']['cuda']}."]
+    summary["cells_eval_wall_s"] = float(sum(timed))
+    ev = (f", {sum(timed):.0f} s of test evaluation summed over {len(timed)} of them" if timed else "")
+    md += [f"Run: {summary['cells']} cells, {train_s:.0f} s of training summed over the cells (over every "
+           f"invocation that trained them){ev}, this invocation {summary.get('wall_s', 0):.0f} s wall; "
+           f"{summary['hardware']['cpus']} CPUs, CUDA: {summary['hardware']['cuda']}."]
     (out / "tables.md").write_text("\n".join(md) + "\n")
     js["summary"] = summary
     js["cells"] = [str(Path(d).relative_to(out)) if Path(d).is_relative_to(out) else str(d) for _, d, _ in results]

@@ -49,6 +49,10 @@ class DriverDistribution:
     lc_strategic: float | None = None
     """LC2013 ``lcStrategic`` of every auto (eagerness for strategic changes: higher plans a lane's
     end from further away); None leaves SUMO's default (1.0)."""
+    idm_delta: float = 4.0
+    """IDM acceleration exponent delta of every auto (SUMO's ``delta``, default 4). The
+    equilibrium spacing is L + (s0 + vT) / sqrt(1 - (v/v0)^delta): with delta 4 and v0 near the
+    limit it is a straight line of slope T; a lower delta bends it upward with speed."""
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,13 @@ class PeriodSettings:
     """Driver-type distribution."""
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The settings as plain values; the drivers' ``idm_delta`` only where it is not IDM's
+        default 4, so a run's key (:meth:`gen.simulate.RunSpec.key`) names only the drivers
+        it departs from the default with."""
+        d = dataclasses.asdict(self)
+        if d["drivers"]["idm_delta"] == DriverDistribution.idm_delta:
+            del d["drivers"]["idm_delta"]
+        return d
 
 
 _I80_SHARE = (0.19, 0.17, 0.16, 0.16, 0.16, 0.16)
@@ -129,7 +139,7 @@ parameters (:data:`FITTED_PARAMS`), applied on top of :data:`FIRST_SETTINGS` by 
 
 
 FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
-                 "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic")
+                 "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic", "idm_delta")
 """Every parameter :func:`with_params` reads (what a calibration trial may set)."""
 
 
@@ -137,14 +147,15 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     """``base`` with calibrated parameters replaced: demand, on-ramp demand, off-ramp share, bottleneck lanes and
     speed, median time headway (``tau_s``), the log-spread of the time headway (``tau_sd``), the
     median jam distance (``min_gap_m``), the HOV share (``hov_share``) and the lane-change
-    eagerness (``lc_speed_gain`` median, ``lc_keep_right``, ``lc_strategic``). Absent keys keep ``base``'s."""
+    eagerness (``lc_speed_gain`` median, ``lc_keep_right``, ``lc_strategic``) and the IDM
+    acceleration exponent (``idm_delta``). Absent keys keep ``base``'s."""
     d = base.drivers
     tau = d.tau_s
     tau = (float(params.get("tau_s", tau[0])), float(params.get("tau_sd", tau[1]))) + tuple(tau[2:])
     gap = d.min_gap_m
     gap = (float(params.get("min_gap_m", gap[0])),) + tuple(gap[1:])
     gain = (float(params.get("lc_speed_gain", d.lc_speed_gain[0])), d.lc_speed_gain[1])
-    lc = {k: float(params[k]) for k in ("lc_keep_right", "lc_strategic") if k in params}
+    lc = {k: float(params[k]) for k in ("lc_keep_right", "lc_strategic", "idm_delta") if k in params}
     drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap, lc_speed_gain=gain, **lc)
     return dataclasses.replace(
         base, main_vph=float(params.get("main_vph", base.main_vph)),
@@ -255,6 +266,7 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
             lo.drivers,
             lc_speed_gain=(mix(lo.drivers.lc_speed_gain[0], hi.drivers.lc_speed_gain[0]), lo.drivers.lc_speed_gain[1]),
             **{k: mix_or_nearer(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in ("lc_keep_right", "lc_strategic")},
+            idm_delta=mix(lo.drivers.idm_delta, hi.drivers.idm_delta),
             tau_s=(mix(lo.drivers.tau_s[0], hi.drivers.tau_s[0]), mix(lo.drivers.tau_s[1], hi.drivers.tau_s[1]))
             + tuple(lo.drivers.tau_s[2:]),
             min_gap_m=(mix(lo.drivers.min_gap_m[0], hi.drivers.min_gap_m[0]),) + tuple(lo.drivers.min_gap_m[1:])),

@@ -293,6 +293,25 @@ def test_ramp_and_lane_change_parameters_reach_the_drivers():
     assert all(1.5 <= c["tau_s"] <= 1.6 and 0.03 <= c["offramp_share"] <= 0.04 for c in boxed)
 
 
+def test_the_idm_exponent_reaches_the_autos_and_only_a_departure_from_4_enters_the_key():
+    from sumo_scenarios.build import driver_types
+    from sumo_scenarios.periods import resolve_period
+
+    base = resolve_period("i80", "0400-0415")
+    assert {t["delta"] for t in driver_types(base, 3)} == {"4"}
+    assert "idm_delta" not in base.to_dict()["drivers"]  # the default drivers' settings read as before it existed
+    s = with_params(base, {"idm_delta": 1.5})
+    types = driver_types(s, 3)
+    assert {t["delta"] for t in types if t["id"].startswith("auto")} == {"1.5"}
+    assert {t["delta"] for t in types if not t["id"].startswith("auto")} == {"4"}  # trucks and motorcycles keep 4
+    assert s.to_dict()["drivers"]["idm_delta"] == 1.5
+    # the same attributes otherwise, in the same order (a file of the default drivers keeps its bytes)
+    for a, b in zip(driver_types(base, 3), types):
+        assert list(a) == list(b) and {k: v for k, v in a.items() if k != "delta"} == {k: v for k, v in b.items() if k != "delta"}
+    lo, hi = congestion_settings("i80", 0.0), congestion_settings("i80", 1.0)
+    assert lo.drivers.idm_delta == hi.drivers.idm_delta == 4.0
+
+
 def test_shipped_i80_rounds_are_reproducible():
     """Rerunning a recorded round's command draws its trials again, on every shipped round (the
     parameters added later leave the earlier rounds' draws alone)."""
@@ -484,3 +503,114 @@ def test_optuna_round_is_reproducible_and_resumes(tmp_path, monkeypatch, capsys)
     # another seed draws other trials
     assert cal.main(argv + ["--out", str(tmp_path / "c.json"), "--seed", "1"]) == 0
     assert trials(tmp_path / "c.json")[1][1:] != ta[1:]
+
+
+def test_a_spacing_round_scores_the_spacing_speed_relation_and_draws_the_idm_exponent(tmp_path, monkeypatch, capsys):
+    """``--spacing --pairs``: the round's scoring holds the term ``spacing``, its box the IDM
+    exponent, and every run is asked to score the pairs' spacing curve; a validation of that
+    round asks the same. Without ``--pairs`` the flag is refused."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    from gen.calibration.search import SPACING_SEARCH
+    from gen.macro import macro_files
+
+    pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
+    asked = []
+
+    def fake_score(args):
+        asked.append(args[6:])
+        _, _, params, seed, *_ = args
+        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
+        return Trial(params=params, seed=seed, objective=abs(params.get("idm_delta", 4.0) - 1.5), sim=fig, real=fig,
+                     teleports=0, collisions=0, wall_s=0.0)
+
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    for name in macro_files("i80", "0400-0415"):
+        (tmp_path / name).touch()
+    out = tmp_path / "c.json"
+    argv = ["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0400-0415", "--workers", "1"]
+    assert cal.main(argv + ["--spacing", "--trials", "3"]) == 2
+    assert "--spacing" in capsys.readouterr().err and not out.exists()
+    assert cal.main(argv + ["--spacing", "--pairs", str(pairs), "--trials", "3", "--search", "random", "--refine", "1"]) == 0
+    (r,) = json.loads(out.read_text())["periods"]["i80:0400-0415"]["rounds"]
+    assert r["scoring"]["terms"] == ["macro", "headways", "spacing"]
+    assert r["search"]["idm_delta"] == list(SPACING_SEARCH["idm_delta"])
+    lo, hi = SPACING_SEARCH["idm_delta"]
+    assert all(lo <= t["params"]["idm_delta"] <= hi for t in r["trials"][:3])
+    assert asked and all(a == (str(pairs), True) for a in asked)
+    asked.clear()
+    assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0400-0415", "--workers", "1",
+                     "--validate", "1", "--seeds", "0,1", "--pairs", str(pairs)]) == 0
+    assert asked and all(a == (str(pairs), True) for a in asked)
+    # a round without --spacing keeps the scoring and box it had
+    out2 = tmp_path / "d.json"
+    assert cal.main(argv[:3] + [str(out2)] + argv[4:] + ["--pairs", str(pairs), "--trials", "2", "--search", "random",
+                                                          "--refine", "0"]) == 0
+    (r2,) = json.loads(out2.read_text())["periods"]["i80:0400-0415"]["rounds"]
+    assert "spacing" not in r2["scoring"]["terms"] and "idm_delta" not in r2["search"]
+
+
+def test_the_driver_stage_on_optuna_starts_from_the_fit_keeps_its_demand_and_resumes(tmp_path, monkeypatch):
+    """``--drivers``: the fit as it is first, then TPE's trials inside the driver box, the demand and
+    bottleneck held at the fit; the same command draws the same trials; cut short it resumes from
+    its journal, scoring only what was left."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    from gen.calibration.optuna_round import journal_path
+    from gen.calibration.search import DRIVER_SEARCH
+    from gen.macro import macro_files
+
+    pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
+    calls = []
+
+    def fake_score(args):
+        calls.append(args[2])
+        if len(calls) == stop_at:
+            raise KeyboardInterrupt
+        _, _, params, seed, *_ = args
+        assert args[6] == str(pairs)
+        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
+        h = {"th_p10": 1.0, "th_p50": 2.0, "th_p90": 3.0}
+        return Trial(params=params, seed=seed, objective=abs(params["tau_s"] - 1.3) + abs(params.get("min_gap_m", 1.7) - 2.0),
+                     sim=fig, real=fig, teleports=0, collisions=0, wall_s=0.0, sim_headways=h, real_headways=h)
+
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    for name in macro_files("i80", "0400-0415"):
+        (tmp_path / name).touch()
+    fit = {"main_vph": 8000.0, "onramp_vph": 700.0, "bottleneck_lanes": 5, "bottleneck_speed_mps": 15.0, "tau_s": 1.2}
+    start = {"periods": {"i80:0400-0415": {"best": {"params": fit}, "rounds": []}}}
+    argv = ["--macro", str(tmp_path), "--drivers", "--pairs", str(pairs), "--trials", "4", "--batch", "2", "--workers", "1"]
+
+    def stage(out):
+        return json.loads(out.read_text())["periods"]["i80:0400-0415"]["drivers"]
+
+    stop_at = 0
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    for f in (a, b):
+        f.write_text(json.dumps(start))
+    assert cal.main(argv + ["--out", str(a)]) == 0
+    da = stage(a)
+    params = [t["params"] for t in da["trials"]]
+    assert len(params) == 5 and da["sampler"]["name"] == "optuna-tpe"
+    assert params[0] == fit | {"tau_sd": 0.57, "min_gap_m": 1.7}  # the fit as it is (drivers unset: the first settings')
+    lo, hi = DRIVER_SEARCH["tau_s_factor"]
+    for p in params[1:]:
+        assert {k: p[k] for k in fit if k != "tau_s"} == {k: v for k, v in fit.items() if k != "tau_s"}
+        assert 1.2 * lo - 1e-9 <= p["tau_s"] <= 1.2 * hi + 1e-9
+        assert DRIVER_SEARCH["min_gap_m"][0] <= p["min_gap_m"] <= DRIVER_SEARCH["min_gap_m"][1]
+    assert da["best"]["objective"] == min(t["objective"] for t in da["trials"])
+    assert not journal_path(a, "i80", "0400-0415-drivers").exists()
+    calls.clear()
+    stop_at = 4
+    assert cal.main(argv + ["--out", str(b)]) == 130
+    assert journal_path(b, "i80", "0400-0415-drivers").exists() and "drivers" not in json.loads(b.read_text())["periods"]["i80:0400-0415"]
+    calls.clear()
+    stop_at = 0
+    assert cal.main(argv + ["--out", str(b)]) == 0
+    assert len(calls) == 2  # only the trials the cut left
+    assert stage(b)["trials"] == da["trials"]
+    # the random draws stay available
+    c = tmp_path / "c.json"
+    c.write_text(json.dumps(start))
+    assert cal.main(argv[:-4] + ["--workers", "1", "--search", "random", "--out", str(c)]) == 0
+    assert "sampler" not in stage(c) and stage(c)["trials"][0]["params"] == fit

@@ -157,8 +157,20 @@ def test_paired_difference_hand_made():
     spread = np.repeat(np.array([[0.1], [50.0], [3.0], [9.0], [0.5], [70.0]]), F, axis=1)
     d = paired_difference([errors(spread, veh)] * 2, [errors(spread, veh)] * 2, n_boot=500)
     assert d.mean["average"] == 0.0 and d.low["average"] == 0.0 and d.high["average"] == 0.0
-    # seeds that disagree: +1 m and -1 m; the point estimate is 0, the interval spans both seeds
+    # seeds that disagree: +1 m and -1 m; the point estimate is 0, the interval is the seeds' t
+    # interval (sd sqrt 2 over sqrt 2 seeds, t at 1 degree of freedom 12.706; no vehicle spread)
     d = paired_difference([a, b], [b, a], n_boot=2000)
     assert d.mean["average"] == pytest.approx(0.0, abs=1e-12)
     assert d.per_seed_average == pytest.approx([1.0, -1.0])
-    assert d.low["average"] == pytest.approx(-1.0) and d.high["average"] == pytest.approx(1.0)
+    assert d.low["average"] == pytest.approx(-12.706) and d.high["average"] == pytest.approx(12.706)
+    # three seeds differing by 1, 2 and 3 m: 2 m +- 4.303 * 1 / sqrt 3
+    c, e = errors(np.full((S, F), 9.0), veh), errors(np.full((S, F), 16.0), veh)
+    d = paired_difference([a, c, e], [b, b, b], n_boot=200)
+    assert d.per_seed_average == pytest.approx([1.0, 2.0, 3.0])
+    assert d.low["5s"] == pytest.approx(2 - 4.303 / np.sqrt(3)) and d.high["5s"] == pytest.approx(2 + 4.303 / np.sqrt(3))
+    # both parts: the half-width is the root of the sum of their squares
+    sq_c = np.repeat(np.array([[4.0], [4.0], [36.0], [36.0], [16.0], [16.0]]), F, axis=1)
+    x = [errors(sq_a, veh), errors(sq_c, veh)]
+    d = paired_difference(x, [b, b], n_boot=2000)
+    seed_half = 12.706 * np.std(d.per_seed_average, ddof=1) / np.sqrt(2)
+    assert d.high["average"] - d.mean["average"] > seed_half

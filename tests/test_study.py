@@ -26,7 +26,7 @@ ARGS = ["cross-period", "--quick", "--seeds", "0,1", "--models", MODELS, "--labe
 @pytest.fixture(scope="module")
 def cross_period(tmp_path_factory):
     out = tmp_path_factory.mktemp("cp") / "study"
-    assert main(ARGS + ["--out", str(out)]) == 0
+    assert main(ARGS + ["--out", str(out), "--workers", "2"]) == 0
     return out
 
 
@@ -133,9 +133,12 @@ def test_resume_after_interrupted_cell_gives_same_tables(cross_period, tmp_path)
     copy = tmp_path / "copy"
     shutil.copytree(cross_period, copy)
     cell = next((copy / "cells" / "source+target" / "gcn_transformer_da").glob("lab1-seed1-*"))
+    trained_s = json.loads((cell / "train_wall_s.json").read_text())["train_wall_s"]
     (cell / "result.json").unlink()  # the cell was interrupted: its result never written
     (copy / "tables.json").unlink()
     assert main(ARGS + ["--out", str(copy)]) == 0
+    r = json.loads((cell / "result.json").read_text())
+    assert r["train_wall_s"] == trained_s > 0 and r["eval_wall_s"] > 0  # the training time of the invocation that trained it
     a, b = _tables(cross_period), _tables(copy)
     for name in a:
         for m in a[name]:
@@ -375,9 +378,9 @@ def test_a_shipped_cell_reloads_and_reproduces_its_card(cross_period, tmp_path):
 def test_a_finished_cell_is_found_again_when_its_key_holds_tuples():
     """Keys are stored as JSON (tuples become lists): the per-model rates of a preset, a tuple of
     pairs, must not make a finished cell look missing after a restart."""
-    from study.runner import PRESETS, same_key
+    from study.runner import same_key
 
-    key = {"preset": {"model_lr": PRESETS["standard"].model_lr, "none": ()}, "seed": 0}
+    key = {"preset": {"model_lr": (("grip", 3e-3), ("cnn_lstm", 3e-3)), "none": ()}, "seed": 0}
     stored = json.loads(json.dumps(key))
     assert stored != key and same_key(stored, key)
     assert not same_key({**stored, "seed": 1}, key) and not same_key(None, key)
@@ -389,8 +392,9 @@ def test_the_standard_preset_trains_each_model_at_its_measured_rate():
 
     p = PRESETS["standard"]
     lr = {m: preset_train_config(p, False, "fp32", m).lr for m in registry.REGISTRY}
-    assert lr["gcn_transformer"] == lr["gcn_transformer_da"] == lr["lstm"] == p.lr == 1e-3  # the paired models alike
-    assert lr["cnn_lstm"] == lr["grip"] == 3e-3 and lr["transformer"] == 1e-3
+    assert lr["gcn_transformer"] == lr["gcn_transformer_da"] == p.lr == 1e-3  # the paired models alike
+    assert all(lr[m] == 1e-3 for m in ("lstm", "cnn_lstm", "grip", "transformer"))  # docs/models.md: each model's best
+    assert registry.SIZES["standard"]["grip"] == {}  # GRIP at the paper's size
     tc = preset_train_config(p, False, "fp32", "grip")
     assert (tc.schedule, tc.warmup_steps, tc.clip_grad_norm, tc.val_metric) == ("cosine", 40, 1.0, "rmse_average")
     assert {m for m, _ in p.model_lr} <= set(registry.REGISTRY)

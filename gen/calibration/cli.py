@@ -46,9 +46,14 @@ rounds to ``superseded`` (:func:`gen.calibration.records.merge_entry`).
 
 The driver stage (``--drivers --pairs FILE``, I-80 4:00-4:15, the period the real car-following
 pairs come from) keeps that period's fitted demand and bottleneck and searches the drivers'
-time-headway distribution (median and log-spread) and median jam distance, scoring the objective
-plus ``headway_error`` against the pairs; its result is kept beside the macroscopic fit and
-applied on top of it while that fit stays the best.
+time-headway distribution (median and log-spread) and median jam distance (Optuna's TPE after
+the fit as it is, resumable from its journal; ``--search random``: seeded draws), scoring the
+objective plus ``headway_error`` against the pairs; its result is kept beside the macroscopic fit
+and applied on top of it while that fit stays the best.
+
+``--spacing`` (with ``--pairs``) adds the spacing-speed relation to a search round's scoring on
+the period of the pairs (``spacing_error``: median spacing and its 10th/90th percentiles per
+speed bin against the pairs') and draws the autos' IDM exponent ``idm_delta``.
 """
 
 from __future__ import annotations
@@ -112,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fix", default="", metavar="K=V,...",
                    help="hold parameters at these values in the search, e.g. bottleneck_lanes=6 (default: none)")
     p.add_argument("--drivers-from", default=None, metavar="LOC:PERIOD",
-                   help="hold the drivers (tau_s, tau_sd, min_gap_m) at that period's preset in --out (default: drawn)")
+                   help="hold the drivers (tau_s, tau_sd, min_gap_m, idm_delta) at that period's preset in --out (default: drawn)")
     p.add_argument("--search-seeds", type=seed_list, default=None, metavar="S,...",
                    help="run each candidate on these seeds and score the mean (default: --seed alone)")
     p.add_argument("--lane-change", action="store_true",
@@ -123,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--start", action="append", default=[], metavar="K=V,...",
                    help="a starting candidate, enqueued as one of the round's first trials (repeatable); it must set "
                         "main_vph, onramp_vph, bottleneck_lanes, bottleneck_speed_mps and tau_s (default: none)")
+    p.add_argument("--spacing", action="store_true",
+                   help="with --pairs: score the spacing-speed relation against the pairs (spacing_error) and draw the "
+                        "autos' IDM exponent idm_delta, on the period the pairs come from (default: off)")
     p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
                    help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly) "
                         "(default: none)")
@@ -212,6 +220,9 @@ def _main(argv: list[str] | None) -> int:
         raise UsageError("--refine: perturbs the best of a random search; give it with --search random")
     if a.search == "random" and a.batch is not None:
         raise UsageError("--batch: the trials Optuna asks at once; --search random draws them all up front")
+    if a.spacing and (a.pairs is None or a.drivers or a.validate):
+        raise UsageError("--spacing scores a search round against the pairs: give it with --pairs FILE, without "
+                         "--drivers or --validate (a validation scores as its period's rounds did)")
     if a.drivers:
         if a.pairs is None:
             raise UsageError("--drivers needs --pairs FILE")
@@ -221,7 +232,7 @@ def _main(argv: list[str] | None) -> int:
                 raise UsageError(f"--drivers: {loc}:{per} has no macroscopic fit in {a.out} to start from")
         _check_macro(a.macro, todo)
         stages.fit_drivers(result, todo, trials=a.trials, seed=a.seed, minutes=a.minutes, macro=a.macro, pairs=a.pairs,
-                           executor=executor, command=command, out=a.out)
+                           executor=executor, command=command, out=a.out, search=a.search, batch=a.batch or BATCH)
         return 0
     if a.validate:
         todo = list(result["periods"]) if a.periods is None else [f"{loc}:{per}" for loc, per in a.periods]
@@ -251,14 +262,14 @@ def _main(argv: list[str] | None) -> int:
         if entry is None:
             raise UsageError(f"--drivers-from {a.drivers_from}: no fit of that period in {a.out}")
         fitted = fitted_params(entry)
-        fixed.update({k: fitted[k] for k in ("tau_s", "tau_sd", "min_gap_m") if k in fitted})
+        fixed.update({k: fitted[k] for k in ("tau_s", "tau_sd", "min_gap_m", "idm_delta") if k in fitted})
     _check_macro(a.macro, todo)
     result["objective"] = describe()
     result["command"] = command
     opt = stages.SearchRound(macro=a.macro, seed=a.seed, seeds=a.search_seeds or [a.seed], trials=a.trials,
                              search=a.search, batch=a.batch or BATCH, refine=6 if a.refine is None else a.refine,
                              minutes=a.minutes, executor=executor, pairs=a.pairs, fixed=fixed, box=box, starts=starts,
-                             lane_change=a.lane_change)
+                             lane_change=a.lane_change, spacing=a.spacing)
     stages.search_rounds(result, todo, opt, command=command, out=a.out)
     return 0
 

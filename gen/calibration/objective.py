@@ -3,8 +3,7 @@
 Every term is a relative error, so the terms add without units. Objectives are compared only
 within one scoring (:func:`scoring`: network version, terms, seeds and minutes).
 :func:`spacing_error` scores the spacing-speed relation (:mod:`gen.spacing`) against the real
-car-following pairs; it is not among the terms a round is scored by, so the shipped rounds keep
-their scoring.
+car-following pairs; a round adds it with ``--spacing`` (the term ``spacing`` of its scoring).
 """
 
 from __future__ import annotations
@@ -56,9 +55,11 @@ DRIVER_PERIODS = (("i80", "0400-0415"),)
 """Periods with real car-following pairs (``shared/ngsim/i80_0400-0415_carfollowing_pairs.parquet``)."""
 
 
-def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs) -> dict:
+def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs, spacing: bool = False) -> dict:
     """How a round's objectives are made: network version, objective terms, seeds and minutes.
-    Objectives of two scorings are not comparable (another seed set alone moves a noisy mean)."""
-    terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (
-        ["headways"] if pairs is not None and (location, period) in DRIVER_PERIODS else [])
+    Objectives of two scorings are not comparable (another seed set alone moves a noisy mean).
+    With ``spacing`` the period with pairs adds :func:`spacing_error` (term ``spacing``)."""
+    paired = pairs is not None and (location, period) in DRIVER_PERIODS
+    terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (["headways"] if paired else []) + (
+        ["spacing"] if paired and spacing else [])
     return {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}

@@ -62,7 +62,7 @@ def _first_value(base, key: str):
     """A parameter's value in the period's first settings (None where SUMO's default applies)."""
     d = base.drivers
     drivers = {"tau_s": d.tau_s[0], "tau_sd": d.tau_s[1], "min_gap_m": d.min_gap_m[0], "lc_speed_gain": d.lc_speed_gain[0],
-               "lc_keep_right": d.lc_keep_right, "lc_strategic": d.lc_strategic}
+               "lc_keep_right": d.lc_keep_right, "lc_strategic": d.lc_strategic, "idm_delta": d.idm_delta}
     return drivers[key] if key in drivers else getattr(base, key, None)
 
 

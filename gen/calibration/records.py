@@ -77,6 +77,9 @@ class Trial:
     """Where headways were scored: simulated :func:`gen.macro.table_headways`."""
     real_headways: dict | None = None
     """Where headways were scored: the real pairs' :func:`gen.macro.pairs_headways`."""
+    spacing: dict | None = None
+    """Where the spacing-speed relation was scored (``--spacing``): ``{"error", "sim", "real"}``,
+    :func:`~gen.calibration.objective.spacing_error` and both :class:`gen.spacing.SpacingCurve` dicts."""
     aux_share: dict | None = None
     """US-101: share of time in the auxiliary and ramp lanes, ``{"sim", "real"}``."""
     lane_shares: dict | None = None

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.calibration.objective import aux_error, headway_error, objective
+from gen.calibration.objective import aux_error, headway_error, objective, spacing_error
 from gen.calibration.records import Round, Trial
 from gen.macro import AUX_LANES, CELL_M, field_figures, fields, lane_shares, profile_kmh, read_real_fields, table_figures
 from sumo_scenarios.periods import with_params
@@ -33,11 +33,13 @@ def simulate(location: str, settings, seed: int, minutes: float):
 
 
 def score(args) -> Trial:
-    """One run of ``(location, period, params, seed, minutes, macro[, pairs])`` scored: the
-    period's first settings with ``params`` applied, against the real fields in ``macro`` (and,
-    with ``pairs``, the real car-following pairs' headways)."""
+    """One run of ``(location, period, params, seed, minutes, macro[, pairs[, spacing]])`` scored:
+    the period's first settings with ``params`` applied, against the real fields in ``macro`` (and,
+    with ``pairs``, the real car-following pairs' headways; with ``spacing`` true, their
+    spacing-speed relation too)."""
     location, period, params, seed, minutes, macro, *rest = args
     pairs = rest[0] if rest else None
+    spacing = bool(rest[1]) if len(rest) > 1 else False
     from sumo_scenarios.periods import resolve_period
 
     base = resolve_period(location, period, calibrated=False)
@@ -63,7 +65,24 @@ def score(args) -> Trial:
         hs, hr = table_headways(table), _real_headways(pairs)
         out.macro_objective, out.objective = obj, obj + headway_error(hs, hr)
         out.sim_headways, out.real_headways = hs, hr
+        if spacing:
+            from gen.spacing import table_curve
+
+            sc, rc = table_curve(table), _real_curve(pairs)
+            err = spacing_error(sc, rc)
+            out.spacing = {"error": err, "sim": sc.to_dict(), "real": rc.to_dict()}
+            out.objective += err
     return out
+
+
+@functools.lru_cache(maxsize=2)
+def _real_curve(pairs: str):
+    """:func:`gen.spacing.pairs_curve` of the pairs file, read once per worker process."""
+    import pandas as pd
+
+    from gen.spacing import pairs_curve
+
+    return pairs_curve(pd.read_parquet(pairs))
 
 
 @functools.lru_cache(maxsize=2)
@@ -77,14 +96,14 @@ def _real_headways(pairs: str) -> dict[str, float]:
 
 
 def score_candidates(pool, location: str, period: str, cands: list[dict], seeds: list[int], minutes: float,
-                     macro: str, pairs: str | None = None, on_trial=None) -> list[Trial]:
+                     macro: str, pairs: str | None = None, on_trial=None, spacing: bool = False) -> list[Trial]:
     """Trials of ``cands``, each run on every seed, on ``pool`` (anything with ``map``: an
     :class:`gen.executor.Executor`). With one seed a trial is :func:`score`'s result; with several
     its objective is the mean over the seeds (``objective_by_seed``), its ``sim`` figures the mean
     of the runs', and every run is kept in ``runs``. ``on_trial(i, trial)`` is called as each
     candidate's last run finishes (an executor's ``on_result``), so a caller can record it before
     the others are done."""
-    extra = (pairs,) if pairs is not None else ()
+    extra = ((pairs, True) if spacing else (pairs,)) if pairs is not None else ()
     jobs = [(location, period, c, sd, minutes, macro) + extra for c in cands for sd in seeds]
     if on_trial is None:
         res = pool.map(score, jobs)

@@ -28,6 +28,10 @@ RAMP_SEARCH = {"offramp_share": (0.02, 0.15)}
 """Drawn as well on sites with an off-ramp (US-101): the share of the two right lanes' vehicles
 that leave by it (with the on-ramp demand it sets how much traffic weaves through the auxiliary lane)."""
 
+SPACING_SEARCH = {"idm_delta": (1.0, 4.0)}
+"""Drawn as well where the spacing-speed relation is scored (``--spacing``): the autos' IDM
+acceleration exponent, which bends the equilibrium spacing-speed line (4 is IDM's default)."""
+
 LANE_CHANGE_SEARCH = {"lc_speed_gain": (0.3, 1.5), "lc_keep_right": (0.1, 1.0), "lc_strategic": (0.5, 5.0)}
 """Drawn as well where the lanes' use is scored (US-101, :func:`gen.calibration.objective.aux_error`):
 LC2013's median speed-gain eagerness, keep-right eagerness and strategic lookahead of the autos."""
@@ -38,7 +42,8 @@ DRIVER_SEARCH = {"tau_s_factor": (0.8, 1.2), "tau_sd": (0.15, 0.6), "min_gap_m":
 PARAMS = FITTED_PARAMS
 """Every parameter a trial may set (:func:`sumo_scenarios.periods.with_params`)."""
 
-BOX_KEYS = tuple(SEARCH) + tuple(JOINT_DRIVERS) + tuple(HOV_SEARCH) + tuple(RAMP_SEARCH) + tuple(LANE_CHANGE_SEARCH)
+BOX_KEYS = (tuple(SEARCH) + tuple(JOINT_DRIVERS) + tuple(HOV_SEARCH) + tuple(RAMP_SEARCH) + tuple(LANE_CHANGE_SEARCH)
+            + tuple(SPACING_SEARCH))
 """The ranges ``--box`` may replace."""
 
 START_KEYS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s")
@@ -46,23 +51,24 @@ START_KEYS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mp
 
 
 def search_box(drivers: bool = False, hov: bool = False, ramps: bool = False, lanes: bool = False,
-               box: dict | None = None) -> dict:
+               box: dict | None = None, spacing: bool = False) -> dict:
     """A round's search box: :data:`SEARCH`, plus :data:`JOINT_DRIVERS` with ``drivers``,
-    :data:`HOV_SEARCH` with ``hov``, :data:`RAMP_SEARCH` with ``ramps`` and
-    :data:`LANE_CHANGE_SEARCH` with ``lanes``, with any range replaced by ``box``'s."""
+    :data:`HOV_SEARCH` with ``hov``, :data:`RAMP_SEARCH` with ``ramps``,
+    :data:`LANE_CHANGE_SEARCH` with ``lanes`` and :data:`SPACING_SEARCH` with ``spacing``, with
+    any range replaced by ``box``'s."""
     full = SEARCH | (JOINT_DRIVERS if drivers else {}) | (HOV_SEARCH if hov else {}) | (RAMP_SEARCH if ramps else {}) | (
-        LANE_CHANGE_SEARCH if lanes else {})
+        LANE_CHANGE_SEARCH if lanes else {}) | (SPACING_SEARCH if spacing else {})
     return full | {k: v for k, v in (box or {}).items() if k in full}
 
 
 def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None,
                drivers: bool = False, hov: bool = False, ramps: bool = False, lanes: bool = False,
-               box: dict | None = None) -> list[dict]:
+               box: dict | None = None, spacing: bool = False) -> list[dict]:
     """``n`` random draws from :func:`search_box` (of the same arguments), or, ``around`` a
     trial's parameters, ``n`` small perturbations of them."""
-    search = search_box(drivers, hov, ramps, lanes, box)
+    search = search_box(drivers, hov, ramps, lanes, box, spacing)
     extra = {k: v for k, v in search.items() if k not in SEARCH}
-    limits = search_box(True, True, True, True, box)
+    limits = search_box(True, True, True, True, box, True)
     limits = {k: v for k, v in limits.items() if k not in SEARCH}
     out = []
     for _ in range(n):

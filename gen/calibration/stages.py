@@ -66,6 +66,9 @@ class SearchRound:
     """Starting candidates given by hand."""
     lane_change: bool = False
     """Draw the LC2013 eagerness on every site, not only where lane use is scored."""
+    spacing: bool = False
+    """Score the spacing-speed relation against the pairs and draw the IDM exponent, where the
+    period has pairs (``--spacing``)."""
 
 
 def _recorded(entry: dict | None, head: dict) -> bool:
@@ -88,13 +91,14 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
             base = resolve_period(loc, per, calibrated=False)
             site = get_site(loc)
             n_lanes = len(site.main_lanes)
-            how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs)
+            how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing)
             pairs = str(opt.pairs) if "headways" in how["terms"] else None
+            spacing = "spacing" in how["terms"]
             joint = pairs is not None and not {"tau_sd", "min_gap_m"} & fixed.keys()
             hov = site.hov_lane is not None and "hov_share" not in fixed
             ramps = any(r.kind == "off" for r in site.ramps) and "offramp_share" not in fixed
             lanes = (loc in AUX_LANES or opt.lane_change) and not set(LANE_CHANGE_SEARCH) & fixed.keys()
-            box = search_box(joint, hov, ramps, lanes, opt.box)
+            box = search_box(joint, hov, ramps, lanes, opt.box, spacing and "idm_delta" not in fixed)
             # the fits of the site's other periods are starting points too (traffic of neighbouring
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
             given = [dict(st) for st in opt.starts] + [
@@ -111,7 +115,7 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
 
             def score(cands: list[dict], on_trial=None) -> list[Trial]:
                 return runs.score_candidates(ex, loc, per, cands, opt.seeds, opt.minutes, str(opt.macro), pairs,
-                                             on_trial=on_trial)
+                                             on_trial=on_trial, spacing=spacing)
 
             journal = None
             if opt.search == "optuna":
@@ -123,7 +127,7 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
             else:
                 rng = np.random.default_rng([opt.seed, zlib.crc32(f"{loc}:{per}".encode())])
                 first = candidates(base, n_lanes, rng, opt.trials, drivers=joint, hov=hov, ramps=ramps, lanes=lanes,
-                                   box=opt.box)
+                                   box=opt.box, spacing=spacing and "idm_delta" not in fixed)
                 trials = score([c | fixed for c in first] + given)
                 best = min(trials, key=lambda t: t.objective)
                 trials += score([c | fixed for c in candidates(base, n_lanes, rng, opt.refine, around=best.params,
@@ -150,7 +154,9 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
             loc, per = key.split(":")
             entry = result["periods"][key]
             rounds = entry_rounds(entry)
-            scored_pairs = str(pairs) if "headways" in (rounds[-1].effective_scoring()["terms"] or []) else None
+            terms = rounds[-1].effective_scoring()["terms"] or []
+            scored_pairs = str(pairs) if "headways" in terms else None
+            extra = ((scored_pairs, True) if "spacing" in terms else (scored_pairs,)) if scored_pairs else ()
             seen, top = set(), []
             for t, rnd in sorted(((t, r) for r in rounds for t in r.trials), key=lambda tr: tr[0].objective):
                 p = json.dumps(t.params, sort_keys=True)
@@ -165,8 +171,7 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
                     if sd in done:
                         by_seed[sd] = done[sd]  # this seed's run was made in the search
                     else:
-                        jobs.append((len(cands), sd, (loc, per, t.params, sd, minutes, str(macro))
-                                     + ((scored_pairs,) if scored_pairs else ())))
+                        jobs.append((len(cands), sd, (loc, per, t.params, sd, minutes, str(macro)) + extra))
                 cands.append({"params": t.params, "runs": by_seed})
             for (i, sd, _), res in zip(jobs, pool.map(runs.score, [j[2] for j in jobs])):
                 cands[i]["runs"][sd] = res
@@ -182,26 +187,63 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
             write_results(result, out)
 
 
+def driver_space(fitted: dict) -> dict:
+    """Optuna distributions of the driver stage: :data:`DRIVER_SEARCH` around the fit (T as a
+    factor of the fitted median, in seconds; T's log-spread; the median s0)."""
+    from optuna.distributions import FloatDistribution
+
+    lo, hi = DRIVER_SEARCH["tau_s_factor"]
+    return {"tau_s": FloatDistribution(round(fitted["tau_s"] * lo, 3), round(fitted["tau_s"] * hi, 3)),
+            "tau_sd": FloatDistribution(*DRIVER_SEARCH["tau_sd"]), "min_gap_m": FloatDistribution(*DRIVER_SEARCH["min_gap_m"])}
+
+
 def fit_drivers(result: dict, todo: list[tuple[str, str]], *, trials: int, seed: int, minutes: float, macro: Path,
-                pairs: Path, executor: ExecutorSpec, command: str, out: Path) -> None:
+                pairs: Path, executor: ExecutorSpec, command: str, out: Path, search: str = "optuna",
+                batch: int = optuna_round.BATCH) -> None:
     """The driver stage: keep each period's fitted demand and bottleneck and search the drivers'
     time-headway distribution (median and log-spread) and median jam distance, scored with the
-    headways against the real ``pairs``; kept beside the macroscopic fit in the entry's ``drivers``."""
+    headways against the real ``pairs``; kept beside the macroscopic fit in the entry's ``drivers``.
+    The fit as it is comes first; then ``trials`` asked of Optuna's TPE, ``batch`` at a time
+    (resumable from its journal, as a search round), or with ``search="random"`` seeded uniform
+    draws (:func:`gen.calibration.search.driver_candidates`)."""
     with Executor(executor) as pool:
         for loc, per in todo:
             entry = result["periods"][f"{loc}:{per}"]
             fitted = preset_params(entry)
-            rng = np.random.default_rng([seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
-            cands = [dict(fitted)] + driver_candidates(fitted, rng, trials)  # the fit as it is, first
-            scored = pool.map(runs.score, [(loc, per, c, seed, minutes, str(macro), str(pairs)) for c in cands])
+            if search == "optuna":
+                from sumo_scenarios.periods import resolve_period
+
+                space = driver_space(fitted)
+                identity = dict(stage="drivers", command=command, seed=seed, minutes=minutes, base_params=fitted,
+                                network=NETWORK_VERSION, sampler=optuna_round.sampler_record(trials, batch, 1))
+                journal = optuna_round.journal_path(out, loc, f"{per}-drivers")
+
+                def score(cands: list[dict], on_trial=None) -> list[Trial]:
+                    return runs.score_candidates(pool, loc, per, cands, [seed], minutes, str(macro), str(pairs),
+                                                 on_trial=on_trial)
+
+                scored = optuna_round.run_round(
+                    journal=journal, name=f"drivers:{loc}:{per}", identity=identity, seed=seed, space=space,
+                    enqueued=[dict(fitted)], base=resolve_period(loc, per, calibrated=False),
+                    fixed={k: v for k, v in fitted.items() if k not in space}, trials=trials, batch=batch, score=score)
+                sampler = identity["sampler"]
+            else:
+                rng = np.random.default_rng([seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
+                cands = [dict(fitted)] + driver_candidates(fitted, rng, trials)  # the fit as it is, first
+                scored = pool.map(runs.score, [(loc, per, c, seed, minutes, str(macro), str(pairs)) for c in cands])
+                journal, sampler = None, None
             best = min(scored, key=lambda t: t.objective)
             entry["drivers"] = dict(base_params=fitted, best=best.to_dict(), trials=[t.to_dict() for t in scored],
                                     minutes=minutes, seed=seed, search=DRIVER_SEARCH, command=command,
                                     network=NETWORK_VERSION,
                                     objective="objective() of the macroscopic fit + headway_error() against the pairs")
+            if sampler is not None:
+                entry["drivers"]["sampler"] = sampler
             hs, hr = best.sim_headways, best.real_headways
             print(f"{loc} {per} drivers: objective {best.objective:.3f} (fit as it is: {scored[0].objective:.3f}) "
                   f"with T {best.params['tau_s']} s, spread {best.params.get('tau_sd')}, s0 {best.params.get('min_gap_m')}; "
                   f"time headway p10/50/90 {hs['th_p10']:.2f}/{hs['th_p50']:.2f}/{hs['th_p90']:.2f} vs "
                   f"{hr['th_p10']:.2f}/{hr['th_p50']:.2f}/{hr['th_p90']:.2f} s", file=sys.stderr)
             write_results(result, out)
+            if journal is not None:  # the stage's trials are in the results file now
+                journal.unlink(missing_ok=True)
