@@ -490,9 +490,7 @@ def run_cell(cfg: StudyConfig, cell: Cell, data: StudyData, d: Path, key: dict, 
         dom = np.r_[np.zeros(len(data.source.test)), np.ones(len(data.target.test))]
         out["domain_accuracy_test"] = domain_accuracy(model, both, dom, norm)
     out["eval_wall_s"] = time.perf_counter() - t2
-    tmp = d / "result.json.tmp"
-    tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
-    tmp.replace(d / "result.json")
+    write_text_atomic(d / "result.json", json.dumps(out, indent=2, sort_keys=True))
     return out
 
 

@@ -62,13 +62,14 @@ def score(args) -> Trial:
     if pairs is not None:
         from gen.macro import table_headways
 
-        hs, hr = table_headways(table), _real_headways(pairs)
+        hr, rc = _real_pairs(pairs)
+        hs = table_headways(table)
         out.macro_objective, out.objective = obj, obj + headway_error(hs, hr)
         out.sim_headways, out.real_headways = hs, hr
         if spacing:
             from gen.spacing import table_curve
 
-            sc, rc = table_curve(table), _real_curve(pairs)
+            sc = table_curve(table)
             err = spacing_error(sc, rc)
             out.spacing = {"error": err, "sim": sc.to_dict(), "real": rc.to_dict()}
             out.objective += err
@@ -76,23 +77,16 @@ def score(args) -> Trial:
 
 
 @functools.lru_cache(maxsize=2)
-def _real_curve(pairs: str):
-    """:func:`gen.spacing.pairs_curve` of the pairs file, read once per worker process."""
-    import pandas as pd
-
-    from gen.spacing import pairs_curve
-
-    return pairs_curve(pd.read_parquet(pairs))
-
-
-@functools.lru_cache(maxsize=2)
-def _real_headways(pairs: str) -> dict[str, float]:
-    """:func:`gen.macro.pairs_headways` of the pairs file, read once per worker process."""
+def _real_pairs(pairs: str) -> tuple:
+    """(:func:`gen.macro.pairs_headways`, :func:`gen.spacing.pairs_curve`) of the pairs file,
+    read once per worker process."""
     import pandas as pd
 
     from gen.macro import pairs_headways
+    from gen.spacing import pairs_curve
 
-    return pairs_headways(pd.read_parquet(pairs))
+    df = pd.read_parquet(pairs)
+    return pairs_headways(df), pairs_curve(df)
 
 
 def score_candidates(pool, location: str, period: str, cands: list[dict], seeds: list[int], minutes: float,
