@@ -2,11 +2,12 @@
 instance, in one script run, printed as walls and speed-ups; plus Ray's own cost (starting the
 instance, and the overhead per task of no-op tasks).
 
-    python bench/executor_bench.py [--models lstm] [--seeds 2] [--noop 200]
+    python bench/executor_bench.py [--models lstm] [--seeds 4] [--steps-per-epoch 60] [--noop 200]
 
-The cells are the quick preset's (1-minute simulated cross-period domains, tiny models, 4 epochs
-of 12 steps): each configuration trains the same cells into a fresh directory beside one shared
-data cache, so every row does the same work. Torch threads follow the executor's rule (one
+The cells are the quick preset's (1-minute simulated cross-period domains, tiny models) trained
+for 4 epochs of ``--steps-per-epoch`` steps (the quick preset's 12 make cells of a few seconds,
+which measures process start-up more than cells): each configuration trains the same cells into a
+fresh directory beside one shared data cache, so every row does the same work. Torch threads follow the executor's rule (one
 worker: every core; two: one thread each).
 """
 
@@ -21,13 +22,12 @@ from dataclasses import replace
 from pathlib import Path
 
 
-def cell_jobs(cfg, data):
+def cell_jobs(cfg, data, preset):
     """The study's cells as the runner's executor units (as :func:`study.runner.run_study` makes them)."""
     from model import registry
     from model.precision import pick_device, resolve
-    from study.runner import PRESETS, cell_dir, cell_key, cells, preset_train_config, scenes_digest
+    from study.runner import cell_dir, cell_key, cells, preset_train_config, scenes_digest
 
-    preset = PRESETS[cfg.preset]
     digests = {"source": [scenes_digest(x) for x in (data.source.train, data.source.val, data.source.test)],
                "target": [scenes_digest(x) for x in (data.target.train, data.target.val, data.target.test)],
                "augment": scenes_digest(data.augment)}
@@ -45,13 +45,16 @@ def cell_jobs(cfg, data):
 def main(argv=None) -> int:
     p = argparse.ArgumentParser()
     p.add_argument("--models", default="lstm")
-    p.add_argument("--seeds", type=int, default=2, help="cells per model (training seeds 0..N-1)")
+    p.add_argument("--seeds", type=int, default=4, help="cells per model (training seeds 0..N-1)")
+    p.add_argument("--steps-per-epoch", type=int, default=60, help="training steps per epoch of each cell (4 epochs)")
     p.add_argument("--noop", type=int, default=200, help="no-op tasks timed for Ray's overhead per task")
     a = p.parse_args(argv)
     import ray
 
     from gen.executor import ExecutorSpec, _noop, cores, map_units
-    from study.runner import StudyConfig, load_domains, run_cell_unit
+    from study.runner import PRESETS, StudyConfig, load_domains, run_cell_unit
+
+    preset = replace(PRESETS["quick"], steps_per_epoch=a.steps_per_epoch)
 
     with tempfile.TemporaryDirectory() as td:
         td = Path(td)
@@ -68,7 +71,7 @@ def main(argv=None) -> int:
                 ray.init(num_cpus=cores(), include_dashboard=False, logging_level="ERROR")
                 ray_start = time.perf_counter() - t
             cfg = replace(base, out=td / f"{kind}-{workers}")
-            jobs = cell_jobs(cfg, data)
+            jobs = cell_jobs(cfg, data, preset)
             t = time.perf_counter()
             map_units(ExecutorSpec(kind, workers=workers), run_cell_unit, jobs, shared=data, torch=True)
             rows[kind, workers] = (len(jobs), time.perf_counter() - t)
@@ -80,7 +83,8 @@ def main(argv=None) -> int:
         map_units(ExecutorSpec("ray", workers=2), _noop, range(a.noop))
         on_ray = time.perf_counter() - t
         ray.shutdown()
-    print(f"cross-period quick cells ({a.models}, seeds 0..{a.seeds - 1}), {cores()} cores, {os.cpu_count()} CPUs seen:")
+    print(f"cross-period quick cells ({a.models}, seeds 0..{a.seeds - 1}, {preset.epochs} x {preset.steps_per_epoch} steps), "
+          f"{cores()} cores, {os.cpu_count()} CPUs seen:")
     print("| executor | workers | cells | wall s | speed-up over 1 worker |")
     print("|---|---|---|---|---|")
     for (kind, workers), (n, wall) in rows.items():

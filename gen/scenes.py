@@ -13,6 +13,7 @@ same bytes).
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
@@ -79,6 +80,10 @@ def _frames(seconds: float, name: str) -> int:
 
 
 LABELS = ("source", "location", "period", "seed", "congestion")
+
+
+AGENT_ARRAYS = ("pos", "mask", "agent_id", "lane")
+"""The fields of :class:`Scenes` with an agent axis (axis 1)."""
 
 
 @dataclass
@@ -148,14 +153,61 @@ class Scenes:
         if any(p.history != h or p.dt_s != dt or p.pos.shape[2] != parts[0].pos.shape[2] for p in parts):
             raise ValueError("cannot concatenate scenes with different window settings")
         n = max(p.pos.shape[1] for p in parts)
-        padded = [p.pad_agents(n) for p in parts]
-        keys = padded[0]._arrays().keys()
-        return Scenes(**{k: np.concatenate([getattr(p, k) for p in padded]) for k in keys}, history=h, dt_s=dt)
+        out = {}
+        for k in parts[0]._arrays():
+            vs = [getattr(p, k) for p in parts]
+            if k not in AGENT_ARRAYS:
+                out[k] = np.concatenate(vs)
+                continue
+            # filled in place, zero padding: no padded copy of each part (the result alone in memory)
+            a = np.zeros((sum(len(v) for v in vs), n) + vs[0].shape[2:], np.result_type(*vs))
+            i = 0
+            for v in vs:
+                a[i : i + len(v), : v.shape[1]] = v
+                i += len(v)
+            out[k] = a
+        return Scenes(**out, history=h, dt_s=dt)
 
     def first_agents(self, n: int) -> "Scenes":
         """The same scenes with only their first ``n`` agent slots (``1``: the egos alone)."""
-        return Scenes(**{k: (v[:, :n] if k in ("pos", "mask", "agent_id", "lane") else v)
+        return Scenes(**{k: (v[:, :n] if k in AGENT_ARRAYS else v)
                          for k, v in self._arrays().items()}, history=self.history, dt_s=self.dt_s)
+
+    def thin_neighbours(self, keep: float, salt: int = 0) -> "Scenes":
+        """The same scenes with each vehicle of a run kept as a neighbour with probability
+        ``keep``: a hidden vehicle (drawn once per run and id, from a hash of its run, id and
+        ``salt``) leaves the neighbour slots of every scene, the others move up, the freed slots
+        are padding. Every ego stays, so the windows are the same and only the neighbourhoods
+        are sparser, as in a recording that holds a share of a road's vehicles."""
+        if not 0.0 <= keep <= 1.0:
+            raise ValueError(f"keep share {keep} is outside [0, 1]")
+        if keep >= 1.0 or len(self) == 0:
+            return self
+        runs = np.array([f"{s}/{l}/{p}/{k}/{salt}" for s, l, p, k in zip(self.source, self.location, self.period, self.seed)])
+        u = np.zeros(self.agent_id.shape, np.float64)
+        for run in np.unique(runs):
+            rows = runs == run
+            ids = self.agent_id[rows].astype(np.uint64)
+            digest = int.from_bytes(hashlib.sha256(run.encode()).digest()[:8], "little")
+            # splitmix64 of (run digest, id): a fixed uniform draw per vehicle of the run
+            z = (ids * np.uint64(0x9E3779B97F4A7C15) + np.uint64(digest)) & np.uint64(0xFFFFFFFFFFFFFFFF)
+            z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            z = z ^ (z >> np.uint64(31))
+            u[rows] = (z >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+        visible = (self.agent_id > 0) & (u < keep)
+        visible[:, 0] = self.agent_id[:, 0] > 0  # every ego stays
+        order = np.argsort(~visible, axis=1, kind="stable")  # visible agents first, in their order
+        out = {}
+        for k, v in self._arrays().items():
+            if k in AGENT_ARRAYS:
+                idx = order.reshape(order.shape + (1,) * (v.ndim - 2))
+                g = np.take_along_axis(v, idx, axis=1)
+                keep_slot = np.take_along_axis(visible, order, axis=1).reshape(order.shape + (1,) * (v.ndim - 2))
+                out[k] = np.where(keep_slot, g, np.zeros((), v.dtype))
+            else:
+                out[k] = v
+        return Scenes(**out, history=self.history, dt_s=self.dt_s)
 
     def pad_agents(self, n: int) -> "Scenes":
         """The same scenes with agent axes padded to ``n``."""
@@ -164,7 +216,7 @@ class Scenes:
             return self
         out = {}
         for k, v in self._arrays().items():
-            if k in ("pos", "mask", "agent_id", "lane"):
+            if k in AGENT_ARRAYS:
                 width = [(0, 0)] * v.ndim
                 width[1] = (0, extra)
                 out[k] = np.pad(v, width)

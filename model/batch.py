@@ -18,6 +18,10 @@ import torch
 from gen.scenes import Scenes
 
 
+FIT_CHUNK = 4096
+"""Scenes per chunk of :meth:`Normalizer.fit` (its maxima do not depend on it)."""
+
+
 @dataclass(frozen=True)
 class Normalizer:
     """Per-axis scale of ego-relative positions, metres per unit."""
@@ -36,14 +40,15 @@ class Normalizer:
         """Largest ego-relative offset per axis over the observed positions of ``scenes``."""
         if len(scenes) == 0:
             return Normalizer()
-        rel = scenes.pos - scenes.pos[:, :1, scenes.history - 1 : scenes.history, :]  # (S, N, T, 2)
-        m = scenes.mask
-        ax = np.abs(rel[..., 0][m]).max(initial=1.0)
-        ay = np.abs(rel[..., 1][m]).max(initial=1.0)
-        both = m[:, :, 1:] & m[:, :, :-1]
-        step = np.abs(np.diff(scenes.pos, axis=2))  # (S, N, T-1, 2) m per frame
-        sx = step[..., 0][both].max(initial=0.1)
-        sy = step[..., 1][both].max(initial=0.5)
+        parts = []  # per chunk of scenes, the four maxima (float32, as over all at once): bounded memory
+        for a in range(0, len(scenes), FIT_CHUNK):
+            pos, m = scenes.pos[a : a + FIT_CHUNK], scenes.mask[a : a + FIT_CHUNK]
+            rel = pos - pos[:, :1, scenes.history - 1 : scenes.history, :]  # (S, N, T, 2)
+            both = m[:, :, 1:] & m[:, :, :-1]
+            step = np.abs(np.diff(pos, axis=2))  # (S, N, T-1, 2) m per frame
+            parts.append((np.abs(rel[..., 0][m]).max(initial=1.0), np.abs(rel[..., 1][m]).max(initial=1.0),
+                          step[..., 0][both].max(initial=0.1), step[..., 1][both].max(initial=0.5)))
+        ax, ay, sx, sy = (max(col) for col in zip(*parts))
         return Normalizer(float(np.ceil(ax)), float(np.ceil(ay)), float(np.ceil(sx * 10) / 10), float(np.ceil(sy * 10) / 10))
 
     def scale(self, device=None) -> torch.Tensor:

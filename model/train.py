@@ -91,6 +91,23 @@ class TrainConfig:
     """Optimiser steps per epoch: 0 = one pass over the training set; N = N batches drawn from
     successive reshuffles of it, so settings with more or fewer training windows train for the
     same number of steps."""
+    domain_balance: bool = False
+    """Class-balanced domain loss: each window's BCE weighs 1 / (2 x its domain's share of the
+    training windows), so both domains count half however few target windows there are (a real
+    target of a few per cent of the windows otherwise leaves the classifier, and the reversed
+    gradient, on the source). Off: every window weighs the same. With one domain only in the
+    training set, the domain loss is off either way (nothing to tell apart)."""
+
+
+KEY_OPTIONAL = {"domain_balance": False}
+"""Training options left out of :func:`config_dict` at these values, so configs and result keys
+written before the option existed still read as the same config."""
+
+
+def config_dict(cfg: TrainConfig) -> dict:
+    """``cfg`` as the dict that checkpoints and result keys store (:data:`KEY_OPTIONAL` fields at
+    their defaults left out)."""
+    return {k: v for k, v in asdict(cfg).items() if k not in KEY_OPTIONAL or v != KEY_OPTIONAL[k]}
 
 
 @dataclass
@@ -164,10 +181,14 @@ def train(
         raise ValueError("domain and labelled need one value per training scene")
     norm = Normalizer.fit(train_set)
     reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
+    both_domains = 0 < dom_tr.sum() < len(dom_tr)
+    # per-domain weights of the BCE: (source, target)
+    share_t = float(dom_tr.mean()) if len(dom_tr) else 0.0
+    dom_w = (0.5 / (1 - share_t), 0.5 / share_t) if cfg.domain_balance and both_domains else (1.0, 1.0)
 
     meta = Checkpoint(
         model=model_name, config=asdict(model.cfg), future=train_set.future, history=train_set.history,
-        dt_s=train_set.dt_s, norm=norm, state_dict={}, reg_scale_m2=reg_scale, train_config=asdict(cfg),
+        dt_s=train_set.dt_s, norm=norm, state_dict={}, reg_scale_m2=reg_scale, train_config=config_dict(cfg),
         data={**(data or {}), "train_scenes": int(len(train_set)), "val_scenes": int(len(val_set)),
               "train_target_scenes": int(dom_tr.sum()), "train_labelled_scenes": int(lab_tr.sum())},
     )
@@ -218,8 +239,8 @@ def train(
                 out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2), F future frames
             mse = ego_mse_m(out.pred, batch)  # m^2, fp32
             loss = mse / reg_scale
-            if out.domain_logit is not None:
-                bce = domain_bce(out.domain_logit, batch)
+            if out.domain_logit is not None and both_domains:
+                bce = domain_bce(out.domain_logit, batch, dom_w)
                 loss = loss + cfg.domain_weight * bce
                 sums["bce"] += float(bce.detach())
                 acc.update(out.domain_logit.detach().float().cpu().numpy(), batch.domain.cpu().numpy())
@@ -241,7 +262,7 @@ def train(
         val = scores[cfg.val_metric]
         entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]),
                  **{VAL_METRICS[k]: v for k, v in scores.items()}, "steps": n_batches}
-        if model.adversarial:
+        if model.adversarial and both_domains:
             entry["train_bce"] = sums["bce"] / max(1, sums["n"])
             entry["domain_balanced_acc"] = acc.compute()
             entry["grl_lambda"] = lam

@@ -100,7 +100,7 @@ LIVE_OPTIONS = {
 
 STUDY_OPTIONS = {
     "study": Opt(flag="", extra={"choices": sorted(STUDIES) + ["live"]}),
-    "out": Opt(type=Path, default=None, show_default="runs/<study>[-<preset>]"),
+    "out": Opt(type=Path, default=None, show_default="runs/<study>[-<preset>][-volume]"),
     "ngsim": Opt(type=Path, extra={"nargs": "+"}, show_default="none"),
     "augment_levels": Opt(flag="--augment-source", type=_augment, extra={"metavar": "sumo[:LEVELS]"}, show_default="none"),
     "models": Opt(type=_models, show_default="all"),
@@ -199,10 +199,12 @@ def sweep_main(argv: list[str]) -> int:
 
 
 def results_main(argv: list[str]) -> int:
-    """``study results RUN... [--out docs/results.md]``"""
+    """``study results RUN... [--out docs/results.md] [--keep]``"""
     p = Parser(prog="study results", description="the results page from finished study runs (never by hand)")
     p.add_argument("runs", nargs="+", type=Path, help="study output directories (each holding tables.json)")
     p.add_argument("--out", type=Path, default=Path("docs/results.md"), help="the page to write (default %(default)s)")
+    p.add_argument("--keep", action="store_true", help="keep the goal lines and sections of the other runs the page "
+                   "holds, as an earlier study results wrote them (default: the page holds the runs given only)")
 
     def body() -> int:
         from study.results import write_results
@@ -210,7 +212,7 @@ def results_main(argv: list[str]) -> int:
         a = p.parse_args(argv)
         if a.out.exists() and a.out.is_dir():
             raise ValueError(f"--out {a.out}: is a directory")
-        print(write_results(a.runs, a.out))
+        print(write_results(a.runs, a.out, a.keep))
         return 0
 
     return guarded("study results", body, (RuntimeError,))
@@ -260,7 +262,9 @@ def main(argv: list[str] | None = None) -> int:
                 raise ValueError(f"--ngsim {f}: no such file")
             if not f.is_file():
                 raise ValueError(f"--ngsim {f}: not a file")
-        out = a.out or Path("runs") / (a.study + ("" if a.preset == "full" else f"-{a.preset}"))
+        if a.volume and a.thin_source:
+            raise ValueError("--thin-source: a data-volume run (--volume) has no thinned setting; run them apart")
+        out = a.out or Path("runs") / (a.study + ("" if a.preset == "full" else f"-{a.preset}") + ("-volume" if a.volume else ""))
         _check_out_dir(out)
         cfg = config_from_args(StudyConfig, a, out=out)
         run_study(cfg, progress=not a.no_progress, executor=executor_from_args(a, 1))

@@ -96,6 +96,19 @@ class PairedDifference:
     per_seed_average: list[float]
     """The paired difference of the Average at each seed, m."""
 
+    def verdict(self, row: str = "average") -> str:
+        """What the difference says on ``row``: a lower or higher error with 0 outside the 95 %
+        interval; on the Average, a sign shared by every seed with 0 inside it (consistent, not
+        established); or no difference the interval can tell."""
+        lo, hi = self.low[row], self.high[row]
+        if hi < 0 or lo > 0:
+            return f"{'lower' if hi < 0 else 'higher'}: 0 lies outside the 95 % interval"
+        seeds = self.per_seed_average if row == "average" else []
+        if len(seeds) > 1 and (all(v > 0 for v in seeds) or all(v < 0 for v in seeds)):
+            return (f"{'lower' if seeds[0] < 0 else 'higher'} at each of {len(seeds)} seeds, but 0 lies inside the "
+                    "interval: consistent, not established")
+        return "0 lies inside the interval: no difference it can tell"
+
 
 def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int = 2000, seed: int = 0) -> PairedDifference:
     """Paired difference ``a - b``; ``a[k]`` and ``b[k]`` are the two models at seed k on the same

@@ -19,9 +19,12 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
+
 from gen.output import write_text_atomic
 from model import registry
-from study.paired import paired_difference
+from model.train import VAL_METRICS
+from study.paired import PairedDifference, paired_difference
 from study.runner import Cell, volume_of
 from study.tables import _errors
 
@@ -53,6 +56,8 @@ def command(summary: dict, run: Path) -> str:
         parts.append("--volume " + ",".join(f"{x:g}" for x in summary["volume"]))
     if summary.get("teacher_forcing"):
         parts.append("--teacher-forcing")
+    if summary.get("thin_source"):
+        parts.append("--thin-source")
     return " ".join(parts + [f"--out {run}"])
 
 
@@ -63,9 +68,24 @@ def _paired(a: dict, b: dict):
 
 def _pd_text(p, row: str) -> str:
     out = f"{p.mean[row]:+.4f} m [{p.low[row]:+.4f}, {p.high[row]:+.4f}]"
-    verdict = "lower, outside the interval" if p.high[row] < 0 else ("higher, outside the interval" if p.low[row] > 0
-                                                                      else "within the interval of no difference")
-    return f"{out} ({verdict})"
+    return f"{out} ({p.verdict(row)})"
+
+
+def _under(v: float, cv: float) -> str:
+    g = 100 * (1 - v / cv)
+    return f"{abs(g):.1f} % {'under' if g >= 0 else 'over'} constant velocity"
+
+
+def _val_figures(cells, setting: str, labelled: float) -> dict[str, float]:
+    """Each trained model's validation figure in ``setting``: the kept (best) epoch's validation
+    figure, the one that picked it, averaged over seeds."""
+    out: dict[str, list[float]] = {}
+    for c, _, r in cells:
+        if c.setting == setting and c.labelled == labelled and r.get("log"):
+            metric = r.get("key", {}).get("train_config", {}).get("val_metric", "rmse_average")
+            col = VAL_METRICS[metric]
+            out.setdefault(c.model, []).append(float(np.nanmin([e[col] for e in r["log"]])))
+    return {m: sum(v) / len(v) for m, v in out.items()}
 
 
 def goal_lines(name: str, js: dict, cells) -> list[str]:
@@ -77,15 +97,21 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
     if t and "const_vel" in t:
         cv = t["const_vel"]["5s"]["mean"]
         learned = {m: v["5s"]["mean"] for m, v in t.items() if m != "const_vel"}
-        if learned:
-            best = min(learned, key=learned.get)
+        val = _val_figures(cells, "source+target", lab)
+        if learned and all(m in val for m in learned):
+            best = min(learned, key=lambda m: val[m])  # chosen on validation, never on the test set
+            top = min(learned, key=learned.get)
             gain = 100 * (1 - learned[best] / cv)
             goal = 5 if real else 25
             da = (f"; the adapted GCN-Transformer {learned['gcn_transformer_da']:.3f} m, "
-                  f"{100 * (1 - learned['gcn_transformer_da'] / cv):+.1f} %" if "gcn_transformer_da" in learned and best != "gcn_transformer_da" else "")
-            out.append(f"- **{name}** ({summary['splits']['target']['provenance']} target): best learned model at 5 s "
-                       f"{registry.REGISTRY[best].title} {learned[best]:.3f} m against constant velocity {cv:.3f} m: "
-                       f"{gain:+.1f} % ({'meets' if gain >= goal else 'misses'} the goal of {goal} %){da}.")
+                  f"{_under(learned['gcn_transformer_da'], cv)}" if "gcn_transformer_da" in learned and best != "gcn_transformer_da" else "")
+            other = (f"; the lowest test figure is {registry.REGISTRY[top].title}'s, {learned[top]:.3f} m "
+                     f"({_under(learned[top], cv)})" if top != best else "")
+            out.append(f"- **{name}** ({summary['splits']['target']['provenance']} target): the learned model with the "
+                       f"lowest validation error ({val[best]:.3f} m, mean over seeds of the kept epochs' validation "
+                       f"figure), {registry.REGISTRY[best].title}, at 5 s on the target test {learned[best]:.3f} m "
+                       f"against constant velocity {cv:.3f} m: {abs(gain):.1f} % {'under' if gain >= 0 else 'over'} it "
+                       f"({'meets' if gain >= goal else 'misses'} the goal of {goal} % under){da}{other}.")
     st = _errors(cells, "source+target", "gcn_transformer", lab)
     to = _errors(cells, "target-only", "gcn_transformer", lab)
     p = _paired(st, to)
@@ -106,22 +132,53 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
                                f"{_pd_text(p, '5s')}, Average {_pd_text(p, 'average')}.")
     pa = js.get("paired_adaptation", {})
     for f, v in sorted(pa.items()):
+        p = PairedDifference(**v)
         out.append(f"- **{name}**: adaptation (GCN-Transformer (DA) minus GCN-Transformer, labelled {f}), target-test "
-                   f"Average {v['mean']['average']:+.4f} m [{v['low']['average']:+.4f}, {v['high']['average']:+.4f}].")
+                   f"Average {_pd_text(p, 'average')}.")
     return out
 
 
-def write_results(runs: list[Path], out: Path) -> Path:
-    """Write the results page ``out`` (and its figures under ``<out stem>/``) from ``runs``."""
+def kept_parts(page: str, names: set[str]) -> tuple[list[str], list[str], list[str]]:
+    """From a results page this module wrote: the run names, goal lines and run sections of the
+    runs it holds that are not in ``names`` (each as the page has it)."""
+    lines = page.splitlines()
+    sections: dict[str, list[str]] = {}
+    goals: list[str] = []
+    current = None
+    for line in lines:
+        if line.startswith("## "):
+            current = line[3:].strip()
+            if current != "Goals, as measured":
+                sections[current] = [line]
+            continue
+        if current == "Goals, as measured":
+            run = line[4:].split("**", 1)[0] if line.startswith("- **") else None
+            if run and run not in names:
+                goals.append(line)
+        elif current in sections:
+            sections[current].append(line)
+    kept = [n for n in sections if n not in names]
+    return kept, goals, [x for n in kept for x in sections[n]]
+
+
+def write_results(runs: list[Path], out: Path, keep: bool = False) -> Path:
+    """Write the results page ``out`` (and its figures under ``<out stem>/``) from ``runs``; with
+    ``keep``, the goal lines and sections of the other runs ``out`` holds stay as they are."""
     loaded = [(run, *_load(run)) for run in runs]
+    names = {run.name for run in runs}
+    kept, kept_goals, kept_sections = (kept_parts(out.read_text(), names) if keep and out.is_file() else ([], [], []))
     fig_dir = out.parent / out.stem
     md = ["# Results", "",
-          f"Written by `study results {' '.join(str(r) for r in runs)} --out {out}` from those runs' own files "
-          "(tables, per-window errors, figures); every number below comes from them. Simulated data is marked "
-          "`sumo (simulated)`, real data `ngsim (real)`.", "", "## Goals, as measured", ""]
+          f"Written by `study results {' '.join(str(r) for r in runs)} --out {out}{' --keep' if keep else ''}` from those "
+          "runs' own files (tables, per-window errors, figures); every number below comes from them."
+          + (f" The sections of {', '.join(kept)} are kept as `study results` wrote them from those runs (`--keep`)."
+             if kept else "")
+          + " Simulated data is marked `sumo (simulated)`, real data `ngsim (real)`.", "", "## Goals, as measured", ""]
+    md += kept_goals
     for run, js, cells in loaded:
         md += goal_lines(run.name, js, cells)
     md.append("")
+    md += kept_sections
     for run, js, cells in loaded:
         s = js["summary"]
         hw = s.get("hardware", {})

@@ -32,7 +32,7 @@ from model import registry
 from model.checkpoint import load_checkpoint
 from model.evaluate import domain_accuracy, ego_errors
 from model.precision import pick_device, resolve
-from model.train import TrainConfig, train
+from model.train import TrainConfig, config_dict, train
 from model.metrics import TrajectoryMetrics
 from study.paired import WindowErrors
 from study.splits import (DomainSplit, duplicate_share, labelled_vehicles, leak_share, mask_unlabelled, seen_positions,
@@ -62,6 +62,9 @@ TEST_FRACTION = {"source": 1 / 3, "target": 1 / 2}
 
 SIM_SEEDS = {"source": (0, 1, 2), "target": (10, 11, 12)}
 """Simulation seeds of the (train, validation, test) runs of a simulated domain."""
+
+SIMULATED = "sumo (simulated)"
+"""The provenance of a simulated domain (a real one names its NGSIM source)."""
 
 AUGMENT_SEED = 100
 """First simulation seed of the augmentation runs (one per congestion level, training only)."""
@@ -137,6 +140,13 @@ SETTINGS = {
 }
 """What each setting trains on."""
 
+THINNED = "thinned-source+target"
+"""The setting of ``--thin-source``: source + target, the source's neighbourhoods thinned to the
+target's density (:meth:`StudyData.thin_keep`, :meth:`gen.scenes.Scenes.thin_neighbours`)."""
+
+THIN_MODELS = ("gcn_transformer", "gcn_transformer_da")
+"""The models of the thinned setting: the interacting reference and its adapted form."""
+
 REFERENCE_MODEL = "gcn_transformer"
 """Trained on source only, on target only and on both without adaptation: the references the
 adapted model (``gcn_transformer_da``) is compared with."""
@@ -177,6 +187,11 @@ class StudyConfig:
     cache: Path | None = None
     """Directory of the simulated runs and real-data windows; results do not depend on it, so
     studies may share one."""
+    thin_source: bool = False
+    """Add the setting thinned-source+target for the GCN-Transformer and its adapted form: the
+    simulated source's neighbourhoods thinned to the target training scenes' mean vehicles per
+    scene (each source vehicle hidden as a neighbour in every scene with one probability), the
+    same windows otherwise."""
 
 
 @dataclass(frozen=True)
@@ -205,6 +220,15 @@ class StudyData:
     augment_label: str = ""
     leaks: dict = field(default_factory=dict)
     """Test set -> :func:`study.splits.leak_share` against every training and validation scene."""
+
+    def thin_keep(self) -> float:
+        """The share of source vehicles kept as neighbours in thinned-source+target: the target
+        training scenes' mean neighbours per scene over the source's (at most 1)."""
+        def neighbours(sc: Scenes) -> float:
+            return float((sc.agent_id[:, 1:] > 0).sum(1).mean()) if len(sc) else 0.0
+
+        src = neighbours(self.source.train)
+        return 1.0 if src <= 0 else min(1.0, neighbours(self.target.train) / src)
 
 
 def _hash(obj) -> str:
@@ -282,7 +306,7 @@ def _real_split(role: str, domain: Domain, sc: Scenes, preset: Preset) -> Domain
 def _sim_split(role: str, domain: Domain, preset: Preset, cache: Path) -> DomainSplit:
     a, b, c = SIM_SEEDS[role]
     rule = f"simulated: independent SUMO runs, seed {a} for training, {b} for validation, {c} for testing"
-    return DomainSplit(role, domain.label, "sumo (simulated)", rule, *(_simulated(domain, preset, s, cache) for s in (a, b, c)))
+    return DomainSplit(role, domain.label, SIMULATED, rule, *(_simulated(domain, preset, s, cache) for s in (a, b, c)))
 
 
 def evenly(sc: Scenes, most: int) -> Scenes:
@@ -291,6 +315,16 @@ def evenly(sc: Scenes, most: int) -> Scenes:
     if most <= 0 or n <= most:
         return sc
     return sc.subset(np.unique(np.linspace(0, n - 1, most).round().astype(np.int64)))
+
+
+def evenly_of(parts: list[Scenes], most: int) -> Scenes:
+    """``evenly(Scenes.concat(parts), most)``, without building the whole concatenation: at most
+    ``most`` windows (0: none) evenly spaced over the parts' windows in order."""
+    n = sum(len(p) for p in parts)
+    idx = (np.zeros(0, np.int64) if most <= 0 else np.arange(n) if n <= most
+           else np.unique(np.linspace(0, n - 1, most).round().astype(np.int64)))
+    starts = np.cumsum([0] + [len(p) for p in parts])
+    return Scenes.concat([p.subset(idx[(idx >= a) & (idx < b)] - a) for p, a, b in zip(parts, starts[:-1], starts[1:])])
 
 
 def cap(split: DomainSplit, preset: Preset) -> DomainSplit:
@@ -374,6 +408,8 @@ def cells(cfg: StudyConfig) -> list[Cell]:
     if "gcn_transformer_da" in models and REFERENCE_MODEL not in models:
         models.insert(models.index("gcn_transformer_da"), REFERENCE_MODEL)
     out = [Cell(s, m, k, f) for f in cfg.labelled for s in settings for m in models for k in cfg.seeds]
+    if cfg.thin_source:
+        out += [Cell(THINNED, m, k, f) for f in cfg.labelled for m in THIN_MODELS if m in models for k in cfg.seeds]
     if "gcn_transformer_da" in cfg.models:
         out += [Cell("source-only", REFERENCE_MODEL, k, None) for k in cfg.seeds]
         out += [Cell("target-only", REFERENCE_MODEL, k, f) for f in cfg.labelled if f > 0 for k in cfg.seeds]
@@ -389,6 +425,17 @@ class CellData:
     domain: np.ndarray
     labelled: np.ndarray
     info: dict
+
+
+def real_target(cfg: StudyConfig) -> bool:
+    """Whether the study's target domain is real (NGSIM files): sim-to-real, or a study given
+    ``--ngsim``. There the question is the real target's error alone, so (1) a cell with target
+    labels picks its epoch on the target's validation windows only (the simulated source's would
+    otherwise outnumber them several times over), and (2) the adapted model's domain loss is
+    class-balanced (:attr:`model.train.TrainConfig.domain_balance`: a real target is a few per
+    cent of the training windows). With both domains simulated, the epoch is picked on both
+    domains' validation windows and every window's domain loss weighs the same."""
+    return cfg.study == "sim-to-real" or bool(cfg.ngsim)
 
 
 def cell_data(cell: Cell, data: StudyData) -> CellData:
@@ -407,18 +454,23 @@ def cell_data(cell: Cell, data: StudyData) -> CellData:
     k = volume_of(cell.setting)
     if k is not None:  # the labelled target windows plus k times as many simulated windows
         t_lab = t_tr.subset(np.flatnonzero(lab_tr))
-        pool = Scenes.concat([src.train] + ([data.augment] if data.augment is not None else []))
-        if data.source.provenance != "sumo (simulated)":
+        pool = [src.train] + ([data.augment] if data.augment is not None else [])
+        if data.source.provenance != SIMULATED:
             raise ValueError("the data-volume curve adds simulated windows: its source domain must be simulated")
-        want = int(round(k * len(t_lab)))
-        sim = evenly(pool, want) if want > 0 else pool.subset(np.zeros(0, np.int64))
-        info.update(sim_windows=len(sim), sim_multiple=len(sim) / max(1, len(t_lab)), sim_pool=len(pool))
+        sim = evenly_of(pool, int(round(k * len(t_lab))))
+        info.update(sim_windows=len(sim), sim_multiple=len(sim) / max(1, len(t_lab)), sim_pool=sum(map(len, pool)))
         return CellData(Scenes.concat([sim, t_lab]), t_va.subset(np.flatnonzero(lab_va)),
                         np.r_[np.zeros(len(sim)), np.ones(len(t_lab))], np.ones(len(sim) + len(t_lab), bool), info)
     if cell.setting == "target-only":
         return CellData(t_tr.subset(np.flatnonzero(lab_tr)), t_va.subset(np.flatnonzero(lab_va)),
                         np.ones(int(lab_tr.sum())), np.ones(int(lab_tr.sum()), bool), info)
-    parts, dom, lab = [src.train], [np.zeros(len(src.train))], [np.ones(len(src.train), bool)]
+    src_train = src.train
+    if cell.setting == THINNED:
+        keep = data.thin_keep()
+        src_train = src.train.thin_neighbours(keep)
+        info.update(thin_keep=keep, source_agents_per_scene=float((src_train.agent_id > 0).sum(1).mean()),
+                    target_agents_per_scene=float((t_tr.agent_id > 0).sum(1).mean()))
+    parts, dom, lab = [src_train], [np.zeros(len(src_train))], [np.ones(len(src_train), bool)]
     if cell.setting == "source+sim+target":
         parts.append(data.augment)
         dom.append(np.zeros(len(data.augment)))
@@ -426,7 +478,11 @@ def cell_data(cell: Cell, data: StudyData) -> CellData:
     parts.append(t_tr)
     dom.append(np.ones(len(t_tr)))
     lab.append(lab_tr)
-    val = Scenes.concat([src.val, t_va.subset(np.flatnonzero(lab_va))])
+    t_val = t_va.subset(np.flatnonzero(lab_va))
+    # a real target with labels: its validation windows alone pick the epoch (see real_target)
+    only_target = data.target.provenance != SIMULATED and len(t_val) > 0
+    val = t_val if only_target else Scenes.concat([src.val, t_val])
+    info["selection"] = "target validation" if only_target else "source and target validation"
     return CellData(Scenes.concat(parts), val, np.concatenate(dom), np.concatenate(lab), info)
 
 
@@ -438,10 +494,13 @@ def preset_key(preset: Preset) -> dict:
 
 def cell_key(cfg: StudyConfig, cell: Cell, digests: dict, mcfg, tc: TrainConfig) -> dict:
     """Everything the cell's result depends on (and nothing else)."""
-    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset_key(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
-            "seed": cell.seed, "labelled": cell.labelled, "model_config": asdict(mcfg), "train_config": asdict(tc),
+    return ({"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset_key(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
+            "seed": cell.seed, "labelled": cell.labelled, "model_config": asdict(mcfg), "train_config": config_dict(tc),
             "data": {k: v for k, v in digests.items()
                      if k != "augment" or cell.setting == "source+sim+target" or volume_of(cell.setting) is not None}}
+            | ({"selection": "target validation"} if real_target(cfg) else {})
+            # K = 0 trains on the target alone: one domain, so the trainer leaves the domain loss off
+            | ({"domain_loss": "off: one domain"} if volume_of(cell.setting) == 0 and getattr(mcfg, "adversarial", False) else {}))
 
 
 def cell_dir(out: Path, cell: Cell, key: dict) -> Path:
@@ -540,7 +599,8 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
     results, jobs = [], []
     for i, cell in enumerate(todo):
         mcfg = registry.make_config(cell.model, registry.SIZES[preset.sizes][cell.model])
-        tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed)
+        tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed,
+                     domain_balance=real_target(cfg))
         key = cell_key(cfg, cell, digests, mcfg, tc)
         d = cell_dir(cfg.out, cell, key)
         done = d / "result.json"
@@ -563,7 +623,8 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
     summary = {"study": cfg.study, "preset": cfg.preset, "preset_settings": asdict(PRESETS[cfg.preset]),
                "labelled": cfg.labelled, "seeds": cfg.seeds, "models": cfg.models, "teacher_forcing": cfg.teacher_forcing,
                "ngsim": [str(p) for p in cfg.ngsim], "augment_levels": cfg.augment_levels, "volume": cfg.volume,
-               "precision": precision, "train_config": asdict(base_tc),
+               "thin_source": cfg.thin_source, "precision": precision, "train_config": config_dict(replace(base_tc, domain_balance=real_target(cfg))),
+               "selection": "target" if real_target(cfg) else "both",
                "splits": splits, "leaks": data.leaks, "wall_s": time.perf_counter() - t0}
     render(cfg.out, summary, results)
     return cfg.out

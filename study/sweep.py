@@ -30,9 +30,9 @@ import numpy as np
 from gen.executor import ExecutorSpec, cores, map_units, set_torch_threads
 from gen.output import write_npz
 from model import registry
-from model.train import VAL_METRICS
+from model.train import VAL_METRICS, config_dict
 from study.runner import (PRESETS, PROTOCOL_VERSION, Cell, StudyConfig, _hash, same_key, cell_data, preset_key, load_domains, preset_train_config,
-                          scenes_digest)
+                          real_target, scenes_digest)
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,7 @@ def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
     preset = preset_key(PRESETS[cfg.preset])
     return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset, "trial": asdict(t),
             "model_config": asdict(registry.make_config(t.model, registry.LADDER[t.model][t.size])),
-            "train_config": asdict(tc), "data": digests}
+            "train_config": config_dict(tc), "data": digests}
 
 
 def _run_trial(args) -> dict:
@@ -185,7 +185,10 @@ def run_sweep(cfg: SweepConfig) -> Path:
     digests = {"source": [scenes_digest(x) for x in (data.source.train, data.source.val)],
                "target": [scenes_digest(x) for x in (data.target.train, data.target.val)]}
     precision = resolve(preset.precision, pick_device("auto"))
-    tc = preset_train_config(preset, False, precision)
+    real = real_target(_study_cfg(cfg))
+    if real:  # the study's rules for a real target: selection on its validation windows, balanced domain loss
+        digests["selection"] = "target validation"
+    tc = replace(preset_train_config(preset, False, precision), domain_balance=real)
     root = cfg.out / "sweep"
     root.mkdir(parents=True, exist_ok=True)
     # cost of every size of every model asked for (one thread, as one of two workers)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -14,14 +15,14 @@ import numpy as np
 from model import registry
 from model.metrics import HORIZONS_S
 from study.paired import ROWS as PAIRED_ROWS, WindowErrors, paired_difference
-from study.runner import REFERENCE_MODEL, volume_of
+from study.runner import REFERENCE_MODEL, THIN_MODELS, THINNED, volume_of
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
 ROW_TITLES = {**{f"{h}s": str(h) for h in HORIZONS_S}, "average": "Average", "ade": "ADE", "fde": "FDE"}
 PARTS = ("target_test", "source_test")
 SIZE_TEXT = {"paper": "the paper's", "standard": "the standard preset's (the paper's where a cell's training fits the study budget, docs/models.md)",
              "tiny": "shrunken (tiny)"}
-SETTING_ORDER = ("source+target", "source+sim+target", "source-only", "target-only")
+SETTING_ORDER = ("source+target", "source+sim+target", THINNED, "source-only", "target-only")
 
 
 VAL_TEXT = {"rmse_average": "RMSE Average", "ade": "ADE"}
@@ -152,6 +153,35 @@ def _fmt(v: float) -> str:
     return f"{v:+.4f}"
 
 
+SELECTION_TEXT = {
+    "both": "on the validation windows of both domains (the target's labelled ones; source-only cells: the source's)",
+    "target": "on the target's labelled validation windows alone where the cell has them (else the source's)",
+}
+"""Which validation windows pick a cell's epoch (:func:`study.runner.real_target`)."""
+
+
+def thinned_lines(results: list, labelled: list[float]) -> list[str]:
+    """The paired effect of thinning the source's neighbourhoods to the target's density, per
+    model of the thinned setting and labelled share (same seeds, same test windows)."""
+    out = []
+    for f in labelled:
+        info = next((r.get("train_data", {}) for c, _, r in results if c.setting == THINNED and c.labelled == f), None)
+        for m in THIN_MODELS:
+            a, b = _errors(results, THINNED, m, f), _errors(results, "source+target", m, f)
+            seeds = sorted(set(a) & set(b))
+            if not seeds:
+                continue
+            p = paired_difference([a[k] for k in seeds], [b[k] for k in seeds])
+            dens = (f"; the source kept {100 * info['thin_keep']:.1f} % of its vehicles as neighbours: "
+                    f"{info['source_agents_per_scene']:.2f} vehicles per training scene against the target's "
+                    f"{info['target_agents_per_scene']:.2f}" if info and "thin_keep" in info else "")
+            out.append(f"- {registry.REGISTRY[m].title}, labelled {f:g}: 5 s {_fmt(p.mean['5s'])} m "
+                       f"[{_fmt(p.low['5s'])}, {_fmt(p.high['5s'])}], Average {_fmt(p.mean['average'])} m "
+                       f"[{_fmt(p.low['average'])}, {_fmt(p.high['average'])}] ({p.seeds} seeds; per seed "
+                       + ", ".join(_fmt(v) for v in p.per_seed_average) + f"), on the Average {p.verdict()}{dens}.")
+    return out
+
+
 def protocol_lines(summary: dict) -> list[str]:
     sp, lk, ps, tc = summary["splits"], summary["leaks"], summary["preset_settings"], summary["train_config"]
     out = ["## Protocol", ""]
@@ -178,8 +208,10 @@ def protocol_lines(summary: dict) -> list[str]:
     out.append(f"- **Training**: every model {'with teacher forcing' if tc['teacher_forcing'] else 'free-running (its own predictions fed back, as scored)'}; "
                f"Adam {tc['lr']:g}{_model_lr_text(ps)} ({_schedule_text(tc)}), batch {tc['batch_size']}, up to {tc['epochs']} epochs of "
                f"{tc['steps_per_epoch']} steps in every setting, the best epoch by the validation "
-               f"{VAL_TEXT[tc.get('val_metric', 'ade')]} (patience {tc['patience']}); regression loss = MSE in m^2 / constant velocity's MSE on "
-               "the same training windows, plus the BCE of the domain classifier for the adapted model, whose reversal weight "
+               f"{VAL_TEXT[tc.get('val_metric', 'ade')]} (patience {tc['patience']}) {SELECTION_TEXT[summary.get('selection', 'both')]}; "
+               "regression loss = MSE in m^2 / constant velocity's MSE on "
+               "the same training windows, plus the BCE of the domain classifier for the adapted model"
+               + (" (class-balanced: each domain's windows weigh half in all)" if tc.get("domain_balance") else "") + ", whose reversal weight "
                f"ramps over the first {min(tc['epochs'], tc['grl_ramp_epochs']) * tc['steps_per_epoch']} steps. Target labels: a share of the "
                "target vehicles is labelled (per vehicle); the futures of the others are masked in every scene."
                + f" Model sizes: {SIZE_TEXT.get(ps['sizes'], ps['sizes'])} (`model.registry.SIZES`)."
@@ -266,12 +298,11 @@ def render(out: Path, summary: dict, results: list) -> None:
             md.append(f"| {ROW_TITLES[row]} | " + " | ".join(
                 f"{_fmt(paired[f].mean[row])} [{_fmt(paired[f].low[row])}, {_fmt(paired[f].high[row])}]" for f in labs) + " |")
         md.append("| Average, per seed | " + " | ".join(", ".join(_fmt(v) for v in paired[f].per_seed_average) for f in labs) + " |")
-        md += ["", "Differences of one sign at every seed, with an interval that holds 0, are consistent but not "
-               "established at this number of seeds.", ""]
-        js["paired_adaptation"] = {f"{f:g}": {"mean": p.mean, "low": p.low, "high": p.high, "seeds": p.seeds,
-                                              "per_seed_average": p.per_seed_average,
-                                              "vehicles": p.vehicles, "windows": p.windows, "n_boot": p.n_boot}
-                                   for f, p in paired.items()}
+        md += ["", "On the Average: " + "; ".join(f"labelled {f:g}: adaptation's error {paired[f].verdict()}" for f in labs) + ".", ""]
+        js["paired_adaptation"] = {f"{f:g}": asdict(p) for f, p in paired.items()}
+    thin = thinned_lines(results, summary["labelled"])
+    if thin:
+        md += ["## The thinned source: thinned-source+target minus source+target, target test", ""] + thin + [""]
     gaps = {f: g for f in summary["labelled"] if (g := gap_closed(tabs, f)) is not None}
     if gaps:
         js["gap_closed"] = {f"{f:g}": g for f, g in gaps.items()}
@@ -293,7 +324,7 @@ def render(out: Path, summary: dict, results: list) -> None:
                "the test egos of both domains: "
                + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['domain_accuracy_test']:.3f}" for c, r in da)
                + ". In training, last epoch (binary cross-entropy; ln 2 = 0.693 is a classifier at chance): "
-               + ", ".join(f"seed {c.seed} {r['log'][-1]['train_bce']:.3f}, balanced accuracy "
+               + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['log'][-1]['train_bce']:.3f}, balanced accuracy "
                            f"{r['log'][-1]['domain_balanced_acc']:.3f}" for c, r in da if r.get("log") and "train_bce" in r["log"][-1])
                + ". A classifier at chance in training as well as in test says the encoder's latent carries no domain "
                  "signal it could find, not that adaptation aligned two separable domains.", ""]

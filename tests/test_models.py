@@ -308,6 +308,38 @@ def test_domain_accuracy_is_balanced():
     assert acc.compute() == pytest.approx((1.0 + 0.25) / 2)
 
 
+def test_class_balanced_domain_loss(tmp_path, sc):
+    """domain_balance: each domain's windows weigh half in all (chance stays ln 2, a lone target
+    window counts as much as all the source's); one domain only trains no domain loss; the option
+    at its default leaves the stored config, and so every key written without it, unchanged."""
+    from types import SimpleNamespace
+
+    from model.losses import domain_bce
+    from model.train import config_dict
+
+    b = SimpleNamespace(domain=torch.tensor([0.0, 0, 0, 1]))  # the loss reads the batch's domains only
+    logit = torch.tensor([-2.0, -2.0, -2.0, -2.0])  # "source" for all
+    plain = domain_bce(logit, b)
+    weights = (0.5 / 0.75, 0.5 / 0.25)
+    bal = domain_bce(logit, b, weights)
+    l_src, l_tgt = float(torch.nn.functional.softplus(torch.tensor(-2.0))), float(torch.nn.functional.softplus(torch.tensor(2.0)))
+    assert float(plain) == pytest.approx((3 * l_src + l_tgt) / 4, rel=1e-6)
+    assert float(bal) == pytest.approx((3 * weights[0] * l_src + weights[1] * l_tgt) / 4, rel=1e-6)
+    assert float(bal) == pytest.approx((l_src + l_tgt) / 2, rel=1e-6)  # each domain half
+    assert float(domain_bce(torch.zeros(4), b, weights)) == pytest.approx(np.log(2), rel=1e-6)
+
+    assert "domain_balance" not in config_dict(TrainConfig())
+    assert config_dict(TrainConfig(domain_balance=True))["domain_balance"] is True
+    cfg = registry.make_config("gcn_transformer_da", registry.TINY["gcn_transformer_da"])
+    tc = TrainConfig(epochs=1, batch_size=8, steps_per_epoch=2, domain_balance=True)
+    dom = np.zeros(len(sc))
+    dom[::5] = 1
+    r = train("gcn_transformer_da", cfg, sc, sc, tc, tmp_path / "b.pt", domain=dom, progress=False)
+    assert "train_bce" in r.history[0] and np.isfinite(r.history[0]["train_bce"])
+    one = train("gcn_transformer_da", cfg, sc, sc, tc, tmp_path / "one.pt", domain=np.ones(len(sc)), progress=False)
+    assert "train_bce" not in one.history[0]  # one domain: nothing to tell apart, no domain loss
+
+
 def test_steps_per_epoch_and_regression_scale(tmp_path, sc):
     from model.train import constant_velocity_mse_m2
 

@@ -36,6 +36,32 @@ def test_neighbours_same_and_adjacent_lanes_within_30m():
     assert ego1.mask[0, :4].all() and not ego1.mask[0, 4:].any()
 
 
+def test_thinned_neighbourhoods_hide_the_same_vehicles_everywhere_and_keep_every_ego():
+    frames = range(0, 400)
+    spec = [(i + 1, 2 + i % 3, 10.0 + 7 * i, 10.0) for i in range(24)]
+    sc = extract_scenes(make_table(straight(spec, frames)), dataclasses.replace(CFG, stride_s=0.4))
+    assert sc.thin_neighbours(1.0) is sc
+    th = sc.thin_neighbours(0.4)
+    assert (th.agent_id[:, 0] == sc.agent_id[:, 0]).all() and (th.pos[:, 0] == sc.pos[:, 0]).all()  # the same windows
+    seen = lambda x: set(np.unique(x.agent_id[:, 1:])) - {0}
+    kept = seen(th)
+    assert 0 < len(kept) < len(seen(sc))
+    for i in range(len(sc)):  # per scene: the kept vehicles, in their order, each with its own data; then padding
+        ids = [v for v in sc.agent_id[i, 1:] if v in kept]
+        n = len(ids)
+        assert list(th.agent_id[i, 1:1 + n]) == ids and not th.agent_id[i, 1 + n:].any()
+        for j, v in enumerate(ids, start=1):
+            k = list(sc.agent_id[i]).index(v)
+            assert (th.pos[i, j] == sc.pos[i, k]).all() and (th.mask[i, j] == sc.mask[i, k]).all()
+        assert not th.mask[i, 1 + n:].any() and not th.pos[i, 1 + n:].any()
+    again = sc.thin_neighbours(0.4)
+    assert all((getattr(again, k) == getattr(th, k)).all() for k in ("pos", "mask", "agent_id", "lane"))
+    assert seen(sc.thin_neighbours(0.4, salt=1)) != kept  # another draw with another salt
+    assert not sc.thin_neighbours(0.0).agent_id[:, 1:].any()
+    with pytest.raises(ValueError, match="outside"):
+        sc.thin_neighbours(1.5)
+
+
 def test_masks_for_vehicles_entering_and_leaving():
     # ego drives frames 0..199; vehicle 2 enters the section (appears) at frame 90 and
     # vehicle 3 leaves it at frame 100, both near the ego at the current frame 80? only 3 is there.
@@ -117,3 +143,29 @@ def test_tiny_run_windows(tiny_run):
     real = scenes.mask[:, :, h]
     assert (dy[real] <= 30.0 + 1e-4).all()
     assert (np.abs(scenes.lane.astype(int) - scenes.lane[:, :1])[real] <= 1).all()
+
+
+def test_concat_pads_and_the_normaliser_fits_the_same_in_chunks(monkeypatch):
+    """Scenes.concat fills one array per field (zero padding to the widest part) and equals
+    padding each part then concatenating; Normalizer.fit's chunked maxima equal one pass's;
+    study.runner.evenly_of equals evenly on the concatenation."""
+    from model import batch
+    from study.runner import evenly, evenly_of
+
+    frames = range(0, 300)
+    wide = extract_scenes(make_table(straight([(i + 1, 2 + i % 3, 10.0 + 7 * i, 10.0) for i in range(12)], frames)), CFG)
+    narrow = extract_scenes(make_table(straight([(50 + i, 2, 10.0 + 9 * i, 12.0) for i in range(3)], frames)), CFG)
+    assert narrow.pos.shape[1] < wide.pos.shape[1]
+    parts = [narrow, wide, narrow]
+    cat = Scenes.concat(parts)
+    n = wide.pos.shape[1]
+    for k, v in cat._arrays().items():
+        ref = np.concatenate([getattr(p.pad_agents(n), k) for p in parts])
+        assert v.dtype == ref.dtype and v.tobytes() == ref.tobytes(), k
+    whole = batch.Normalizer.fit(cat)
+    monkeypatch.setattr(batch, "FIT_CHUNK", 3)
+    assert batch.Normalizer.fit(cat) == whole
+    for most in (0, 1, 7, len(cat), len(cat) + 3):
+        ref = evenly(cat, most) if most > 0 else cat.subset(np.zeros(0, np.int64))
+        got = evenly_of(parts, most)
+        assert all(getattr(got, k).tobytes() == getattr(ref, k).tobytes() for k in ref._arrays())

@@ -174,3 +174,18 @@ def test_paired_difference_hand_made():
     d = paired_difference(x, [b, b], n_boot=2000)
     seed_half = 12.706 * np.std(d.per_seed_average, ddof=1) / np.sqrt(2)
     assert d.high["average"] - d.mean["average"] > seed_half
+
+
+def test_paired_verdict_reads_the_interval_and_the_seeds():
+    S, F = 6, 25
+    veh = ["a", "a", "b", "b", "c", "c"]
+    one, four = errors(np.full((S, F), 1.0), veh), errors(np.full((S, F), 4.0), veh)
+    assert paired_difference([one], [four], n_boot=100).verdict().startswith("lower: 0 lies outside")
+    assert paired_difference([four], [one], n_boot=100).verdict().startswith("higher: 0 lies outside")
+    # +1 m and +2 m at two seeds: the t interval (12.706 x 0.707 / sqrt 2) holds 0, the signs agree
+    nine = errors(np.full((S, F), 9.0), veh)
+    d = paired_difference([four, nine], [one, one], n_boot=100)
+    assert d.low["average"] < 0 < d.high["average"]
+    assert d.verdict() == "higher at each of 2 seeds, but 0 lies inside the interval: consistent, not established"
+    assert d.verdict("5s") == "0 lies inside the interval: no difference it can tell"  # per-seed signs: the Average's only
+    assert paired_difference([four, one], [one, four], n_boot=100).verdict() == "0 lies inside the interval: no difference it can tell"

@@ -7,6 +7,7 @@ import shutil
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from gen.ngsim_write import write_raw
 from gen.table import conform
@@ -120,12 +121,20 @@ def test_results_page_is_written_from_the_runs(cross_period, tmp_path):
     md = page.read_text()
     t = _tables(cross_period)["source+target_lab1_target_test"]
     assert f"{t['const_vel']['5s']['mean']:.3f} m" in md  # the goal line quotes the run's own figure
-    assert "best learned model at 5 s" in md and "adaptation (GCN-Transformer (DA) minus GCN-Transformer" in md
+    assert "the learned model with the lowest validation error" in md and "adaptation (GCN-Transformer (DA) minus GCN-Transformer" in md
     assert f"study cross-period --preset quick --models {MODELS} --seeds 0,1 --labelled-target 0,1" in md
     assert "sumo (simulated)" in md
     figs = list((tmp_path / "docs" / "results" / cross_period.name).glob("*target_test.png"))
     assert figs and all(f"results/{cross_period.name}/{f.name}" in md for f in figs)
     assert main(["results", str(tmp_path), "--out", str(page)]) == 2  # not a study run: one line, exit 2
+    # --keep: another run's goal lines and section stay as the page has them; the run given is rewritten
+    other = md.replace(f"**{cross_period.name}**", "**other-run**").replace(f"## {cross_period.name}", "## other-run")
+    page.write_text(other)
+    assert main(["results", str(cross_period), "--out", str(page), "--keep"]) == 0
+    kept = page.read_text()
+    assert "The sections of other-run are kept" in kept and kept.count("## other-run") == 1
+    assert kept.count(f"## {cross_period.name}") == 1 and kept.count("- **other-run**") == md.count(f"- **{cross_period.name}**")
+    assert kept.index("## other-run") < kept.index(f"## {cross_period.name}")
 
 
 @pytest.mark.slow
@@ -214,6 +223,35 @@ def test_sim_to_real_on_shared_subset(tmp_path):
     assert "vehicles per test scene" in md
 
 
+@pytest.mark.slow
+def test_sim_to_real_selects_on_the_real_target_and_thins_the_source(tmp_path):
+    """A real target: epochs are picked on its validation windows alone, the adapted model's domain
+    loss is class-balanced, both in the key; --thin-source adds the GCN-Transformer on a source
+    thinned to the target's vehicles per scene, with the paired effect of thinning."""
+    path = need_shared("ngsim", "us101_subset_metric.csv.gz")
+    out = tmp_path / "s2r"
+    assert main(["sim-to-real", "--quick", "--seeds", "0", "--models", "gcn_transformer,gcn_transformer_da", "--ngsim", str(path),
+                 "--thin-source", "--no-progress", "--out", str(out)]) == 0
+    js = json.loads((out / "tables.json").read_text())
+    target_val = js["summary"]["splits"]["target"]["val"]["windows"]
+    results = {(r["cell"]["setting"], r["cell"]["model"]): r for r in map(lambda p: json.loads(p.read_text()),
+                                                                        (out / "cells").rglob("result.json"))}
+    assert set(results) >= {("thinned-source+target", "gcn_transformer"), ("thinned-source+target", "gcn_transformer_da"),
+                            ("source+target", "gcn_transformer")}
+    for (setting, model), r in results.items():
+        assert r["key"]["selection"] == "target validation"
+        assert r["key"]["train_config"]["domain_balance"] is True
+        ck = torch.load(next((out / "cells" / setting / model).glob("*/model.pt")), weights_only=True)
+        assert ck["data"]["val_scenes"] == (js["summary"]["splits"]["source"]["val"]["windows"] if setting == "source-only"
+                                            else target_val)
+    thin = results[("thinned-source+target", "gcn_transformer")]["train_data"]
+    assert 0 < thin["thin_keep"] < 1
+    assert thin["source_agents_per_scene"] == pytest.approx(thin["target_agents_per_scene"], rel=0.35)
+    md = (out / "tables.md").read_text()
+    assert "## The thinned source" in md and "thinned-source+target, labelled target share 1, target test" in md
+    assert "target's labelled validation windows alone" in md and "class-balanced" in md
+
+
 def _one_line_error(capsys, prog, mentions):
     err = capsys.readouterr().err
     lines = [x for x in err.splitlines() if x.strip()]
@@ -227,6 +265,7 @@ def _one_line_error(capsys, prog, mentions):
     (["cross-city", "--models", ","], "--models"),
     (["cross-city", "--ngsim", "MISSING"], "no such file"),
     (["cross-city", "--ngsim", "DIR"], "not a file"),
+    (["cross-city", "--volume", "0,1", "--thin-source"], "--thin-source"),
     (["cross-city", "--seeds", "-1"], "--seeds"),
     (["cross-city", "--seeds", "0,0"], "--seeds"),
     (["cross-city", "--augment-source", "sumo:1.5"], "--augment-source"),
