@@ -168,6 +168,10 @@ class Scenes:
             out[k] = a
         return Scenes(**out, history=h, dt_s=dt)
 
+    def vehicles_per_scene(self) -> float:
+        """Mean vehicles per scene, the ego included (NaN without scenes)."""
+        return float((self.agent_id > 0).sum(1).mean()) if len(self) else float("nan")
+
     def first_agents(self, n: int) -> "Scenes":
         """The same scenes with only their first ``n`` agent slots (``1``: the egos alone)."""
         return Scenes(**{k: (v[:, :n] if k in AGENT_ARRAYS else v)

@@ -29,8 +29,6 @@ def ego_mse_m(pred: torch.Tensor, batch: Batch) -> torch.Tensor:
 def domain_bce(logit: torch.Tensor, batch: Batch, weights: tuple[float, float] = (1.0, 1.0)) -> torch.Tensor:
     """Binary cross-entropy of the per-trajectory domain logits (target = 1), each trajectory
     weighted by its domain's entry of ``weights`` (source, target); the batch mean."""
-    if weights == (1.0, 1.0):
-        return F.binary_cross_entropy_with_logits(logit.float(), batch.domain)
     w = torch.where(batch.domain > 0.5, weights[1], weights[0]).to(logit.device, torch.float32)
     return F.binary_cross_entropy_with_logits(logit.float(), batch.domain, weight=w)
 

@@ -183,7 +183,7 @@ def train(
     reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
     both_domains = 0 < dom_tr.sum() < len(dom_tr)
     # per-domain weights of the BCE: (source, target)
-    share_t = float(dom_tr.mean()) if len(dom_tr) else 0.0
+    share_t = float(dom_tr.mean()) if both_domains else 0.0
     dom_w = (0.5 / (1 - share_t), 0.5 / share_t) if cfg.domain_balance and both_domains else (1.0, 1.0)
 
     meta = Checkpoint(

@@ -26,7 +26,7 @@ from model import registry
 from model.train import VAL_METRICS
 from study.paired import PairedDifference, paired_difference
 from study.runner import Cell, volume_of
-from study.tables import _errors
+from study.tables import _errors, diff_text
 
 
 def _load(run: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
@@ -67,13 +67,12 @@ def _paired(a: dict, b: dict):
 
 
 def _pd_text(p, row: str) -> str:
-    out = f"{p.mean[row]:+.4f} m [{p.low[row]:+.4f}, {p.high[row]:+.4f}]"
-    return f"{out} ({p.verdict(row)})"
+    return f"{diff_text(p, row)} ({p.verdict(row)})"
 
 
-def _under(v: float, cv: float) -> str:
+def _under(v: float, cv: float, what: str = "constant velocity") -> str:
     g = 100 * (1 - v / cv)
-    return f"{abs(g):.1f} % {'under' if g >= 0 else 'over'} constant velocity"
+    return f"{abs(g):.1f} % {'under' if g >= 0 else 'over'} {what}"
 
 
 def _val_figures(cells, setting: str, labelled: float) -> dict[str, float]:
@@ -101,7 +100,7 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
         if learned and all(m in val for m in learned):
             best = min(learned, key=lambda m: val[m])  # chosen on validation, never on the test set
             top = min(learned, key=learned.get)
-            gain = 100 * (1 - learned[best] / cv)
+            gain = 100 * (1 - learned[best] / cv)  # per cent under constant velocity
             goal = 5 if real else 25
             da = (f"; the adapted GCN-Transformer {learned['gcn_transformer_da']:.3f} m, "
                   f"{_under(learned['gcn_transformer_da'], cv)}" if "gcn_transformer_da" in learned and best != "gcn_transformer_da" else "")
@@ -110,7 +109,7 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
             out.append(f"- **{name}** ({summary['splits']['target']['provenance']} target): the learned model with the "
                        f"lowest validation error ({val[best]:.3f} m, mean over seeds of the kept epochs' validation "
                        f"figure), {registry.REGISTRY[best].title}, at 5 s on the target test {learned[best]:.3f} m "
-                       f"against constant velocity {cv:.3f} m: {abs(gain):.1f} % {'under' if gain >= 0 else 'over'} it "
+                       f"against constant velocity {cv:.3f} m: {_under(learned[best], cv, 'it')} "
                        f"({'meets' if gain >= goal else 'misses'} the goal of {goal} % under){da}{other}.")
     st = _errors(cells, "source+target", "gcn_transformer", lab)
     to = _errors(cells, "target-only", "gcn_transformer", lab)

@@ -309,20 +309,23 @@ def _sim_split(role: str, domain: Domain, preset: Preset, cache: Path) -> Domain
     return DomainSplit(role, domain.label, SIMULATED, rule, *(_simulated(domain, preset, s, cache) for s in (a, b, c)))
 
 
+def _even_index(n: int, most: int) -> np.ndarray:
+    """The indices of at most ``most`` (> 0) of ``n`` items, evenly spaced over their order."""
+    return np.arange(n) if n <= most else np.unique(np.linspace(0, n - 1, most).round().astype(np.int64))
+
+
 def evenly(sc: Scenes, most: int) -> Scenes:
     """At most ``most`` of ``sc``'s windows, evenly spaced over its order (0 = all)."""
-    n = len(sc)
-    if most <= 0 or n <= most:
+    if most <= 0 or len(sc) <= most:
         return sc
-    return sc.subset(np.unique(np.linspace(0, n - 1, most).round().astype(np.int64)))
+    return sc.subset(_even_index(len(sc), most))
 
 
 def evenly_of(parts: list[Scenes], most: int) -> Scenes:
     """``evenly(Scenes.concat(parts), most)``, without building the whole concatenation: at most
     ``most`` windows (0: none) evenly spaced over the parts' windows in order."""
     n = sum(len(p) for p in parts)
-    idx = (np.zeros(0, np.int64) if most <= 0 else np.arange(n) if n <= most
-           else np.unique(np.linspace(0, n - 1, most).round().astype(np.int64)))
+    idx = np.zeros(0, np.int64) if most <= 0 else _even_index(n, most)
     starts = np.cumsum([0] + [len(p) for p in parts])
     return Scenes.concat([p.subset(idx[(idx >= a) & (idx < b)] - a) for p, a, b in zip(parts, starts[:-1], starts[1:])])
 
@@ -468,8 +471,8 @@ def cell_data(cell: Cell, data: StudyData) -> CellData:
     if cell.setting == THINNED:
         keep = data.thin_keep()
         src_train = src.train.thin_neighbours(keep)
-        info.update(thin_keep=keep, source_agents_per_scene=float((src_train.agent_id > 0).sum(1).mean()),
-                    target_agents_per_scene=float((t_tr.agent_id > 0).sum(1).mean()))
+        info.update(thin_keep=keep, source_agents_per_scene=src_train.vehicles_per_scene(),
+                    target_agents_per_scene=t_tr.vehicles_per_scene())
     parts, dom, lab = [src_train], [np.zeros(len(src_train))], [np.ones(len(src_train), bool)]
     if cell.setting == "source+sim+target":
         parts.append(data.augment)
@@ -557,7 +560,7 @@ def _split_summary(s: DomainSplit) -> dict:
     def part(sc: Scenes) -> dict:
         n = len(sc)
         return {"windows": n, "vehicles": int(len(np.unique(vehicle_keys(sc)))) if n else 0,
-                "agents_per_scene": float((sc.agent_id > 0).sum(1).mean()) if n else float("nan")}
+                "agents_per_scene": sc.vehicles_per_scene()}
 
     return {"label": s.label, "provenance": s.provenance, "rule": s.rule,
             "train": part(s.train), "val": part(s.val), "test": part(s.test)}

@@ -181,11 +181,12 @@ def run_sweep(cfg: SweepConfig) -> Path:
     from model.precision import pick_device, resolve
 
     preset = PRESETS[cfg.preset]
-    data = load_domains(_study_cfg(cfg))
+    scfg = _study_cfg(cfg)
+    data = load_domains(scfg)
     digests = {"source": [scenes_digest(x) for x in (data.source.train, data.source.val)],
                "target": [scenes_digest(x) for x in (data.target.train, data.target.val)]}
     precision = resolve(preset.precision, pick_device("auto"))
-    real = real_target(_study_cfg(cfg))
+    real = real_target(scfg)
     if real:  # the study's rules for a real target: selection on its validation windows, balanced domain loss
         digests["selection"] = "target validation"
     tc = replace(preset_train_config(preset, False, precision), domain_balance=real)

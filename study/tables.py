@@ -160,6 +160,11 @@ SELECTION_TEXT = {
 """Which validation windows pick a cell's epoch (:func:`study.runner.real_target`)."""
 
 
+def diff_text(p, row: str) -> str:
+    """A paired difference's mean and 95 % interval on ``row``, metres."""
+    return f"{_fmt(p.mean[row])} m [{_fmt(p.low[row])}, {_fmt(p.high[row])}]"
+
+
 def thinned_lines(results: list, labelled: list[float]) -> list[str]:
     """The paired effect of thinning the source's neighbourhoods to the target's density, per
     model of the thinned setting and labelled share (same seeds, same test windows)."""
@@ -175,9 +180,8 @@ def thinned_lines(results: list, labelled: list[float]) -> list[str]:
             dens = (f"; the source kept {100 * info['thin_keep']:.1f} % of its vehicles as neighbours: "
                     f"{info['source_agents_per_scene']:.2f} vehicles per training scene against the target's "
                     f"{info['target_agents_per_scene']:.2f}" if info and "thin_keep" in info else "")
-            out.append(f"- {registry.REGISTRY[m].title}, labelled {f:g}: 5 s {_fmt(p.mean['5s'])} m "
-                       f"[{_fmt(p.low['5s'])}, {_fmt(p.high['5s'])}], Average {_fmt(p.mean['average'])} m "
-                       f"[{_fmt(p.low['average'])}, {_fmt(p.high['average'])}] ({p.seeds} seeds; per seed "
+            out.append(f"- {registry.REGISTRY[m].title}, labelled {f:g}: 5 s {diff_text(p, '5s')}, Average "
+                       f"{diff_text(p, 'average')} ({p.seeds} seeds; per seed "
                        + ", ".join(_fmt(v) for v in p.per_seed_average) + f"), on the Average {p.verdict()}{dens}.")
     return out
 
