@@ -8,8 +8,9 @@ tables; above them, the page checks the goals as measured:
   (``source+target``, the largest labelled share);
 - what simulated source data does to the target RMSE, as paired differences with bootstrap
   intervals (:func:`study.paired.paired_difference`): GCN-Transformer trained on source + target
-  against the same model on the labelled target alone, and on a data-volume run the largest K
-  against K = 0, per model;
+  against the same model on the labelled target alone, the same models with the simulated
+  source-site runs added against without them, and on a data-volume run the largest K against
+  K = 0, per model;
 - the adaptation effect (the run's own paired table).
 """
 
@@ -118,6 +119,12 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
         out.append(f"- **{name}**: GCN-Transformer on source ({summary['splits']['source']['provenance']}) + target "
                    f"minus on the labelled target alone, target test: 5 s {_pd_text(p, '5s')}, Average "
                    f"{_pd_text(p, 'average')} ({p.seeds} seeds, {p.vehicles} test vehicles).")
+    for m in ("gcn_transformer", "gcn_transformer_da"):
+        p = _paired(_errors(cells, "source+sim+target", m, lab), _errors(cells, "source+target", m, lab))
+        if p is not None:
+            out.append(f"- **{name}**: {registry.REGISTRY[m].title} with the simulated source-site runs added "
+                       f"(source+sim+target minus source+target), target test: 5 s {_pd_text(p, '5s')}, Average "
+                       f"{_pd_text(p, 'average')} ({p.seeds} seeds).")
     ks = sorted({k for c, _, _ in cells if (k := volume_of(c.setting)) is not None})
     if len(ks) > 1:
         for m in sorted({c.model for c, _, _ in cells if volume_of(c.setting) is not None}):

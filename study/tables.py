@@ -165,25 +165,37 @@ def diff_text(p, row: str) -> str:
     return f"{_fmt(p.mean[row])} m [{_fmt(p.low[row])}, {_fmt(p.high[row])}]"
 
 
-def thinned_lines(results: list, labelled: list[float]) -> list[str]:
-    """The paired effect of thinning the source's neighbourhoods to the target's density, per
-    model of the thinned setting and labelled share (same seeds, same test windows)."""
+def effect_lines(results: list, labelled: list[float], setting: str, reference: str, models=None) -> list[str]:
+    """The paired effect of training in ``setting`` instead of ``reference``: per model trained
+    in both (``models``, default all) and labelled share, ``setting`` minus ``reference`` on the
+    target test (same seeds, same test windows)."""
     out = []
+    models = models or [m for m in registry.REGISTRY if m != "const_vel"]
     for f in labelled:
-        info = next((r.get("train_data", {}) for c, _, r in results if c.setting == THINNED and c.labelled == f), None)
-        for m in THIN_MODELS:
-            a, b = _errors(results, THINNED, m, f), _errors(results, "source+target", m, f)
+        info = next((r.get("train_data", {}) for c, _, r in results if c.setting == setting and c.labelled == f), None)
+        for m in models:
+            a, b = _errors(results, setting, m, f), _errors(results, reference, m, f)
             seeds = sorted(set(a) & set(b))
             if not seeds:
                 continue
             p = paired_difference([a[k] for k in seeds], [b[k] for k in seeds])
             dens = (f"; the source kept {100 * info['thin_keep']:.1f} % of its vehicles as neighbours: "
                     f"{info['source_agents_per_scene']:.2f} vehicles per training scene against the target's "
-                    f"{info['target_agents_per_scene']:.2f}" if info and "thin_keep" in info else "")
+                    f"{info['target_agents_per_scene']:.2f}" if setting == THINNED and info and "thin_keep" in info else "")
             out.append(f"- {registry.REGISTRY[m].title}, labelled {f:g}: 5 s {diff_text(p, '5s')}, Average "
                        f"{diff_text(p, 'average')} ({p.seeds} seeds; per seed "
                        + ", ".join(_fmt(v) for v in p.per_seed_average) + f"), on the Average {p.verdict()}{dens}.")
     return out
+
+
+EFFECTS = ((THINNED, "source+target", THIN_MODELS,
+            "The thinned source: thinned-source+target minus source+target, target test"),
+           ("source+sim+target", "source+target", None,
+            "The simulated source-site runs: source+sim+target minus source+target, target test"),
+           ("source+target", "target-only", None,
+            "The source domain: source+target minus target-only, target test"))
+"""The paired setting comparisons a run's tables hold where it trained both settings: (setting,
+reference, models (None: every model trained in both), heading)."""
 
 
 def protocol_lines(summary: dict) -> list[str]:
@@ -304,9 +316,11 @@ def render(out: Path, summary: dict, results: list) -> None:
         md.append("| Average, per seed | " + " | ".join(", ".join(_fmt(v) for v in paired[f].per_seed_average) for f in labs) + " |")
         md += ["", "On the Average: " + "; ".join(f"labelled {f:g}: adaptation's error {paired[f].verdict()}" for f in labs) + ".", ""]
         js["paired_adaptation"] = {f"{f:g}": asdict(p) for f, p in paired.items()}
-    thin = thinned_lines(results, summary["labelled"])
-    if thin:
-        md += ["## The thinned source: thinned-source+target minus source+target, target test", ""] + thin + [""]
+    for setting, reference, models, heading in EFFECTS:
+        lines = effect_lines(results, summary["labelled"], setting, reference, models)
+        if lines:
+            md += [f"## {heading}", "", "Paired by seed on the same test windows; RMSE difference in metres "
+                   "(negative: the first setting is better), 95 % interval as in the adaptation table.", ""] + lines + [""]
     gaps = {f: g for f in summary["labelled"] if (g := gap_closed(tabs, f)) is not None}
     if gaps:
         js["gap_closed"] = {f"{f:g}": g for f, g in gaps.items()}

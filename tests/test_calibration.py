@@ -385,6 +385,35 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
         assert ("lc_keep_right" in r["search"]) == drawn_lc == all("lc_keep_right" in t["params"] for t in r["trials"][:2])
 
 
+def test_one_fixed_driver_leaves_the_other_drawn(tmp_path, monkeypatch):
+    """``--fix tau_sd=V`` with the pairs draws s0 still (in its ``--box`` range), T's spread held."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+
+    pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
+
+    def fake_score(args):
+        _, _, params, seed, *_ = args
+        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
+        return Trial(params=params, seed=seed, objective=params["tau_s"], sim=fig, real=fig, teleports=0, collisions=0,
+                     wall_s=0.0)
+
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    from gen.macro import macro_files
+
+    for name in macro_files("i80", "0400-0415"):
+        (tmp_path / name).touch()
+    out = tmp_path / "c.json"
+    for search in ("random", "optuna"):
+        assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0400-0415", "--search", search,
+                         "--workers", "1", "--trials", "3", "--pairs", str(pairs), "--fix", "tau_sd=0.553",
+                         "--box", "min_gap_m=0.5:0.9"] + (["--refine", "1"] if search == "random" else [])) == 0
+        r = json.loads(out.read_text())["periods"]["i80:0400-0415"]["rounds"][-1]
+        assert r["search"]["min_gap_m"] == [0.5, 0.9] and "tau_sd" not in r["search"], search
+        drawn = r["trials"][:3]
+        assert all(t["params"]["tau_sd"] == 0.553 and 0.5 <= t["params"]["min_gap_m"] <= 0.9 for t in drawn), search
+
+
 def test_spacing_curve_selects_car_following_as_the_real_pairs():
     from gen.calibration.objective import spacing_error
     from gen.spacing import SpacingCurve, following_rows, spacing_curve, table_curve

@@ -187,7 +187,11 @@ def test_cross_city_simulated(tmp_path):
     js = json.loads((out / "tables.json").read_text())
     assert js["summary"]["splits"]["augment"]["windows"] > 0
     assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
-    assert "Augmentation" in (out / "tables.md").read_text()
+    md = (out / "tables.md").read_text()
+    assert "Augmentation" in md
+    # the runs' paired effect, per trained model (constant velocity is the same in both settings)
+    sim = md.split("## The simulated source-site runs: source+sim+target minus source+target, target test", 1)[1].split("\n## ")[0]
+    assert "- GRIP, labelled 1: 5 s " in sim and "Constant velocity" not in sim
 
 
 def test_cross_period_on_real_format_files(tmp_path):

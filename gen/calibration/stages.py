@@ -25,7 +25,8 @@ import numpy as np
 from gen.calibration import optuna_round, runs
 from gen.calibration.objective import scoring
 from gen.calibration.records import Round, Trial, entry_rounds, fitted_params, merge_entry, preset_params, write_results
-from gen.calibration.search import DRIVER_SEARCH, LANE_CHANGE_SEARCH, candidates, driver_candidates, search_box
+from gen.args import UsageError
+from gen.calibration.search import DRIVER_SEARCH, LANE_CHANGE_SEARCH, SEARCH, candidates, driver_candidates, search_box
 from gen.executor import Executor, ExecutorSpec
 from gen.macro import AUX_LANES
 from sumo_scenarios.build import NETWORK_VERSION
@@ -78,6 +79,59 @@ def _recorded(entry: dict | None, head: dict) -> bool:
     return any({**r, "trials": []} == want for r in (entry or {}).get("rounds", []))
 
 
+@dataclass(frozen=True)
+class RoundBox:
+    """What one period's search round draws: its box and the groups of parameters in it."""
+
+    how: dict
+    """The round's scoring (:func:`gen.calibration.objective.scoring`)."""
+    box: dict
+    """The ranges drawn (:func:`gen.calibration.search.search_box`, less the fixed drivers)."""
+    joint: bool
+    """The drivers' T spread and s0 (those not fixed) are drawn with the demand."""
+    hov: bool
+    """The HOV share is drawn."""
+    ramps: bool
+    """The off-ramp share is drawn."""
+    lanes: bool
+    """The LC2013 eagerness is drawn."""
+
+
+def round_box(loc: str, per: str, opt: SearchRound) -> RoundBox:
+    """The box of ``loc`` ``per``'s round under ``opt``: which groups the site and the scoring
+    draw, the fixed parameters left out."""
+    from sumo_scenarios.sites import get_site
+
+    fixed = opt.fixed
+    site = get_site(loc)
+    how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing)
+    joint = "headways" in how["terms"] and not {"tau_sd", "min_gap_m"} <= fixed.keys()
+    hov = site.hov_lane is not None and "hov_share" not in fixed
+    ramps = any(r.kind == "off" for r in site.ramps) and "offramp_share" not in fixed
+    lanes = (loc in AUX_LANES or opt.lane_change) and not set(LANE_CHANGE_SEARCH) & fixed.keys()
+    box = search_box(joint, hov, ramps, lanes, opt.box, "spacing" in how["terms"] and "idm_delta" not in fixed)
+    box = {k: v for k, v in box.items() if k in SEARCH or k not in fixed}
+    return RoundBox(how=how, box=box, joint=joint, hov=hov, ramps=ramps, lanes=lanes)
+
+
+def check_box(todo: list[tuple[str, str]], opt: SearchRound) -> None:
+    """A ``--box`` range no round of ``todo`` would draw is a one-line error, before any run:
+    a fixed key, or a group the period's site or scoring leaves out."""
+    for k in opt.box:
+        if k in opt.fixed:
+            raise UsageError(f"--box {k}: {k} is held by --fix {k}={opt.fixed[k]}; give one of the two")
+    for loc, per in todo:
+        drawn = round_box(loc, per, opt).box
+        for k in opt.box:
+            if k not in drawn:
+                why = {"tau_sd": "the drivers are drawn only with --pairs on a period that has pairs",
+                       "min_gap_m": "the drivers are drawn only with --pairs on a period that has pairs",
+                       "idm_delta": "the IDM exponent is drawn only with --spacing and --pairs on a period that has pairs",
+                       "hov_share": "the site has no HOV lane", "offramp_share": "the site has no off-ramp"
+                       }.get(k, "its group is not drawn on this site (--lane-change draws the LC2013 eagerness everywhere)")
+                raise UsageError(f"--box {k}: not drawn in the {loc} {per} round ({why})")
+
+
 def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *, command: str, out: Path) -> None:
     """One round per period of ``todo`` (Optuna's, or the random draws and refinement), the
     starts and the site's other fits among its trials; merged into ``result``
@@ -86,19 +140,15 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
     from sumo_scenarios.sites import get_site
 
     fixed = opt.fixed
+    check_box(todo, opt)
     with Executor(opt.executor) as ex:
         for loc, per in todo:
             base = resolve_period(loc, per, calibrated=False)
-            site = get_site(loc)
-            n_lanes = len(site.main_lanes)
-            how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing)
+            n_lanes = len(get_site(loc).main_lanes)
+            rb = round_box(loc, per, opt)
+            how, box, joint, hov, ramps, lanes = rb.how, rb.box, rb.joint, rb.hov, rb.ramps, rb.lanes
             pairs = str(opt.pairs) if "headways" in how["terms"] else None
             spacing = "spacing" in how["terms"]
-            joint = pairs is not None and not {"tau_sd", "min_gap_m"} & fixed.keys()
-            hov = site.hov_lane is not None and "hov_share" not in fixed
-            ramps = any(r.kind == "off" for r in site.ramps) and "offramp_share" not in fixed
-            lanes = (loc in AUX_LANES or opt.lane_change) and not set(LANE_CHANGE_SEARCH) & fixed.keys()
-            box = search_box(joint, hov, ramps, lanes, opt.box, spacing and "idm_delta" not in fixed)
             # the fits of the site's other periods are starting points too (traffic of neighbouring
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
             given = [dict(st) for st in opt.starts] + [
