@@ -97,9 +97,14 @@ class TrainConfig:
     target of a few per cent of the windows otherwise leaves the classifier, and the reversed
     gradient, on the source). Off: every window weighs the same. With one domain only in the
     training set, the domain loss is off either way (nothing to tell apart)."""
+    source_batch: int = 0
+    """Where both domains are in training: every batch holds ``batch_size`` target windows and
+    this many source windows, each domain drawn from its own permutations (so the target's
+    presentations per step do not depend on how many source windows there are); 0 = batches of
+    ``batch_size`` drawn from all windows together. Without source windows it has no effect."""
 
 
-KEY_OPTIONAL = {"domain_balance": False}
+KEY_OPTIONAL = {"domain_balance": False, "source_batch": 0}
 """Training options left out of :func:`config_dict` at these values, so configs and result keys
 written before the option existed still read as the same config."""
 
@@ -183,7 +188,8 @@ def train(
     reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
     both_domains = 0 < dom_tr.sum() < len(dom_tr)
     # per-domain weights of the BCE: (source, target)
-    share_t = float(dom_tr.mean()) if both_domains else 0.0
+    mixed = cfg.source_batch > 0 and both_domains  # each batch: batch_size target + source_batch source windows
+    share_t = (cfg.batch_size / (cfg.batch_size + cfg.source_batch) if mixed else float(dom_tr.mean())) if both_domains else 0.0
     dom_w = (0.5 / (1 - share_t), 0.5 / share_t) if cfg.domain_balance and both_domains else (1.0, 1.0)
 
     meta = Checkpoint(
@@ -217,7 +223,8 @@ def train(
         save(model.state_dict(), True)
         return TrainResult(checkpoint, 0, state["best_val"], [], time.perf_counter() - t0)
 
-    n_batches = cfg.steps_per_epoch or math.ceil(len(train_set) / cfg.batch_size)
+    t_idx, s_idx = np.flatnonzero(dom_tr == 1), np.flatnonzero(dom_tr == 0)
+    n_batches = cfg.steps_per_epoch or math.ceil((len(t_idx) if mixed else len(train_set)) / cfg.batch_size)
     ramp_steps = max(1, min(cfg.epochs, cfg.grl_ramp_epochs) * n_batches)
     while state["epoch"] < cfg.epochs and state["bad_epochs"] < cfg.patience:
         ep = state["epoch"]
@@ -232,7 +239,13 @@ def train(
             from tqdm import tqdm
 
             bar = tqdm(total=n_batches, desc=f"{model_name} epoch {ep + 1}", leave=False, file=sys.stderr)
-        for k, idx in enumerate(_epoch_batches(len(train_set), cfg.batch_size, n_batches, rng)):
+        if mixed:
+            batches = (np.concatenate([t_idx[a], s_idx[b]]) for a, b in zip(
+                _epoch_batches(len(t_idx), cfg.batch_size, n_batches, rng),
+                _epoch_batches(len(s_idx), cfg.source_batch, n_batches, rng)))
+        else:
+            batches = _epoch_batches(len(train_set), cfg.batch_size, n_batches, rng)
+        for k, idx in enumerate(batches):
             batch = make_batch(train_set.subset(idx), norm, dom_tr[idx], lab_tr[idx]).to(device)
             lam = grl_schedule((ep * n_batches + k) / ramp_steps, cfg.grl_gamma, cfg.grl_max)
             with autocast(precision, device):

@@ -183,7 +183,8 @@ class StudyConfig:
     """The data-volume curve instead of the settings: the labelled target training windows plus K
     times as many simulated source-site windows, for each K given (e.g. 0,1,3,10,30), for the
     adapted GCN-Transformer and the LSTM among --models; early stopping on the target's validation
-    windows."""
+    windows. Each step of a K > 0 cell trains on a batch of target windows, as K = 0's do, plus as
+    many simulated ones (:func:`volume_source_batch`)."""
     cache: Path | None = None
     """Directory of the simulated runs and real-data windows; results do not depend on it, so
     studies may share one."""
@@ -397,6 +398,15 @@ def volume_of(setting: str) -> float | None:
     return None
 
 
+def volume_source_batch(cell: Cell, batch_size: int) -> int:
+    """A data-volume cell with simulated windows (K > 0) trains on batches of ``batch_size``
+    labelled target windows plus as many simulated ones (:attr:`model.train.TrainConfig.source_batch`):
+    every K sees the target's windows as often as K = 0 does, and the simulated windows come on top;
+    K sets only how many distinct simulated windows there are. Other cells: 0 (one mixed batch)."""
+    k = volume_of(cell.setting)
+    return batch_size if k is not None and k > 0 else 0
+
+
 def cells(cfg: StudyConfig) -> list[Cell]:
     """Every cell of the study: each model in each setting at each labelled share and seed, plus
     the references of the adapted model (source-only; target-only where labels exist; and the
@@ -604,6 +614,7 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
         mcfg = registry.make_config(cell.model, registry.SIZES[preset.sizes][cell.model])
         tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed,
                      domain_balance=real_target(cfg))
+        tc = replace(tc, source_batch=volume_source_batch(cell, tc.batch_size))
         key = cell_key(cfg, cell, digests, mcfg, tc)
         d = cell_dir(cfg.out, cell, key)
         done = d / "result.json"

@@ -7,7 +7,8 @@ Two parts, both written under ``<study out>/sweep/``:
   seconds per step (batch 128, free-running, the preset's precision, one torch thread: one worker of
   a two-worker run on two cores) and the inference rate, timed on batches of the study's training
   scenes;
-- **trials**: model x size x (learning rate, schedule), each trained like a ``source+target`` cell
+- **trials**: model x size x (learning rate, schedule; for the adapted model also the final
+  gradient-reversal weight and the domain-loss weight), each trained like a ``source+target`` cell
   (labelled share 1, seed 0, the preset's epochs and steps) and scored on the validation windows of
   both domains after every epoch (the learning curve).
 
@@ -43,9 +44,26 @@ class Trial:
     size: str
     lr: float
     schedule: str
+    grl_max: float = 1.0
+    """The adapted model's final gradient-reversal weight (:attr:`model.train.TrainConfig.grl_max`)."""
+    domain_weight: float = 1.0
+    """The adapted model's domain-loss weight (:attr:`model.train.TrainConfig.domain_weight`)."""
 
     def name(self) -> str:
-        return f"{self.model}:{self.size}:{self.lr:g}:{self.schedule}"
+        extra = "".join(f":{tag}={getattr(self, f):g}" for tag, f in ADAPTATION_OPTIONS.items()
+                        if getattr(self, f) != TRIAL_DEFAULTS[f])
+        return f"{self.model}:{self.size}:{self.lr:g}:{self.schedule}{extra}"
+
+    def key(self) -> dict:
+        """The trial as its result key holds it (adaptation options at their defaults left out,
+        so the keys of trials without them stay as they were)."""
+        return {k: v for k, v in asdict(self).items() if k not in TRIAL_DEFAULTS or v != TRIAL_DEFAULTS[k]}
+
+
+ADAPTATION_OPTIONS = {"grl": "grl_max", "dw": "domain_weight"}
+"""The optional ``:tag=value`` parts of a trial name and the fields they set."""
+
+TRIAL_DEFAULTS = {"grl_max": 1.0, "domain_weight": 1.0}
 
 
 DEFAULT_TRIALS = (
@@ -72,7 +90,8 @@ class SweepConfig:
     preset: str = "standard"
     """The preset whose data, epochs and steps the trials use."""
     trials: list[Trial] = field(default_factory=lambda: list(DEFAULT_TRIALS))
-    """Trials as ``model:size:lr:schedule``, comma-separated."""
+    """Trials as ``model:size:lr:schedule[:grl=G][:dw=W]``, comma-separated (``grl``/``dw``: the
+    adapted model's final reversal weight and domain-loss weight)."""
     ngsim: list[Path] = field(default_factory=list)
     """The user's NGSIM files, as for the study."""
     workers: int = 1
@@ -81,15 +100,25 @@ class SweepConfig:
 
 def parse_trial(text: str) -> Trial:
     try:
-        model, size, lr, schedule = text.split(":")
-        t = Trial(model, size, float(lr), schedule)
-    except ValueError:
-        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule, e.g. lstm:paper:1e-3:cosine") from None
+        model, size, lr, schedule, *opts = text.split(":")
+        extra = {}
+        for o in opts:
+            tag, v = o.split("=")
+            extra[ADAPTATION_OPTIONS[tag]] = float(v)
+        t = Trial(model, size, float(lr), schedule, **extra)
+    except (ValueError, KeyError):
+        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W], e.g. lstm:paper:1e-3:cosine "
+                         "or gcn_transformer_da:standard:1e-3:cosine:grl=0.3:dw=0.1") from None
     if size not in registry.LADDER.get(model, {}):
         raise ValueError(f"trial {text!r}: model {model!r} has no size {size!r}; "
                          f"sizes: {sorted(registry.LADDER.get(model, {}))}")
     if schedule not in ("constant", "cosine") or not 0 < t.lr < 1:
         raise ValueError(f"trial {text!r}: the schedule must be constant or cosine and the rate in (0, 1)")
+    adapted = getattr(registry.make_config(model, registry.LADDER[model][size]), "adversarial", False)
+    if t.key().keys() & TRIAL_DEFAULTS.keys() and not adapted:
+        raise ValueError(f"trial {text!r}: grl= and dw= set the adapted model's domain loss; {model!r} has none")
+    if not (0 <= t.grl_max <= 10 and 0 <= t.domain_weight <= 10):
+        raise ValueError(f"trial {text!r}: grl and dw must lie in [0, 10]")
     return t
 
 
@@ -140,10 +169,15 @@ def cost(model: str, size: str, scenes, steps: int = 3) -> dict:
     return out
 
 
+def trial_train_config(tc, t: Trial):
+    """The preset's training settings with the trial's rate, schedule and domain-loss options."""
+    return replace(tc, lr=t.lr, schedule=t.schedule, grl_max=t.grl_max, domain_weight=t.domain_weight)
+
+
 def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
     # the trial's own rate replaces the preset's per-model rates (chosen from trials like this one)
     preset = preset_key(PRESETS[cfg.preset])
-    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset, "trial": asdict(t),
+    return {"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset, "trial": t.key(),
             "model_config": asdict(registry.make_config(t.model, registry.LADDER[t.model][t.size])),
             "train_config": config_dict(tc), "data": digests}
 
@@ -218,9 +252,9 @@ def run_sweep(cfg: SweepConfig) -> Path:
         write_npz(data_dir / "labels.npz", {"domain": cd.domain, "labelled": cd.labelled})
     jobs = []
     for t in cfg.trials:
-        key = _trial_key(cfg, t, digests, tc)
+        key = _trial_key(cfg, t, digests, tc)  # the preset's config: the trial's own options are in t.key()
         d = root / "trials" / t.model / f"{t.size}-{t.schedule}-lr{t.lr:g}-{_hash(key)}"
-        jobs.append((t, d, key, replace(tc, lr=t.lr, schedule=t.schedule), data_dir))
+        jobs.append((t, d, key, trial_train_config(tc, t), data_dir))
     # each worker gets cores // workers torch threads (gen.executor)
     results = map_units(ExecutorSpec(workers=cfg.workers), _run_trial, jobs, torch=True)
     # constant velocity on the validation windows: the floor every trial is read against
@@ -271,7 +305,13 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
         t = r["trial"]
         best = min(r["log"], key=lambda e: e[col]) if r["log"] else {"val_ade_m": float("nan")}
         curve = " ".join(f"{e[col]:.3f}" for e in r["log"])
-        lines.append(f"| {t['model']} | {t['size']} | {t['lr']:g} | {t['schedule']} | {r['best_val_m']:.3f} | "
+        opts = [f"{tag} {t.get(f, TRIAL_DEFAULTS[f]):g}" for tag, f in ADAPTATION_OPTIONS.items()
+                if t.get(f, TRIAL_DEFAULTS[f]) != TRIAL_DEFAULTS[f]]
+        last = r["log"][-1] if r["log"] else {}
+        if "domain_balanced_acc" in last:
+            opts.append(f"domain acc {last['domain_balanced_acc']:.2f} at the last epoch")
+        name = t["model"] + (f" ({', '.join(opts)})" if opts else "")
+        lines.append(f"| {name} | {t['size']} | {t['lr']:g} | {t['schedule']} | {r['best_val_m']:.3f} | "
                      f"{100 * (r['best_val_m'] / cv_score - 1):+.1f} % | {best['val_ade_m']:.3f} | {r['epochs']} | "
                      f"{r['wall_s']:.0f} | {curve} |")
     cmd = "study sweep " + cfg.study + f" --preset {cfg.preset}" + "".join(f" --ngsim {p}" for p in cfg.ngsim)

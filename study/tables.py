@@ -104,6 +104,17 @@ def gap_closed(tabs: dict, labelled: float) -> dict | None:
             "both_no_da_m": both, "target_only_m": to, "adapted_m": da}
 
 
+def batches_text(results: list) -> str:
+    """How the data-volume cells with simulated windows made their batches."""
+    sb = {r["key"]["train_config"].get("source_batch", 0) for c, _, r in results if (volume_of(c.setting) or 0) > 0}
+    if sb and 0 not in sb:
+        return ("Every step of a K > 0 cell trains on a batch of labelled target windows, as a K = 0 step does, plus "
+                f"{'/'.join(map(str, sorted(sb)))} simulated windows: each K presents the target's windows equally "
+                "often, and K sets how many distinct simulated windows come on top.")
+    return ("Every step trains on one batch drawn from the target and simulated windows together, the same number of "
+            "steps at every K: the target's windows are presented less often as K grows.")
+
+
 def volume_lines(out: Path, summary: dict, results: list, tabs: dict, js: dict) -> list[str]:
     """The data-volume curve: target-test RMSE at 5 s and Average against the simulated windows
     added to the labelled target windows (a table and ``volume.png``), where the run has it."""
@@ -123,7 +134,8 @@ def volume_lines(out: Path, summary: dict, results: list, tabs: dict, js: dict) 
     md = ["## Data-volume curve, target test", "",
           "Trained on the labelled target training windows plus K times as many simulated source-site windows (taken "
           "evenly from the simulated source training runs and any --augment-source runs; 'actual' where the pool holds "
-          "fewer), early stopping on the target's validation windows; RMSE in metres, mean ± sample std over seeds.", "",
+          "fewer), early stopping on the target's validation windows; RMSE in metres, mean ± sample std over seeds. "
+          + batches_text(results), "",
           "| labelled | model | K | actual K | RMSE 5 s | Average | seeds |", "|---|---|---|---|---|---|---|"]
     js["volume"] = {}
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))

@@ -340,6 +340,35 @@ def test_class_balanced_domain_loss(tmp_path, sc):
     assert "train_bce" not in one.history[0]  # one domain: nothing to tell apart, no domain loss
 
 
+def test_source_batch_holds_the_target_share_of_every_batch(tmp_path, sc, monkeypatch):
+    """source_batch: every batch holds batch_size target windows and source_batch source windows,
+    whatever the domains' sizes; the domain loss's weights follow the batch's share; at 0 the
+    stored config is unchanged."""
+    import model.train as mt
+    from model.train import config_dict
+
+    seen = []
+    real = mt.make_batch
+
+    def spy(scenes, norm, dom, lab):
+        seen.append(np.asarray(dom).copy())
+        return real(scenes, norm, dom, lab)
+
+    monkeypatch.setattr(mt, "make_batch", spy)
+    assert "source_batch" not in config_dict(TrainConfig())
+    cfg = registry.make_config("gcn_transformer_da", registry.TINY["gcn_transformer_da"])
+    dom = np.zeros(len(sc))
+    dom[:3] = 1  # 3 target windows among many source ones
+    tc = TrainConfig(epochs=1, batch_size=4, steps_per_epoch=5, source_batch=6, domain_balance=True)
+    r = mt.train("gcn_transformer_da", cfg, sc, sc, tc, tmp_path / "m.pt", domain=dom, progress=False)
+    assert len(seen) == 5 and all(len(d) == 10 and d.sum() == 4 for d in seen)
+    assert np.isfinite(r.history[0]["train_bce"])
+    seen.clear()
+    mt.train("lstm", registry.make_config("lstm", registry.TINY["lstm"]), sc, sc, dataclasses.replace(tc, domain_balance=False),
+             tmp_path / "one.pt", domain=np.ones(len(sc)), progress=False)
+    assert all(len(d) == 4 for d in seen)  # one domain: plain batches
+
+
 def test_steps_per_epoch_and_regression_scale(tmp_path, sc):
     from model.train import constant_velocity_mse_m2
 

@@ -328,6 +328,9 @@ def test_live_without_a_checkpoint_uses_the_shipped_model_or_says_none_is(tmp_pa
     (["sweep", "cross-period", "--trials", "lstm:huge:1e-3:cosine"], "study sweep", "no size 'huge'"),
     (["sweep", "cross-period", "--trials", "lstm:paper:2:cosine"], "study sweep", "rate in (0, 1)"),
     (["sweep", "cross-period", "--trials", "lstm:paper"], "study sweep", "model:size:lr:schedule"),
+    (["sweep", "cross-period", "--trials", "lstm:paper:1e-3:cosine:grl=0.3"], "study sweep", "'lstm' has none"),
+    (["sweep", "cross-period", "--trials", "gcn_transformer_da:d64:1e-3:cosine:gamma=3"], "study sweep", "grl=G"),
+    (["sweep", "cross-period", "--trials", "gcn_transformer_da:d64:1e-3:cosine:dw=-1"], "study sweep", "[0, 10]"),
     (["sweep", "cross-period", "--workers", "0"], "study sweep", "--workers"),
     (["results", "DIR"], "study results", "no tables.json"),
     (["results", "DIR", "--out", "DIR"], "study results", "is a directory"),
@@ -389,6 +392,8 @@ def test_data_volume_curve_on_shared_subset(tmp_path):
         k, d = float(r["cell"]["setting"][7:-5]), r["train_data"]
         n = d["target_labelled_windows"]
         assert d["sim_windows"] == min(round(k * n), d["sim_pool"])  # K times the labelled real windows, or the pool
+        # K > 0: each step a batch of real windows as at K = 0, plus as many simulated ones
+        assert r["key"]["train_config"].get("source_batch", 0) == (r["key"]["train_config"]["batch_size"] if k > 0 else 0)
     assert (out / "volume.png").stat().st_size > 0
     assert "Data-volume curve" in (out / "tables.md").read_text()
 

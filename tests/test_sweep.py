@@ -33,3 +33,19 @@ def test_sweep_trials_cost_and_resume(tmp_path, capsys):
     js2 = json.loads((out / "sweep" / "sweep.json").read_text())
     assert js2["trials"] == js["trials"] and js2["costs"] == js["costs"]
     assert (out / "sweep" / "sweep.md").read_text().count("| lstm | h64 |") == 3
+
+
+def test_an_adapted_trial_sets_its_domain_loss_and_keeps_other_keys():
+    """grl= and dw= reach the adapted trial's training config and its key; a trial without them
+    has the key it had before the options existed (its finished result is found again)."""
+    from model.train import TrainConfig
+    from study.sweep import Trial, parse_trial, trial_train_config
+
+    t = parse_trial("gcn_transformer_da:d64:1e-3:cosine:grl=0.3:dw=0.1")
+    assert (t.grl_max, t.domain_weight) == (0.3, 0.1) and t.name() == "gcn_transformer_da:d64:0.001:cosine:grl=0.3:dw=0.1"
+    assert parse_trial(t.name()) == t
+    tc = trial_train_config(TrainConfig(), t)
+    assert (tc.grl_max, tc.domain_weight, tc.lr, tc.schedule) == (0.3, 0.1, 1e-3, "cosine")
+    plain = parse_trial("lstm:paper:1e-3:cosine")
+    assert plain.key() == {"model": "lstm", "size": "paper", "lr": 1e-3, "schedule": "cosine"}
+    assert t.key()["grl_max"] == 0.3 and Trial("gcn_transformer_da", "d64", 1e-3, "cosine", grl_max=0.3).key().get("domain_weight") is None
