@@ -1,5 +1,6 @@
 """``study results RUN... --out docs/results.md``: the results page, written from finished study
-runs (their ``tables.json``, the cells' per-window errors and figures), never by hand.
+runs, never by hand: each run's tables and figures are rendered afresh from its cells (their
+results and per-window errors; the run's own files are left as they are).
 
 For each run it states the command that reproduces it, its wall time and hardware, then its
 tables; above them, the page checks the goals as measured:
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,7 @@ from model import registry
 from model.train import VAL_METRICS
 from study.paired import PairedDifference, paired_difference
 from study.runner import Cell, volume_of
-from study.tables import _errors, diff_text
+from study.tables import _errors, diff_text, render
 
 
 def _load(run: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
@@ -43,6 +45,15 @@ def _load(run: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
         r = json.loads((d / "result.json").read_text())
         cells.append((Cell(**r["cell"]), d, r))
     return js, cells
+
+
+def rendered(run: Path, into: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
+    """``run``'s tables rendered afresh from its cells into ``into`` (the run's own files are
+    left as they are): its ``tables.json`` content and cells."""
+    js, cells = _load(run)
+    into.mkdir(parents=True, exist_ok=True)
+    render(into, js["summary"], cells)
+    return json.loads((into / "tables.json").read_text()), cells
 
 
 def command(summary: dict, run: Path) -> str:
@@ -170,13 +181,23 @@ def kept_parts(page: str, names: set[str]) -> tuple[list[str], list[str], list[s
 def write_results(runs: list[Path], out: Path, keep: bool = False) -> Path:
     """Write the results page ``out`` (and its figures under ``<out stem>/``) from ``runs``; with
     ``keep``, the goal lines and sections of the other runs ``out`` holds stay as they are."""
-    loaded = [(run, *_load(run)) for run in runs]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    scratch = Path(tempfile.mkdtemp(prefix=".results-", dir=out.parent))
+    try:
+        return _write(runs, out, keep, scratch)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _write(runs: list[Path], out: Path, keep: bool, scratch: Path) -> Path:
+    loaded = [(run, *rendered(run, scratch / run.name)) for run in runs]
     names = {run.name for run in runs}
     kept, kept_goals, kept_sections = (kept_parts(out.read_text(), names) if keep and out.is_file() else ([], [], []))
     fig_dir = out.parent / out.stem
     md = ["# Results", "",
           f"Written by `study results {' '.join(str(r) for r in runs)} --out {out}{' --keep' if keep else ''}` from those "
-          "runs' own files (tables, per-window errors, figures); every number below comes from them."
+          "runs' cells (their results and per-window errors; tables and figures rendered afresh from them); every number "
+          "below comes from them."
           + (f" The sections of {', '.join(kept)} are kept as `study results` wrote them from those runs (`--keep`)."
              if kept else "")
           + " Simulated data is marked `sumo (simulated)`, real data `ngsim (real)`.", "", "## Goals, as measured", ""]
@@ -194,9 +215,9 @@ def write_results(runs: list[Path], out: Path, keep: bool = False) -> Path:
                f"CUDA: {hw.get('cuda')}.", ""]
         dest = fig_dir / run.name
         dest.mkdir(parents=True, exist_ok=True)
-        for png in sorted(run.glob("*.png")):
+        for png in sorted((scratch / run.name).glob("*.png")):
             shutil.copyfile(png, dest / png.name)
-        body = (run / "tables.md").read_text().splitlines()
+        body = (scratch / run.name / "tables.md").read_text().splitlines()
         for line in body[1:]:  # the run's own title is the section heading above
             if line.startswith("#"):
                 line = "#" + line

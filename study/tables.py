@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gen.output import write_text_atomic
 from model import registry
 from model.metrics import HORIZONS_S
 from study.paired import ROWS as PAIRED_ROWS, WindowErrors, paired_difference
@@ -360,9 +361,10 @@ def render(out: Path, summary: dict, results: list) -> None:
                  "signal it could find, not that adaptation aligned two separable domains.", ""]
     import torch
 
-    summary = {**summary, "hardware": {"machine": platform.machine(), "cpus": os.cpu_count(),
-                                       "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None},
-               "cells": len(results)}
+    # the machine that ran the study (a re-render elsewhere keeps it)
+    hardware = summary.get("hardware") or {"machine": platform.machine(), "cpus": os.cpu_count(),
+                                           "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
+    summary = {**summary, "hardware": hardware, "cells": len(results)}
     train_s = sum(r.get("train_wall_s", 0.0) for _, _, r in results)
     timed = [r["eval_wall_s"] for _, _, r in results if "eval_wall_s" in r]
     summary["cells_train_wall_s"] = train_s
@@ -371,7 +373,7 @@ def render(out: Path, summary: dict, results: list) -> None:
     md += [f"Run: {summary['cells']} cells, {train_s:.0f} s of training summed over the cells (over every "
            f"invocation that trained them){ev}, this invocation {summary.get('wall_s', 0):.0f} s wall; "
            f"{summary['hardware']['cpus']} CPUs, CUDA: {summary['hardware']['cuda']}."]
-    (out / "tables.md").write_text("\n".join(md) + "\n")
+    write_text_atomic(out / "tables.md", "\n".join(md) + "\n")
     js["summary"] = summary
     js["cells"] = [str(Path(d).relative_to(out)) if Path(d).is_relative_to(out) else str(d) for _, d, _ in results]
-    (out / "tables.json").write_text(json.dumps(js, indent=2, sort_keys=True) + "\n")
+    write_text_atomic(out / "tables.json", json.dumps(js, indent=2, sort_keys=True) + "\n")

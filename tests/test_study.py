@@ -117,8 +117,13 @@ def test_results_page_is_written_from_the_runs(cross_period, tmp_path):
     """study results: the page holds the run's own numbers, its command and figures, and the
     measured goal lines (learned vs constant velocity; the adaptation effect with its interval)."""
     page = tmp_path / "docs" / "results.md"
+    own = {f: f.read_bytes() for f in cross_period.iterdir() if f.is_file()}
     assert main(["results", str(cross_period), "--out", str(page)]) == 0
     md = page.read_text()
+    # rendered afresh from the cells: the same tables as the run's own, whose files stay as they are
+    assert {f: f.read_bytes() for f in cross_period.iterdir() if f.is_file()} == own
+    body = (cross_period / "tables.md").read_text().split("\n", 1)[1].split("\nRun: ")[0]
+    assert body.replace("\n## ", "\n### ") in md
     t = _tables(cross_period)["source+target_lab1_target_test"]
     assert f"{t['const_vel']['5s']['mean']:.3f} m" in md  # the goal line quotes the run's own figure
     assert "the learned model with the lowest validation error" in md and "adaptation (GCN-Transformer (DA) minus GCN-Transformer" in md
@@ -127,6 +132,7 @@ def test_results_page_is_written_from_the_runs(cross_period, tmp_path):
     figs = list((tmp_path / "docs" / "results" / cross_period.name).glob("*target_test.png"))
     assert figs and all(f"results/{cross_period.name}/{f.name}" in md for f in figs)
     assert main(["results", str(tmp_path), "--out", str(page)]) == 2  # not a study run: one line, exit 2
+    assert not [p for p in page.parent.iterdir() if p.name.startswith(".results-")]  # its scratch is gone
     # --keep: another run's goal lines and section stay as the page has them; the run given is rewritten
     other = md.replace(f"**{cross_period.name}**", "**other-run**").replace(f"## {cross_period.name}", "## other-run")
     page.write_text(other)
