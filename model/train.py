@@ -187,9 +187,9 @@ def train(
     norm = Normalizer.fit(train_set)
     reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
     both_domains = 0 < dom_tr.sum() < len(dom_tr)
-    # per-domain weights of the BCE: (source, target)
     mixed = cfg.source_batch > 0 and both_domains  # each batch: batch_size target + source_batch source windows
-    share_t = (cfg.batch_size / (cfg.batch_size + cfg.source_batch) if mixed else float(dom_tr.mean())) if both_domains else 0.0
+    # per-domain weights of the BCE (source, target), from the target's share of what a batch holds
+    share_t = cfg.batch_size / (cfg.batch_size + cfg.source_batch) if mixed else float(dom_tr.mean())
     dom_w = (0.5 / (1 - share_t), 0.5 / share_t) if cfg.domain_balance and both_domains else (1.0, 1.0)
 
     meta = Checkpoint(

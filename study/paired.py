@@ -140,3 +140,10 @@ def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int 
     return PairedDifference({r: float(v) for r, v in zip(ROWS, mean)}, {r: float(v) for r, v in zip(ROWS, lo)},
                             {r: float(v) for r, v in zip(ROWS, hi)}, K, V, int(len(a[0].vehicle)), n_boot,
                             [float(p[-1]) for p in point])
+
+
+def paired_by_seed(a: dict, b: dict) -> PairedDifference | None:
+    """:func:`paired_difference` of ``a - b`` over the seeds both hold (seed -> :class:`WindowErrors`);
+    None where they share none."""
+    seeds = sorted(set(a) & set(b))
+    return paired_difference([a[k] for k in seeds], [b[k] for k in seeds]) if seeds else None

@@ -27,9 +27,9 @@ import numpy as np
 from gen.output import write_text_atomic
 from model import registry
 from model.train import VAL_METRICS
-from study.paired import PairedDifference, paired_difference
+from study.paired import PairedDifference, paired_by_seed
 from study.runner import Cell, volume_of
-from study.tables import _errors, diff_text, render
+from study.tables import _errors, diff_text, effect_name, render
 
 
 def _load(run: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
@@ -52,8 +52,7 @@ def rendered(run: Path, into: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]
     left as they are): its ``tables.json`` content and cells."""
     js, cells = _load(run)
     into.mkdir(parents=True, exist_ok=True)
-    render(into, js["summary"], cells)
-    return json.loads((into / "tables.json").read_text()), cells
+    return json.loads(json.dumps(render(into, js["summary"], cells))), cells  # as tables.json reads back
 
 
 def command(summary: dict, run: Path) -> str:
@@ -71,11 +70,6 @@ def command(summary: dict, run: Path) -> str:
     if summary.get("thin_source"):
         parts.append("--thin-source")
     return " ".join(parts + [f"--out {run}"])
-
-
-def _paired(a: dict, b: dict):
-    seeds = sorted(set(a) & set(b))
-    return paired_difference([a[k] for k in seeds], [b[k] for k in seeds]) if seeds else None
 
 
 def _pd_text(p, row: str) -> str:
@@ -123,15 +117,19 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
                        f"figure), {registry.REGISTRY[best].title}, at 5 s on the target test {learned[best]:.3f} m "
                        f"against constant velocity {cv:.3f} m: {_under(learned[best], cv, 'it')} "
                        f"({'meets' if gain >= goal else 'misses'} the goal of {goal} % under){da}{other}.")
-    st = _errors(cells, "source+target", "gcn_transformer", lab)
-    to = _errors(cells, "target-only", "gcn_transformer", lab)
-    p = _paired(st, to)
+    eff = js.get("effects", {})
+
+    def effect(setting: str, reference: str, model: str):
+        v = eff.get(effect_name(setting, reference), {}).get(f"{lab:g}/{model}")
+        return None if v is None else PairedDifference(**v)
+
+    p = effect("source+target", "target-only", "gcn_transformer")
     if p is not None:
         out.append(f"- **{name}**: GCN-Transformer on source ({summary['splits']['source']['provenance']}) + target "
                    f"minus on the labelled target alone, target test: 5 s {_pd_text(p, '5s')}, Average "
                    f"{_pd_text(p, 'average')} ({p.seeds} seeds, {p.vehicles} test vehicles).")
     for m in ("gcn_transformer", "gcn_transformer_da"):
-        p = _paired(_errors(cells, "source+sim+target", m, lab), _errors(cells, "source+target", m, lab))
+        p = effect("source+sim+target", "source+target", m)
         if p is not None:
             out.append(f"- **{name}**: {registry.REGISTRY[m].title} with the simulated source-site runs added "
                        f"(source+sim+target minus source+target), target test: 5 s {_pd_text(p, '5s')}, Average "
@@ -142,7 +140,7 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
             for f in sorted({c.labelled for c, _, _ in cells if volume_of(c.setting) is not None}):
                 hi = _errors(cells, f"target+{ks[-1]:g}x-sim", m, f)
                 lo = _errors(cells, f"target+{ks[0]:g}x-sim", m, f)
-                p = _paired(hi, lo)
+                p = paired_by_seed(hi, lo)
                 if p is not None:
                     out.append(f"- **{name}**: {registry.REGISTRY[m].title}, labelled {f:g}, K = {ks[-1]:g} minus K = "
                                f"{ks[0]:g} simulated windows per labelled target window, target test: 5 s "

@@ -15,7 +15,7 @@ import numpy as np
 from gen.output import write_text_atomic
 from model import registry
 from model.metrics import HORIZONS_S
-from study.paired import ROWS as PAIRED_ROWS, WindowErrors, paired_difference
+from study.paired import ROWS as PAIRED_ROWS, WindowErrors, paired_by_seed
 from study.runner import REFERENCE_MODEL, THIN_MODELS, THINNED, volume_of
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
@@ -76,14 +76,9 @@ def _errors(results: list, setting: str, model: str, labelled, part: str = "targ
 def paired_rows(results: list, labelled: list[float]) -> dict:
     """labelled share -> :class:`~study.paired.PairedDifference` of the target-test RMSE of
     GCN-Transformer (DA) minus GCN-Transformer, both trained on source + target."""
-    out = {}
-    for f in labelled:
-        a = _errors(results, "source+target", "gcn_transformer_da", f)
-        b = _errors(results, "source+target", "gcn_transformer", f)
-        seeds = sorted(set(a) & set(b))  # pairs by seed
-        if seeds:
-            out[f] = paired_difference([a[k] for k in seeds], [b[k] for k in seeds])
-    return out
+    out = {f: paired_by_seed(_errors(results, "source+target", "gcn_transformer_da", f),
+                             _errors(results, "source+target", "gcn_transformer", f)) for f in labelled}
+    return {f: p for f, p in out.items() if p is not None}
 
 
 def gap_closed(tabs: dict, labelled: float) -> dict | None:
@@ -178,27 +173,34 @@ def diff_text(p, row: str) -> str:
     return f"{_fmt(p.mean[row])} m [{_fmt(p.low[row])}, {_fmt(p.high[row])}]"
 
 
-def effect_lines(results: list, labelled: list[float], setting: str, reference: str, models=None) -> list[str]:
-    """The paired effect of training in ``setting`` instead of ``reference``: per model trained
-    in both (``models``, default all) and labelled share, ``setting`` minus ``reference`` on the
-    target test (same seeds, same test windows)."""
-    out = []
+def effects(results: list, labelled: list[float], setting: str, reference: str, models=None) -> dict:
+    """(labelled share, model) -> :class:`~study.paired.PairedDifference` of training in
+    ``setting`` instead of ``reference``, ``setting`` minus ``reference`` on the target test (same
+    seeds, same test windows), per model trained in both (``models``, default all)."""
     models = models or [m for m in registry.REGISTRY if m != "const_vel"]
-    for f in labelled:
+    out = {(f, m): paired_by_seed(_errors(results, setting, m, f), _errors(results, reference, m, f))
+           for f in labelled for m in models}
+    return {k: p for k, p in out.items() if p is not None}
+
+
+def effect_lines(results: list, setting: str, found: dict) -> list[str]:
+    """The lines of :func:`effects`' ``found`` differences of ``setting`` (with the thinned
+    source's density where ``setting`` is the thinned one)."""
+    out = []
+    for (f, m), p in found.items():
         info = next((r.get("train_data", {}) for c, _, r in results if c.setting == setting and c.labelled == f), None)
-        for m in models:
-            a, b = _errors(results, setting, m, f), _errors(results, reference, m, f)
-            seeds = sorted(set(a) & set(b))
-            if not seeds:
-                continue
-            p = paired_difference([a[k] for k in seeds], [b[k] for k in seeds])
-            dens = (f"; the source kept {100 * info['thin_keep']:.1f} % of its vehicles as neighbours: "
-                    f"{info['source_agents_per_scene']:.2f} vehicles per training scene against the target's "
-                    f"{info['target_agents_per_scene']:.2f}" if setting == THINNED and info and "thin_keep" in info else "")
-            out.append(f"- {registry.REGISTRY[m].title}, labelled {f:g}: 5 s {diff_text(p, '5s')}, Average "
-                       f"{diff_text(p, 'average')} ({p.seeds} seeds; per seed "
-                       + ", ".join(_fmt(v) for v in p.per_seed_average) + f"), on the Average {p.verdict()}{dens}.")
+        dens = (f"; the source kept {100 * info['thin_keep']:.1f} % of its vehicles as neighbours: "
+                f"{info['source_agents_per_scene']:.2f} vehicles per training scene against the target's "
+                f"{info['target_agents_per_scene']:.2f}" if setting == THINNED and info and "thin_keep" in info else "")
+        out.append(f"- {registry.REGISTRY[m].title}, labelled {f:g}: 5 s {diff_text(p, '5s')}, Average "
+                   f"{diff_text(p, 'average')} ({p.seeds} seeds; per seed "
+                   + ", ".join(_fmt(v) for v in p.per_seed_average) + f"), on the Average {p.verdict()}{dens}.")
     return out
+
+
+def effect_name(setting: str, reference: str) -> str:
+    """The key of a setting comparison in ``tables.json``'s ``effects``."""
+    return f"{setting} minus {reference}"
 
 
 EFFECTS = ((THINNED, "source+target", THIN_MODELS,
@@ -256,9 +258,9 @@ def protocol_lines(summary: dict) -> list[str]:
     return out + [""]
 
 
-def render(out: Path, summary: dict, results: list) -> None:
+def render(out: Path, summary: dict, results: list) -> dict:
     """Write tables.md, tables.json and a CSV and PNG per table into ``out`` from ``results``
-    ((cell, directory, result) of the run's own cells)."""
+    ((cell, directory, result) of the run's own cells); returns what tables.json holds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -329,9 +331,12 @@ def render(out: Path, summary: dict, results: list) -> None:
         md.append("| Average, per seed | " + " | ".join(", ".join(_fmt(v) for v in paired[f].per_seed_average) for f in labs) + " |")
         md += ["", "On the Average: " + "; ".join(f"labelled {f:g}: adaptation's error {paired[f].verdict()}" for f in labs) + ".", ""]
         js["paired_adaptation"] = {f"{f:g}": asdict(p) for f, p in paired.items()}
+    js["effects"] = {}
     for setting, reference, models, heading in EFFECTS:
-        lines = effect_lines(results, summary["labelled"], setting, reference, models)
-        if lines:
+        found = effects(results, summary["labelled"], setting, reference, models)
+        if found:
+            js["effects"][effect_name(setting, reference)] = {f"{f:g}/{m}": asdict(p) for (f, m), p in found.items()}
+            lines = effect_lines(results, setting, found)
             md += [f"## {heading}", "", "Paired by seed on the same test windows; RMSE difference in metres "
                    "(negative: the first setting is better), 95 % interval as in the adaptation table.", ""] + lines + [""]
     gaps = {f: g for f in summary["labelled"] if (g := gap_closed(tabs, f)) is not None}
@@ -377,3 +382,4 @@ def render(out: Path, summary: dict, results: list) -> None:
     js["summary"] = summary
     js["cells"] = [str(Path(d).relative_to(out)) if Path(d).is_relative_to(out) else str(d) for _, d, _ in results]
     write_text_atomic(out / "tables.json", json.dumps(js, indent=2, sort_keys=True) + "\n")
+    return js
