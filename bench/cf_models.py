@@ -1,5 +1,6 @@
 """Car-following models against the real road: one run per model (or driver variant) of a period,
-replayed or synthetic, each scored on the spacing-speed relation, the waves, the field correlation
+replayed or synthetic, each scored on the spacing-speed relation (per bin, and read at the real
+followers' speeds: :func:`gen.spacing.matched_spacing`), the waves, the field correlation
 and the section figures; printed as one Markdown table.
 
     python bench/cf_models.py --macro DIR --pairs FILE [--location i80] [--period 0400-0415]
@@ -8,9 +9,10 @@ and the section figures; printed as one Markdown table.
 A variant runs the period's preset drivers (their per-driver ``tau``, ``minGap``, ``accel`` and
 ``decel``) under SUMO car-following model MODEL (``IDM``, ``EIDM``, ``Krauss``, ``W99``, ``ACC``,
 ...), the model's other parameters at SUMO's defaults; ``KEY=VALUE`` pairs add vType attributes
-to every auto (``VALUE`` ``tau`` copies the driver's own ``tau``, e.g. ``cc1=tau`` for W99), and
-``tau_s=``/``min_gap_m=``/``tau_sd=`` set the medians (log-spread) of the preset's distributions
-instead. The real figures are those of the same minutes of the recorded period. One SUMO
+to every auto, replacing the attribute where the vType has it (``VALUE`` ``tau`` copies the
+driver's own ``tau``, e.g. ``cc1=tau`` for W99), and a calibrated parameter's name
+(:data:`sumo_scenarios.periods.FITTED_PARAMS`: ``tau_s=``, ``min_gap_m=``, ``main_vph=``, ...) sets
+that parameter of the period's settings instead. The real figures are those of the same minutes of the recorded period. One SUMO
 process at a time; the runs are made in a temporary folder and nothing is written.
 """
 
@@ -24,26 +26,30 @@ import tempfile
 from pathlib import Path
 
 DEFAULT_VARIANTS = ("IDM:IDM", "EIDM:EIDM", "Krauss:Krauss", "W99:W99:cc1=tau", "ACC:ACC")
-DRIVER_KEYS = {"tau_s", "tau_sd", "min_gap_m"}
 
 
 def parse_variant(text: str) -> tuple[str, str, dict[str, str]]:
     name, _, rest = text.partition(":")
     model, _, kv = rest.partition(":")
-    attrs = dict(p.split("=", 1) for p in kv.split(",") if p) if kv else {}
+    parts = re.split(r",(?![^()]*\))", kv) if kv else []  # commas inside parentheses belong to a value
+    attrs = dict(p.split("=", 1) for p in parts if p)
     if not name or not model:
         raise SystemExit(f"--variant {text!r}: not NAME:MODEL[:KEY=VALUE,...]")
     return name, model, attrs
 
 
 def retype(route_file: Path, model: str, attrs: dict[str, str]) -> None:
-    """Every vType of a built route file under ``model``; ``attrs`` added to the autos."""
+    """Every vType of a built route file under ``model``; ``attrs`` set on the autos (replaced
+    where the vType has the attribute, added where not)."""
     def fix(m: re.Match) -> str:
         tag = m.group(0).replace('carFollowModel="IDM"', f'carFollowModel="{model}"')
         if attrs and 'id="auto' in tag:
             tau = re.search(r'tau="([^"]+)"', tag).group(1)
-            extra = " ".join(f'{k}="{tau if v == "tau" else v}"' for k, v in attrs.items())
-            tag = tag[:-2] + " " + extra + "/>"
+            for k, v in attrs.items():
+                v = tau if v == "tau" else v
+                tag, n = re.subn(rf'\b{k}="[^"]*"', f'{k}="{v}"', tag)
+                if not n:
+                    tag = tag[:-2] + f' {k}="{v}"/>'
         return tag
 
     route_file.write_text(re.sub(r"<vType [^>]*/>", fix, route_file.read_text()))
@@ -59,16 +65,16 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
     from gen.sumo_run import record
     from gen.waves import field_correlation, wave_measure
     from sumo_scenarios.build import build_scenario
-    from sumo_scenarios.periods import resolve_period, with_params
+    from sumo_scenarios.periods import FITTED_PARAMS, resolve_period, with_params
     from sumo_scenarios.replay import replay_settings
     from sumo_scenarios.sites import get_site
 
     site = get_site(a.location)
     settings = resolve_period(a.location, a.period)
-    drivers = {k: float(v) for k, v in attrs.items() if k in DRIVER_KEYS}
-    attrs = {k: v for k, v in attrs.items() if k not in DRIVER_KEYS}
-    if drivers:
-        settings = with_params(settings, drivers)
+    params = {k: float(v) for k, v in attrs.items() if k in FITTED_PARAMS}
+    attrs = {k: v for k, v in attrs.items() if k not in FITTED_PARAMS}
+    if params:
+        settings = with_params(settings, params)
     replay = None
     if not a.synthetic:
         settings = replay_settings(settings, site)
@@ -97,6 +103,8 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
 
 
 def row(r: dict) -> str:
+    from gen.spacing import matched_spacing
+
     rel = lambda k: f"{100 * (r['macro'][k][0] - r['macro'][k][1]) / r['macro'][k][1]:+.0f}"  # noqa: E731
     ws, wr = r["wave"]
     cells = [r["name"], f"{rel('speed_kmh')} / {rel('flow_vph')} / {rel('density_vpkm')}"]
@@ -104,6 +112,8 @@ def row(r: dict) -> str:
         cs, rc, err = r["spacing"]
         cells.append(" / ".join(f"{a:.1f} ({100 * (a - b) / b:+.0f} %)" if a == a else "no samples"
                                 for a, b in zip(cs.spacing_p50_m, rc.spacing_p50_m)))
+        cells.append(" / ".join(f"{a:.1f} ({100 * (a - b) / b:+.0f} %)" if a == a else "-"
+                                for a, b, _ in matched_spacing(cs, rc)))
         cells.append(f"{err:.3f}")
     cells += [f"{ws.speed_kmh:.1f} / {wr.speed_kmh:.1f}", f"{ws.peak_corr:.2f} / {wr.peak_corr:.2f}",
               f"{r['field_corr']:.2f}", f"{r['teleports']} / {r['collisions']}"]
@@ -130,7 +140,8 @@ def main(argv=None) -> int:
     variants = [parse_variant(v) for v in (a.variant or DEFAULT_VARIANTS)]
     head = ["variant", "speed / flow / density vs real (%)"]
     if a.pairs is not None:
-        head += ["median spacing per bin 2-5 / 5-8 / 8-12 / 12-20 m/s (m, vs real)", "spacing error"]
+        head += ["median spacing per bin 2-5 / 5-8 / 8-12 / 12-20 m/s (m, vs real)",
+                 "the same at the real speeds (m, vs real)", "spacing error"]
     head += ["wave speed km/h sim / real", "peak corr sim / real", "field corr", "teleports / collisions"]
     mode = "synthetic" if a.synthetic else f"replay ({a.control} control)"
     print(f"{a.location} {a.period}, {mode}, {a.minutes:g} min after the warm-up, seed {a.seed}\n")

@@ -15,6 +15,12 @@ Both sides are measured on the same kind of rows:
   headway below 5 s), then binned alike (:func:`table_curve`).
 
 The calibration term on the curve is :func:`gen.calibration.objective.spacing_error`.
+
+A bin's median moves with where inside the bin the followers drive as well as with how far they
+keep at a speed. Each curve also holds the median spacing of fine bins (:data:`FINE_BINS_MPS`,
+0.5 m/s wide), and :func:`matched_spacing` reads a simulated curve at the real speeds: per bin,
+the fine medians weighted by the real samples each fine bin holds, so the figure no longer
+depends on the simulated followers' speeds inside the bin.
 """
 
 from __future__ import annotations
@@ -38,6 +44,16 @@ MAX_HEADWAY_S = 5.0
 MIN_PAIR_S = 30.0
 """Shortest stretch behind one leader that counts (the real pairs' shortest is 30.2 s)."""
 
+FINE_STEP_MPS = 0.5
+"""Width of the fine speed bins, m/s."""
+
+FINE_BINS_MPS: tuple[tuple[float, float], ...] = tuple((2.0 + FINE_STEP_MPS * i, 2.0 + FINE_STEP_MPS * (i + 1))
+                                                       for i in range(36))
+"""Fine speed bins from 2 to 20 m/s (``lo < v <= hi``), for :func:`matched_spacing`."""
+
+MATCHED_MIN_SAMPLES = 20
+"""A fine bin counts in :func:`matched_spacing` only where both curves hold at least this many samples."""
+
 
 @dataclass(frozen=True)
 class SpacingCurve:
@@ -57,6 +73,10 @@ class SpacingCurve:
     """90th percentile of the spacing, m."""
     headway_p50_s: tuple[float, ...]
     """Median time headway, s."""
+    fine_n: tuple[int, ...] = ()
+    """Samples per fine bin (:data:`FINE_BINS_MPS`); empty in curves recorded without them."""
+    fine_spacing_p50_m: tuple[float, ...] = ()
+    """Median spacing per fine bin, m (NaN where the fine bin is empty)."""
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -88,7 +108,39 @@ def spacing_curve(speed_mps, spacing_m, headway_s, bins=SPEED_BINS_MPS) -> Spaci
         cols["spacing_p50_m"].append(float(p50))
         cols["spacing_p90_m"].append(float(p90))
         cols["headway_p50_s"].append(float(np.median(h[m])))
-    return SpacingCurve(bins=tuple(tuple(map(float, b)) for b in bins), **{k: tuple(x) for k, x in cols.items()})
+    fine_n, fine_p50 = [], []
+    for lo, hi in FINE_BINS_MPS:
+        m = (v > lo) & (v <= hi)
+        fine_n.append(int(m.sum()))
+        fine_p50.append(float(np.median(s[m])) if m.any() else float("nan"))
+    return SpacingCurve(bins=tuple(tuple(map(float, b)) for b in bins), **{k: tuple(x) for k, x in cols.items()},
+                        fine_n=tuple(fine_n), fine_spacing_p50_m=tuple(fine_p50))
+
+
+def matched_spacing(sim: SpacingCurve, real: SpacingCurve,
+                    min_samples: int = MATCHED_MIN_SAMPLES) -> tuple[tuple[float, float, float], ...]:
+    """Per bin of ``real``, ``(sim_m, real_m, share)``: the two curves' fine-bin median spacings
+    (:data:`FINE_BINS_MPS` inside the bin) averaged with the real curve's sample counts as
+    weights, over the fine bins where both hold at least ``min_samples``, and the share of the
+    bin's real samples those fine bins hold. ``sim_m`` is the simulated spacing-speed relation
+    read at the real followers' speeds; NaNs where no fine bin qualifies or a curve has no fine
+    bins."""
+    out = []
+    for lo, hi in real.bins:
+        if not sim.fine_n or not real.fine_n:
+            out.append((float("nan"), float("nan"), 0.0))
+            continue
+        inside = [i for i, (a, b) in enumerate(FINE_BINS_MPS) if a >= lo - 1e-9 and b <= hi + 1e-9]
+        use = [i for i in inside if sim.fine_n[i] >= min_samples and real.fine_n[i] >= min_samples]
+        w = np.array([real.fine_n[i] for i in use], np.float64)
+        total = sum(real.fine_n[i] for i in inside)
+        if not use or w.sum() == 0:
+            out.append((float("nan"), float("nan"), 0.0))
+            continue
+        sm = float(np.dot(w, [sim.fine_spacing_p50_m[i] for i in use]) / w.sum())
+        rm = float(np.dot(w, [real.fine_spacing_p50_m[i] for i in use]) / w.sum())
+        out.append((sm, rm, float(w.sum() / total)))
+    return tuple(out)
 
 
 def pairs_curve(pairs: pd.DataFrame, bins=SPEED_BINS_MPS) -> SpacingCurve:
@@ -130,16 +182,22 @@ def table_curve(table: pd.DataFrame, bins=SPEED_BINS_MPS, **select) -> SpacingCu
 
 
 def curve_rows(sim: SpacingCurve, real: SpacingCurve) -> list[str]:
-    """Markdown table of a simulated against a real curve, one row per speed bin."""
-    rows = ["| speed bin (m/s) | samples SUMO / real | spacing p10 (m) SUMO / real | spacing p50 (m) SUMO / real "
-            "| spacing p90 (m) SUMO / real | time headway p50 (s) SUMO / real |", "|---|---|---|---|---|---|"]
-    for i, (lo, hi) in enumerate(real.bins):
-        def pair(k, fmt="{:.1f}"):  # "-" for a bin without samples
-            a, b = getattr(sim, k)[i], getattr(real, k)[i]
-            rel = f" ({100 * (a - b) / b:+.0f} %)" if np.isfinite(a) and np.isfinite(b) and b else ""
-            show = lambda x: fmt.format(x) if np.isfinite(x) else "-"  # noqa: E731
-            return f"{show(a)} / {show(b)}{rel}"
+    """Markdown table of a simulated against a real curve, one row per speed bin; the last column
+    is the median spacing read at the real speeds (:func:`matched_spacing`)."""
+    rows = ["| speed bin (m/s) | samples SUMO / real | median speed (m/s) SUMO / real | spacing p10 (m) SUMO / real "
+            "| spacing p50 (m) SUMO / real | spacing p90 (m) SUMO / real | time headway p50 (s) SUMO / real "
+            "| spacing at the real speeds (m) SUMO / real |", "|---|---|---|---|---|---|---|---|"]
+    show = lambda x, fmt="{:.1f}": fmt.format(x) if np.isfinite(x) else "-"  # noqa: E731
 
-        rows.append(f"| {lo:g}-{hi:g} | {sim.n[i]} / {real.n[i]} | {pair('spacing_p10_m')} | {pair('spacing_p50_m')} | "
-                    f"{pair('spacing_p90_m')} | {pair('headway_p50_s', '{:.2f}')} |")
+    def rel(a, b):
+        return f" ({100 * (a - b) / b:+.0f} %)" if np.isfinite(a) and np.isfinite(b) and b else ""
+
+    for i, ((lo, hi), (ms, mr, _)) in enumerate(zip(real.bins, matched_spacing(sim, real))):
+        def pair(k, fmt="{:.1f}", change=True):  # "-" for a bin without samples
+            a, b = getattr(sim, k)[i], getattr(real, k)[i]
+            return f"{show(a, fmt)} / {show(b, fmt)}{rel(a, b) if change else ''}"
+
+        rows.append(f"| {lo:g}-{hi:g} | {sim.n[i]} / {real.n[i]} | {pair('speed_p50_mps', '{:.2f}', False)} | "
+                    f"{pair('spacing_p10_m')} | {pair('spacing_p50_m')} | {pair('spacing_p90_m')} | "
+                    f"{pair('headway_p50_s', '{:.2f}')} | {show(ms)} / {show(mr)}{rel(ms, mr)} |")
     return rows

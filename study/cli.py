@@ -171,13 +171,14 @@ SWEEP_OPTIONS = {
     "preset": Opt(extra={"choices": sorted(PRESETS)}),
     "trials": Opt(type=_trials, show_default="the standard preset's sweep (study.sweep.DEFAULT_TRIALS)"),
     "ngsim": Opt(type=Path, extra={"nargs": "+"}, show_default="none"),
+    "seeds": Opt(type=seed_list),
     "workers": Opt(type=integer(1)),
 }
 """How :class:`study.sweep.SweepConfig`'s fields are parsed."""
 
 
 def sweep_main(argv: list[str]) -> int:
-    """``study sweep STUDY [--preset standard] [--trials m:size:lr:schedule,...] [--workers W] [--out DIR]``"""
+    """``study sweep STUDY [--preset standard] [--trials m:size:lr:schedule,...] [--seeds 0,1,2] [--workers W] [--out DIR]``"""
     from study.sweep import SweepConfig, run_sweep
 
     p = Parser(prog="study sweep", description="validation error against model size and training recipe on a "

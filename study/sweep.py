@@ -9,13 +9,14 @@ Two parts, both written under ``<study out>/sweep/``:
   scenes;
 - **trials**: model x size x (learning rate, schedule; for the adapted model also the final
   gradient-reversal weight and the domain-loss weight), each trained like a ``source+target`` cell
-  (labelled share 1, seed 0, the preset's epochs and steps) and scored on the validation windows of
-  both domains after every epoch (the learning curve).
+  (labelled share 1, the preset's epochs and steps; seed 0 unless ``--seeds`` asks for more) and
+  scored on the validation windows of both domains after every epoch (the learning curve); where a
+  trial ran on several seeds, ``sweep.md`` adds their mean and spread.
 
 Each trial is its own resumable unit (``trials/<model>/<size>-<schedule>-lr<lr>-<key>/``, keyed by
 everything its result depends on); ``sweep.md`` and ``sweep.json`` render from the trials asked for.
 
-    study sweep cross-period --preset standard [--trials lstm:paper:1e-3:cosine,...] [--workers 2]
+    study sweep cross-period --preset standard [--trials lstm:paper:1e-3:cosine,...] [--seeds 0,1,2] [--workers 2]
 """
 
 from __future__ import annotations
@@ -48,22 +49,27 @@ class Trial:
     """The adapted model's final gradient-reversal weight (:attr:`model.train.TrainConfig.grl_max`)."""
     domain_weight: float = 1.0
     """The adapted model's domain-loss weight (:attr:`model.train.TrainConfig.domain_weight`)."""
+    seed: int = 0
+    """The training seed (:attr:`model.train.TrainConfig.seed`)."""
 
-    def name(self) -> str:
+    def name(self, seed: bool = True) -> str:
+        """``model:size:lr:schedule`` with the options that differ from their defaults (the seed
+        left out with ``seed`` false: the name of the configuration the seeds share)."""
         extra = "".join(f":{tag}={getattr(self, f):g}" for tag, f in ADAPTATION_OPTIONS.items()
                         if getattr(self, f) != TRIAL_DEFAULTS[f])
-        return f"{self.model}:{self.size}:{self.lr:g}:{self.schedule}{extra}"
+        return f"{self.model}:{self.size}:{self.lr:g}:{self.schedule}{extra}" + (
+            f":seed={self.seed}" if seed and self.seed != TRIAL_DEFAULTS["seed"] else "")
 
     def key(self) -> dict:
-        """The trial as its result key holds it (adaptation options at their defaults left out,
-        so the keys of trials without them stay as they were)."""
+        """The trial as its result key holds it (options at their defaults left out, so the keys
+        of trials without them stay as they were)."""
         return {k: v for k, v in asdict(self).items() if k not in TRIAL_DEFAULTS or v != TRIAL_DEFAULTS[k]}
 
 
 ADAPTATION_OPTIONS = {"grl": "grl_max", "dw": "domain_weight"}
 """The optional ``:tag=value`` parts of a trial name and the fields they set."""
 
-TRIAL_DEFAULTS = {"grl_max": 1.0, "domain_weight": 1.0}
+TRIAL_DEFAULTS = {"grl_max": 1.0, "domain_weight": 1.0, "seed": 0}
 
 
 DEFAULT_TRIALS = (
@@ -94,6 +100,8 @@ class SweepConfig:
     adapted model's final reversal weight and domain-loss weight)."""
     ngsim: list[Path] = field(default_factory=list)
     """The user's NGSIM files, as for the study."""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    """Training seeds of every trial, comma-separated."""
     workers: int = 1
     """Trials trained in parallel (one torch thread each on a two-core machine)."""
 
@@ -104,7 +112,10 @@ def parse_trial(text: str) -> Trial:
         extra = {}
         for o in opts:
             tag, v = o.split("=")
-            extra[ADAPTATION_OPTIONS[tag]] = float(v)
+            if tag == "seed":
+                extra["seed"] = int(v)
+            else:
+                extra[ADAPTATION_OPTIONS[tag]] = float(v)
         t = Trial(model, size, float(lr), schedule, **extra)
     except (ValueError, KeyError):
         raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W], e.g. lstm:paper:1e-3:cosine "
@@ -115,11 +126,21 @@ def parse_trial(text: str) -> Trial:
     if schedule not in ("constant", "cosine") or not 0 < t.lr < 1:
         raise ValueError(f"trial {text!r}: the schedule must be constant or cosine and the rate in (0, 1)")
     adapted = getattr(registry.make_config(model, registry.LADDER[model][size]), "adversarial", False)
-    if t.key().keys() & TRIAL_DEFAULTS.keys() and not adapted:
+    if t.key().keys() & set(ADAPTATION_OPTIONS.values()) and not adapted:
         raise ValueError(f"trial {text!r}: grl= and dw= set the adapted model's domain loss; {model!r} has none")
     if not (0 <= t.grl_max <= 10 and 0 <= t.domain_weight <= 10):
         raise ValueError(f"trial {text!r}: grl and dw must lie in [0, 10]")
     return t
+
+
+def expand_seeds(trials: list[Trial], seeds: list[int]) -> list[Trial]:
+    """Each trial on each of ``seeds``; a trial that names its seed (``:seed=S``) runs on that one only."""
+    out = []
+    for t in trials:
+        for s in ([t.seed] if t.seed != TRIAL_DEFAULTS["seed"] else seeds):
+            if (u := replace(t, seed=s)) not in out:
+                out.append(u)
+    return out
 
 
 def _study_cfg(cfg: SweepConfig) -> StudyConfig:
@@ -171,7 +192,7 @@ def cost(model: str, size: str, scenes, steps: int = 3) -> dict:
 
 def trial_train_config(tc, t: Trial):
     """The preset's training settings with the trial's rate, schedule and domain-loss options."""
-    return replace(tc, lr=t.lr, schedule=t.schedule, grl_max=t.grl_max, domain_weight=t.domain_weight)
+    return replace(tc, lr=t.lr, schedule=t.schedule, grl_max=t.grl_max, domain_weight=t.domain_weight, seed=t.seed)
 
 
 def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
@@ -251,7 +272,7 @@ def run_sweep(cfg: SweepConfig) -> Path:
         cd.val.save(data_dir / "val.npz")
         write_npz(data_dir / "labels.npz", {"domain": cd.domain, "labelled": cd.labelled})
     jobs = []
-    for t in cfg.trials:
+    for t in expand_seeds(cfg.trials, cfg.seeds):
         key = _trial_key(cfg, t, digests, tc)  # the preset's config: the trial's own options are in t.key()
         d = root / "trials" / t.model / f"{t.size}-{t.schedule}-lr{t.lr:g}-{_hash(key)}"
         jobs.append((t, d, key, trial_train_config(tc, t), data_dir))
@@ -281,7 +302,8 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
     cv_score = getattr(cv, metric)
     col = VAL_METRICS[metric]
     lines = [f"# Sweep: {cfg.study}, preset {cfg.preset}", "",
-             f"Trained like `source+target` cells (labelled share 1, seed 0) on {n_train} training windows; scored on "
+             f"Trained like `source+target` cells (labelled share 1, seed {', '.join(map(str, cfg.seeds))} unless a trial "
+             f"names its own) on {n_train} training windows; scored on "
              f"{n_val} validation windows of both domains after every epoch (no test window is used). Up to "
              f"{preset.epochs} epochs of {preset.steps_per_epoch} steps (batch 128), free-running, {precision} forward pass, "
              f"gradient-norm clip {preset.clip_grad_norm:g}; the best epoch by validation `{metric}`. Constant velocity on "
@@ -305,7 +327,7 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
         t = r["trial"]
         best = min(r["log"], key=lambda e: e[col]) if r["log"] else {"val_ade_m": float("nan")}
         curve = " ".join(f"{e[col]:.3f}" for e in r["log"])
-        opts = [f"{tag} {t.get(f, TRIAL_DEFAULTS[f]):g}" for tag, f in ADAPTATION_OPTIONS.items()
+        opts = [f"{tag} {t.get(f, TRIAL_DEFAULTS[f]):g}" for tag, f in ADAPTATION_OPTIONS.items() | {"seed": "seed"}.items()
                 if t.get(f, TRIAL_DEFAULTS[f]) != TRIAL_DEFAULTS[f]]
         last = r["log"][-1] if r["log"] else {}
         if "domain_balanced_acc" in last:
@@ -314,7 +336,20 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
         lines.append(f"| {name} | {t['size']} | {t['lr']:g} | {t['schedule']} | {r['best_val_m']:.3f} | "
                      f"{100 * (r['best_val_m'] / cv_score - 1):+.1f} % | {best['val_ade_m']:.3f} | {r['epochs']} | "
                      f"{r['wall_s']:.0f} | {curve} |")
+    groups: dict[str, list[dict]] = {}  # the trials of one configuration over its seeds
+    for r in results:
+        groups.setdefault(Trial(**{**TRIAL_DEFAULTS, **r["trial"], "seed": 0}).name(seed=False), []).append(r)
+    if any(len(g) > 1 for g in groups.values()):
+        lines += ["", f"## Across seeds (best validation {metric}, m)", "",
+                  "| trial | seeds | mean | std | min - max | vs constant velocity (mean) |", "|---|---|---|---|---|---|"]
+        for name, g in sorted(groups.items(), key=lambda kv: np.mean([r["best_val_m"] for r in kv[1]])):
+            v = np.array([r["best_val_m"] for r in g])
+            seeds = ", ".join(str(r["trial"].get("seed", 0)) for r in sorted(g, key=lambda r: r["trial"].get("seed", 0)))
+            lines.append(f"| {name} | {seeds} | {v.mean():.3f} | {v.std(ddof=1) if len(v) > 1 else float('nan'):.3f} | "
+                         f"{v.min():.3f} - {v.max():.3f} | {100 * (v.mean() / cv_score - 1):+.1f} % |")
     cmd = "study sweep " + cfg.study + f" --preset {cfg.preset}" + "".join(f" --ngsim {p}" for p in cfg.ngsim)
+    if cfg.seeds != [0]:
+        cmd += " --seeds " + ",".join(map(str, cfg.seeds))
     lines += ["", f"Command: `{cmd} --trials {','.join(t.name() for t in cfg.trials)}`", ""]
     tmp = root / "sweep.md.tmp"
     tmp.write_text("\n".join(lines))

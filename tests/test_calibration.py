@@ -442,6 +442,28 @@ def test_spacing_curve_selects_car_following_as_the_real_pairs():
     assert spacing_error(empty, c) == pytest.approx(1.5)  # every bin a full miss, medians and tails
 
 
+def test_matched_spacing_reads_the_relation_at_the_real_speeds():
+    from gen.spacing import FINE_BINS_MPS, SpacingCurve, matched_spacing, spacing_curve
+
+    rng = np.random.default_rng(0)
+    # one relation, spacing = 3 + 1.8 v, sampled at other speeds inside the 12-20 m/s bin:
+    # the real followers near 13 m/s, the simulated near 18 m/s, and both over 5-8 m/s
+    real_v = np.concatenate([rng.uniform(12.5, 14.0, 4000), rng.uniform(5.5, 7.5, 4000)])
+    sim_v = np.concatenate([rng.uniform(12.5, 19.5, 4000), rng.uniform(5.5, 7.5, 4000)])
+    real = spacing_curve(real_v, 3 + 1.8 * real_v, np.full(real_v.size, 2.0))
+    sim = spacing_curve(sim_v, 3 + 1.8 * sim_v, np.full(sim_v.size, 2.0))
+    assert len(real.fine_n) == len(FINE_BINS_MPS) and sum(real.fine_n) == real_v.size
+    assert sim.spacing_p50_m[3] > 1.15 * real.spacing_p50_m[3]  # the bin median is wide
+    m = matched_spacing(sim, real)
+    assert np.isnan(m[0][0]) and m[0][2] == 0.0 and np.isnan(m[2][0])  # no samples: no figure
+    for sm, rm, share in (m[1], m[3]):
+        assert sm == pytest.approx(rm, rel=0.01) and share == pytest.approx(1.0)
+    wide = spacing_curve(sim_v, 1.1 * (3 + 1.8 * sim_v), np.full(sim_v.size, 2.0))
+    assert matched_spacing(wide, real)[3][0] == pytest.approx(1.1 * m[3][1], rel=0.01)
+    old = {k: v for k, v in real.to_dict().items() if not k.startswith("fine")}  # a curve recorded without fine bins
+    assert np.isnan(matched_spacing(sim, SpacingCurve.from_dict(old))[1][0])
+
+
 def test_real_spacing_curve():
     from gen.spacing import pairs_curve
     import pandas as pd

@@ -33,6 +33,13 @@ def test_sweep_trials_cost_and_resume(tmp_path, capsys):
     js2 = json.loads((out / "sweep" / "sweep.json").read_text())
     assert js2["trials"] == js["trials"] and js2["costs"] == js["costs"]
     assert (out / "sweep" / "sweep.md").read_text().count("| lstm | h64 |") == 3
+    # more seeds: only the new seeds train, the page adds their mean and spread
+    assert main(["sweep", "cross-period", "--preset", "quick", "--trials", trials, "--seeds", "0,1", "--out", str(out)]) == 0
+    assert sorted(p.stat().st_mtime_ns for p in (out / "sweep" / "trials").rglob("model.pt"))[:2] == first
+    js3 = json.loads((out / "sweep" / "sweep.json").read_text())
+    assert sorted(r["trial"]["seed"] for r in js3["trials"]) == [0, 0, 1, 1]
+    md = (out / "sweep" / "sweep.md").read_text()
+    assert "## Across seeds" in md and md.count("| lstm:h64:0.001:cosine | 0, 1 |") == 1 and "--seeds 0,1" in md
 
 
 def test_an_adapted_trial_sets_its_domain_loss_and_keeps_other_keys():
@@ -49,3 +56,17 @@ def test_an_adapted_trial_sets_its_domain_loss_and_keeps_other_keys():
     plain = parse_trial("lstm:paper:1e-3:cosine")
     assert plain.key() == {"model": "lstm", "size": "paper", "lr": 1e-3, "schedule": "cosine"}
     assert t.key()["grl_max"] == 0.3 and Trial("gcn_transformer_da", "d64", 1e-3, "cosine", grl_max=0.3).key().get("domain_weight") is None
+
+
+def test_a_trial_seed_reaches_training_and_keeps_seed_zero_keys():
+    from model.train import TrainConfig
+    from study.sweep import expand_seeds, parse_trial, trial_train_config
+
+    t = parse_trial("lstm:paper:1e-3:cosine:seed=2")
+    assert t.seed == 2 and t.name() == "lstm:paper:0.001:cosine:seed=2" and parse_trial(t.name()) == t
+    assert t.name(seed=False) == "lstm:paper:0.001:cosine" and trial_train_config(TrainConfig(), t).seed == 2
+    plain = parse_trial("lstm:paper:1e-3:cosine")
+    assert "seed" not in plain.key() and t.key()["seed"] == 2
+    assert [u.seed for u in expand_seeds([plain, t], [0, 1])] == [0, 1, 2]  # a named seed is not expanded
+    with pytest.raises(ValueError, match="expected model:size"):
+        parse_trial("lstm:paper:1e-3:cosine:seed=x")
