@@ -1,6 +1,6 @@
 """Car-following models against the real road: one run per model (or driver variant) of a period,
-replayed or synthetic, each scored on the spacing-speed relation (per bin, and read at the real
-followers' speeds: :func:`gen.spacing.matched_spacing`), the waves, the field correlation
+replayed or synthetic, each scored on the spacing-speed relation (per bin; beside it, as a
+diagnosis, the relation read at the real followers' speeds, :func:`gen.spacing.matched_spacing`), the waves, the field correlation
 and the section figures; printed as one Markdown table.
 
     python bench/cf_models.py --macro DIR --pairs FILE [--location i80] [--period 0400-0415]
@@ -103,7 +103,7 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
 
 
 def row(r: dict) -> str:
-    from gen.spacing import matched_spacing
+    from gen.spacing import matched_cell, matched_spacing
 
     rel = lambda k: f"{100 * (r['macro'][k][0] - r['macro'][k][1]) / r['macro'][k][1]:+.0f}"  # noqa: E731
     ws, wr = r["wave"]
@@ -112,8 +112,7 @@ def row(r: dict) -> str:
         cs, rc, err = r["spacing"]
         cells.append(" / ".join(f"{a:.1f} ({100 * (a - b) / b:+.0f} %)" if a == a else "no samples"
                                 for a, b in zip(cs.spacing_p50_m, rc.spacing_p50_m)))
-        cells.append(" / ".join(f"{a:.1f} ({100 * (a - b) / b:+.0f} %)" if a == a else "-"
-                                for a, b, _ in matched_spacing(cs, rc)))
+        cells.append("; ".join(matched_cell(*m) for m in matched_spacing(cs, rc)))
         cells.append(f"{err:.3f}")
     cells += [f"{ws.speed_kmh:.1f} / {wr.speed_kmh:.1f}", f"{ws.peak_corr:.2f} / {wr.peak_corr:.2f}",
               f"{r['field_corr']:.2f}", f"{r['teleports']} / {r['collisions']}"]
@@ -141,7 +140,7 @@ def main(argv=None) -> int:
     head = ["variant", "speed / flow / density vs real (%)"]
     if a.pairs is not None:
         head += ["median spacing per bin 2-5 / 5-8 / 8-12 / 12-20 m/s (m, vs real)",
-                 "the same at the real speeds (m, vs real)", "spacing error"]
+                 "spacing at the real speeds per bin, sim / real (m; bins split by ;)", "spacing error"]
     head += ["wave speed km/h sim / real", "peak corr sim / real", "field corr", "teleports / collisions"]
     mode = "synthetic" if a.synthetic else f"replay ({a.control} control)"
     print(f"{a.location} {a.period}, {mode}, {a.minutes:g} min after the warm-up, seed {a.seed}\n")

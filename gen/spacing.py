@@ -19,8 +19,10 @@ The calibration term on the curve is :func:`gen.calibration.objective.spacing_er
 A bin's median moves with where inside the bin the followers drive as well as with how far they
 keep at a speed. Each curve also holds the median spacing of fine bins (:data:`FINE_BINS_MPS`,
 0.5 m/s wide), and :func:`matched_spacing` reads a simulated curve at the real speeds: per bin,
-the fine medians weighted by the real samples each fine bin holds, so the figure no longer
-depends on the simulated followers' speeds inside the bin.
+the fine medians weighted by the real samples each fine bin holds, over the fine bins both
+curves fill, with the share of the bin's real samples those cover. It is a diagnosis beside
+the bin medians (which stay the calibration's figure): it tells a spacing miss from a speed
+miss inside a bin, and it says nothing of the fine bins the simulated followers never fill.
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ FINE_BINS_MPS: tuple[tuple[float, float], ...] = tuple((2.0 + FINE_STEP_MPS * i,
                                                        for i in range(36))
 """Fine speed bins from 2 to 20 m/s (``lo < v <= hi``), for :func:`matched_spacing`."""
 
-MATCHED_MIN_SAMPLES = 20
-"""A fine bin counts in :func:`matched_spacing` only where both curves hold at least this many samples."""
+MATCHED_MIN_SAMPLES = 200
+"""A fine bin counts in :func:`matched_spacing` only where both curves hold at least this many
+samples (10 Hz rows: 20 vehicle-seconds)."""
 
 
 @dataclass(frozen=True)
@@ -123,11 +126,14 @@ def matched_spacing(sim: SpacingCurve, real: SpacingCurve,
     (:data:`FINE_BINS_MPS` inside the bin) averaged with the real curve's sample counts as
     weights, over the fine bins where both hold at least ``min_samples``, and the share of the
     bin's real samples those fine bins hold. ``sim_m`` is the simulated spacing-speed relation
-    read at the real followers' speeds; NaNs where no fine bin qualifies or a curve has no fine
-    bins."""
+    read at the real followers' speeds (a weighted mean of medians, so ``real_m`` differs from
+    the real bin median by up to ~2 %); NaNs, share 0, where no fine bin qualifies or a curve
+    has no fine bins of :data:`FINE_BINS_MPS` (a curve recorded without them)."""
+    if min_samples < 1:
+        raise ValueError(f"min_samples must be at least 1, not {min_samples}")
     out = []
     for lo, hi in real.bins:
-        if not sim.fine_n or not real.fine_n:
+        if len(sim.fine_n) != len(FINE_BINS_MPS) or len(real.fine_n) != len(FINE_BINS_MPS):
             out.append((float("nan"), float("nan"), 0.0))
             continue
         inside = [i for i, (a, b) in enumerate(FINE_BINS_MPS) if a >= lo - 1e-9 and b <= hi + 1e-9]
@@ -181,9 +187,19 @@ def table_curve(table: pd.DataFrame, bins=SPEED_BINS_MPS, **select) -> SpacingCu
                          bins)
 
 
+def matched_cell(sim_m: float, real_m: float, share: float) -> str:
+    """``sim / real (+x %)`` of a :func:`matched_spacing` bin, with ``, y % of the real samples``
+    where it covers less than 95 % of them; ``-`` where it covers none."""
+    if not (np.isfinite(sim_m) and np.isfinite(real_m)):
+        return "-"
+    cover = f", {100 * share:.0f} % of the real samples" if share < 0.95 else ""
+    return f"{sim_m:.1f} / {real_m:.1f} ({100 * (sim_m - real_m) / real_m:+.0f} %{cover})"
+
+
 def curve_rows(sim: SpacingCurve, real: SpacingCurve) -> list[str]:
     """Markdown table of a simulated against a real curve, one row per speed bin; the last column
-    is the median spacing read at the real speeds (:func:`matched_spacing`)."""
+    is the spacing read at the real speeds (:func:`matched_spacing`) with the share of the bin's
+    real samples it covers where that is below 95 %."""
     rows = ["| speed bin (m/s) | samples SUMO / real | median speed (m/s) SUMO / real | spacing p10 (m) SUMO / real "
             "| spacing p50 (m) SUMO / real | spacing p90 (m) SUMO / real | time headway p50 (s) SUMO / real "
             "| spacing at the real speeds (m) SUMO / real |", "|---|---|---|---|---|---|---|---|"]
@@ -192,12 +208,12 @@ def curve_rows(sim: SpacingCurve, real: SpacingCurve) -> list[str]:
     def rel(a, b):
         return f" ({100 * (a - b) / b:+.0f} %)" if np.isfinite(a) and np.isfinite(b) and b else ""
 
-    for i, ((lo, hi), (ms, mr, _)) in enumerate(zip(real.bins, matched_spacing(sim, real))):
+    for i, ((lo, hi), (ms, mr, share)) in enumerate(zip(real.bins, matched_spacing(sim, real))):
         def pair(k, fmt="{:.1f}", change=True):  # "-" for a bin without samples
             a, b = getattr(sim, k)[i], getattr(real, k)[i]
             return f"{show(a, fmt)} / {show(b, fmt)}{rel(a, b) if change else ''}"
 
         rows.append(f"| {lo:g}-{hi:g} | {sim.n[i]} / {real.n[i]} | {pair('speed_p50_mps', '{:.2f}', False)} | "
                     f"{pair('spacing_p10_m')} | {pair('spacing_p50_m')} | {pair('spacing_p90_m')} | "
-                    f"{pair('headway_p50_s', '{:.2f}')} | {show(ms)} / {show(mr)}{rel(ms, mr)} |")
+                    f"{pair('headway_p50_s', '{:.2f}')} | {matched_cell(ms, mr, share)} |")
     return rows

@@ -443,25 +443,45 @@ def test_spacing_curve_selects_car_following_as_the_real_pairs():
 
 
 def test_matched_spacing_reads_the_relation_at_the_real_speeds():
-    from gen.spacing import FINE_BINS_MPS, SpacingCurve, matched_spacing, spacing_curve
+    from gen.spacing import FINE_BINS_MPS, SpacingCurve, matched_cell, matched_spacing, spacing_curve
 
     rng = np.random.default_rng(0)
-    # one relation, spacing = 3 + 1.8 v, sampled at other speeds inside the 12-20 m/s bin:
-    # the real followers near 13 m/s, the simulated near 18 m/s, and both over 5-8 m/s
-    real_v = np.concatenate([rng.uniform(12.5, 14.0, 4000), rng.uniform(5.5, 7.5, 4000)])
-    sim_v = np.concatenate([rng.uniform(12.5, 19.5, 4000), rng.uniform(5.5, 7.5, 4000)])
-    real = spacing_curve(real_v, 3 + 1.8 * real_v, np.full(real_v.size, 2.0))
-    sim = spacing_curve(sim_v, 3 + 1.8 * sim_v, np.full(sim_v.size, 2.0))
+    rel = lambda v: 3 + 1.8 * v  # noqa: E731  (the real relation)
+    # inside 12-20 m/s the real followers crowd near 13 m/s (uneven counts), the simulated spread
+    # evenly to 19.5 m/s; both fill 5.5-7.5 m/s; only the real ones drive at 2-4 m/s
+    real_v = np.concatenate([rng.gamma(2.0, 0.6, 20000) + 12.5, rng.uniform(5.5, 7.5, 4000), rng.uniform(2.5, 4.0, 3000)])
+    real_v = real_v[real_v <= 20.0]
+    sim_v = np.concatenate([rng.uniform(12.5, 19.5, 20000), rng.uniform(5.5, 7.5, 4000), rng.uniform(4.0, 5.0, 3000)])
+    real = spacing_curve(real_v, rel(real_v), np.full(real_v.size, 2.0))
+    same = spacing_curve(sim_v, rel(sim_v), np.full(sim_v.size, 2.0))
     assert len(real.fine_n) == len(FINE_BINS_MPS) and sum(real.fine_n) == real_v.size
-    assert sim.spacing_p50_m[3] > 1.15 * real.spacing_p50_m[3]  # the bin median is wide
-    m = matched_spacing(sim, real)
-    assert np.isnan(m[0][0]) and m[0][2] == 0.0 and np.isnan(m[2][0])  # no samples: no figure
-    for sm, rm, share in (m[1], m[3]):
-        assert sm == pytest.approx(rm, rel=0.01) and share == pytest.approx(1.0)
-    wide = spacing_curve(sim_v, 1.1 * (3 + 1.8 * sim_v), np.full(sim_v.size, 2.0))
-    assert matched_spacing(wide, real)[3][0] == pytest.approx(1.1 * m[3][1], rel=0.01)
+    assert same.spacing_p50_m[3] > 1.15 * real.spacing_p50_m[3]  # the bin median is wide
+    m = matched_spacing(same, real)
+    assert np.isnan(m[2][0]) and m[2][2] == 0.0  # no samples in 8-12: no figure
+    for sm, rm, share in (m[1], m[3]):  # the same relation read at the real speeds: the same figure
+        assert sm == pytest.approx(rm, rel=0.01) and share > 0.95
+    assert m[1][2] == 1.0  # 5.5-7.5 m/s: every real sample in a fine bin both fill
+    top = [i for i in range(20, 36) if min(real.fine_n[i], same.fine_n[i]) >= 200]  # 12-20 m/s bins both fill
+    assert len(top) < 16 and m[3][1] == pytest.approx(np.average([real.fine_spacing_p50_m[i] for i in top],
+                                                                 weights=[real.fine_n[i] for i in top]))
+    # 2-5 m/s: the simulated followers fill only 4-5 m/s, the real ones 2.5-4 and none there: no figure
+    assert np.isnan(m[0][0]) and m[0][2] == 0.0 and matched_cell(*m[0]) == "-"
+    # a relation 20 % wide at 15-17 m/s only: weighted by the real followers, crowded near 13 m/s,
+    # the bin is wide by 20 % times their share there (the simulated followers' share is ~5 x theirs)
+    bent = np.where((sim_v > 15.0) & (sim_v <= 17.0), 1.2, 1.0) * rel(sim_v)
+    sm, rm, _ = matched_spacing(spacing_curve(sim_v, bent, np.full(sim_v.size, 2.0)), real)[3]
+    mid = [i for i in top if 15.0 <= FINE_BINS_MPS[i][0] < 17.0]
+    w_real = sum(real.fine_n[i] for i in mid) / sum(real.fine_n[i] for i in top)
+    w_sim = sum(same.fine_n[i] for i in mid) / sum(same.fine_n[i] for i in top)
+    assert w_sim > 3 * w_real and sm / rm - 1 == pytest.approx(0.2 * w_real, abs=0.004)
+    # the covered share: a simulated curve without followers at 12.5-14 m/s leaves most real samples out
+    gap = sim_v[(sim_v < 12.0) | (sim_v > 14.0)]
+    part = matched_spacing(spacing_curve(gap, rel(gap), np.full(gap.size, 2.0)), real)[3]
+    assert part[2] < 0.5 and "% of the real samples" in matched_cell(*part)
     old = {k: v for k, v in real.to_dict().items() if not k.startswith("fine")}  # a curve recorded without fine bins
-    assert np.isnan(matched_spacing(sim, SpacingCurve.from_dict(old))[1][0])
+    assert np.isnan(matched_spacing(same, SpacingCurve.from_dict(old))[1][0])
+    with pytest.raises(ValueError, match="min_samples"):
+        matched_spacing(same, real, min_samples=0)
 
 
 def test_real_spacing_curve():
