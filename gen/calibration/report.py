@@ -121,7 +121,11 @@ def plot_period(location, period, sim_f, real_f, out: Path, stem: str | None = N
 
 def plot_spacing(sim, real, out: Path) -> None:
     """``i80-0400-0415-spacing.png``: median spacing per speed bin with its 10-90th percentile
-    band, simulated against real (:class:`gen.spacing.SpacingCurve` s)."""
+    band, simulated against real (:class:`gen.spacing.SpacingCurve` s), and the medians of the
+    0.5 m/s fine bins holding at least :data:`gen.spacing.MATCHED_MIN_SAMPLES` samples (dotted),
+    the relation :func:`gen.spacing.matched_spacing` reads."""
+    from gen.spacing import FINE_BINS_MPS, MATCHED_MIN_SAMPLES
+
     import matplotlib
 
     matplotlib.use("Agg")
@@ -132,6 +136,10 @@ def plot_spacing(sim, real, out: Path) -> None:
         v = np.asarray(c.speed_p50_mps)
         ax.plot(v, c.spacing_p50_m, "o-", color=col, label=f"{lab}: median")
         ax.fill_between(v, c.spacing_p10_m, c.spacing_p90_m, color=col, alpha=0.2, label=f"{lab}: p10-p90")
+        if len(c.fine_n) == len(FINE_BINS_MPS):
+            keep = [i for i, n in enumerate(c.fine_n) if n >= MATCHED_MIN_SAMPLES]
+            ax.plot([sum(FINE_BINS_MPS[i]) / 2 for i in keep], [c.fine_spacing_p50_m[i] for i in keep], ":",
+                    color=col, lw=1.2, label=f"{lab}: median per 0.5 m/s")
     for lo, _ in real.bins[1:]:
         ax.axvline(lo, color="0.85", lw=0.8, zorder=0)
     ax.set_xlabel("follower speed (m/s; bin medians, bins 2-5-8-12-20)")
