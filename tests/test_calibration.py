@@ -212,7 +212,7 @@ def test_report_with_replays_waves_and_spacing(tmp_path, capsys):
                  "--warmup-s", "120", "--runs", str(tmp_path / "runs"), "--out", str(out), "--replay"]) == 0
     text = (out / "calibration.md").read_text()
     assert "| i80 0400-0415 | " in text and "Waves (" in text and "Spacing against speed" in text
-    assert "| 12-20 |" in text and "Replays (" in text and "field correlation |" in text
+    assert "| 12-20 |" in text and "Replays (" in text and "field correlation |" in text and "spacing at the real speeds" in text
     assert (tmp_path / "runs" / "i80-0400-0415-replay-s0" / "meta.json").exists()
     for name in ("i80-0400-0415-replay-spacetime.png", "i80-0400-0415-spacing.png"):
         assert (out / name).stat().st_size > 5000
