@@ -2,6 +2,11 @@
 files) against bare ``sumo`` on the same configuration without outputs, and against
 ``sumo --fcd-output`` to a file, in one script, printed as ratios. Target: <= 1.5 x bare sumo.
 
+``gen-scenes`` holds a 15-minute run's ~1.8 M-row table in memory several times over, so its time
+depends on what fresh memory costs the machine: the script also times, in fresh processes, the
+first write of 400 MB (a few hundredths of a second where pages are cheap; seconds on a virtual
+machine whose host backs guest memory lazily).
+
     python bench/gen_bench.py [--location i80] [--period congested] [--minutes 15]
 """
 
@@ -48,7 +53,16 @@ def main(argv=None) -> int:
     print(f"  sumo --fcd-output (XML)       {fcd_xml:7.2f} s   {fcd_xml / bare:.2f} x")
     print(f"  sumo --fcd-output (parquet)   {fcd_pq:7.2f} s   {fcd_pq / bare:.2f} x")
     print(f"  gen-scenes (everything)       {gen:7.2f} s   {gen / bare:.2f} x   (target <= 1.50 x)")
+    touch = [first_touch_s() for _ in range(3)]
+    print("  first write of 400 MB in a fresh process: " + ", ".join(f"{x:.2f} s" for x in touch))
     return 0
+
+
+def first_touch_s(mb: int = 400) -> float:
+    """Seconds a fresh Python process takes to write ``mb`` MB of new memory once."""
+    code = ("import time, numpy as np; t = time.perf_counter(); a = np.ones(%d); "
+            "print(time.perf_counter() - t)" % (mb * 2 ** 20 // 8))
+    return float(subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True).stdout)
 
 
 if __name__ == "__main__":

@@ -285,17 +285,17 @@ def fcd_to_table(fcd: pd.DataFrame, scenario: Scenario, flagged: set[str], state
                      fcd["vehicle_acceleration"].to_numpy(), fcd["vehicle_lane"].to_numpy(),
                      fcd["vehicle_type"].to_numpy(), scenario, flagged, state)
     n = len(cols["frame"])
-    df = pd.DataFrame({"location": categorical(site.name, n), "period": categorical(scenario.settings.period, n),
-                       **cols})
     vids, frame = cols["vehicle_id"].astype(np.int64), cols["frame"].astype(np.int64)
     order = np.argsort(vids * (int(frame.max(initial=0)) + 1) + frame, kind="stable")
-    df = df.iloc[order].reset_index(drop=True)
+    # the columns put in (vehicle, frame) order before the frame is built: one take per column
+    df = pd.DataFrame({"location": categorical(site.name, n), "period": categorical(scenario.settings.period, n),
+                       **{k: v[order] for k, v in cols.items()}})
     # lanes unknown to the site (none on the shipped networks) take the vehicle's lane before or after
     df["lane_id"] = _fill_within(df["lane_id"].to_numpy(), df["vehicle_id"].to_numpy())
     df = df.dropna(subset=["lane_id"])
     df["lane_id"] = df["lane_id"].to_numpy().astype(np.int8)
     table = conform(df)
-    return derive_leaders(table) if leaders else table
+    return derive_leaders(table, copy=False) if leaders else table  # the table is this call's own
 
 
 def _fill_within(values: np.ndarray, group: np.ndarray) -> np.ndarray:

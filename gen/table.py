@@ -96,9 +96,11 @@ def categorical(values: np.ndarray | str, n: int | None = None) -> pd.Categorica
     return pd.Categorical.from_codes(codes, [str(u) for u in uniq])
 
 
-def derive_leaders(df: pd.DataFrame) -> pd.DataFrame:
+def derive_leaders(df: pd.DataFrame, copy: bool = True) -> pd.DataFrame:
     """Fill preceding/following ids and headways from positions: per (location, period, frame,
-    lane), the next vehicle ahead by ``local_y_m`` is the leader. Vectorised: one two-key sort."""
+    lane), the next vehicle ahead by ``local_y_m`` is the leader. Vectorised: one two-key sort.
+    Returns a copy of ``df``; with ``copy`` false, ``df`` itself filled in (for a caller that
+    owns the frame: a 15-minute run's table is ~1.8 M rows)."""
     g = _group_key(df, ["location", "period", "frame", "lane_id"])
     y_all = df["local_y_m"].to_numpy(np.float64)
     order = np.lexsort((y_all, g))
@@ -117,7 +119,7 @@ def derive_leaders(df: pd.DataFrame) -> pd.DataFrame:
     sh[:-1] = np.where(same_next[:-1], y[1:] - y[:-1], np.nan)
     with np.errstate(divide="ignore", invalid="ignore"):
         th = np.where(v > 0.1, sh / v, np.nan)
-    out = df.copy()
+    out = df.copy() if copy else df
     inv = np.empty_like(order)
     inv[order] = np.arange(len(order))
     out["preceding_id"] = pre[inv]
