@@ -25,6 +25,9 @@ import sys
 import tempfile
 from pathlib import Path
 
+REPLAYED = {"main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps"}
+"""Settings a replay takes from the record (or opens), so a replay variant cannot set them."""
+
 DEFAULT_VARIANTS = ("IDM:IDM", "EIDM:EIDM", "Krauss:Krauss", "W99:W99:cc1=tau", "ACC:ACC")
 
 
@@ -44,10 +47,9 @@ def retype(route_file: Path, model: str, attrs: dict[str, str]) -> None:
     def fix(m: re.Match) -> str:
         tag = m.group(0).replace('carFollowModel="IDM"', f'carFollowModel="{model}"')
         if attrs and 'id="auto' in tag:
-            tau = re.search(r'tau="([^"]+)"', tag).group(1)
-            for k, v in attrs.items():
-                v = tau if v == "tau" else v
-                tag, n = re.subn(rf'\b{k}="[^"]*"', f'{k}="{v}"', tag)
+            for k, v in sorted(attrs.items(), key=lambda kv: kv[1] == "tau"):  # ``tau`` itself before its copies
+                v = re.search(r'\btau="([^"]+)"', tag).group(1) if v == "tau" else v
+                tag, n = re.subn(rf'\b{re.escape(k)}="[^"]*"', lambda _: f'{k}="{v}"', tag)
                 if not n:
                     tag = tag[:-2] + f' {k}="{v}"/>'
         return tag
@@ -71,7 +73,12 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
 
     site = get_site(a.location)
     settings = resolve_period(a.location, a.period)
-    params = {k: float(v) for k, v in attrs.items() if k in FITTED_PARAMS}
+    try:
+        params = {k: float(v) for k, v in attrs.items() if k in FITTED_PARAMS}
+    except ValueError:
+        raise SystemExit(f"--variant {name!r}: a calibrated parameter takes a number ({attrs})") from None
+    if not a.synthetic and (held := sorted(params.keys() & REPLAYED)):
+        raise SystemExit(f"--variant {name!r}: {', '.join(held)} would be replaced by the replay; give --synthetic")
     attrs = {k: v for k, v in attrs.items() if k not in FITTED_PARAMS}
     if params:
         settings = with_params(settings, params)

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gen.args import SEED_MAX
 from gen.executor import ExecutorSpec, cores, map_units, set_torch_threads
 from gen.output import write_npz
 from model import registry
@@ -49,8 +50,8 @@ class Trial:
     """The adapted model's final gradient-reversal weight (:attr:`model.train.TrainConfig.grl_max`)."""
     domain_weight: float = 1.0
     """The adapted model's domain-loss weight (:attr:`model.train.TrainConfig.domain_weight`)."""
-    seed: int = 0
-    """The training seed (:attr:`model.train.TrainConfig.seed`)."""
+    seed: int | None = None
+    """The training seed (:attr:`model.train.TrainConfig.seed`); None: each of the sweep's seeds."""
 
     def name(self, seed: bool = True) -> str:
         """``model:size:lr:schedule`` with the options that differ from their defaults (the seed
@@ -58,12 +59,17 @@ class Trial:
         extra = "".join(f":{tag}={getattr(self, f):g}" for tag, f in ADAPTATION_OPTIONS.items()
                         if getattr(self, f) != TRIAL_DEFAULTS[f])
         return f"{self.model}:{self.size}:{self.lr:g}:{self.schedule}{extra}" + (
-            f":seed={self.seed}" if seed and self.seed != TRIAL_DEFAULTS["seed"] else "")
+            f":seed={self.seed}" if seed and self.seed is not None else "")
 
     def key(self) -> dict:
-        """The trial as its result key holds it (options at their defaults left out, so the keys
-        of trials without them stay as they were)."""
-        return {k: v for k, v in asdict(self).items() if k not in TRIAL_DEFAULTS or v != TRIAL_DEFAULTS[k]}
+        """The trial as its result key holds it (options at their defaults left out, seed 0 or
+        none included, so the keys of trials without them stay as they were)."""
+        return {k: v for k, v in asdict(self).items()
+                if not (k in TRIAL_DEFAULTS and v == TRIAL_DEFAULTS[k]) and not (k == "seed" and v is None)}
+
+    def config(self) -> tuple:
+        """What the trial's seeds share: every field but the seed."""
+        return tuple(v for k, v in asdict(self).items() if k != "seed")
 
 
 ADAPTATION_OPTIONS = {"grl": "grl_max", "dw": "domain_weight"}
@@ -114,11 +120,14 @@ def parse_trial(text: str) -> Trial:
             tag, v = o.split("=")
             if tag == "seed":
                 extra["seed"] = int(v)
+                if not 0 <= extra["seed"] <= SEED_MAX:
+                    raise ValueError
             else:
                 extra[ADAPTATION_OPTIONS[tag]] = float(v)
         t = Trial(model, size, float(lr), schedule, **extra)
     except (ValueError, KeyError):
-        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W], e.g. lstm:paper:1e-3:cosine "
+        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W][:seed=S] (S in [0, {SEED_MAX}]), "
+                         "e.g. lstm:paper:1e-3:cosine "
                          "or gcn_transformer_da:standard:1e-3:cosine:grl=0.3:dw=0.1") from None
     if size not in registry.LADDER.get(model, {}):
         raise ValueError(f"trial {text!r}: model {model!r} has no size {size!r}; "
@@ -137,7 +146,7 @@ def expand_seeds(trials: list[Trial], seeds: list[int]) -> list[Trial]:
     """Each trial on each of ``seeds``; a trial that names its seed (``:seed=S``) runs on that one only."""
     out = []
     for t in trials:
-        for s in ([t.seed] if t.seed != TRIAL_DEFAULTS["seed"] else seeds):
+        for s in ([t.seed] if t.seed is not None else seeds):
             if (u := replace(t, seed=s)) not in out:
                 out.append(u)
     return out
@@ -192,7 +201,8 @@ def cost(model: str, size: str, scenes, steps: int = 3) -> dict:
 
 def trial_train_config(tc, t: Trial):
     """The preset's training settings with the trial's rate, schedule and domain-loss options."""
-    return replace(tc, lr=t.lr, schedule=t.schedule, grl_max=t.grl_max, domain_weight=t.domain_weight, seed=t.seed)
+    return replace(tc, lr=t.lr, schedule=t.schedule, grl_max=t.grl_max, domain_weight=t.domain_weight,
+                   seed=t.seed or 0)
 
 
 def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
@@ -327,7 +337,7 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
         t = r["trial"]
         best = min(r["log"], key=lambda e: e[col]) if r["log"] else {"val_ade_m": float("nan")}
         curve = " ".join(f"{e[col]:.3f}" for e in r["log"])
-        opts = [f"{tag} {t.get(f, TRIAL_DEFAULTS[f]):g}" for tag, f in ADAPTATION_OPTIONS.items() | {"seed": "seed"}.items()
+        opts = [f"{tag} {t.get(f, TRIAL_DEFAULTS[f]):g}" for tag, f in {**ADAPTATION_OPTIONS, "seed": "seed"}.items()
                 if t.get(f, TRIAL_DEFAULTS[f]) != TRIAL_DEFAULTS[f]]
         last = r["log"][-1] if r["log"] else {}
         if "domain_balanced_acc" in last:
@@ -336,16 +346,21 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
         lines.append(f"| {name} | {t['size']} | {t['lr']:g} | {t['schedule']} | {r['best_val_m']:.3f} | "
                      f"{100 * (r['best_val_m'] / cv_score - 1):+.1f} % | {best['val_ade_m']:.3f} | {r['epochs']} | "
                      f"{r['wall_s']:.0f} | {curve} |")
-    groups: dict[str, list[dict]] = {}  # the trials of one configuration over its seeds
+    groups: dict[tuple, list[dict]] = {}  # the trials of one configuration over its seeds
     for r in results:
-        groups.setdefault(Trial(**{**TRIAL_DEFAULTS, **r["trial"], "seed": 0}).name(seed=False), []).append(r)
+        groups.setdefault(Trial(**{**TRIAL_DEFAULTS, **r["trial"]}).config(), []).append(r)
     if any(len(g) > 1 for g in groups.values()):
         lines += ["", f"## Across seeds (best validation {metric}, m)", "",
                   "| trial | seeds | mean | std | min - max | vs constant velocity (mean) |", "|---|---|---|---|---|---|"]
-        for name, g in sorted(groups.items(), key=lambda kv: np.mean([r["best_val_m"] for r in kv[1]])):
+        def mean(g):  # NaN figures last
+            m = float(np.mean([r["best_val_m"] for r in g]))
+            return (m != m, m)
+
+        for g in sorted(groups.values(), key=mean):
+            name = Trial(**{**TRIAL_DEFAULTS, **g[0]["trial"]}).name(seed=False)
             v = np.array([r["best_val_m"] for r in g])
             seeds = ", ".join(str(r["trial"].get("seed", 0)) for r in sorted(g, key=lambda r: r["trial"].get("seed", 0)))
-            lines.append(f"| {name} | {seeds} | {v.mean():.3f} | {v.std(ddof=1) if len(v) > 1 else float('nan'):.3f} | "
+            lines.append(f"| {name} | {seeds} | {v.mean():.3f} | {f'{v.std(ddof=1):.3f}' if len(v) > 1 else '-'} | "
                          f"{v.min():.3f} - {v.max():.3f} | {100 * (v.mean() / cv_score - 1):+.1f} % |")
     cmd = "study sweep " + cfg.study + f" --preset {cfg.preset}" + "".join(f" --ngsim {p}" for p in cfg.ngsim)
     if cfg.seeds != [0]:

@@ -68,5 +68,10 @@ def test_a_trial_seed_reaches_training_and_keeps_seed_zero_keys():
     plain = parse_trial("lstm:paper:1e-3:cosine")
     assert "seed" not in plain.key() and t.key()["seed"] == 2
     assert [u.seed for u in expand_seeds([plain, t], [0, 1])] == [0, 1, 2]  # a named seed is not expanded
-    with pytest.raises(ValueError, match="expected model:size"):
-        parse_trial("lstm:paper:1e-3:cosine:seed=x")
+    zero = parse_trial("lstm:paper:1e-3:cosine:seed=0")
+    assert [u.seed for u in expand_seeds([zero], [1, 2])] == [0] and zero.name().endswith(":seed=0")
+    assert zero.key() == plain.key() == expand_seeds([plain], [0])[0].key()  # seed 0 trains as before: one key
+    assert trial_train_config(TrainConfig(), plain).seed == 0
+    for bad in ("seed=x", "seed=-1", "seed=99999999999"):
+        with pytest.raises(ValueError, match="expected model:size"):
+            parse_trial("lstm:paper:1e-3:cosine:" + bad)

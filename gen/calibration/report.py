@@ -137,9 +137,9 @@ def plot_spacing(sim, real, out: Path) -> None:
         ax.plot(v, c.spacing_p50_m, "o-", color=col, label=f"{lab}: median")
         ax.fill_between(v, c.spacing_p10_m, c.spacing_p90_m, color=col, alpha=0.2, label=f"{lab}: p10-p90")
         if len(c.fine_n) == len(FINE_BINS_MPS):
-            keep = [i for i, n in enumerate(c.fine_n) if n >= MATCHED_MIN_SAMPLES]
-            ax.plot([sum(FINE_BINS_MPS[i]) / 2 for i in keep], [c.fine_spacing_p50_m[i] for i in keep], ":",
-                    color=col, lw=1.2, label=f"{lab}: median per 0.5 m/s")
+            fine = [c.fine_spacing_p50_m[i] if n >= MATCHED_MIN_SAMPLES else np.nan for i, n in enumerate(c.fine_n)]
+            ax.plot([sum(b) / 2 for b in FINE_BINS_MPS], fine, ":", color=col, lw=1.2,  # gaps where a fine bin is thin
+                    label=f"{lab}: median per 0.5 m/s")
     for lo, _ in real.bins[1:]:
         ax.axvline(lo, color="0.85", lw=0.8, zorder=0)
     ax.set_xlabel("follower speed (m/s; bin medians, bins 2-5-8-12-20)")
