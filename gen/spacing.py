@@ -111,13 +111,17 @@ def spacing_curve(speed_mps, spacing_m, headway_s, bins=SPEED_BINS_MPS) -> Spaci
         cols["spacing_p50_m"].append(float(p50))
         cols["spacing_p90_m"].append(float(p90))
         cols["headway_p50_s"].append(float(np.median(h[m])))
-    fine_n, fine_p50 = [], []
-    for lo, hi in FINE_BINS_MPS:
-        m = (v > lo) & (v <= hi)
-        fine_n.append(int(m.sum()))
-        fine_p50.append(float(np.median(s[m])) if m.any() else float("nan"))
+    # fine bins in one pass: each sample's bin (edges[i] < v <= edges[i + 1]), samples grouped by it
+    edges = np.array([FINE_BINS_MPS[0][0]] + [hi for _, hi in FINE_BINS_MPS])
+    fine = np.searchsorted(edges, v, side="left") - 1
+    inside = (fine >= 0) & (fine < len(FINE_BINS_MPS))
+    fine, fs = fine[inside], s[inside]
+    order = np.argsort(fine, kind="stable")
+    fine_n = np.bincount(fine, minlength=len(FINE_BINS_MPS))
+    groups = np.split(fs[order], np.cumsum(fine_n)[:-1])
+    fine_p50 = tuple(float(np.median(g)) if len(g) else float("nan") for g in groups)
     return SpacingCurve(bins=tuple(tuple(map(float, b)) for b in bins), **{k: tuple(x) for k, x in cols.items()},
-                        fine_n=tuple(fine_n), fine_spacing_p50_m=tuple(fine_p50))
+                        fine_n=tuple(int(n) for n in fine_n), fine_spacing_p50_m=fine_p50)
 
 
 def matched_spacing(sim: SpacingCurve, real: SpacingCurve,
@@ -131,11 +135,10 @@ def matched_spacing(sim: SpacingCurve, real: SpacingCurve,
     has no fine bins of :data:`FINE_BINS_MPS` (a curve recorded without them)."""
     if min_samples < 1:
         raise ValueError(f"min_samples must be at least 1, not {min_samples}")
+    if len(sim.fine_n) != len(FINE_BINS_MPS) or len(real.fine_n) != len(FINE_BINS_MPS):
+        return tuple((float("nan"), float("nan"), 0.0) for _ in real.bins)
     out = []
     for lo, hi in real.bins:
-        if len(sim.fine_n) != len(FINE_BINS_MPS) or len(real.fine_n) != len(FINE_BINS_MPS):
-            out.append((float("nan"), float("nan"), 0.0))
-            continue
         inside = [i for i, (a, b) in enumerate(FINE_BINS_MPS) if a >= lo - 1e-9 and b <= hi + 1e-9]
         use = [i for i in inside if sim.fine_n[i] >= min_samples and real.fine_n[i] >= min_samples]
         w = np.array([real.fine_n[i] for i in use], np.float64)
