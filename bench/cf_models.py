@@ -4,7 +4,7 @@ diagnosis, the relation read at the real followers' speeds, :func:`gen.spacing.m
 and the section figures; printed as one Markdown table.
 
     python bench/cf_models.py --macro DIR --pairs FILE [--location i80] [--period 0400-0415]
-        [--minutes 5] [--seed 0] [--synthetic | --control sign|vehicles] [--variant NAME:MODEL[:KEY=VALUE,...]] ...
+        [--minutes 5] [--seed 0] [--synthetic | --control sign|track|vehicles] [--variant NAME:MODEL[:KEY=VALUE,...]] ...
 
 A variant runs the period's preset drivers (their per-driver ``tau``, ``minGap``, ``accel`` and
 ``decel``) under SUMO car-following model MODEL (``IDM``, ``EIDM``, ``Krauss``, ``W99``, ``ACC``,
@@ -127,6 +127,8 @@ def row(r: dict) -> str:
 
 
 def main(argv=None) -> int:
+    from sumo_scenarios.replay import CONTROLS
+
     p = argparse.ArgumentParser(prog="cf_models", description=__doc__.split("\n\n")[0])
     p.add_argument("--macro", type=Path, required=True, metavar="DIR",
                    help="folder of the real NGSIM_*_Data.txt.gz fields")
@@ -138,7 +140,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--synthetic", action="store_true",
                    help="stationary demand and the preset's bottleneck, not a replay")
-    p.add_argument("--control", choices=("sign", "vehicles"), default="sign",
+    p.add_argument("--control", choices=CONTROLS, default=CONTROLS[0],
                    help="how a replay imposes the speed at the section's end (default %(default)s)")
     p.add_argument("--variant", action="append", default=None, metavar="NAME:MODEL[:KEY=VALUE,...]",
                    help=f"a run to make (repeatable; default {' '.join(DEFAULT_VARIANTS)})")

@@ -2,7 +2,7 @@
 
     gen-scenes [--location i80|us101] [--period P | --congestion LEVEL] [--minutes M] [--seed S]
                [--replications R] [--workers W] [--executor local|ray[:ADDRESS]] [--ngsim-txt] [--out DIR]
-               [--overwrite] [--replay --macro DIR]
+               [--overwrite] [--replay --macro DIR [--replay-control track|sign|vehicles]]
 
 Writes ``trajectories.parquet`` (the canonical table), ``scenes.npz`` (load with
 ``gen.load_scenes``), ``meta.json`` and, with ``--ngsim-txt``, ``trajectories.txt`` in NGSIM's raw
@@ -32,6 +32,7 @@ from gen.output import clean_stale
 from gen.scenes import WindowConfig
 from gen.simulate import RunSpec, preflight, run_one
 from sumo_scenarios.periods import congestion_settings, resolve_period
+from sumo_scenarios.replay import CONTROLS
 from sumo_scenarios.sites import SITES, get_site
 
 def build_parser() -> argparse.ArgumentParser:
@@ -67,6 +68,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "section's end every 5 s, read from the real fields in --macro (default: off, stationary demand)")
     p.add_argument("--macro", type=Path, default=None, metavar="DIR",
                    help="folder of the real NGSIM_*_Data.txt.gz fields that --replay reads (default: none)")
+    p.add_argument("--replay-control", choices=CONTROLS, default=None,
+                   help="how --replay imposes the speed at the section's end: track (a sign on the stretch "
+                        "downstream that follows the replayed speed by what the vehicles there drive), sign (a "
+                        "sign showing the replayed speed, which plain sumo also runs), vehicles (each vehicle "
+                        f"there set to it) (default {CONTROLS[0]})")
     return p
 
 
@@ -79,6 +85,8 @@ def _main(argv: list[str] | None) -> int:
         raise UsageError("argument --replay: needs --macro DIR, the folder of the real NGSIM_*_Data.txt.gz fields")
     if args.macro is not None and not args.replay:
         raise UsageError("argument --macro: is read only with --replay")
+    if args.replay_control is not None and not args.replay:
+        raise UsageError("argument --replay-control: is read only with --replay")
     if args.congestion is not None:
         settings = congestion_settings(args.location, args.congestion)
     else:
@@ -101,7 +109,7 @@ def _main(argv: list[str] | None) -> int:
         RunSpec(args.location, None if args.congestion is not None else (args.period or "congested"),
                 args.congestion, args.minutes, s, o, args.ngsim_txt, window,
                 progress=bars, warmup_s=args.warmup_s, overwrite=args.overwrite,
-                replay=args.macro if args.replay else None)
+                replay=args.macro if args.replay else None, replay_control=args.replay_control)
         for s, o in zip(seeds, outs)
     ]
     for spec in specs:  # every run checked before the first starts

@@ -49,6 +49,9 @@ class RunSpec:
     replay: Path | None = None
     """Folder of the real NGSIM fields whose recorded boundaries the run replays
     (:func:`gen.replay.read_replay`); None: stationary demand and the period's bottleneck."""
+    replay_control: str | None = None
+    """How the replay imposes the speed at the section's end (one of
+    :data:`sumo_scenarios.replay.CONTROLS`); None: the :class:`~sumo_scenarios.replay.Replay` default."""
 
     def settings(self):
         if self.congestion is not None:
@@ -67,7 +70,8 @@ class RunSpec:
             return None
         from gen.replay import read_replay
 
-        return read_replay(self.replay, self.location, self.settings().period)
+        r = read_replay(self.replay, self.location, self.settings().period)
+        return r if self.replay_control is None else dataclasses.replace(r, control=self.replay_control)
 
     def key(self) -> str:
         from sumo_scenarios.build import NETWORK_VERSION
@@ -94,6 +98,8 @@ class RunSpec:
             raise ValueError(f"--seed must be a whole number in [0, {SEED_MAX}] (SUMO's 32-bit seed), got {self.seed}")
         if self.replay is not None:
             self._validate_replay()
+        elif self.replay_control is not None:
+            raise ValueError("--replay-control: is read only with --replay")
         span_s = self.window.history_s + self.window.future_s
         if self.minutes * 60 < span_s:
             raise ValueError(f"--minutes {self.minutes:g}: {self.minutes * 60:g} s of recording is shorter than one scene "
@@ -103,8 +109,12 @@ class RunSpec:
     def _validate_replay(self) -> None:
         from gen.macro import macro_files
 
+        from sumo_scenarios.replay import CONTROLS
+
         if self.congestion is not None:
             raise ValueError("--replay replays a recorded period (--period); it does not take --congestion")
+        if self.replay_control is not None and self.replay_control not in CONTROLS:
+            raise ValueError(f"--replay-control {self.replay_control!r}: not one of {', '.join(CONTROLS)}")
         period = self.settings().period
         d = Path(self.replay)
         if not d.is_dir():
@@ -201,7 +211,9 @@ def run_one(spec: RunSpec) -> dict:
             "step_length_s": 0.1,
             "sumo_config": "scenario/site.sumocfg",
             "settings": settings.to_dict(),
-            **({"replay": {"macro": str(spec.replay), **replay.to_dict()}} if replay is not None else {}),
+            **({"replay": {"macro": str(spec.replay), **replay.to_dict(),
+                           **({"sign_shown": stats.sign_shown} if stats.sign_shown else {})}}
+               if replay is not None else {}),
             "window": asdict(spec.window),
             "versions": versions(),
             "counts": {

@@ -2,7 +2,8 @@
 
 SUMO itself writes the floating-car data (parquet, restricted to the section's edges and junctions)
 while libsumo steps the simulation at 0.1 s and notes every vehicle that teleports or collides
-(and, in a replay, imposes the recorded speed at the section's end: :class:`EndSpeedControl`);
+(and, in a replay, imposes the recorded speed at the section's end: :class:`EndSpeedControl`,
+:class:`EndSpeedTracker`);
 :func:`fcd_to_table` is the adapter from SUMO's frame (straight network along +x, left road edge at
 y = 0) to NGSIM's coordinates. Letting SUMO write the rows keeps the per-step Python work to two
 calls, which is what lets a run cost little more than bare ``sumo``.
@@ -36,6 +37,9 @@ class RunStats:
     collisions: int = 0
     emergency_braking: int = 0
     waiting_to_insert: int = 0
+    sign_shown: list[tuple[float, float]] = field(default_factory=list)
+    """A replay's tracking sign (control ``"track"``): (simulation time s, speed shown m/s) of
+    every step; empty otherwise. Not a count: kept out of :meth:`to_dict`."""
 
     def to_dict(self) -> dict:
         return {
@@ -98,7 +102,7 @@ def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Ru
                 bar = tqdm(total=int(scenario.end_s), unit="sim s", desc=f"{scenario.site.name} {scenario.settings.period} s{scenario.seed}", leave=False)
             steps = int(round(scenario.end_s / 0.1))
             sim = libsumo.simulation
-            control = EndSpeedControl(scenario) if _controls_vehicles(scenario) else None
+            control = end_control(scenario)
             for k in range(steps):
                 sim.step()
                 if control is not None and k % CONTROL_EVERY == CONTROL_EVERY - 1:
@@ -115,6 +119,8 @@ def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Ru
             if bar is not None:
                 bar.close()  # cleared before an error or interrupt message is printed
             libsumo.close()
+        if isinstance(control, EndSpeedTracker):
+            stats.sign_shown = control.shown
         _read_statistics(stats_file, stats)
     return stats
 
@@ -123,8 +129,13 @@ CONTROL_EVERY = 10
 """Steps between two updates of a replay's end-speed control (1 s at 0.1 s steps)."""
 
 
-def _controls_vehicles(scenario: Scenario) -> bool:
-    return scenario.replay is not None and scenario.replay.control == "vehicles"
+def end_control(scenario: Scenario) -> "EndSpeedControl | EndSpeedTracker | None":
+    """The control libsumo applies while it steps ``scenario``: none outside a replay and for a
+    replay's ``"sign"`` (SUMO runs its sign file itself)."""
+    rp = scenario.replay
+    if rp is None or rp.control == "sign":
+        return None
+    return EndSpeedControl(scenario) if rp.control == "vehicles" else EndSpeedTracker(scenario)
 
 
 class EndSpeedControl:
@@ -161,6 +172,62 @@ class EndSpeedControl:
             except libsumo.TraCIException:  # it has left the network
                 pass
         self.held = here
+
+
+class EndSpeedTracker:
+    """A replay's sign on the stretch downstream of the section that follows the replayed speed
+    by what the vehicles there drive (:class:`sumo_scenarios.replay.Replay`, control ``"track"``).
+
+    A sign lowers the drivers' desired speed, and IDM drivers run well below a low desired speed
+    (the sqrt(1 - (v/v0)^delta) term), so a sign showing the replayed speed leaves the stretch
+    slower than the road was. The tracker shows the replayed speed times a ratio instead, and at
+    the end of each of the replay's speed steps it moves the ratio by ``GAIN`` of the log of
+    replayed over measured speed (the vehicle-weighted mean speed on the stretch, sampled every
+    second of the step), within ``RATIO_RANGE``; the sign stays between the replay's lowest speed
+    and the stretch's speed limit. The measure is the stretch downstream of the section, never the
+    section itself."""
+
+    GAIN = 0.3
+    """Share of the log speed error the ratio takes per speed step."""
+    RATIO_RANGE = (0.5, 5.0)
+    """Lowest and highest ratio of the sign's speed to the replayed one."""
+
+    def __init__(self, scenario: Scenario):
+        rp = scenario.replay
+        self.edge = rp.speed_edge
+        self.min_speed = rp.min_speed_mps
+        self.steps = rp.sign_steps(scenario.settings.warmup_s, scenario.end_s)  # (time s, m/s)
+        self.next = 0
+        self.ratio = 1.0
+        self.target: float | None = None
+        self.limit: float | None = None
+        self.v_sum = 0.0
+        self.n = 0
+        self.shown: list[tuple[float, float]] = []
+        """(simulation time s, speed shown m/s) of every step of the sign."""
+
+    def apply(self, t_s: float) -> None:
+        """Sample the stretch's speed and bring the sign up to simulation time ``t_s``."""
+        import libsumo
+
+        if self.limit is None:
+            self.limit = max(libsumo.lane.getMaxSpeed(f"{self.edge}_{i}")
+                             for i in range(libsumo.edge.getLaneNumber(self.edge)))
+        n = libsumo.edge.getLastStepVehicleNumber(self.edge)
+        if n:
+            self.v_sum += n * libsumo.edge.getLastStepMeanSpeed(self.edge)
+            self.n += n
+        while self.next < len(self.steps) and self.steps[self.next][0] <= t_s + 1e-9:
+            if self.target is not None and self.n:
+                measured = max(self.v_sum / self.n, 0.1)
+                lo, hi = self.RATIO_RANGE
+                self.ratio = min(hi, max(lo, self.ratio * (self.target / measured) ** self.GAIN))
+            self.v_sum, self.n = 0.0, 0
+            t, self.target = self.steps[self.next]
+            self.next += 1
+            shown = min(self.limit, max(self.min_speed, self.target * self.ratio))
+            libsumo.edge.setMaxSpeed(self.edge, shown)
+            self.shown.append((t, round(shown, 3)))
 
 
 def _read_statistics(path: Path, stats: RunStats) -> None:

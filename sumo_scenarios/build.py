@@ -6,9 +6,8 @@ built by ``netconvert`` (found through ``sumolib.checkBinary`` inside the ``ecli
 driver types drawn with the run's seed and Poisson flows per lane and ramp, and a ``.sumocfg`` ties
 them together. The same site, period and seed always give the same files. A replayed period
 (:class:`sumo_scenarios.replay.Replay`) gets flows per minute instead of stationary ones, and with
-its default ``sign`` control a variable speed sign file (``site.add.xml``) on the stretch
-downstream of the section (its ``vehicles`` control sets the vehicles' speeds while the run is
-stepped instead).
+its ``sign`` control a variable speed sign file (``site.add.xml``) on the stretch downstream of
+the section (its ``track`` and ``vehicles`` controls act while libsumo steps the run instead).
 """
 
 from __future__ import annotations
@@ -187,8 +186,30 @@ def driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
     return [dict(t) for t in _driver_types(settings, seed)]
 
 
+def _strata(d, seed: int) -> dict[str, np.ndarray]:
+    """The stratified autos' length, minGap, tau, accel and decel (``DriverDistribution.stratified``):
+    the midpoints of ``n_types`` equal-probability strata of each distribution (clipped as the
+    random draw is), each parameter's in an order drawn with ``seed``."""
+    from statistics import NormalDist
+
+    n = d.n_types
+    rng = np.random.default_rng([seed, 104729])
+    mid = np.array([NormalDist().inv_cdf((k + 0.5) / n) for k in range(n)])
+
+    def z() -> np.ndarray:
+        return mid[rng.permutation(n)]
+
+    def lognormal(spec) -> np.ndarray:
+        median, sd, lo, hi = spec
+        return np.clip(median * np.exp(sd * z()), lo, hi)
+
+    return {"length": np.clip(4.57 + 0.64 * z(), 3.4, 6.2), "minGap": lognormal(d.min_gap_m), "tau": lognormal(d.tau_s),
+            "accel": lognormal(d.accel_mps2), "decel": lognormal(d.decel_mps2)}
+
+
 def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
-    """vType attribute dicts drawn from the period's driver distribution with ``seed``.
+    """vType attribute dicts drawn from the period's driver distribution with ``seed`` (the autos'
+    length and IDM terms stratified where the distribution says so: :func:`_strata`).
 
     Type ids start with the NGSIM class name (``auto``, ``truck``, ``moto``), which the recorder
     maps to NGSIM's ``v_Class`` codes 2, 3 and 1.
@@ -197,6 +218,7 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
     d = settings.drivers
     sf_mean, sf_sd = d.speed_factor
     auto_share = 1.0 - settings.truck_share - settings.moto_share
+    strata = _strata(d, seed) if d.stratified else {}
     types = []
     for k in range(d.n_types):
         types.append({
@@ -209,6 +231,7 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
             "speedFactor": f"normc({sf_mean},{sf_sd},0.5,1.5)",
             "probability": f"{auto_share / d.n_types:.6f}",
         })
+        types[-1].update({key: f"{v[k]:.2f}" for key, v in strata.items()})
         if d.lc_keep_right is not None:
             types[-1]["lcKeepRight"] = f"{d.lc_keep_right:.2f}"
         if d.lc_strategic is not None:
@@ -384,8 +407,8 @@ def build_scenario(
         routes = write_replay_routes(site, settings, seed, end_s, replay, directory / "site.rou.xml")
         if replay.control == "sign":
             add = write_speed_signs(site, settings, replay, end_s, directory / "site.add.xml")
-        elif replay.control != "vehicles":
-            raise ValueError(f"replay control {replay.control!r}: not 'vehicles' or 'sign'")
+        elif replay.control not in ("vehicles", "track"):
+            raise ValueError(f"replay control {replay.control!r}: not 'sign', 'track' or 'vehicles'")
     additional = f'\n    <additional-files value="{add.name}"/>' if add is not None else ""
     sel = directory / "section_edges.txt"
     sel.write_text("".join(f"edge:{e}\n" for e in site.section_edges()))

@@ -53,6 +53,12 @@ class DriverDistribution:
     """IDM acceleration exponent delta of every auto (SUMO's ``delta``, default 4). The
     equilibrium spacing is L + (s0 + vT) / sqrt(1 - (v/v0)^delta): with delta 4 and v0 near the
     limit it is a straight line of slope T; a lower delta bends it upward with speed."""
+    stratified: bool = False
+    """Draw the autos' length, s0, T, a and b at the midpoints of ``n_types`` equal-probability
+    strata of each distribution (each parameter's values paired with the others' by a permutation
+    drawn with the seed) instead of independently at random. With 24 random types the drawn mean
+    T moves by ~0.1 s from seed to seed (seeds 0-5: 1.11-1.36 s at a median of 1.13 s), and the
+    section's speed with it; stratified, every seed holds the same values of each parameter."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +106,8 @@ class PeriodSettings:
         d = dataclasses.asdict(self)
         if d["drivers"]["idm_delta"] == DriverDistribution.idm_delta:
             del d["drivers"]["idm_delta"]
+        if not d["drivers"]["stratified"]:
+            del d["drivers"]["stratified"]
         return d
 
 
@@ -139,7 +147,8 @@ parameters (:data:`FITTED_PARAMS`), applied on top of :data:`FIRST_SETTINGS` by 
 
 
 FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
-                 "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic", "idm_delta")
+                 "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic", "idm_delta",
+                 "stratified")
 """Every parameter :func:`with_params` reads (what a calibration trial may set)."""
 
 
@@ -147,8 +156,9 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     """``base`` with calibrated parameters replaced: demand, on-ramp demand, off-ramp share, bottleneck lanes and
     speed, median time headway (``tau_s``), the log-spread of the time headway (``tau_sd``), the
     median jam distance (``min_gap_m``), the HOV share (``hov_share``) and the lane-change
-    eagerness (``lc_speed_gain`` median, ``lc_keep_right``, ``lc_strategic``) and the IDM
-    acceleration exponent (``idm_delta``). Absent keys keep ``base``'s."""
+    eagerness (``lc_speed_gain`` median, ``lc_keep_right``, ``lc_strategic``), the IDM
+    acceleration exponent (``idm_delta``) and the stratified driver draw (``stratified``, 0 or 1).
+    Absent keys keep ``base``'s."""
     d = base.drivers
     tau = d.tau_s
     tau = (float(params.get("tau_s", tau[0])), float(params.get("tau_sd", tau[1]))) + tuple(tau[2:])
@@ -156,6 +166,8 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     gap = (float(params.get("min_gap_m", gap[0])),) + tuple(gap[1:])
     gain = (float(params.get("lc_speed_gain", d.lc_speed_gain[0])), d.lc_speed_gain[1])
     lc = {k: float(params[k]) for k in ("lc_keep_right", "lc_strategic", "idm_delta") if k in params}
+    if "stratified" in params:
+        lc["stratified"] = bool(params["stratified"])
     drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap, lc_speed_gain=gain, **lc)
     return dataclasses.replace(
         base, main_vph=float(params.get("main_vph", base.main_vph)),

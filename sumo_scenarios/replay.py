@@ -9,8 +9,10 @@ and a constant bottleneck (:func:`sumo_scenarios.build.build_scenario` writes it
 - **ramps**: the on-ramp entries and off-ramp exits per minute, where the site has the ramp;
 - **downstream**: the speed at the section's end every ``speed_step_s``, imposed on the stretch
   just downstream of the section (``speed_edge``), with the bottleneck opened (all lanes at the
-  site's speed limit). ``control`` says how: ``"sign"`` (the default) writes a SUMO variable speed
-  sign on its lanes, which plain ``sumo`` runs as libsumo does; it lowers the drivers' desired
+  site's speed limit). ``control`` says how. ``"track"`` (the default) is a sign on its lanes that
+  libsumo moves so that the vehicles there drive the replayed speed
+  (:class:`gen.sumo_run.EndSpeedTracker`). ``"sign"`` writes a SUMO variable speed sign showing
+  the replayed speed, which plain ``sumo`` runs as libsumo does; it lowers the drivers' desired
   speed, and IDM drivers below a low desired speed keep wider gaps and drive slower than the sign
   (with the shipped drivers the section's end runs at 0.53-0.58 of the replayed speed).
   ``"vehicles"`` instead sets the speed of every vehicle on that stretch while libsumo steps the
@@ -29,6 +31,10 @@ from __future__ import annotations
 import hashlib
 import json
 from dataclasses import asdict, dataclass
+
+
+CONTROLS = ("track", "sign", "vehicles")
+"""How a replay imposes the speed at the section's end (:attr:`Replay.control`; the first is the default)."""
 
 
 @dataclass(frozen=True)
@@ -56,9 +62,10 @@ class Replay:
     the section's upstream edge)."""
     speed_edge: str = "down"
     """Edge whose lanes carry the variable speed sign."""
-    control: str = "sign"
-    """How the end speed is imposed: ``"sign"`` (a variable speed sign on the lanes of
-    ``speed_edge``) or ``"vehicles"`` (libsumo sets the speed of each vehicle on it)."""
+    control: str = CONTROLS[0]
+    """How the end speed is imposed: ``"track"`` (a sign on the lanes of ``speed_edge`` that libsumo
+    moves until the vehicles there drive the replayed speed), ``"sign"`` (a variable speed sign
+    showing it) or ``"vehicles"`` (libsumo sets the speed of each vehicle on it)."""
     min_speed_mps: float = 1.0
     """Lowest speed the sign shows, m/s (a sign at 0 would stop the road and teleport its queue)."""
     warmup_main_vph: float = 0.0

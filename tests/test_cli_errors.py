@@ -132,6 +132,8 @@ def run_dir(path: Path, meta: dict | str, *extra: str) -> Path:
     (["--replay"], "argument --replay: needs --macro DIR"),
     (["--replay", "--congestion", "0.5", "--macro", "."], "argument --replay: replays a recorded period"),
     (["--macro", "."], "argument --macro: is read only with --replay"),
+    (["--replay-control", "sign"], "argument --replay-control: is read only with --replay"),
+    (["--replay", "--macro", ".", "--replay-control", "both"], "argument --replay-control: invalid choice"),
     (["--replay", "--macro", "nowhere"], "--macro nowhere: not a folder"),
     (["--replay", "--macro", "."], "lacks NGSIM_US80_5pm_Velocity_Data.txt.gz"),
 ])

@@ -28,7 +28,7 @@ def tiny_replay(**kw) -> Replay:
 
 def test_replayed_scenario_files(tmp_path):
     site, settings = tiny_site(with_ramp=True), tiny_settings()  # warm-up 20 s
-    sc = build_scenario(site, settings, 1, 2.0, tmp_path, tiny_replay())
+    sc = build_scenario(site, settings, 1, 2.0, tmp_path, tiny_replay(control="sign"))
     assert replay_intervals(tiny_replay(), 20.0, sc.end_s) == [("w", 0.0, 10.0, -1), ("m00", 10.0, 70.0, 0),
                                                                ("m01", 70.0, 130.0, 1)]
     flows = {f.get("id"): f for f in ET.parse(sc.route_file).getroot().iter("flow")}
@@ -50,13 +50,15 @@ def test_replayed_scenario_files(tmp_path):
                                                                           (15.0, 5.0)]
     assert "site.add.xml" in sc.config_file.read_text()
     for other in (build_scenario(site, settings, 1, 2.0, tmp_path / "plain"),  # no replay
-                  build_scenario(site, settings, 1, 2.0, tmp_path / "vehicles", tiny_replay(control="vehicles"))):
+                  build_scenario(site, settings, 1, 2.0, tmp_path / "vehicles", tiny_replay(control="vehicles")),
+                  build_scenario(site, settings, 1, 2.0, tmp_path / "track", tiny_replay())):  # track: the default
         assert other.additional_file is None and "additional" not in other.config_file.read_text()
+    assert tiny_replay().control == "track"
     with pytest.raises(ValueError, match="replay control 'both'"):
         build_scenario(site, settings, 1, 2.0, tmp_path / "bad", tiny_replay(control="both"))
 
 
-@pytest.mark.parametrize("control", ["vehicles", "sign"])
+@pytest.mark.parametrize("control", ["vehicles", "sign", "track"])
 def test_the_replayed_end_speed_slows_the_end_of_the_section(tmp_path, control):
     from gen.sumo_run import record
 
@@ -68,6 +70,21 @@ def test_the_replayed_end_speed_slows_the_end_of_the_section(tmp_path, control):
         ends[v] = table.loc[table["local_y_m"] > 140.0, "speed_mps"].median()
         assert stats.teleports == 0
     assert ends[3.0] < 4.5 and ends[25.0] > 12.0
+
+
+def test_the_tracking_sign_brings_the_stretch_to_the_replayed_speed(tmp_path):
+    """IDM drivers run below a sign's speed; the tracking sign shows more, so the vehicles at the
+    section's end drive the replayed speed."""
+    from gen.sumo_run import record
+
+    site, settings = tiny_site(), tiny_settings(warmup_s=40.0)
+    down = {}
+    for control in ("sign", "track"):
+        rp = tiny_replay(main_vph=(3000.0,), onramp_vph=(), end_speed_mps=(12.0,) * 12, control=control)
+        table, _ = record(build_scenario(site, settings, 1, 1.0, tmp_path / control, rp), progress=False)
+        down[control] = table.loc[table["local_y_m"] > 140.0, "speed_mps"].median()
+    assert down["sign"] < 0.9 * 12.0  # below the sign (measured 9.7 m/s)
+    assert abs(down["track"] - 12.0) < 0.25 * abs(down["sign"] - 12.0)  # measured 11.9 m/s
 
 
 def test_read_replay_from_the_real_fields(tmp_path):

@@ -107,3 +107,31 @@ def test_hov_lane_reserved_only_with_a_hov_share(tmp_path):
         libsumo.close()
     # high-occupancy vehicles use the reserved lane; no other vehicle is ever on it
     assert classes["hov"] == {True, False} and classes["passenger"] == {False}
+
+
+def test_stratified_drivers_hold_the_same_values_on_every_seed():
+    """Stratified, each seed draws the same values of each auto parameter (the strata's midpoints)
+    in another pairing; at random the drawn mean T moves from seed to seed. The flag is off by
+    default and then absent from the settings' dict, so the runs' keys stay as they were."""
+    from sumo_scenarios.periods import with_params
+
+    base = resolve_period("i80", "0500-0515")
+    assert "stratified" not in base.to_dict()["drivers"]
+    strat = with_params(base, {"stratified": 1.0})
+    assert strat.to_dict()["drivers"]["stratified"] is True
+
+    def autos(settings, seed, key):
+        return [float(t[key]) for t in driver_types(settings, seed) if t["id"].startswith("auto_")]
+
+    for key in ("length", "minGap", "tau", "accel", "decel"):
+        a, b = autos(strat, 0, key), autos(strat, 1, key)
+        assert sorted(a) == sorted(b) and a != b
+    taus = [np.mean(autos(strat, s, "tau")) for s in range(4)]
+    assert max(taus) - min(taus) < 1e-9
+    assert np.median(autos(strat, 0, "tau")) == pytest.approx(base.drivers.tau_s[0], abs=0.05)
+    random_taus = [np.mean(autos(base, s, "tau")) for s in range(4)]
+    assert max(random_taus) - min(random_taus) > 0.05
+    # everything else is drawn as before: the speed gains, the trucks
+    assert autos(strat, 3, "lcSpeedGain") == autos(base, 3, "lcSpeedGain")
+    assert [t for t in driver_types(strat, 3) if not t["id"].startswith("auto_")] == \
+           [t for t in driver_types(base, 3) if not t["id"].startswith("auto_")]
