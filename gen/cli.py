@@ -14,7 +14,8 @@ run); a directory holding files the tools did not write is never replaced. Every
 checked before the simulation starts; a run that records no vehicle or no complete scene window
 writes nothing and exits 2. ``--replay --macro DIR`` drives the period's boundaries with its
 recorded quarter-hour read from the real fields in DIR (:mod:`gen.replay`), into
-``data/sumo/<location>-<period>-replay-s<seed>/`` by default.
+``data/sumo/<location>-<period>-replay-s<seed>/`` by default (``-replay-sign-``,
+``-replay-vehicles-`` with those ``--replay-control`` values).
 
 ``--workers`` runs replications in parallel processes; ``--executor ray[:ADDRESS]`` runs each as a
 Ray task (:mod:`gen.executor`, ``docs/executors.md``); the files are the same bytes either way.
@@ -30,7 +31,7 @@ from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, 
 from gen.executor import add_executor_args, executor_from_args, map_units
 from gen.output import clean_stale
 from gen.scenes import WindowConfig
-from gen.simulate import RunSpec, preflight, run_one
+from gen.simulate import RunSpec, preflight, replay_suffix, run_one
 from sumo_scenarios.periods import congestion_settings, resolve_period
 from sumo_scenarios.replay import CONTROLS
 from sumo_scenarios.sites import SITES, get_site
@@ -98,7 +99,7 @@ def _main(argv: list[str] | None) -> int:
     executor = executor_from_args(args, 1)
     bars = not args.no_progress and executor.kind == "local" and executor.workers == 1
     seeds = list(range(args.seed, args.seed + args.replications))
-    name = f"{args.location}-{settings.period}" + ("-replay" if args.replay else "")
+    name = f"{args.location}-{settings.period}" + (replay_suffix(args.replay_control) if args.replay else "")
     if args.out is None:
         outs = [Path("data/sumo") / f"{name}-s{s}" for s in seeds]
     elif len(seeds) == 1:

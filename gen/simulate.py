@@ -136,7 +136,13 @@ class RunSpec:
         s = self.settings()
         return {"location": self.location, "period": s.period, "congestion": self.congestion, "minutes": self.minutes,
                 "seed": self.seed, "warmup_s": s.warmup_s, "window": asdict(self.window), "ngsim_txt": self.ngsim_txt,
-                "replay": self.replay is not None}
+                "replay": self.replay is not None, "replay_control": self.control()}
+
+    def control(self) -> str | None:
+        """The replay's end-speed control (None without ``replay``)."""
+        from sumo_scenarios.replay import CONTROLS
+
+        return None if self.replay is None else (self.replay_control or CONTROLS[0])
 
     @staticmethod
     def recorded(meta: dict) -> dict:
@@ -146,7 +152,16 @@ class RunSpec:
                 "congestion": meta.get("congestion") if str(period).startswith("congestion-") else None,
                 "minutes": meta.get("minutes"), "seed": meta.get("seed"), "warmup_s": meta.get("warmup_s"),
                 "window": meta.get("window"), "ngsim_txt": "trajectories.txt" in (meta.get("files") or []),
-                "replay": bool(meta.get("replay"))}
+                "replay": bool(meta.get("replay")),
+                "replay_control": (meta.get("replay") or {}).get("control") if meta.get("replay") else None}
+
+
+def replay_suffix(control: str | None) -> str:
+    """The part of a replay's default run directory name after the period: ``-replay``, and the
+    control where it is not the default (``-replay-sign``)."""
+    from sumo_scenarios.replay import CONTROLS
+
+    return "-replay" + ("" if control in (None, CONTROLS[0]) else f"-{control}")
 
 
 def preflight(spec: RunSpec, flag: str = "--out") -> dict | None:

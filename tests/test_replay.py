@@ -145,3 +145,16 @@ def test_gen_scenes_replay_end_to_end(tmp_path, monkeypatch):
     assert t["vehicle_id"].nunique() > 50
     assert main(argv) == 0  # the same run again: skipped
     assert main(argv[:5] + ["--out", str(run), "--minutes", "1", "--warmup-s", "90"]) == 0  # the same run by --out
+    # the tracking sign (the default) records what it showed: every 5 s step of warm-up and record
+    assert meta["replay"]["control"] == "track"
+    shown = meta["replay"]["sign_shown"]
+    assert len(shown) == (90 + 60) // 5 and all(v >= 1.0 for _, v in shown)
+    assert "site.add.xml" not in (run / "scenario" / "site.sumocfg").read_text()
+    # another control is another run: its own folder by default, refused in the track run's folder
+    assert main(argv + ["--replay-control", "sign"]) == 0
+    sign = tmp_path / "data" / "sumo" / "i80-0400-0415-replay-sign-s0"
+    assert json.loads((sign / "meta.json").read_text())["replay"]["control"] == "sign"
+    assert "sign_shown" not in json.loads((sign / "meta.json").read_text())["replay"]
+    before = (run / "meta.json").read_bytes()
+    assert main(argv + ["--replay-control", "sign", "--out", str(run)]) == 2
+    assert (run / "meta.json").read_bytes() == before

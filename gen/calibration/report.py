@@ -27,23 +27,25 @@ from gen.waves import field_correlation, wave_measure
 
 
 def period_run(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None,
-               overwrite: bool = False, replay: Path | None = None):
+               overwrite: bool = False, replay: Path | None = None, replay_control: str | None = None):
     """The :class:`gen.simulate.RunSpec` of a period's run in ``runs`` (with ``replay``, the
-    folder of the real fields: the replay of the period, in ``LOC-PERIOD-replay-sSEED``)."""
-    from gen.simulate import RunSpec
+    folder of the real fields: the replay of the period under ``replay_control``, in
+    ``LOC-PERIOD-replay-sSEED`` as ``gen-scenes`` names it)."""
+    from gen.simulate import RunSpec, replay_suffix
 
-    name = f"{location}-{period}" + ("-replay" if replay is not None else "")
+    name = f"{location}-{period}" + (replay_suffix(replay_control) if replay is not None else "")
     return RunSpec(location, period, None, minutes, seed, Path(runs) / f"{name}-s{seed}", progress=False,
-                   warmup_s=warmup_s, overwrite=overwrite, replay=None if replay is None else Path(replay))
+                   warmup_s=warmup_s, overwrite=overwrite, replay=None if replay is None else Path(replay),
+                   replay_control=replay_control if replay is not None else None)
 
 
 def run_period(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None,
-               overwrite: bool = False, replay: Path | None = None) -> Path:
+               overwrite: bool = False, replay: Path | None = None, replay_control: str | None = None) -> Path:
     """The trajectories file of the period's run in ``runs`` (made by ``gen-scenes`` unless a run
     with the same settings is already there)."""
     from gen.simulate import run_one
 
-    spec = period_run(location, period, minutes, runs, seed, warmup_s, overwrite, replay)
+    spec = period_run(location, period, minutes, runs, seed, warmup_s, overwrite, replay, replay_control)
     run_one(spec)
     return spec.out / "trajectories.parquet"
 

@@ -1,7 +1,7 @@
 """``calibration-report``: simulated against real traffic for each recorded period.
 
     calibration-report --macro DIR [--pairs FILE] [--runs DIR] [--minutes 15] [--periods ...]
-                       [--seeds 0,1,2] [--workers 2] [--out DIR] [--overwrite] [--replay]
+                       [--seeds 0,1,2] [--workers 2] [--out DIR] [--overwrite] [--replay [--replay-control C]]
 
 Runs each period with ``gen-scenes`` (or reads the run already in ``--runs`` with the same
 settings), prints a Markdown table of simulated beside real section figures (Edie's space-mean
@@ -30,6 +30,7 @@ from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, real, reco
 from gen.calibration.report import period_run, render, run_periods, write_text
 from gen.macro import REAL_FILES, macro_files, pairs_headways
 from gen.output import check_writable
+from sumo_scenarios.replay import CONTROLS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--replay", action="store_true",
                    help="also replay each period with its recorded boundaries read from --macro and report the "
                         "replays (default: off)")
+    p.add_argument("--replay-control", choices=CONTROLS, default=None,
+                   help=f"how the replays impose the speed at the section's end, as gen-scenes --replay-control "
+                        f"(default {CONTROLS[0]})")
     return p
 
 
@@ -81,8 +85,10 @@ def _main(argv: list[str] | None) -> int:
     check_writable(a.runs, "--runs")
     jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in a.seeds]
     if a.replay:
-        jobs += [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite, str(a.macro))
+        jobs += [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite, str(a.macro), a.replay_control)
                  for loc, per in todo for sd in a.seeds]
+    elif a.replay_control is not None:
+        raise UsageError("argument --replay-control: is read only with --replay")
     from gen.simulate import preflight
 
     for j in jobs:  # every run checked before the first starts

@@ -1,0 +1,97 @@
+"""Replay end-speed controls against the real road: every period replayed under each control on
+several seeds, scored as ``bench/cf_models.py`` scores a run, and summed up per period and control
+against the replay goals (wave speed within 30 % of the real, peak correlation at least 0.6 of
+the real, field correlation at least 0.5).
+
+    python bench/replay_controls.py --macro DIR [--controls track,sign] [--seeds 0,1,2]
+        [--periods i80:0400-0415,...] [--minutes 15] [--drivers KEY=VALUE,...]
+
+``--drivers`` sets calibrated driver parameters over each period's preset
+(:data:`sumo_scenarios.periods.FITTED_PARAMS`, e.g. ``tau_s=1.134,stratified=1``). Prints one
+line per run as it ends, then the summary as a Markdown table: per period and control the
+section's speed / flow / density against the real (mean over the seeds, and their range), the
+wave speed (mean; the runs within 30 % of the real), the peak correlation as a share of the
+real (mean; the runs at >= 0.6) and the field correlation (mean ± sd; the runs at >= 0.5). One
+SUMO process at a time; nothing is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+
+PERIODS = ("i80:0400-0415", "i80:0500-0515", "i80:0515-0530", "us101:0750-0805", "us101:0805-0820", "us101:0820-0835")
+
+
+def goals(r: dict) -> dict:
+    """One run's figures against the goals (cf_models.run_variant's dict)."""
+    ws, wr = r["wave"]
+    rel = {k: 100 * (r["macro"][k][0] - r["macro"][k][1]) / r["macro"][k][1] for k in ("speed_kmh", "flow_vph", "density_vpkm")}
+    wave_ok = bool(np.isfinite(ws.speed_kmh) and abs(ws.speed_kmh - wr.speed_kmh) <= 0.3 * abs(wr.speed_kmh))
+    peak = ws.peak_corr / wr.peak_corr
+    return {"rel": rel, "wave": ws.speed_kmh, "real_wave": wr.speed_kmh, "wave_ok": wave_ok, "peak": peak,
+            "peak_ok": bool(peak >= 0.6), "field": r["field_corr"], "field_ok": bool(r["field_corr"] >= 0.5)}
+
+
+def summary_row(period: str, control: str, runs: list[dict]) -> str:
+    n = len(runs)
+    rel = lambda k: np.array([g["rel"][k] for g in runs])  # noqa: E731
+    macro = " / ".join(f"{rel(k).mean():+.0f}" for k in ("speed_kmh", "flow_vph", "density_vpkm"))
+    speed = rel("speed_kmh")
+    waves = np.array([g["wave"] for g in runs])
+    field = np.array([g["field"] for g in runs])
+    cells = [period, control, f"{macro} % (speed {speed.min():+.0f} to {speed.max():+.0f})",
+             f"{np.nanmedian(waves):.1f} ({runs[0]['real_wave']:.1f}); {sum(g['wave_ok'] for g in runs)}/{n}",
+             f"{np.mean([g['peak'] for g in runs]):.2f}; {sum(g['peak_ok'] for g in runs)}/{n}",
+             f"{field.mean():.2f} ± {field.std(ddof=1) if n > 1 else 0:.2f}; {sum(g['field_ok'] for g in runs)}/{n}"]
+    return "| " + " | ".join(cells) + " |"
+
+
+def main(argv=None) -> int:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import cf_models
+
+    from sumo_scenarios.replay import CONTROLS
+
+    p = argparse.ArgumentParser(prog="replay_controls", description=__doc__.split("\n\n")[0])
+    p.add_argument("--macro", type=Path, required=True, metavar="DIR", help="folder of the real NGSIM_*_Data.txt.gz fields")
+    p.add_argument("--controls", default="track,sign", help="comma-separated replay controls (default %(default)s)")
+    p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default %(default)s)")
+    p.add_argument("--periods", default=",".join(PERIODS), help="comma-separated LOC:PERIOD (default: all six)")
+    p.add_argument("--minutes", type=float, default=15.0, help="recorded minutes per run (default %(default)g)")
+    p.add_argument("--drivers", default="", metavar="KEY=VALUE,...",
+                   help="calibrated driver parameters over each preset (default: the presets' own)")
+    a = p.parse_args(argv)
+    controls = a.controls.split(",")
+    if bad := [c for c in controls if c not in CONTROLS]:
+        p.error(f"--controls: {', '.join(bad)} not one of {', '.join(CONTROLS)}")
+    try:
+        seeds = [int(s) for s in a.seeds.split(",")]
+    except ValueError:
+        p.error(f"--seeds {a.seeds!r}: not comma-separated whole numbers")
+    periods = [tuple(lp.split(":", 1)) for lp in a.periods.split(",")]
+    attrs = dict(kv.split("=", 1) for kv in a.drivers.split(",") if kv)
+    print(f"replays, {a.minutes:g} min after the warm-up, drivers: {a.drivers or 'the presets'}\n", flush=True)
+    runs: dict[tuple[str, str], list[dict]] = {}
+    for (loc, per) in periods:
+        for control in controls:
+            for seed in seeds:
+                ns = types.SimpleNamespace(macro=a.macro, pairs=None, location=loc, period=per, minutes=a.minutes,
+                                           warmup_s=None, seed=seed, synthetic=False, control=control)
+                r = cf_models.run_variant(ns, f"{loc} {per} {control} s{seed}", "IDM", attrs)
+                print(cf_models.row(r), flush=True)
+                runs.setdefault((f"{loc} {per}", control), []).append(goals(r))
+    head = ["period", "control", "speed / flow / density vs real, mean over the seeds", "wave speed km/h, median (real); runs within 30 %",
+            "peak corr / real, mean; runs >= 0.6", "field corr, mean ± sd; runs >= 0.5"]
+    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for (period, control), rs in runs.items():
+        print(summary_row(period, control, rs))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
