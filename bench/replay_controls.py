@@ -4,15 +4,16 @@ against the replay goals (wave speed within 30 % of the real, peak correlation a
 the real, field correlation at least 0.5).
 
     python bench/replay_controls.py --macro DIR [--controls track,sign] [--seeds 0,1,2]
-        [--periods i80:0400-0415,...] [--minutes 15] [--drivers KEY=VALUE,...]
+        [--periods i80:0400-0415,...] [--minutes 15] [--drivers KEY=VALUE,...] [--pairs FILE]
 
 ``--drivers`` sets calibrated driver parameters over each period's preset
 (:data:`sumo_scenarios.periods.FITTED_PARAMS`, e.g. ``tau_s=1.134,stratified=1``). Prints one
 line per run as it ends, then the summary as a Markdown table: per period and control the
-section's speed / flow / density against the real (mean over the seeds, and their range), the
-wave speed (mean; the runs within 30 % of the real), the peak correlation as a share of the
-real (mean; the runs at >= 0.6) and the field correlation (mean ± sd; the runs at >= 0.5). One
-SUMO process at a time; nothing is written.
+section's speed / flow / density against the real (means over the seeds; the speed's range), the
+wave speed (median; the runs within 30 % of the real), the peak correlation as a share of the
+real (mean; the runs at >= 0.6) and the field correlation (mean ± sd; the runs at >= 0.5); with
+``--pairs`` (the real I-80 car-following pairs) the I-80 rows add the median spacing per speed
+bin against the real (each seed's). One SUMO process at a time; nothing is written.
 """
 
 from __future__ import annotations
@@ -31,10 +32,15 @@ def goals(r: dict) -> dict:
     """One run's figures against the goals (cf_models.run_variant's dict)."""
     ws, wr = r["wave"]
     rel = {k: 100 * (r["macro"][k][0] - r["macro"][k][1]) / r["macro"][k][1] for k in ("speed_kmh", "flow_vph", "density_vpkm")}
+    spacing = None
+    if "spacing" in r:
+        cs, rc, _ = r["spacing"]
+        spacing = [100 * (a - b) / b for a, b in zip(cs.spacing_p50_m, rc.spacing_p50_m)]
     wave_ok = bool(np.isfinite(ws.speed_kmh) and abs(ws.speed_kmh - wr.speed_kmh) <= 0.3 * abs(wr.speed_kmh))
     peak = ws.peak_corr / wr.peak_corr
     return {"rel": rel, "wave": ws.speed_kmh, "real_wave": wr.speed_kmh, "wave_ok": wave_ok, "peak": peak,
-            "peak_ok": bool(peak >= 0.6), "field": r["field_corr"], "field_ok": bool(r["field_corr"] >= 0.5)}
+            "peak_ok": bool(peak >= 0.6), "field": r["field_corr"], "field_ok": bool(r["field_corr"] >= 0.5),
+            "spacing": spacing}
 
 
 def summary_row(period: str, control: str, runs: list[dict]) -> str:
@@ -48,6 +54,10 @@ def summary_row(period: str, control: str, runs: list[dict]) -> str:
              f"{np.nanmedian(waves):.1f} ({runs[0]['real_wave']:.1f}); {sum(g['wave_ok'] for g in runs)}/{n}",
              f"{np.mean([g['peak'] for g in runs]):.2f}; {sum(g['peak_ok'] for g in runs)}/{n}",
              f"{field.mean():.2f} ± {field.std(ddof=1) if n > 1 else 0:.2f}; {sum(g['field_ok'] for g in runs)}/{n}"]
+    if any(g["spacing"] is not None for g in runs):
+        cells.append("; ".join(" / ".join("-" if x != x else f"{x:+.0f}" for x in g["spacing"]) + " %" for g in runs))
+    else:
+        cells.append("")
     return "| " + " | ".join(cells) + " |"
 
 
@@ -63,6 +73,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default %(default)s)")
     p.add_argument("--periods", default=",".join(PERIODS), help="comma-separated LOC:PERIOD (default: all six)")
     p.add_argument("--minutes", type=float, default=15.0, help="recorded minutes per run (default %(default)g)")
+    p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
+                   help="the real I-80 car-following pairs parquet: the I-80 rows add the spacing per speed bin (default: none)")
     p.add_argument("--drivers", default="", metavar="KEY=VALUE,...",
                    help="calibrated driver parameters over each preset (default: the presets' own)")
     a = p.parse_args(argv)
@@ -80,13 +92,14 @@ def main(argv=None) -> int:
     for (loc, per) in periods:
         for control in controls:
             for seed in seeds:
-                ns = types.SimpleNamespace(macro=a.macro, pairs=None, location=loc, period=per, minutes=a.minutes,
+                ns = types.SimpleNamespace(macro=a.macro, pairs=a.pairs if loc == "i80" else None, location=loc, period=per, minutes=a.minutes,
                                            warmup_s=None, seed=seed, synthetic=False, control=control)
                 r = cf_models.run_variant(ns, f"{loc} {per} {control} s{seed}", "IDM", attrs)
                 print(cf_models.row(r), flush=True)
                 runs.setdefault((f"{loc} {per}", control), []).append(goals(r))
     head = ["period", "control", "speed / flow / density vs real, mean over the seeds", "wave speed km/h, median (real); runs within 30 %",
-            "peak corr / real, mean; runs >= 0.6", "field corr, mean ± sd; runs >= 0.5"]
+            "peak corr / real, mean; runs >= 0.6", "field corr, mean ± sd; runs >= 0.5",
+            "median spacing per bin 2-5 / 5-8 / 8-12 / 12-20 m/s vs real, per seed"]
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for (period, control), rs in runs.items():
         print(summary_row(period, control, rs))

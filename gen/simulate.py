@@ -153,7 +153,7 @@ class RunSpec:
                 "minutes": meta.get("minutes"), "seed": meta.get("seed"), "warmup_s": meta.get("warmup_s"),
                 "window": meta.get("window"), "ngsim_txt": "trajectories.txt" in (meta.get("files") or []),
                 "replay": bool(meta.get("replay")),
-                "replay_control": (meta.get("replay") or {}).get("control") if meta.get("replay") else None}
+                "replay_control": meta["replay"].get("control") if isinstance(meta.get("replay"), dict) else None}
 
 
 def replay_suffix(control: str | None) -> str:

@@ -103,6 +103,8 @@ def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Ru
             steps = int(round(scenario.end_s / 0.1))
             sim = libsumo.simulation
             control = end_control(scenario)
+            if control is not None:
+                control.apply(0.0)  # the first step before the first second
             for k in range(steps):
                 sim.step()
                 if control is not None and k % CONTROL_EVERY == CONTROL_EVERY - 1:
@@ -180,22 +182,22 @@ class EndSpeedTracker:
 
     A sign lowers the drivers' desired speed, and IDM drivers run well below a low desired speed
     (the sqrt(1 - (v/v0)^delta) term), so a sign showing the replayed speed leaves the stretch
-    slower than the road was. The tracker shows the replayed speed times a ratio instead, and at
-    the end of each of the replay's speed steps it moves the ratio by ``GAIN`` of the log of
-    replayed over measured speed (the vehicle-weighted mean speed on the stretch, sampled every
-    second of the step), within ``RATIO_RANGE``; the sign stays between the replay's lowest speed
-    and the stretch's speed limit. The measure is the stretch downstream of the section, never the
-    section itself."""
-
-    GAIN = 0.3
-    """Share of the log speed error the ratio takes per speed step."""
-    RATIO_RANGE = (0.5, 5.0)
-    """Lowest and highest ratio of the sign's speed to the replayed one."""
+    slower than the road was. The tracker shows the replayed speed times a ratio instead. At the
+    end of each of the replay's speed steps the ratio is multiplied by (replayed / measured) to the
+    power ``Replay.track_gain`` (measured: the vehicle-weighted mean speed on the stretch, sampled
+    every second of the step; a step without a vehicle leaves the ratio), within
+    ``Replay.track_ratio``; the sign shows between ``Replay.min_speed_mps`` and the stretch's speed
+    limit, and where it is held at either the ratio is set back to what it shows (no wind-up while
+    the limit holds it). A step is applied at the first control call at or after its time (every
+    whole second of simulation, and at 0 s). The measure is the stretch downstream of the
+    section, never the section itself."""
 
     def __init__(self, scenario: Scenario):
         rp = scenario.replay
         self.edge = rp.speed_edge
         self.min_speed = rp.min_speed_mps
+        self.gain = rp.track_gain
+        self.ratio_range = tuple(rp.track_ratio)
         self.steps = rp.sign_steps(scenario.settings.warmup_s, scenario.end_s)  # (time s, m/s)
         self.next = 0
         self.ratio = 1.0
@@ -217,15 +219,16 @@ class EndSpeedTracker:
         if n:
             self.v_sum += n * libsumo.edge.getLastStepMeanSpeed(self.edge)
             self.n += n
+        lo, hi = self.ratio_range
         while self.next < len(self.steps) and self.steps[self.next][0] <= t_s + 1e-9:
             if self.target is not None and self.n:
                 measured = max(self.v_sum / self.n, 0.1)
-                lo, hi = self.RATIO_RANGE
-                self.ratio = min(hi, max(lo, self.ratio * (self.target / measured) ** self.GAIN))
+                self.ratio = min(hi, max(lo, self.ratio * (self.target / measured) ** self.gain))
             self.v_sum, self.n = 0.0, 0
             t, self.target = self.steps[self.next]
             self.next += 1
             shown = min(self.limit, max(self.min_speed, self.target * self.ratio))
+            self.ratio = min(hi, max(lo, shown / self.target))  # held by the limit: no wind-up
             libsumo.edge.setMaxSpeed(self.edge, shown)
             self.shown.append((t, round(shown, 3)))
 

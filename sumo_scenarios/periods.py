@@ -167,6 +167,8 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     gain = (float(params.get("lc_speed_gain", d.lc_speed_gain[0])), d.lc_speed_gain[1])
     lc = {k: float(params[k]) for k in ("lc_keep_right", "lc_strategic", "idm_delta") if k in params}
     if "stratified" in params:
+        if float(params["stratified"]) not in (0.0, 1.0):
+            raise ValueError(f"stratified: 0 or 1, got {params['stratified']!r}")
         lc["stratified"] = bool(params["stratified"])
     drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap, lc_speed_gain=gain, **lc)
     return dataclasses.replace(

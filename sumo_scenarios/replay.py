@@ -66,6 +66,11 @@ class Replay:
     """How the end speed is imposed: ``"track"`` (a sign on the lanes of ``speed_edge`` that libsumo
     moves until the vehicles there drive the replayed speed), ``"sign"`` (a variable speed sign
     showing it) or ``"vehicles"`` (libsumo sets the speed of each vehicle on it)."""
+    track_gain: float = 0.3
+    """``"track"``: share of the log speed error (replayed over measured) the sign's ratio to the
+    replayed speed takes per speed step."""
+    track_ratio: tuple[float, float] = (0.5, 5.0)
+    """``"track"``: lowest and highest ratio of the sign's speed to the replayed one."""
     min_speed_mps: float = 1.0
     """Lowest speed the sign shows, m/s (a sign at 0 would stop the road and teleport its queue)."""
     warmup_main_vph: float = 0.0

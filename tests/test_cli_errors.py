@@ -335,6 +335,7 @@ def _calibrate_cases():
         (lambda w, m: ["--search-seeds", "-1"], "--search-seeds"),
         (lambda w, m: ["--fix", "tau_s=nan"], "--fix"),
         (lambda w, m: ["--fix", "bottleneck_lanes=0"], "--fix"),
+        (lambda w, m: ["--fix", "stratified=2"], "stratified is 0 or 1"),
         (lambda w, m: ["--box", "tau_s=1:inf"], "--box"),
         (lambda w, m: ["--periods", "us101:0805-0820", "--box", "min_gap_m=1:2"], "--box min_gap_m: not drawn in the us101"),
         (lambda w, m: ["--periods", "us101:0805-0820", "--box", "hov_share=0.1:0.2"], "no HOV lane"),
@@ -464,6 +465,8 @@ def _report_cases():
                        [])[1], "other settings"),
         (lambda w, m: (run_dir(w / "runs" / "us101-0750-0805-s0", sumo_meta(), "notes.txt"), ["--overwrite"])[1], "notes.txt"),
         (lambda w, m: ["--replay", "--periods", "i80:0400-0415"], "cannot be read"),
+        (lambda w, m: ["--replay-control", "sign"], "argument --replay-control: is read only with --replay"),
+        (lambda w, m: ["--replay", "--replay-control", "both"], "--replay-control"),
     ]
 
 

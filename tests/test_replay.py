@@ -129,7 +129,7 @@ def test_a_synthetic_run_keeps_its_key():
 
 
 @pytest.mark.slow
-def test_gen_scenes_replay_end_to_end(tmp_path, monkeypatch):
+def test_gen_scenes_replay_end_to_end(tmp_path, monkeypatch, capsys):
     macro = need_shared("ngsim", "macro")
     from gen.cli import main
 
@@ -157,4 +157,10 @@ def test_gen_scenes_replay_end_to_end(tmp_path, monkeypatch):
     assert "sign_shown" not in json.loads((sign / "meta.json").read_text())["replay"]
     before = (run / "meta.json").read_bytes()
     assert main(argv + ["--replay-control", "sign", "--out", str(run)]) == 2
+    assert "replay_control" in capsys.readouterr().err
     assert (run / "meta.json").read_bytes() == before
+    # a replay written before the controls were named held the sign: refused under the default too
+    old = json.loads(before)
+    old["key"], old["replay"] = "0" * 16, {k: v for k, v in old["replay"].items() if k not in ("control", "sign_shown")}
+    (sign / "meta.json").write_text(json.dumps(old))
+    assert main(argv + ["--out", str(sign)]) == 2 and "replay_control" in capsys.readouterr().err

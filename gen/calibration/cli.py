@@ -154,6 +154,8 @@ def key_values(text: str, flag: str) -> dict:
             raise UsageError(f"{flag} {kv!r}: not a finite number")
         if flag == "--box" and (len(out[k]) != 2 or out[k][0] > out[k][1]):
             raise UsageError(f"--box {kv!r}: expected K=LO:HI with LO <= HI")
+        if k == "stratified" and flag != "--box" and out[k] not in (0.0, 1.0):
+            raise UsageError(f"{flag} {kv!r}: stratified is 0 or 1")
         if k == "bottleneck_lanes" and flag != "--box" and out[k] < 1:
             raise UsageError(f"{flag} {kv!r}: bottleneck_lanes must be >= 1")
     return out

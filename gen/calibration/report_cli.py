@@ -65,6 +65,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _main(argv: list[str] | None) -> int:
     a = build_parser().parse_args(argv)
+    if a.replay_control is not None and not a.replay:
+        raise UsageError("argument --replay-control: is read only with --replay")
     if not a.macro.is_dir():
         raise UsageError(f"--macro {a.macro}: not a folder")
     todo = list(REAL_FILES) if a.periods is None else a.periods
@@ -87,8 +89,6 @@ def _main(argv: list[str] | None) -> int:
     if a.replay:
         jobs += [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite, str(a.macro), a.replay_control)
                  for loc, per in todo for sd in a.seeds]
-    elif a.replay_control is not None:
-        raise UsageError("argument --replay-control: is read only with --replay")
     from gen.simulate import preflight
 
     for j in jobs:  # every run checked before the first starts
