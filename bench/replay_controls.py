@@ -12,8 +12,8 @@ line per run as it ends, then the summary as a Markdown table: per period and co
 section's speed / flow / density against the real (means over the seeds; the speed's range), the
 wave speed (median; the runs within 30 % of the real), the peak correlation as a share of the
 real (mean; the runs at >= 0.6) and the field correlation (mean ± sd; the runs at >= 0.5); with
-``--pairs`` (the real I-80 car-following pairs) the I-80 rows add the median spacing per speed
-bin against the real (each seed's). One SUMO process at a time; nothing is written.
+``--pairs`` (the real I-80 car-following pairs) the rows of the period they come from (I-80
+4:00-4:15) add the median spacing per speed bin against the real (each seed's). One SUMO process at a time; nothing is written.
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ def main(argv=None) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import cf_models
 
+    from gen.calibration.objective import DRIVER_PERIODS
     from sumo_scenarios.replay import CONTROLS
 
     p = argparse.ArgumentParser(prog="replay_controls", description=__doc__.split("\n\n")[0])
@@ -74,7 +75,8 @@ def main(argv=None) -> int:
     p.add_argument("--periods", default=",".join(PERIODS), help="comma-separated LOC:PERIOD (default: all six)")
     p.add_argument("--minutes", type=float, default=15.0, help="recorded minutes per run (default %(default)g)")
     p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
-                   help="the real I-80 car-following pairs parquet: the I-80 rows add the spacing per speed bin (default: none)")
+                   help="the real I-80 4:00-4:15 car-following pairs parquet: that period's rows add the spacing per speed bin "
+                        "(default: none)")
     p.add_argument("--drivers", default="", metavar="KEY=VALUE,...",
                    help="calibrated driver parameters over each preset (default: the presets' own)")
     a = p.parse_args(argv)
@@ -92,7 +94,8 @@ def main(argv=None) -> int:
     for (loc, per) in periods:
         for control in controls:
             for seed in seeds:
-                ns = types.SimpleNamespace(macro=a.macro, pairs=a.pairs if loc == "i80" else None, location=loc, period=per, minutes=a.minutes,
+                pairs = a.pairs if (loc, per) in DRIVER_PERIODS else None
+                ns = types.SimpleNamespace(macro=a.macro, pairs=pairs, location=loc, period=per, minutes=a.minutes,
                                            warmup_s=None, seed=seed, synthetic=False, control=control)
                 r = cf_models.run_variant(ns, f"{loc} {per} {control} s{seed}", "IDM", attrs)
                 print(cf_models.row(r), flush=True)

@@ -57,7 +57,7 @@ class DriverDistribution:
     """Draw the autos' length, s0, T, a and b at the midpoints of ``n_types`` equal-probability
     strata of each distribution (each parameter's values paired with the others' by a permutation
     drawn with the seed) instead of independently at random. With 24 random types the drawn mean
-    T moves by ~0.1 s from seed to seed (seeds 0-5: 1.11-1.36 s at a median of 1.13 s), and the
+    T moves by ~0.1 s from seed to seed (median 1.13 s, log-spread 0.55: 1.11-1.36 s over seeds 0-5), and the
     section's speed with it; stratified, every seed holds the same values of each parameter."""
 
 
