@@ -169,16 +169,22 @@ def headway_rows(a: dict, b: dict) -> list[str]:
 
 def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], macro: Path, minutes: float,
            seeds: list[int], pairs: pd.DataFrame | None, out: Path,
-           replays: dict[tuple[str, str], list[str]] | None = None) -> str:
+           replays: dict[tuple[str, str], list[str]] | None = None, replay_control: str | None = None) -> str:
     """The report's Markdown over the periods ``todo`` (``paths``: each period's trajectories
-    files, one per seed; ``replays``: its replay runs' files alike), its figures written into ``out``."""
+    files, one per seed; ``replays``: its replay runs' files alike, made under ``replay_control``,
+    which names their diagrams as ``gen-scenes`` names their folders), its figures written into ``out``."""
     md = ["| period | speed km/h SUMO / real | flow veh/h SUMO / real | density veh/km SUMO / real | "
           "cell speed p10 / p50 / p90 km/h SUMO | real |", "|---|---|---|---|---|---|"]
     extra = []
     waves = ["", "Waves (speed series of the bands at 15-25 % and 75-85 % of the section, trends slower than "
              "60 s removed, cross-correlated over lags of 0-120 s): wave speed, peak correlation.", "",
              "| period | SUMO (mean of the seeds) | real |", "|---|---|---|"]
-    rep = ["", "Replays (`gen-scenes --replay`: the recorded entries and the speed at the section's end): macroscopic "
+    from gen.simulate import replay_suffix
+    from sumo_scenarios.replay import CONTROLS
+
+    control = replay_control or CONTROLS[0]
+    rep = ["", f"Replays (`gen-scenes --replay --replay-control {control}`: the recorded entries and the speed at the "
+           "section's end): macroscopic "
            "figures, waves, and the cell-by-cell correlation of the 20 ft x 5 s speed field with the real one.", "",
            "| period | speed km/h replay / real | flow veh/h replay / real | density veh/km replay / real | "
            "waves replay | waves real | field correlation |", "|---|---|---|---|---|---|---|"]
@@ -232,7 +238,7 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
                 rw.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
                 rc.append(field_correlation(sim_f.speed_mps, real_f.speed_mps))
                 if i == 0:
-                    plot_period(loc, per, sim_f, real_f, out, stem=f"{loc}-{per}-replay", profile=False)
+                    plot_period(loc, per, sim_f, real_f, out, stem=f"{loc}-{per}{replay_suffix(control)}", profile=False)
                 del sim
             m = {k: float(np.mean([f[k] for f in rf])) for k in rf[0]}
 

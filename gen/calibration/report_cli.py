@@ -100,7 +100,7 @@ def _main(argv: list[str] | None) -> int:
     replays: dict[tuple[str, str], list[str]] = {}
     for j, path in zip(jobs, run_periods(jobs, a.workers)):
         (replays if len(j) > 7 else by_period).setdefault((j[0], j[1]), []).append(path)
-    text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None)
+    text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None, a.replay_control)
     write_text(a.out / "calibration.md", text)
     print(text)
     return 0
