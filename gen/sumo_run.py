@@ -193,8 +193,13 @@ class EndSpeedTracker:
     section, never the section itself."""
 
     def __init__(self, scenario: Scenario):
+        """Built once libsumo runs ``scenario`` (it reads the stretch's speed limit)."""
+        import libsumo
+
         rp = scenario.replay
         self.edge = rp.speed_edge
+        self.limit = max(libsumo.lane.getMaxSpeed(f"{self.edge}_{i}")
+                         for i in range(libsumo.edge.getLaneNumber(self.edge)))
         self.min_speed = rp.min_speed_mps
         self.gain = rp.track_gain
         self.ratio_range = tuple(rp.track_ratio)
@@ -202,7 +207,6 @@ class EndSpeedTracker:
         self.next = 0
         self.ratio = 1.0
         self.target: float | None = None
-        self.limit: float | None = None
         self.v_sum = 0.0
         self.n = 0
         self.shown: list[tuple[float, float]] = []
@@ -212,9 +216,6 @@ class EndSpeedTracker:
         """Sample the stretch's speed and bring the sign up to simulation time ``t_s``."""
         import libsumo
 
-        if self.limit is None:
-            self.limit = max(libsumo.lane.getMaxSpeed(f"{self.edge}_{i}")
-                             for i in range(libsumo.edge.getLaneNumber(self.edge)))
         n = libsumo.edge.getLastStepVehicleNumber(self.edge)
         if n:
             self.v_sum += n * libsumo.edge.getLastStepMeanSpeed(self.edge)

@@ -25,7 +25,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from sumo_scenarios.periods import PeriodSettings
-from sumo_scenarios.replay import Replay
+from sumo_scenarios.replay import CONTROLS, Replay
 from sumo_scenarios.sites import Segment, SiteSpec
 
 STEP_LENGTH_S = 0.1  # SUMO step, s: NGSIM's 10 Hz
@@ -218,7 +218,7 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
     d = settings.drivers
     sf_mean, sf_sd = d.speed_factor
     auto_share = 1.0 - settings.truck_share - settings.moto_share
-    strata = _strata(d, seed) if d.stratified else {}
+    strata = _strata(d, seed) if d.stratified else {}  # replaces five draws below, still made: the rest keep theirs
     types = []
     for k in range(d.n_types):
         types.append({
@@ -407,8 +407,8 @@ def build_scenario(
         routes = write_replay_routes(site, settings, seed, end_s, replay, directory / "site.rou.xml")
         if replay.control == "sign":
             add = write_speed_signs(site, settings, replay, end_s, directory / "site.add.xml")
-        elif replay.control not in ("vehicles", "track"):
-            raise ValueError(f"replay control {replay.control!r}: not 'sign', 'track' or 'vehicles'")
+        elif replay.control not in CONTROLS:
+            raise ValueError(f"replay control {replay.control!r}: not one of {', '.join(CONTROLS)}")
     additional = f'\n    <additional-files value="{add.name}"/>' if add is not None else ""
     sel = directory / "section_edges.txt"
     sel.write_text("".join(f"edge:{e}\n" for e in site.section_edges()))
