@@ -4,7 +4,7 @@ diagnosis, the relation read at the real followers' speeds, :func:`gen.spacing.m
 and the section figures; printed as one Markdown table.
 
     python bench/cf_models.py --macro DIR --pairs FILE [--location i80] [--period 0400-0415]
-        [--minutes 5] [--seed 0] [--synthetic | --control sign|track|vehicles] [--variant NAME:MODEL[:KEY=VALUE,...]] ...
+        [--minutes 5] [--seed 0] [--synthetic | --control sign|track|vehicles [--end-lead-s S]] [--variant NAME:MODEL[:KEY=VALUE,...]] ...
 
 A variant runs the period's preset drivers (their per-driver ``tau``, ``minGap``, ``accel`` and
 ``decel``) under SUMO car-following model MODEL (``IDM``, ``EIDM``, ``Krauss``, ``W99``, ``ACC``,
@@ -58,14 +58,15 @@ def retype(route_file: Path, model: str, attrs: dict[str, str]) -> None:
 
 
 def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
+    import numpy as np
     import pandas as pd
 
     from gen.calibration.objective import spacing_error
-    from gen.macro import CELL_M, Fields, field_figures, fields, read_real_fields, table_figures
-    from gen.replay import read_replay
+    from gen.macro import CELL_M, Fields, density_by_speed, field_figures, fields, read_real_fields, table_figures
+    from gen.replay import END_BAND, END_LEAD_S, read_replay
     from gen.spacing import pairs_curve, table_curve
     from gen.sumo_run import record
-    from gen.waves import field_correlation, wave_measure
+    from gen.waves import band_series, field_correlation, field_match, response_delay, wave_measure
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import FITTED_PARAMS, resolve_period, with_params
     from sumo_scenarios.replay import replay_settings
@@ -85,7 +86,11 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
     replay = None
     if not a.synthetic:
         settings = replay_settings(settings, site)
-        replay = dataclasses.replace(read_replay(a.macro, a.location, settings.period), control=a.control)
+        lead = getattr(a, "end_lead_s", None)
+        replay = dataclasses.replace(read_replay(a.macro, a.location, settings.period,
+                                                 END_LEAD_S if lead is None else lead), control=a.control)
+        if getattr(a, "track_measure_m", None) is not None:
+            replay = dataclasses.replace(replay, track_measure_m=a.track_measure_m)
     if a.warmup_s is not None:
         settings = dataclasses.replace(settings, warmup_s=a.warmup_s)
     with tempfile.TemporaryDirectory() as td:
@@ -102,7 +107,12 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
     wr = wave_measure(real.speed_mps, real.cell_m, real.cell_s)
     out = {"name": name, "model": model, "teleports": stats.teleports, "collisions": stats.collisions,
            "macro": {k: (fs[k], fr[k]) for k in ("speed_kmh", "flow_vph", "density_vpkm")},
-           "wave": (ws, wr), "field_corr": field_correlation(sim_f.speed_mps, real.speed_mps)}
+           "wave": (ws, wr), "field_corr": field_correlation(sim_f.speed_mps, real.speed_mps),
+           "match": field_match(sim_f.speed_mps, real.speed_mps, cell_s=real.cell_s),
+           "density": (density_by_speed(sim_f), density_by_speed(real))}
+    if replay is not None:  # the end band behind the speed series the control imposes (the record's times)
+        out["delay_s"] = response_delay(np.maximum(replay.min_speed_mps, np.asarray(replay.end_speed_mps, np.float64)),
+                                        band_series(sim_f.speed_mps, *END_BAND), real.cell_s)
     if a.pairs is not None:
         rc, cs = pairs_curve(pd.read_parquet(a.pairs)), table_curve(table)
         out["spacing"] = (cs, rc, spacing_error(cs, rc))
@@ -142,9 +152,15 @@ def main(argv=None) -> int:
                    help="stationary demand and the preset's bottleneck, not a replay")
     p.add_argument("--control", choices=CONTROLS, default=CONTROLS[0],
                    help="how a replay imposes the speed at the section's end (default %(default)s)")
+    p.add_argument("--end-lead-s", type=float, default=None, metavar="S",
+                   help="a replay's end speed series this much ahead of the end band, s (default: gen.replay.END_LEAD_S)")
+    p.add_argument("--track-measure-m", type=float, default=None, metavar="M",
+                   help="the tracking sign measures the first M m of its stretch (default: the Replay's)")
     p.add_argument("--variant", action="append", default=None, metavar="NAME:MODEL[:KEY=VALUE,...]",
                    help=f"a run to make (repeatable; default {' '.join(DEFAULT_VARIANTS)})")
     a = p.parse_args(argv)
+    if a.end_lead_s is not None and (a.synthetic or not 0 <= a.end_lead_s <= 120):
+        p.error(f"--end-lead-s {a.end_lead_s:g}: a replay's lead, 0-120 s (not with --synthetic)")
     variants = [parse_variant(v) for v in (a.variant or DEFAULT_VARIANTS)]
     head = ["variant", "speed / flow / density vs real (%)"]
     if a.pairs is not None:

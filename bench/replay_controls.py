@@ -4,7 +4,8 @@ against the replay goals (wave speed within 30 % of the real, peak correlation a
 the real, field correlation at least 0.5).
 
     python bench/replay_controls.py --macro DIR [--controls track,sign] [--seeds 0,1,2]
-        [--periods i80:0400-0415,...] [--minutes 15] [--drivers KEY=VALUE,...] [--pairs FILE]
+        [--periods i80:0400-0415,...] [--minutes 15] [--drivers KEY=VALUE,...] [--pairs FILE] [--end-lead-s S]
+        [--track-measure-m M]
 
 ``--drivers`` sets calibrated driver parameters over each period's preset
 (:data:`sumo_scenarios.periods.FITTED_PARAMS`, e.g. ``tau_s=1.134,stratified=1``). Prints one
@@ -13,7 +14,14 @@ section's speed / flow / density against the real (means over the seeds; the spe
 wave speed (median; the runs within 30 % of the real), the peak correlation as a share of the
 real (mean; the runs at >= 0.6) and the field correlation (mean ± sd; the runs at >= 0.5); with
 ``--pairs`` (the real I-80 car-following pairs) the rows of the period they come from (I-80
-4:00-4:15) add the median spacing per speed bin against the real (each seed's). One SUMO process at a time; nothing is written.
+4:00-4:15) add the median spacing per speed bin against the real (each seed's). A second table
+says where the field correlation is lost (:func:`gen.waves.field_match`): the field correlation
+with each row's own mean removed, the band correlations over time of the upstream and downstream
+halves, the same with trends slower than a minute removed (the end tenth, the tenth at 70-80 %
+and the upstream half), the mean speed of the upstream and the end tenth, the lag of the end band behind the end
+speed series the control imposes (:func:`gen.waves.response_delay`) and the cells' density per
+speed bin against the real (:func:`gen.macro.density_by_speed`). One SUMO process at a time;
+nothing is written.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from __future__ import annotations
 import argparse
 import sys
 import types
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +47,10 @@ def goals(r: dict) -> dict:
         spacing = [100 * (a - b) / b for a, b in zip(cs.spacing_p50_m, rc.spacing_p50_m)]
     wave_ok = bool(np.isfinite(ws.speed_kmh) and abs(ws.speed_kmh - wr.speed_kmh) <= 0.3 * abs(wr.speed_kmh))
     peak = ws.peak_corr / wr.peak_corr
-    return {"rel": rel, "wave": ws.speed_kmh, "real_wave": wr.speed_kmh, "wave_ok": wave_ok, "peak": peak,
+    m = r["match"]
+    dens = [100 * (x - y) / y for x, y in zip(*r["density"])]
+    return {"match": m, "density": dens, "delay_s": r.get("delay_s", float("nan")),
+            "rel": rel, "wave": ws.speed_kmh, "real_wave": wr.speed_kmh, "wave_ok": wave_ok, "peak": peak,
             "peak_ok": bool(peak >= 0.6), "field": r["field_corr"], "field_ok": bool(r["field_corr"] >= 0.5),
             "spacing": spacing}
 
@@ -61,6 +73,24 @@ def summary_row(period: str, control: str, runs: list[dict]) -> str:
     return "| " + " | ".join(cells) + " |"
 
 
+def diagnosis_row(period: str, control: str, runs: list[dict]) -> str:
+    """Where the field correlation is lost: means over the seeds."""
+    mean = lambda xs: float(np.nanmean(xs))  # noqa: E731
+    half = len(runs[0]["match"].band_corr) // 2
+    up = mean([np.nanmean(g["match"].band_corr[:half]) for g in runs])
+    down = mean([np.nanmean(g["match"].band_corr[half:]) for g in runs])
+    first = f"{mean([g['match'].sim_kmh[0] for g in runs]):.0f} / {runs[0]['match'].real_kmh[0]:.0f}"
+    last = f"{mean([g['match'].sim_kmh[-1] for g in runs]):.0f} / {runs[0]['match'].real_kmh[-1]:.0f}"
+    with warnings.catch_warnings():  # a bin no cell of any seed's run falls in is shown as "-"
+        warnings.simplefilter("ignore", RuntimeWarning)
+        dens = " / ".join("-" if not np.isfinite(x) else f"{x:+.0f}" for x in np.nanmean([g["density"] for g in runs], axis=0))
+    wave = lambda k: mean([g["match"].wave_corr[k] for g in runs])  # noqa: E731
+    wave_up = mean([np.nanmean(g["match"].wave_corr[:half]) for g in runs])
+    cells = [period, control, f"{mean([g['field'] for g in runs]):.2f}", f"{mean([g['match'].anomaly_corr for g in runs]):.2f}",
+             f"{up:.2f} / {down:.2f}", f"{wave(-1):.2f} / {wave(-3):.2f} / {wave_up:.2f}", first, last, f"{np.nanmedian([g['delay_s'] for g in runs]):.0f}", f"{dens} %"]
+    return "| " + " | ".join(cells) + " |"
+
+
 def main(argv=None) -> int:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     import cf_models
@@ -79,7 +109,15 @@ def main(argv=None) -> int:
                         "(default: none)")
     p.add_argument("--drivers", default="", metavar="KEY=VALUE,...",
                    help="calibrated driver parameters over each preset (default: the presets' own)")
+    p.add_argument("--end-lead-s", type=float, default=None, metavar="S",
+                   help="the end speed series this much ahead of the end band, s (default: gen.replay.END_LEAD_S)")
+    p.add_argument("--track-measure-m", type=float, default=None, metavar="M",
+                   help="the tracking sign measures the first M m of its stretch, 0 all of it (default: the Replay's)")
     a = p.parse_args(argv)
+    if a.track_measure_m is not None and a.track_measure_m < 0:
+        p.error(f"--track-measure-m {a.track_measure_m:g}: a length, m, at least 0")
+    if a.end_lead_s is not None and not 0 <= a.end_lead_s <= 120:
+        p.error(f"--end-lead-s {a.end_lead_s:g}: a lead of 0-120 s")
     controls = a.controls.split(",")
     if bad := [c for c in controls if c not in CONTROLS]:
         p.error(f"--controls: {', '.join(bad)} not one of {', '.join(CONTROLS)}")
@@ -96,7 +134,8 @@ def main(argv=None) -> int:
             for seed in seeds:
                 pairs = a.pairs if (loc, per) in DRIVER_PERIODS else None
                 ns = types.SimpleNamespace(macro=a.macro, pairs=pairs, location=loc, period=per, minutes=a.minutes,
-                                           warmup_s=None, seed=seed, synthetic=False, control=control)
+                                           warmup_s=None, seed=seed, synthetic=False, control=control,
+                                           end_lead_s=a.end_lead_s, track_measure_m=a.track_measure_m)
                 r = cf_models.run_variant(ns, f"{loc} {per} {control} s{seed}", "IDM", attrs)
                 print(cf_models.row(r), flush=True)
                 runs.setdefault((f"{loc} {per}", control), []).append(goals(r))
@@ -106,6 +145,13 @@ def main(argv=None) -> int:
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
     for (period, control), rs in runs.items():
         print(summary_row(period, control, rs))
+    head = ["period", "control", "field corr", "field corr, each row's mean removed", "band corr over time, upstream / downstream half",
+            "the same, trends slower than a minute removed: end tenth / 70-80 % / upstream half",
+            "mean speed km/h, upstream tenth sim / real", "end tenth sim / real", "end band behind the imposed series, s (median)",
+            "cell density at 2-5 / 5-8 / 8-12 / 12-20 m/s vs real"]
+    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for (period, control), rs in runs.items():
+        print(diagnosis_row(period, control, rs))
     return 0
 
 

@@ -82,6 +82,21 @@ def profile_kmh(f: Fields) -> np.ndarray:
         return np.nanmean(f.speed_mps, axis=1) * 3.6
 
 
+def density_by_speed(f: Fields, bins: tuple[tuple[float, float], ...] | None = None) -> tuple[float, ...]:
+    """Median density, veh/km (all lanes), of the cells whose speed lies in each speed bin
+    (m/s, ``lo < v <= hi``; default :data:`gen.spacing.SPEED_BINS_MPS`): the field's density
+    against speed, to set beside the car-following spacing at that speed. NaN for an empty bin."""
+    if bins is None:
+        from gen.spacing import SPEED_BINS_MPS as bins
+    v, k = f.speed_mps, f.density_vpm
+    ok = np.isfinite(v) & np.isfinite(k)
+    out = []
+    for lo, hi in bins:
+        sel = ok & (v > lo) & (v <= hi)
+        out.append(float(1000.0 * np.median(k[sel])) if sel.any() else float("nan"))
+    return tuple(out)
+
+
 REAL_FILES = {
     ("i80", "0400-0415"): ("NGSIM_US80_4pm", 0),
     ("i80", "0500-0515"): ("NGSIM_US80_5pm", 0),

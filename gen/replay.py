@@ -12,7 +12,8 @@ folder is the one ``calibrate`` and ``calibration-report`` take as ``--macro``) 
   minutes, at least 0 (minute by minute the difference of two bands mostly measures the
   vehicles stored between them by the waves, not the ramp);
 - the speed at the section's end every 5 s: the mean cell speed of the band at :data:`END_BAND`,
-  :data:`END_LEAD_S` ahead (the sign stands at the section's end, the band a little upstream);
+  :data:`END_LEAD_S` ahead (the control acts downstream of the section, and the band follows what
+  it imposes that much later);
 - the insertion lead: the drive from the middle of the loading stretch to the section's
   upstream edge at the upstream band's mean speed, within :data:`LEAD_RANGE_S`;
 - the warm-up flows: the median of the first five minutes of each series.
@@ -35,8 +36,10 @@ UP_BAND = (0.04, 0.12)
 END_BAND = (0.90, 0.975)
 """Band whose speed the sign at the section's end shows (the last row is left out: it holds the
 field's edge)."""
-END_LEAD_S = 5.0
-"""The sign shows the band's speed this much earlier than the band sees it, s."""
+END_LEAD_S = 15.0
+"""The end speed series shows the band's speed this much earlier than the band sees it, s: the
+lag at which the replays' end band follows the series the control imposes (``bench/replay_controls.py``,
+"end band behind the imposed series": 10-17 s over the six periods under either control), in whole 5 s cells."""
 RAMP_MARGIN = 0.05
 """Ramp bands start and end this far (fraction of the section) from a merge or diverge."""
 RAMP_SMOOTH_MIN = 5
@@ -74,15 +77,17 @@ def ramp_bands(location: str) -> dict[str, tuple[float, float]]:
     return out
 
 
-def read_replay(macro_dir: str | Path, location: str, period: str) -> Replay:
-    """The :class:`Replay` of a recorded period from the real fields in ``macro_dir``."""
+def read_replay(macro_dir: str | Path, location: str, period: str, end_lead_s: float = END_LEAD_S) -> Replay:
+    """The :class:`Replay` of a recorded period from the real fields in ``macro_dir``; the end
+    speed series shows the end band's speed ``end_lead_s`` earlier than the band sees it
+    (rounded to whole 5 s cells, at least 0)."""
     d = Path(macro_dir)
     stamp = tuple((d / f).stat().st_mtime_ns for f in macro_files(location, period)[:3])
-    return _read_replay(str(d.resolve()), location, period, stamp)
+    return _read_replay(str(d.resolve()), location, period, stamp, float(end_lead_s))
 
 
 @functools.lru_cache(maxsize=8)
-def _read_replay(macro_dir: str, location: str, period: str, stamp: tuple) -> Replay:
+def _read_replay(macro_dir: str, location: str, period: str, stamp: tuple, end_lead_s: float) -> Replay:
     f = read_real_fields(macro_dir, location, period)
     site = get_site(location)
     cells = int(round(60.0 / f.cell_s))
@@ -94,7 +99,7 @@ def _read_replay(macro_dir: str, location: str, period: str, stamp: tuple) -> Re
         on = np.maximum(0.0, _smooth(flow["mid"] - main, RAMP_SMOOTH_MIN))
     if any(r.kind == "off" for r in site.ramps):
         off = np.maximum(0.0, _smooth(flow["mid"] - flow["down"], RAMP_SMOOTH_MIN))
-    shift = int(round(END_LEAD_S / f.cell_s))
+    shift = max(0, int(round(end_lead_s / f.cell_s)))
     ahead = lambda x: np.concatenate([x[shift:], np.repeat(x[-1:], shift)])  # noqa: E731
     end = ahead(band_series(f.speed_mps, *END_BAND))
     up_speed = float(np.nanmean(band_series(f.speed_mps, *UP_BAND)))

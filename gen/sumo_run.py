@@ -184,8 +184,9 @@ class EndSpeedTracker:
     (the sqrt(1 - (v/v0)^delta) term), so a sign showing the replayed speed leaves the stretch
     slower than the road was. The tracker shows the replayed speed times a ratio instead. At the
     end of each of the replay's speed steps the ratio is multiplied by (replayed / measured) to the
-    power ``Replay.track_gain`` (measured: the vehicle-weighted mean speed on the stretch, sampled
-    every second of the step; a step without a vehicle leaves the ratio), within
+    power ``Replay.track_gain`` (measured: the vehicle-weighted mean speed on the stretch, or on its
+    first ``Replay.track_measure_m`` metres where that is set, sampled every second of the step; a
+    step without a vehicle there leaves the ratio), within
     ``Replay.track_ratio``; the sign shows between ``Replay.min_speed_mps`` and the stretch's speed
     limit, and where it is held at either the ratio is set back to what it shows (no wind-up while
     the limit holds it). A step is applied at the first control call at or after its time (every
@@ -202,6 +203,7 @@ class EndSpeedTracker:
                          for i in range(libsumo.edge.getLaneNumber(self.edge)))
         self.min_speed = rp.min_speed_mps
         self.gain = rp.track_gain
+        self.measure_m = rp.track_measure_m
         self.ratio_range = tuple(rp.track_ratio)
         self.steps = rp.sign_steps(scenario.settings.warmup_s, scenario.end_s)  # (time s, m/s)
         self.next = 0
@@ -216,8 +218,12 @@ class EndSpeedTracker:
         """Sample the stretch's speed and bring the sign up to simulation time ``t_s``."""
         import libsumo
 
-        n = libsumo.edge.getLastStepVehicleNumber(self.edge)
-        if n:
+        if self.measure_m > 0:  # the vehicles near the stretch's upstream end only
+            for vid in libsumo.edge.getLastStepVehicleIDs(self.edge):
+                if libsumo.vehicle.getLanePosition(vid) <= self.measure_m:
+                    self.v_sum += libsumo.vehicle.getSpeed(vid)
+                    self.n += 1
+        elif n := libsumo.edge.getLastStepVehicleNumber(self.edge):
             self.v_sum += n * libsumo.edge.getLastStepMeanSpeed(self.edge)
             self.n += n
         lo, hi = self.ratio_range

@@ -15,7 +15,13 @@ The measure (:func:`wave_measure`), the same for simulated and real fields (:cla
    that lag (km/h, negative: upstream).
 
 :func:`field_correlation` is the cell-by-cell Pearson correlation of two speed fields (a replayed
-run against the real quarter-hour it replays).
+run against the real quarter-hour it replays). :func:`field_match` takes it apart place by place
+(:class:`FieldMatch`): the same correlation with each row's own mean over time removed from both
+fields (what is left is when each place runs faster or slower than its mean, not the mean speed
+profile along the section), and per tenth of the section the correlation over time of the two
+band series, the same with trends slower than a minute removed (the waves alone) and the two
+mean speeds. :func:`response_delay` is the lag at which one series
+follows another best (a replay's end band behind the speed its control imposes).
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
+
+from gen.macro import CELL_S
 
 BANDS: tuple[tuple[float, float], tuple[float, float]] = ((0.15, 0.25), (0.75, 0.85))
 """(upstream band, downstream band) as fractions of the section length from its upstream edge."""
@@ -32,6 +40,9 @@ DETREND_S = 60.0
 
 MAX_LAG_S = 120.0
 """Largest lag of the cross-correlation, s."""
+
+PROFILE_BANDS = 10
+"""Equal bands of the section :func:`field_match` reads place by place (tenths)."""
 
 
 @dataclass(frozen=True)
@@ -133,3 +144,80 @@ def field_correlation(a: np.ndarray, b: np.ndarray) -> float:
     x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
     den = np.sqrt((x * x).sum() * (y * y).sum())
     return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
+def _pearson(x: np.ndarray, y: np.ndarray) -> float:
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3:
+        return float("nan")
+    x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
+    den = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
+@dataclass(frozen=True)
+class FieldMatch:
+    """How a simulated speed field follows the real one, place by place (:func:`field_match`)."""
+
+    field_corr: float
+    """Cell-by-cell Pearson correlation (:func:`field_correlation`)."""
+    anomaly_corr: float
+    """The same with each row's own mean over time removed from both fields: the correlation of
+    when each place runs faster or slower than its mean, whatever its mean speed."""
+    band_corr: tuple[float, ...]
+    """Per band of the section from upstream: Pearson correlation over time of the two fields'
+    band series (:func:`band_series`)."""
+    wave_corr: tuple[float, ...]
+    """Per band: the same with trends slower than about a minute removed from both series (as
+    :func:`wave_measure` removes them): whether the waves themselves coincide, not the slow
+    changes of the quarter-hour."""
+    sim_kmh: tuple[float, ...]
+    """Per band: the simulated field's mean cell speed, km/h."""
+    real_kmh: tuple[float, ...]
+    """Per band: the real field's mean cell speed, km/h."""
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def field_match(sim: np.ndarray, real: np.ndarray, n_bands: int = PROFILE_BANDS, cell_s: float = CELL_S,
+                detrend_s: float = DETREND_S) -> FieldMatch:
+    """:class:`FieldMatch` of two speed fields in m/s (the common rows and columns; ``cell_s``:
+    the columns' length, s)."""
+    n, m = min(sim.shape[0], real.shape[0]), min(sim.shape[1], real.shape[1])
+    a, b = np.asarray(sim, np.float64)[:n, :m], np.asarray(real, np.float64)[:n, :m]
+    both = np.isfinite(a) & np.isfinite(b)
+    a, b = np.where(both, a, np.nan), np.where(both, b, np.nan)
+    with np.errstate(invalid="ignore"):
+        am = a - np.nanmean(a, axis=1, keepdims=True) if both.any() else a
+        bm = b - np.nanmean(b, axis=1, keepdims=True) if both.any() else b
+    corr, wave, sk, rk = [], [], [], []
+    window = int(round(detrend_s / cell_s))
+    for i in range(n_bands):
+        lo, hi = i / n_bands, (i + 1) / n_bands
+        sa, sb = band_series(a, lo, hi), band_series(b, lo, hi)
+        corr.append(_pearson(sa, sb))
+        wave.append(_pearson(detrend(sa, window), detrend(sb, window)))
+        sk.append(float(3.6 * np.nanmean(sa)) if np.isfinite(sa).any() else float("nan"))
+        rk.append(float(3.6 * np.nanmean(sb)) if np.isfinite(sb).any() else float("nan"))
+    return FieldMatch(field_correlation(a, b), _pearson(am.ravel(), bm.ravel()), tuple(corr), tuple(wave), tuple(sk),
+                      tuple(rk))
+
+
+def response_delay(inp: np.ndarray, out: np.ndarray, cell_s: float, max_lag_s: float = 60.0,
+                   detrend_s: float = DETREND_S) -> float:
+    """The lag, s, at which ``out`` follows ``inp`` best: the peak of the Pearson correlation of
+    ``inp[t]`` with ``out[t + lag]`` over lags of 0-``max_lag_s``, both series detrended as
+    :func:`wave_measure` detrends them, refined by a parabola; NaN where no lag correlates."""
+    window = int(round(detrend_s / cell_s))
+    n = min(len(inp), len(out))
+    c = lagged_corr(detrend(np.asarray(inp[:n], np.float64), window), detrend(np.asarray(out[:n], np.float64), window),
+                    int(round(max_lag_s / cell_s)))
+    if not np.isfinite(c).any():
+        return float("nan")
+    k = int(np.nanargmax(c))
+    shift = 0.0
+    if 0 < k < len(c) - 1 and np.isfinite(c[k - 1]) and np.isfinite(c[k + 1]):
+        den = c[k - 1] - 2 * c[k] + c[k + 1]
+        shift = 0.5 * (c[k - 1] - c[k + 1]) / den if den < 0 else 0.0
+    return float((k + shift) * cell_s)

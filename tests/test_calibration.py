@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from gen.macro import edie, fields, profile_kmh, speed_percentiles
+from gen.macro import Fields, density_by_speed, edie, fields, profile_kmh, speed_percentiles
 from gen.calibration.install import ROUNDS_FILE
 from gen.calibration.records import Round, Trial, fitted_params, preset_params
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
@@ -41,6 +41,12 @@ def test_fields_hand_computed():
     assert profile_kmh(f)[1] == pytest.approx(36.0)
     p = speed_percentiles(f)
     assert p["p10_kmh"] <= p["p50_kmh"] <= p["p90_kmh"]
+    # the cells at 5 (B alone), 7.5 and 10 m/s fall in the 2-5, 5-8 and 8-12 m/s bins; none is faster
+    d = density_by_speed(f)
+    assert d[0] == pytest.approx(1000 * 5.0 / 250.0) and d[1] == pytest.approx(1000 * 10.0 / 250.0)
+    assert d[2] == pytest.approx(1000 * f.density_vpm[1, 1]) and np.isnan(d[3])
+    g = Fields(np.array([[3.0, 3.5, 4.0]]), np.array([[0.01, 0.02, 0.06]]), np.zeros((1, 3)))
+    assert density_by_speed(g, bins=((2.0, 5.0),)) == (20.0,)  # the median cell, veh/km
 
 
 @pytest.mark.slow
@@ -213,6 +219,9 @@ def test_report_with_replays_waves_and_spacing(tmp_path, capsys):
     text = (out / "calibration.md").read_text()
     assert "| i80 0400-0415 | " in text and "Waves (" in text and "Spacing against speed" in text
     assert "| 12-20 |" in text and "Replays (" in text and "field correlation |" in text and "spacing at the real speeds" in text
+    row = next(line for line in text.splitlines() if line.startswith("| i80 0400-0415 |") and "km/h," in line and line.count("|") == 12)
+    anomaly, _, up = row.split("|")[8:11]  # the field correlation without the rows' means; the upstream tenth sim / real
+    assert -1.0 <= float(anomaly) <= 1.0 and 5 < float(up.split("/")[1]) < 100  # km/h, the real first minute
     assert (tmp_path / "runs" / "i80-0400-0415-replay-s0" / "meta.json").exists()
     for name in ("i80-0400-0415-replay-spacetime.png", "i80-0400-0415-spacing.png"):
         assert (out / name).stat().st_size > 5000

@@ -85,6 +85,14 @@ def test_the_tracking_sign_brings_the_stretch_to_the_replayed_speed(tmp_path):
         down[control] = table.loc[table["local_y_m"] > 140.0, "speed_mps"].median()
     assert down["sign"] < 0.9 * 12.0  # below the sign (measured 9.7 m/s)
     assert abs(down["track"] - 12.0) < 0.25 * abs(down["sign"] - 12.0)  # measured 11.9 m/s
+    # the measure can be the stretch's first metres only: a part no vehicle's front is ever in
+    # leaves every step unmeasured, so the sign shows the replayed speed throughout
+    rp = tiny_replay(main_vph=(3000.0,), onramp_vph=(), end_speed_mps=(12.0,) * 12, track_measure_m=1e-6)
+    _, stats = record(build_scenario(site, settings, 1, 1.0, tmp_path / "none", rp), progress=False)
+    assert {v for _, v in stats.sign_shown} == {12.0}
+    rp = dataclasses.replace(rp, track_measure_m=30.0)  # half the tiny site's 60 m stretch
+    _, stats = record(build_scenario(site, settings, 1, 1.0, tmp_path / "half", rp), progress=False)
+    assert max(v for _, v in stats.sign_shown) > 13.0
 
 
 def test_read_replay_from_the_real_fields(tmp_path):
@@ -95,6 +103,10 @@ def test_read_replay_from_the_real_fields(tmp_path):
     assert len(r.main_vph) == 15 and len(r.onramp_vph) == 15 and r.offramp_vph == () and len(r.end_speed_mps) == 180
     assert 6000 < np.median(r.main_vph) < 8500 and 300 < np.mean(r.onramp_vph) < 1300  # section ~7,660 veh/h
     assert 20.0 <= r.lead_s <= 150.0 and min(r.end_speed_mps) > 0
+    early, later = (read_replay(macro, "i80", "0400-0415", end_lead_s=s) for s in (5.0, 20.0))  # 1 and 4 cells ahead
+    assert later.end_speed_mps[:-4] == early.end_speed_mps[3:-1] and later.end_speed_mps[-4:] == (early.end_speed_mps[-1],) * 4
+    assert r.end_speed_mps[:-3] == early.end_speed_mps[2:-1]  # the default: 15 s, 3 cells
+    assert later.digest() != r.digest() and later.main_vph == r.main_vph
     u = read_replay(macro, "us101", "0805-0820")
     assert len(u.offramp_vph) == 15 and min(u.offramp_vph) >= 0
     # the key holds the series, not the folder: a copy of the files gives the same run key

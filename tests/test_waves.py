@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gen.macro import CELL_M, CELL_S
-from gen.waves import band_rows, band_series, detrend, field_correlation, wave_measure
+from gen.waves import band_rows, band_series, detrend, field_correlation, field_match, response_delay, wave_measure
 from tests.factories import need_shared
 
 
@@ -62,6 +62,35 @@ def test_field_correlation():
     b[:10] = np.nan  # cells missing in one field are left out
     assert field_correlation(a[:, :100], b) == pytest.approx(1.0)
     assert np.isnan(field_correlation(np.full((3, 3), np.nan), a))
+
+
+def test_field_match_tells_the_mean_profile_from_the_waves():
+    real = travelling(-20.0)
+    # the same waves on another mean speed profile: 12 m/s faster at the upstream edge, none at the end
+    profile = np.linspace(12.0, 0.0, real.shape[0])[:, None]
+    m = field_match(real + profile, real)
+    assert m.field_corr < 0.75  # the pooled correlation sees the profile
+    assert m.anomaly_corr == pytest.approx(1.0)  # each place's deviations from its mean are the real ones
+    assert len(m.band_corr) == 10 and min(m.band_corr) > 0.99 and min(m.wave_corr) > 0.99
+    assert m.sim_kmh[0] - m.real_kmh[0] == pytest.approx(3.6 * 11.4, abs=1.0) and abs(m.sim_kmh[-1] - m.real_kmh[-1]) < 3.0
+    late = np.roll(real, 4, axis=1)  # the same field 20 s late
+    assert field_match(late, real).anomaly_corr < field_match(real, real).anomaly_corr
+    # slow changes alone (no wave shorter than a few minutes) coincide in band_corr, not in wave_corr
+    rng = np.random.default_rng(1)
+    t = np.arange(real.shape[1])
+    slow = 8.0 + 3.0 * np.sin(2 * np.pi * t / 180.0)[None, :] + np.zeros((real.shape[0], 1))
+    noisy = slow + rng.normal(0.0, 1.0, slow.shape)
+    m = field_match(noisy, slow + rng.normal(0.0, 1.0, slow.shape))
+    assert min(m.band_corr) > 0.8 and max(np.abs(m.wave_corr)) < 0.4
+    assert np.isnan(field_match(np.full((20, 30), np.nan), real).field_corr)
+
+
+def test_response_delay():
+    rng = np.random.default_rng(5)
+    x = np.convolve(rng.normal(0, 1, 400), np.ones(6) / 6, mode="same")  # a wavy series, 5 s steps
+    assert response_delay(x, np.concatenate([np.zeros(3), x[:-3]]), 5.0) == pytest.approx(15.0, abs=2.0)
+    assert response_delay(x, x, 5.0) == pytest.approx(0.0, abs=1.0)
+    assert np.isnan(response_delay(np.full(50, np.nan), x[:50], 5.0))
 
 
 def test_real_waves_cross_the_section_upstream():

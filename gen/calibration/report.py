@@ -23,7 +23,7 @@ from gen.args import quiet_worker
 from gen.macro import (CELL_M, field_figures, fields, lane_shares, pairs_headways, profile_kmh, read_real_fields,
                        table_figures, table_headways)
 from gen.spacing import curve_rows, pairs_curve, table_curve
-from gen.waves import field_correlation, wave_measure
+from gen.waves import field_match, wave_measure
 
 
 def period_run(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None,
@@ -185,9 +185,14 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
     control = replay_control or CONTROLS[0]
     rep = ["", f"Replays (`gen-scenes --replay --replay-control {control}`: the recorded entries and the speed at the "
            "section's end): macroscopic "
-           "figures, waves, and the cell-by-cell correlation of the 20 ft x 5 s speed field with the real one.", "",
+           "figures, waves, the cell-by-cell correlation of the 20 ft x 5 s speed field with the real one, the same "
+           "with each row's own mean over time removed from both fields (without the mean speed profile), the "
+           "correlation over time of the downstream tenth's and of the upstream half's speed series with the real ones, "
+           "trends slower than a minute removed (the waves alone), and the mean speed of the upstream and the "
+           "downstream tenth of the section.", "",
            "| period | speed km/h replay / real | flow veh/h replay / real | density veh/km replay / real | "
-           "waves replay | waves real | field correlation |", "|---|---|---|---|---|---|---|"]
+           "waves replay | waves real | field correlation | rows' means removed | waves' correlation, downstream tenth / "
+           "upstream half | upstream tenth km/h replay / real | downstream tenth |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for loc, per in todo:
         real_f = read_real_fields(macro, loc, per)
         length = real_f.speed_mps.shape[0] * CELL_M
@@ -236,7 +241,7 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
                 rf.append(table_figures(sim, length, dur))
                 sim_f = fields(sim, length, dur)
                 rw.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
-                rc.append(field_correlation(sim_f.speed_mps, real_f.speed_mps))
+                rc.append(field_match(sim_f.speed_mps, real_f.speed_mps, cell_s=real_f.cell_s))
                 if i == 0:
                     plot_period(loc, per, sim_f, real_f, out, stem=f"{loc}-{per}{replay_suffix(control)}", profile=False)
                 del sim
@@ -247,7 +252,12 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
 
             rep.append(f"| {loc} {per} | {cell('speed_kmh')} | {cell('flow_vph', '{:.0f}')} | {cell('density_vpkm')} | "
                        f"{np.mean([w.speed_kmh for w in rw]):.1f} km/h, {np.mean([w.peak_corr for w in rw]):.2f} | "
-                       f"{wave_cell(real_w)} | {np.mean(rc):.2f} |")
+                       f"{wave_cell(real_w)} | {np.mean([c.field_corr for c in rc]):.2f} | "
+                       f"{np.mean([c.anomaly_corr for c in rc]):.2f} | "
+                       f"{np.mean([c.wave_corr[-1] for c in rc]):.2f} / "
+                       f"{np.mean([np.nanmean(c.wave_corr[:len(c.wave_corr) // 2]) for c in rc]):.2f} | "
+                       f"{np.mean([c.sim_kmh[0] for c in rc]):.0f} / {rc[0].real_kmh[0]:.0f} | "
+                       f"{np.mean([c.sim_kmh[-1] for c in rc]):.0f} / {rc[0].real_kmh[-1]:.0f} |")
         if shares:
             sim_l = np.mean([x[0] for x in shares], axis=0)
             extra.append(f"\nUS-101 {per}: share of time spent in lanes 1 / 2 / 3 / 4 / 5 / 6-8 (auxiliary and ramps): "
