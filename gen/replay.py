@@ -39,7 +39,8 @@ field's edge)."""
 END_LEAD_S = 15.0
 """The end speed series shows the band's speed this much earlier than the band sees it, s: the
 lag at which the replays' end band follows the series the control imposes (``bench/replay_controls.py``,
-"end band behind the imposed series": 10-17 s over the six periods under either control), in whole 5 s cells."""
+"end band behind the imposed series": 10-19 s over the six periods, both controls, two sets of
+drivers), in whole 5 s cells."""
 RAMP_MARGIN = 0.05
 """Ramp bands start and end this far (fraction of the section) from a merge or diverge."""
 RAMP_SMOOTH_MIN = 5

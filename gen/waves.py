@@ -26,6 +26,7 @@ follows another best (a replay's end band behind the speed its control imposes).
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -165,8 +166,9 @@ class FieldMatch:
     """The same with each row's own mean over time removed from both fields: the correlation of
     when each place runs faster or slower than its mean, whatever its mean speed."""
     band_corr: tuple[float, ...]
-    """Per band of the section from upstream: Pearson correlation over time of the two fields'
-    band series (:func:`band_series`)."""
+    """Per band of the section from upstream (the rows split into equal runs, each row in one
+    band): Pearson correlation over time of the two fields' band series (mean speed over the
+    band's rows per column)."""
     wave_corr: tuple[float, ...]
     """Per band: the same with trends slower than about a minute removed from both series (as
     :func:`wave_measure` removes them): whether the waves themselves coincide, not the slow
@@ -188,18 +190,19 @@ def field_match(sim: np.ndarray, real: np.ndarray, n_bands: int = PROFILE_BANDS,
     a, b = np.asarray(sim, np.float64)[:n, :m], np.asarray(real, np.float64)[:n, :m]
     both = np.isfinite(a) & np.isfinite(b)
     a, b = np.where(both, a, np.nan), np.where(both, b, np.nan)
-    with np.errstate(invalid="ignore"):
-        am = a - np.nanmean(a, axis=1, keepdims=True) if both.any() else a
-        bm = b - np.nanmean(b, axis=1, keepdims=True) if both.any() else b
     corr, wave, sk, rk = [], [], [], []
     window = int(round(detrend_s / cell_s))
-    for i in range(n_bands):
-        lo, hi = i / n_bands, (i + 1) / n_bands
-        sa, sb = band_series(a, lo, hi), band_series(b, lo, hi)
-        corr.append(_pearson(sa, sb))
-        wave.append(_pearson(detrend(sa, window), detrend(sb, window)))
-        sk.append(float(3.6 * np.nanmean(sa)) if np.isfinite(sa).any() else float("nan"))
-        rk.append(float(3.6 * np.nanmean(sb)) if np.isfinite(sb).any() else float("nan"))
+    edges = np.linspace(0, n, n_bands + 1).round().astype(int)  # the rows, split into n_bands runs
+    with warnings.catch_warnings():  # rows, columns or bands without a finite cell give NaN
+        warnings.simplefilter("ignore", RuntimeWarning)
+        am = a - np.nanmean(a, axis=1, keepdims=True)
+        bm = b - np.nanmean(b, axis=1, keepdims=True)
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sa, sb = np.nanmean(a[lo:hi], axis=0), np.nanmean(b[lo:hi], axis=0)  # (columns,) m/s
+            corr.append(_pearson(sa, sb))
+            wave.append(_pearson(detrend(sa, window), detrend(sb, window)))
+            sk.append(float(3.6 * np.nanmean(sa)))
+            rk.append(float(3.6 * np.nanmean(sb)))
     return FieldMatch(field_correlation(a, b), _pearson(am.ravel(), bm.ravel()), tuple(corr), tuple(wave), tuple(sk),
                       tuple(rk))
 
@@ -208,7 +211,8 @@ def response_delay(inp: np.ndarray, out: np.ndarray, cell_s: float, max_lag_s: f
                    detrend_s: float = DETREND_S) -> float:
     """The lag, s, at which ``out`` follows ``inp`` best: the peak of the Pearson correlation of
     ``inp[t]`` with ``out[t + lag]`` over lags of 0-``max_lag_s``, both series detrended as
-    :func:`wave_measure` detrends them, refined by a parabola; NaN where no lag correlates."""
+    :func:`wave_measure` detrends them, refined by a parabola; NaN where no lag correlates. A
+    series that leads instead (a negative lag) shows as 0."""
     window = int(round(detrend_s / cell_s))
     n = min(len(inp), len(out))
     c = lagged_corr(detrend(np.asarray(inp[:n], np.float64), window), detrend(np.asarray(out[:n], np.float64), window),

@@ -73,7 +73,7 @@ class Replay:
     """``"track"``: lowest and highest ratio of the sign's speed to the replayed one."""
     track_measure_m: float = 0.0
     """``"track"``: the measured part of ``speed_edge``, m from its upstream end (the vehicles
-    whose front is that far in); 0 measures the whole edge."""
+    whose front is at most that far in); 0 measures the whole edge."""
     min_speed_mps: float = 1.0
     """Lowest speed the sign shows, m/s (a sign at 0 would stop the road and teleport its queue)."""
     warmup_main_vph: float = 0.0
