@@ -134,26 +134,21 @@ def wave_measure(speed: np.ndarray, cell_m: float, cell_s: float, bands=BANDS, d
     return Wave(float(speed_kmh), float(c[k]), float(lag_s), float(dist))
 
 
+def _pearson(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson correlation of two equal-length series over the samples finite in both."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3:
+        return float("nan")
+    x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
+    den = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
 def field_correlation(a: np.ndarray, b: np.ndarray) -> float:
     """Pearson correlation over the cells both fields hold (the common rows and columns, finite
     in both)."""
     n, m = min(a.shape[0], b.shape[0]), min(a.shape[1], b.shape[1])
-    x, y = np.asarray(a, np.float64)[:n, :m].ravel(), np.asarray(b, np.float64)[:n, :m].ravel()
-    ok = np.isfinite(x) & np.isfinite(y)
-    if ok.sum() < 3:
-        return float("nan")
-    x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
-    den = np.sqrt((x * x).sum() * (y * y).sum())
-    return float((x * y).sum() / den) if den > 0 else float("nan")
-
-
-def _pearson(x: np.ndarray, y: np.ndarray) -> float:
-    ok = np.isfinite(x) & np.isfinite(y)
-    if ok.sum() < 3:
-        return float("nan")
-    x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
-    den = np.sqrt((x * x).sum() * (y * y).sum())
-    return float((x * y).sum() / den) if den > 0 else float("nan")
+    return _pearson(np.asarray(a, np.float64)[:n, :m].ravel(), np.asarray(b, np.float64)[:n, :m].ravel())
 
 
 @dataclass(frozen=True)
