@@ -86,10 +86,9 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
     replay = None
     if not a.synthetic:
         settings = replay_settings(settings, site)
-        lead = getattr(a, "end_lead_s", None)
         replay = dataclasses.replace(read_replay(a.macro, a.location, settings.period,
-                                                 END_LEAD_S if lead is None else lead), control=a.control)
-        if getattr(a, "track_measure_m", None) is not None:
+                                                 END_LEAD_S if a.end_lead_s is None else a.end_lead_s), control=a.control)
+        if a.track_measure_m is not None:
             replay = dataclasses.replace(replay, track_measure_m=a.track_measure_m)
     if a.warmup_s is not None:
         settings = dataclasses.replace(settings, warmup_s=a.warmup_s)
@@ -161,6 +160,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if a.end_lead_s is not None and (a.synthetic or not 0 <= a.end_lead_s <= 120):
         p.error(f"--end-lead-s {a.end_lead_s:g}: a replay's lead, 0-120 s (not with --synthetic)")
+    if a.track_measure_m is not None and (a.synthetic or a.track_measure_m < 0):
+        p.error(f"--track-measure-m {a.track_measure_m:g}: a length, m, at least 0 (not with --synthetic)")
     variants = [parse_variant(v) for v in (a.variant or DEFAULT_VARIANTS)]
     head = ["variant", "speed / flow / density vs real (%)"]
     if a.pairs is not None:

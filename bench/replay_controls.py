@@ -76,16 +76,15 @@ def summary_row(period: str, control: str, runs: list[dict]) -> str:
 def diagnosis_row(period: str, control: str, runs: list[dict]) -> str:
     """Where the field correlation is lost: means over the seeds."""
     mean = lambda xs: float(np.nanmean(xs))  # noqa: E731
-    half = len(runs[0]["match"].band_corr) // 2
-    up = mean([np.nanmean(g["match"].band_corr[:half]) for g in runs])
-    down = mean([np.nanmean(g["match"].band_corr[half:]) for g in runs])
+    up = mean([g["match"].halves("band_corr")[0] for g in runs])
+    down = mean([g["match"].halves("band_corr")[1] for g in runs])
     first = f"{mean([g['match'].sim_kmh[0] for g in runs]):.0f} / {runs[0]['match'].real_kmh[0]:.0f}"
     last = f"{mean([g['match'].sim_kmh[-1] for g in runs]):.0f} / {runs[0]['match'].real_kmh[-1]:.0f}"
     with warnings.catch_warnings():  # a bin no cell of any seed's run falls in is shown as "-"
         warnings.simplefilter("ignore", RuntimeWarning)
         dens = " / ".join("-" if not np.isfinite(x) else f"{x:+.0f}" for x in np.nanmean([g["density"] for g in runs], axis=0))
     wave = lambda k: mean([g["match"].wave_corr[k] for g in runs])  # noqa: E731
-    wave_up = mean([np.nanmean(g["match"].wave_corr[:half]) for g in runs])
+    wave_up = mean([g["match"].halves("wave_corr")[0] for g in runs])
     cells = [period, control, f"{mean([g['field'] for g in runs]):.2f}", f"{mean([g['match'].anomaly_corr for g in runs]):.2f}",
              f"{up:.2f} / {down:.2f}", f"{wave(-1):.2f} / {wave(-3):.2f} / {wave_up:.2f}", first, last, f"{np.nanmedian([g['delay_s'] for g in runs]):.0f}", f"{dens} %"]
     return "| " + " | ".join(cells) + " |"

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gen.spacing import SPEED_BINS_MPS
 from gen.table import FRAME_DT_S, FT_M
 
 CELL_M = 20 * FT_M  # 20 ft, m
@@ -82,12 +83,10 @@ def profile_kmh(f: Fields) -> np.ndarray:
         return np.nanmean(f.speed_mps, axis=1) * 3.6
 
 
-def density_by_speed(f: Fields, bins: tuple[tuple[float, float], ...] | None = None) -> tuple[float, ...]:
+def density_by_speed(f: Fields, bins: tuple[tuple[float, float], ...] = SPEED_BINS_MPS) -> tuple[float, ...]:
     """Median density, veh/km (all lanes), of the cells whose speed lies in each speed bin
     (m/s, ``lo < v <= hi``; default :data:`gen.spacing.SPEED_BINS_MPS`): the field's density
     against speed, to set beside the car-following spacing at that speed. NaN for an empty bin."""
-    if bins is None:
-        from gen.spacing import SPEED_BINS_MPS as bins
     v, k = f.speed_mps, f.density_vpm
     ok = np.isfinite(v) & np.isfinite(k)
     out = []

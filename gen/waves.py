@@ -94,19 +94,34 @@ def detrend(x: np.ndarray, window: int) -> np.ndarray:
         return np.where(ok & (c > 0), x - s / c, np.nan)
 
 
+def _pearson(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson correlation of two equal-length series over the samples finite in both."""
+    ok = np.isfinite(x) & np.isfinite(y)
+    if ok.sum() < 3:
+        return float("nan")
+    x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
+    den = np.sqrt((x * x).sum() * (y * y).sum())
+    return float((x * y).sum() / den) if den > 0 else float("nan")
+
+
 def lagged_corr(down: np.ndarray, up: np.ndarray, max_lag: int) -> np.ndarray:
     """Pearson correlation of ``down[t]`` with ``up[t + lag]`` for lag 0..max_lag (samples)."""
     out = np.full(max_lag + 1, np.nan)
     n = len(down)
     for lag in range(min(max_lag, n - 3) + 1):
-        a, b = down[:n - lag], up[lag:]
-        ok = np.isfinite(a) & np.isfinite(b)
-        if ok.sum() < 3:
-            continue
-        a, b = a[ok] - a[ok].mean(), b[ok] - b[ok].mean()
-        den = np.sqrt((a * a).sum() * (b * b).sum())
-        out[lag] = (a * b).sum() / den if den > 0 else np.nan
+        out[lag] = _pearson(down[:n - lag], up[lag:])
     return out
+
+
+def _peak_lag(c: np.ndarray) -> tuple[int, float]:
+    """The sample of a lagged correlation's peak and its refinement by a parabola through the peak
+    and its two neighbours (a shift within -0.5..0.5 samples; 0 at an end or a flat top)."""
+    k = int(np.nanargmax(c))
+    shift = 0.0
+    if 0 < k < len(c) - 1 and np.isfinite(c[k - 1]) and np.isfinite(c[k + 1]):
+        den = c[k - 1] - 2 * c[k] + c[k + 1]
+        shift = 0.5 * (c[k - 1] - c[k + 1]) / den if den < 0 else 0.0
+    return k, shift
 
 
 def wave_measure(speed: np.ndarray, cell_m: float, cell_s: float, bands=BANDS, detrend_s: float = DETREND_S,
@@ -124,24 +139,10 @@ def wave_measure(speed: np.ndarray, cell_m: float, cell_s: float, bands=BANDS, d
     c = lagged_corr(down, up, int(round(max_lag_s / cell_s)))
     if not np.isfinite(c).any():
         return Wave(float("nan"), float("nan"), float("nan"), float(dist))
-    k = int(np.nanargmax(c))
-    shift = 0.0
-    if 0 < k < len(c) - 1 and np.isfinite(c[k - 1]) and np.isfinite(c[k + 1]):
-        den = c[k - 1] - 2 * c[k] + c[k + 1]
-        shift = 0.5 * (c[k - 1] - c[k + 1]) / den if den < 0 else 0.0
+    k, shift = _peak_lag(c)
     lag_s = (k + shift) * cell_s
     speed_kmh = -3.6 * dist / lag_s if lag_s > 0 else float("nan")
     return Wave(float(speed_kmh), float(c[k]), float(lag_s), float(dist))
-
-
-def _pearson(x: np.ndarray, y: np.ndarray) -> float:
-    """Pearson correlation of two equal-length series over the samples finite in both."""
-    ok = np.isfinite(x) & np.isfinite(y)
-    if ok.sum() < 3:
-        return float("nan")
-    x, y = x[ok] - x[ok].mean(), y[ok] - y[ok].mean()
-    den = np.sqrt((x * x).sum() * (y * y).sum())
-    return float((x * y).sum() / den) if den > 0 else float("nan")
 
 
 def field_correlation(a: np.ndarray, b: np.ndarray) -> float:
@@ -172,6 +173,14 @@ class FieldMatch:
     """Per band: the simulated field's mean cell speed, km/h."""
     real_kmh: tuple[float, ...]
     """Per band: the real field's mean cell speed, km/h."""
+
+    def halves(self, name: str) -> tuple[float, float]:
+        """The mean of a per-band figure (``"band_corr"``, ``"wave_corr"``, ...) over the upstream
+        and over the downstream half of the bands."""
+        v = np.asarray(getattr(self, name), np.float64)
+        with warnings.catch_warnings():  # a half without a finite band gives NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return float(np.nanmean(v[:len(v) // 2])), float(np.nanmean(v[len(v) // 2:]))
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -214,9 +223,5 @@ def response_delay(inp: np.ndarray, out: np.ndarray, cell_s: float, max_lag_s: f
                     int(round(max_lag_s / cell_s)))
     if not np.isfinite(c).any():
         return float("nan")
-    k = int(np.nanargmax(c))
-    shift = 0.0
-    if 0 < k < len(c) - 1 and np.isfinite(c[k - 1]) and np.isfinite(c[k + 1]):
-        den = c[k - 1] - 2 * c[k] + c[k + 1]
-        shift = 0.5 * (c[k - 1] - c[k + 1]) / den if den < 0 else 0.0
+    k, shift = _peak_lag(c)
     return float((k + shift) * cell_s)

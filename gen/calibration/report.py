@@ -255,7 +255,7 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
                        f"{wave_cell(real_w)} | {np.mean([c.field_corr for c in rc]):.2f} | "
                        f"{np.mean([c.anomaly_corr for c in rc]):.2f} | "
                        f"{np.mean([c.wave_corr[-1] for c in rc]):.2f} / "
-                       f"{np.mean([np.nanmean(c.wave_corr[:len(c.wave_corr) // 2]) for c in rc]):.2f} | "
+                       f"{np.mean([c.halves('wave_corr')[0] for c in rc]):.2f} | "
                        f"{np.mean([c.sim_kmh[0] for c in rc]):.0f} / {rc[0].real_kmh[0]:.0f} | "
                        f"{np.mean([c.sim_kmh[-1] for c in rc]):.0f} / {rc[0].real_kmh[-1]:.0f} |")
         if shares:
