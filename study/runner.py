@@ -304,9 +304,19 @@ def _real_split(role: str, domain: Domain, sc: Scenes, preset: Preset) -> Domain
     return DomainSplit(role, domain.label, "ngsim (real)", rule, sc.subset(tr), sc.subset(va), sc.subset(te))
 
 
+def preset_text(domain: Domain) -> str:
+    """The installed preset a simulated domain's runs are made with, as its fitted parameters
+    (``sumo_scenarios/presets.json``; "none" where the period has no preset)."""
+    from sumo_scenarios.periods import read_presets
+
+    params = read_presets().get((domain.location, domain.period), {})
+    return ", ".join(f"{k} {v:g}" for k, v in sorted(params.items())) or "none"
+
+
 def _sim_split(role: str, domain: Domain, preset: Preset, cache: Path) -> DomainSplit:
     a, b, c = SIM_SEEDS[role]
-    rule = f"simulated: independent SUMO runs, seed {a} for training, {b} for validation, {c} for testing"
+    rule = (f"simulated: independent SUMO runs, seed {a} for training, {b} for validation, {c} for testing, "
+            f"of the period's preset ({preset_text(domain)})")
     return DomainSplit(role, domain.label, SIMULATED, rule, *(_simulated(domain, preset, s, cache) for s in (a, b, c)))
 
 

@@ -288,6 +288,59 @@ def test_validation_scores_as_the_rounds_did(tmp_path, capsys):
     assert "scored headways: --validate needs --pairs" in capsys.readouterr().err
 
 
+def test_validation_within_picks_the_best_candidate_holding_the_section_figures_and_reuses_its_runs(
+        tmp_path, monkeypatch, capsys):
+    """``--validate K --within PCT``: the preset is the best mean among the candidates within PCT %
+    of the real speed, flow and density on every seed (the best mean of all where none is, said
+    so); a validation made again over the same rounds takes the runs it already made."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    from gen.calibration.records import preset_params
+    from gen.macro import macro_files
+
+    # candidate main_vph=1 scores best but runs 30 % fast on seed 4; main_vph=2 holds within 10 %
+    speed = {(1, 3): 1.05, (1, 4): 1.30, (2, 3): 0.95, (2, 4): 1.10, (3, 3): 1.40, (3, 4): 1.40,
+             (1, 5): 1.0, (2, 5): 1.0, (3, 5): 1.0}
+    calls = []
+
+    def fake_score(args):
+        _, _, params, seed, *_ = args
+        calls.append((params["main_vph"], seed))
+        real = {"speed_kmh": 30.0, "flow_vph": 7000.0, "density_vpkm": 250.0}
+        sim = dict(real, speed_kmh=30.0 * speed[(params["main_vph"], seed)])
+        return Trial(params=params, seed=seed, objective=0.1 * params["main_vph"], sim=sim, real=real,
+                     teleports=0, collisions=0, wall_s=0.0)
+
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    for name in macro_files("i80", "0500-0515"):
+        (tmp_path / name).touch()
+    how = {"network": 2, "terms": ["macro"], "seeds": [0], "minutes": 15.0}
+    trials = [Trial(params={"main_vph": v}, objective=0.1 * v, sim={}, real={}, teleports=0, collisions=0, wall_s=0.0)
+              for v in (1, 2, 3)]
+    rnd = Round(command="r", seed=0, minutes=15.0, search={}, trials=trials, scoring=how)
+    out = tmp_path / "c.json"
+    out.write_text(json.dumps({"periods": {"i80:0500-0515": {"rounds": [rnd.to_dict()]}}}))
+    argv = ["--macro", str(tmp_path), "--out", str(out), "--validate", "3", "--seeds", "3,4", "--minutes", "15",
+            "--workers", "1"]
+    entry = lambda: json.loads(out.read_text())["periods"]["i80:0500-0515"]  # noqa: E731
+    assert cal.main(argv) == 0
+    assert preset_params(entry()) == {"main_vph": 1} and len(calls) == 6
+    assert cal.main(argv + ["--within", "15"]) == 0
+    val = entry()["validation"]
+    assert preset_params(entry()) == {"main_vph": 2} and val["within_pct"] == 15.0
+    assert [c["within"] for c in val["candidates"]] == [False, True, False]
+    assert len(calls) == 6  # every run taken from the validation it replaces
+    assert "1 of 3 candidates within 15 % on every seed" in capsys.readouterr().err
+    assert cal.main(argv + ["--within", "5"]) == 0
+    assert preset_params(entry()) == {"main_vph": 1}
+    assert "none of 3 candidates within 5 % on every seed: the best mean of all" in capsys.readouterr().err
+    # a seed the validation did not have is run; the others are taken
+    assert cal.main(argv[:7] + ["3,5"] + argv[8:]) == 0
+    assert sorted(calls[6:]) == [(1, 5), (2, 5), (3, 5)]
+    assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--within", "15", "--workers", "1"]) == 2
+    assert "--within" in capsys.readouterr().err
+
+
 def test_ramp_and_lane_change_parameters_reach_the_drivers():
     import gen.calibration.search as cal
     from sumo_scenarios.build import driver_types

@@ -51,6 +51,10 @@ def test_cross_period_outputs(cross_period):
     js = json.loads((out / "tables.json").read_text())
     md = (out / "tables.md").read_text()
     assert "sumo (simulated)" in md and "independent SUMO runs" in md
+    from sumo_scenarios.periods import read_presets
+    shipped = read_presets()[("i80", "0400-0415")]  # the source's preset, as its parameters
+    assert "of the period's preset (" in md
+    assert all(f"{k} {shipped[k]:g}" in md for k in ("main_vph", "onramp_vph", "bottleneck_speed_mps", "tau_s"))
     assert js["summary"]["leaks"]["source_test"]["windows"] == 0.0
     assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
     assert "Leak share" in md and "0.0 % of" in md

@@ -114,6 +114,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default 0: off)")
     p.add_argument("--seeds", type=seed_list, default="0,1,2", metavar="S,...",
                    help="seeds of --validate, comma-separated (default %(default)s)")
+    p.add_argument("--within", type=real(0, 100, above=True), default=None, metavar="PCT",
+                   help="--validate: the preset is the best mean among the candidates whose section speed, flow and "
+                        "density are within PCT %% of the real on every seed, where one is (default: the best mean)")
     p.add_argument("--fix", default="", metavar="K=V,...",
                    help="hold parameters at these values in the search, e.g. bottleneck_lanes=6 (default: none)")
     p.add_argument("--drivers-from", default=None, metavar="LOC:PERIOD",
@@ -225,6 +228,8 @@ def _main(argv: list[str] | None) -> int:
     if a.spacing and (a.pairs is None or a.drivers or a.validate):
         raise UsageError("--spacing scores a search round against the pairs: give it with --pairs FILE, without "
                          "--drivers or --validate (a validation scores as its period's rounds did)")
+    if a.within is not None and not a.validate:
+        raise UsageError("--within chooses among the candidates of --validate K: give it with --validate")
     if a.drivers:
         if a.pairs is None:
             raise UsageError("--drivers needs --pairs FILE")
@@ -248,7 +253,7 @@ def _main(argv: list[str] | None) -> int:
                 raise UsageError(f"--validate: {key}'s rounds scored headways: --validate needs --pairs FILE")
         _check_macro(a.macro, [tuple(k.split(":")) for k in todo])
         stages.validate(result, todo, k=a.validate, seeds=a.seeds, minutes=a.minutes, macro=a.macro, pairs=a.pairs,
-                        executor=executor, command=command, out=a.out)
+                        executor=executor, command=command, out=a.out, within=a.within)
         return 0
     from gen.macro import REAL_FILES
 

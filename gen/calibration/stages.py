@@ -194,11 +194,35 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
                 journal.unlink(missing_ok=True)
 
 
+MACRO_KEYS = ("speed_kmh", "flow_vph", "density_vpkm")
+"""The section figures ``--within`` holds a candidate to."""
+
+
+def holds_within(runs: list[dict], within_pct: float) -> bool:
+    """Whether every run's section speed, flow and density are within ``within_pct`` % of the real."""
+    return all(abs(r["sim"][k] - r["real"][k]) <= within_pct / 100 * abs(r["real"][k]) for r in runs for k in MACRO_KEYS)
+
+
+def _earlier_runs(entry: dict, n_rounds: int, minutes: float) -> dict[tuple[str, int], Trial]:
+    """The runs of the entry's current validation (one of these same rounds, run length and
+    network), by (candidate parameters, seed): the same run made again would give the same figures."""
+    val = entry.get("validation")
+    if not val or val.get("trials_of_rounds") != n_rounds or val.get("minutes") != minutes \
+            or val.get("network") != NETWORK_VERSION:
+        return {}
+    return {(json.dumps(c["params"], sort_keys=True), int(sd)): Trial.from_dict(r)
+            for c in val["candidates"] for sd, r in zip(val["seeds"], c["runs"])}
+
+
 def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes: float, macro: Path,
-             pairs: Path | None, executor: ExecutorSpec, command: str, out: Path) -> None:
+             pairs: Path | None, executor: ExecutorSpec, command: str, out: Path, within: float | None = None) -> None:
     """Near capacity one run is a noisy estimate (flow breaks down on some seeds and not on
     others): rerun each period's ``k`` best trials with every seed of ``seeds`` and keep the best
-    mean. Each run is scored as the period's rounds were (with the pairs where they scored headways)."""
+    mean. Each run is scored as the period's rounds were (with the pairs where they scored headways).
+    With ``within`` (a percentage) the preset is the best mean among the candidates whose section
+    speed, flow and density are within that share of the real on every seed, where one is (the
+    best mean of all otherwise, and the record says none held). Runs the entry's current
+    validation already made (same rounds, minutes and network) are taken from it, not made again."""
     with Executor(executor) as pool:
         for key in todo:
             loc, per = key.split(":")
@@ -214,12 +238,16 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
                     seen.add(p)
                     top.append((t, rnd))
             jobs, cands = [], []
+            earlier = _earlier_runs(entry, len(rounds), minutes)
             for t, rnd in top:
                 by_seed: dict[int, Trial] = {}
                 done = runs.runs_by_seed(t, rnd) if rnd.minutes == minutes else {}
+                p = json.dumps(t.params, sort_keys=True)
                 for sd in seeds:
                     if sd in done:
                         by_seed[sd] = done[sd]  # this seed's run was made in the search
+                    elif (p, sd) in earlier:
+                        by_seed[sd] = earlier[(p, sd)]  # ... or in the validation this one replaces
                     else:
                         jobs.append((len(cands), sd, (loc, per, t.params, sd, minutes, str(macro)) + extra))
                 cands.append({"params": t.params, "runs": by_seed})
@@ -229,11 +257,22 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
                 c["objective_by_seed"] = {str(sd): c["runs"][sd].objective for sd in seeds}
                 c["mean_objective"] = float(np.mean(list(c["objective_by_seed"].values())))
                 c["runs"] = [c["runs"][sd].to_dict() for sd in seeds]
-            best = min(cands, key=lambda c: c["mean_objective"])
+            held = cands
+            if within is not None:
+                for c in cands:
+                    c["within"] = holds_within(c["runs"], within)
+                held = [c for c in cands if c["within"]] or cands
+            best = min(held, key=lambda c: c["mean_objective"])
             entry["validation"] = dict(seeds=seeds, minutes=minutes, command=command, network=NETWORK_VERSION,
-                                       trials_of_rounds=len(rounds), candidates=cands, best=best)
+                                       trials_of_rounds=len(rounds), candidates=cands, best=best,
+                                       **({"within_pct": within} if within is not None else {}))
+            note = ""
+            if within is not None:
+                n = sum(c["within"] for c in cands)
+                note = (f"; {n} of {len(cands)} candidates within {within:g} % on every seed" if n else
+                        f"; none of {len(cands)} candidates within {within:g} % on every seed: the best mean of all")
             print(f"{loc} {per}: preset {best['params']} mean objective {best['mean_objective']:.3f} over seeds "
-                  f"{seeds} ({', '.join(f'{v:.3f}' for v in best['objective_by_seed'].values())})", file=sys.stderr)
+                  f"{seeds} ({', '.join(f'{v:.3f}' for v in best['objective_by_seed'].values())}){note}", file=sys.stderr)
             write_results(result, out)
 
 
