@@ -74,7 +74,8 @@ def test_shipped_calibration_is_applied():
         assert PERIODS[(loc, per)] == with_params(FIRST_SETTINGS[(loc, per)], fitted_params(entry))
         if "validation" in entry and entry["validation"]["trials_of_rounds"] == len(entry["rounds"]):
             v = entry["validation"]
-            assert v["best"]["mean_objective"] == min(c["mean_objective"] for c in v["candidates"])
+            held = [c for c in v["candidates"] if c.get("within", True)] if "within_pct" in v else v["candidates"]
+            assert v["best"]["mean_objective"] == min(c["mean_objective"] for c in held or v["candidates"])
             assert all(len(c["runs"]) == len(v["seeds"]) for c in v["candidates"])
         trials = [t for r in entry["rounds"] for t in r["trials"]]
         assert entry["best"]["objective"] <= min(t["objective"] for t in trials) + 1e-12
@@ -383,9 +384,40 @@ def test_the_idm_exponent_reaches_the_autos_and_only_a_departure_from_4_enters_t
     assert lo.drivers.idm_delta == hi.drivers.idm_delta == 4.0
 
 
-def test_shipped_i80_rounds_are_reproducible():
+def redrawn_optuna_round(key: str, r: dict, journal) -> list[dict]:
+    """The candidates an Optuna round's record asks again when each is told its recorded
+    objective: its box, fixed values, enqueued starts, seed, batch and trial count, as recorded."""
+    from gen.calibration import optuna_round
+    from sumo_scenarios.periods import resolve_period
+    from sumo_scenarios.sites import get_site
+
+    loc, per = key.split(":")
+    base = resolve_period(loc, per, calibrated=False)
+    sm = r["sampler"]
+    space = optuna_round.search_space(base, len(get_site(loc).main_lanes), {k: tuple(v) for k, v in r["search"].items()},
+                                      r["fixed"])
+    recorded = [Trial.from_dict(t) for t in r["trials"]]
+    asked = []
+
+    def score(cands, on_trial=None):
+        out = []
+        for c in cands:
+            t = recorded[len(asked)]
+            asked.append(c)
+            on_trial(len(out), t)
+            out.append(t)
+        return out
+
+    optuna_round.run_round(journal=journal, name=key, identity={"round": r["command"]}, seed=r["seed"], space=space,
+                           enqueued=[t.params for t in recorded[:sm["enqueued"]]], base=base, fixed=r["fixed"],
+                           trials=sm["trials"], batch=sm["batch"], score=score)
+    return asked
+
+
+def test_shipped_i80_rounds_are_reproducible(tmp_path):
     """Rerunning a recorded round's command draws its trials again, on every shipped round (the
-    parameters added later leave the earlier rounds' draws alone)."""
+    parameters added later leave the earlier rounds' draws alone): a random round's draws from its
+    seed, an Optuna round's asks when each trial is told its recorded objective."""
     import zlib
 
     import gen.calibration.search as cal
@@ -396,7 +428,11 @@ def test_shipped_i80_rounds_are_reproducible():
     for key, entry in fitted.items():
         loc, per = key.split(":")
         base = resolve_period(loc, per, calibrated=False)
-        for r in entry["rounds"]:
+        for i, r in enumerate(entry["rounds"]):
+            if r.get("sampler"):
+                asked = redrawn_optuna_round(key, r, tmp_path / f"{key.replace(':', '-')}-{i}.journal")
+                assert asked == [t["params"] for t in r["trials"]], (key, r["command"])
+                continue
             n = int(r["command"].split("--trials ")[1].split()[0])
             rng = np.random.default_rng([r["seed"], zlib.crc32(key.encode())])
             box = {k: tuple(v) for k, v in r["search"].items()}  # the recorded box, --box ranges included
