@@ -369,7 +369,7 @@ def test_the_idm_exponent_reaches_the_autos_and_only_a_departure_from_4_enters_t
     from sumo_scenarios.build import driver_types
     from sumo_scenarios.periods import resolve_period
 
-    base = resolve_period("us101", "0805-0820")  # a preset of IDM's default exponent
+    base = resolve_period("i80", "0400-0415")
     assert {t["delta"] for t in driver_types(base, 3)} == {"4"}
     assert "idm_delta" not in base.to_dict()["drivers"]  # the default drivers' settings read as before it existed
     s = with_params(base, {"idm_delta": 1.5})
@@ -380,11 +380,8 @@ def test_the_idm_exponent_reaches_the_autos_and_only_a_departure_from_4_enters_t
     # the same attributes otherwise, in the same order (a file of the default drivers keeps its bytes)
     for a, b in zip(driver_types(base, 3), types):
         assert list(a) == list(b) and {k: v for k, v in a.items() if k != "delta"} == {k: v for k, v in b.items() if k != "delta"}
-    lo, hi = congestion_settings("us101", 0.0), congestion_settings("us101", 1.0)
+    lo, hi = congestion_settings("i80", 0.0), congestion_settings("i80", 1.0)
     assert lo.drivers.idm_delta == hi.drivers.idm_delta == 4.0
-    # the knob carries the exponent the recorded periods share (every I-80 preset sets one)
-    i80 = {PERIODS[("i80", p)].drivers.idm_delta for p in ("0400-0415", "0500-0515", "0515-0530")}
-    assert len(i80) == 1 and congestion_settings("i80", 0.0).drivers.idm_delta == congestion_settings("i80", 0.9).drivers.idm_delta == i80.pop()
 
 
 def redrawn_optuna_round(key: str, r: dict, journal) -> list[dict]:

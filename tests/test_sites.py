@@ -115,7 +115,7 @@ def test_stratified_drivers_hold_the_same_values_on_every_seed():
     default and then absent from the settings' dict, so the runs' keys stay as they were."""
     from sumo_scenarios.periods import with_params
 
-    base = resolve_period("us101", "0805-0820")  # a preset drawn at random
+    base = resolve_period("i80", "0500-0515")
     assert "stratified" not in base.to_dict()["drivers"]
     strat = with_params(base, {"stratified": 1.0})
     assert strat.to_dict()["drivers"]["stratified"] is True
