@@ -83,6 +83,23 @@ def profile_kmh(f: Fields) -> np.ndarray:
         return np.nanmean(f.speed_mps, axis=1) * 3.6
 
 
+def block_speed_kmh(f: Fields, lo: float = 0.0, hi: float = 0.5, block_s: float = 180.0) -> np.ndarray:
+    """Mean cell speed, km/h, of the space rows whose centres lie within [``lo``, ``hi``] of the
+    section (fractions), per time block of ``block_s`` (the last block may be shorter): how the
+    section's traffic moves through the quarter-hour, which the time-averaged profile hides (a
+    queue that reaches the upstream end only late). NaN for a block without a sampled cell."""
+    n_rows, n_cols = f.speed_mps.shape
+    centre = (np.arange(n_rows) + 0.5) / n_rows
+    rows = (centre >= lo) & (centre <= hi)
+    per = max(1, int(round(block_s / f.cell_s)))
+    out = []
+    with np.errstate(invalid="ignore"):
+        for c in range(0, n_cols, per):
+            block = f.speed_mps[rows, c:c + per]
+            out.append(np.nanmean(block) * 3.6 if np.isfinite(block).any() else np.nan)
+    return np.asarray(out, np.float64)
+
+
 def density_by_speed(f: Fields, bins: tuple[tuple[float, float], ...] = SPEED_BINS_MPS) -> tuple[float, ...]:
     """Median density, veh/km (all lanes), of the cells whose speed lies in each speed bin
     (m/s, ``lo < v <= hi``; default :data:`gen.spacing.SPEED_BINS_MPS`): the field's density

@@ -189,6 +189,20 @@ def test_candidates_scored_on_several_seeds(monkeypatch):
     assert all(set(c) == set(drawn[0]) for c in near)
 
 
+def test_the_report_gives_the_seeds_median_wave_speed_and_each_seed():
+    """A seed whose peak lies at or near lag 0 (no speed, or hundreds of km/h) does not set the
+    seeds' wave speed: the median over the seeds with one is shown, and every seed beside it."""
+    from gen.calibration.report import seeds_wave_cell
+    from gen.waves import Wave
+
+    ws = [Wave(-17.0, 0.2, 60.0, 280.0), Wave(-612.0, 0.3, 1.7, 280.0), Wave(-19.0, 0.1, 53.0, 280.0)]
+    assert seeds_wave_cell(ws) == "-19.0 km/h, 0.20 (seeds: -17.0 / -612.0 / -19.0 km/h; 0.20 / 0.30 / 0.10)"
+    ws[1] = Wave(float("nan"), 0.3, 0.0, 280.0)
+    assert seeds_wave_cell(ws) == "-18.0 km/h, 0.20 (seeds: -17.0 / lag 0 / -19.0 km/h; 0.20 / 0.30 / 0.10)"
+    assert seeds_wave_cell([ws[1], ws[1]]).startswith("no wave speed, 0.30")
+    assert seeds_wave_cell(ws[:1]) == "-17.0 km/h, 0.20"
+
+
 @pytest.mark.slow
 def test_report_on_a_short_run(tmp_path, capsys):
     macro = need_shared("ngsim", "macro")
@@ -792,3 +806,19 @@ def test_the_driver_stage_on_optuna_starts_from_the_fit_keeps_its_demand_and_res
     c.write_text(json.dumps(start))
     assert cal.main(argv[:-4] + ["--workers", "1", "--search", "random", "--out", str(c)]) == 0
     assert "sampler" not in stage(c) and stage(c)["trials"][0]["params"] == fit
+
+
+def test_block_speeds_follow_a_queue_through_the_quarter_hour():
+    """``block_speed_kmh``: the mean cell speed of a band of rows per time block, hand-made field."""
+    from gen.macro import block_speed_kmh
+
+    v = np.full((10, 12), 20.0)  # 10 space rows, 12 columns of 5 s
+    v[:5, :6] = 10.0  # the upstream half slow in the first 30 s
+    v[0, 6] = np.nan
+    f = Fields(speed_mps=v, density_vpm=np.zeros_like(v), flow_vps=np.zeros_like(v), cell_m=6.1, cell_s=5.0)
+    assert block_speed_kmh(f, 0.0, 0.5, 30.0) == pytest.approx([36.0, 72.0])
+    assert block_speed_kmh(f, 0.5, 1.0, 30.0) == pytest.approx([72.0, 72.0])
+    # a block of 9 columns: 30 cells at 10 m/s, 14 at 20 (one unsampled): the mean over the sampled cells
+    assert block_speed_kmh(f, 0.0, 0.5, 45.0) == pytest.approx([(30 * 10 + 14 * 20) / 44 * 3.6, 72.0])
+    v[:5, 6:] = np.nan
+    assert np.isnan(block_speed_kmh(f, 0.0, 0.5, 30.0)[1])

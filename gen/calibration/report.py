@@ -20,7 +20,8 @@ import numpy as np
 import pandas as pd
 
 from gen.args import quiet_worker
-from gen.macro import (CELL_M, field_figures, fields, lane_shares, pairs_headways, profile_kmh, read_real_fields,
+from gen.macro import (CELL_M, block_speed_kmh, field_figures, fields, lane_shares, pairs_headways, profile_kmh,
+                       read_real_fields,
                        table_figures, table_headways)
 from gen.spacing import curve_rows, pairs_curve, table_curve
 from gen.waves import field_match, wave_measure
@@ -158,6 +159,31 @@ def wave_cell(w) -> str:
     return f"{w.speed_kmh:.1f} km/h, {w.peak_corr:.2f}"
 
 
+def seeds_wave_cell(ws: list) -> str:
+    """Several seeds' :class:`gen.waves.Wave` s: the median wave speed over the seeds whose peak
+    lies off lag 0 (a peak at lag 0 has no speed; one near it, a speed of hundreds of km/h, which a
+    mean would carry), the mean peak correlation, then each seed's two figures."""
+    if len(ws) == 1:
+        return wave_cell(ws[0])
+    speeds = [w.speed_kmh for w in ws]
+    finite = [v for v in speeds if np.isfinite(v)]
+    head = f"{np.median(finite):.1f} km/h" if finite else "no wave speed"
+    each = " / ".join(f"{v:.1f}" if np.isfinite(v) else "lag 0" for v in speeds)
+    return (f"{head}, {np.mean([w.peak_corr for w in ws]):.2f} (seeds: {each} km/h; "
+            f"{' / '.join(f'{w.peak_corr:.2f}' for w in ws)})")
+
+
+BLOCK_S = 180.0
+"""The report's time blocks (:func:`gen.macro.block_speed_kmh`), s."""
+
+
+def block_row(name: str, sim, real) -> str:
+    """A Markdown row of block speeds, ``SUMO / real`` per block ("-" where a block is unsampled)."""
+    def f(v):
+        return f"{v:.0f}" if np.isfinite(v) else "-"
+    return f"| {name} | " + " | ".join(f"{f(a)} / {f(b)}" for a, b in zip(sim, real)) + " |"
+
+
 def headway_rows(a: dict, b: dict) -> list[str]:
     """Markdown rows of simulated (``a``) against real (``b``) :func:`gen.macro.headway_figures`."""
     rows = ["", "| I-80 0400-0415, lanes 1-3 | p10 | p50 | p90 |", "|---|---|---|---|"]
@@ -178,7 +204,10 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
     extra = []
     waves = ["", "Waves (speed series of the bands at 15-25 % and 75-85 % of the section, trends slower than "
              "60 s removed, cross-correlated over lags of 0-120 s): wave speed, peak correlation.", "",
-             "| period | SUMO (mean of the seeds) | real |", "|---|---|---|"]
+             "| period | SUMO (median wave speed and mean peak correlation of the seeds; each seed) | real |",
+             "|---|---|---|"]
+    blocks = ["", f"Through the quarter-hour: the mean cell speed of the section's upstream half per "
+              f"{BLOCK_S / 60:g} minutes, km/h, SUMO (mean of the seeds) / real.", ""]
     from gen.simulate import replay_suffix
     from sumo_scenarios.replay import CONTROLS
 
@@ -199,12 +228,13 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
         dur = minutes * 60.0
         r = field_figures(real_f)
         real_w = wave_measure(real_f.speed_mps, real_f.cell_m, real_f.cell_s)
-        figs, heads, shares, sim_w, curves = [], [], [], [], []
+        figs, heads, shares, sim_w, curves, sim_b = [], [], [], [], [], []
         for i, path in enumerate(paths[(loc, per)]):
             sim = pd.read_parquet(path)
             figs.append(table_figures(sim, length, dur))
             sim_f = fields(sim, length, dur)
             sim_w.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
+            sim_b.append(block_speed_kmh(sim_f, block_s=BLOCK_S))
             if i == 0:
                 plot_period(loc, per, sim_f, real_f, out)
             if loc == "i80" and per == "0400-0415" and pairs is not None:
@@ -222,8 +252,14 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
         md.append(f"| {loc} {per} | {rel('speed_kmh')} | {rel('flow_vph', '{:.0f}')} | {rel('density_vpkm')} | "
                   f"{s['p10_kmh']:.0f} / {s['p50_kmh']:.0f} / {s['p90_kmh']:.0f} | "
                   f"{r['p10_kmh']:.0f} / {r['p50_kmh']:.0f} / {r['p90_kmh']:.0f} |")
-        waves.append(f"| {loc} {per} | {np.mean([w.speed_kmh for w in sim_w]):.1f} km/h, "
-                     f"{np.mean([w.peak_corr for w in sim_w]):.2f} | {wave_cell(real_w)} |")
+        waves.append(f"| {loc} {per} | {seeds_wave_cell(sim_w)} | {wave_cell(real_w)} |")
+        sim_mb = np.mean(sim_b, axis=0)
+        n_b = min(len(sim_mb), len(block_speed_kmh(real_f, block_s=BLOCK_S)))  # the recorded minutes' blocks
+        real_b = block_speed_kmh(real_f, block_s=BLOCK_S)[:n_b]
+        if len(blocks) == 3:
+            blocks += ["| period | " + " | ".join(f"{i * BLOCK_S / 60:g}-{min(dur, (i + 1) * BLOCK_S) / 60:g} min"
+                                                 for i in range(n_b)) + " |", "|---|" + "---|" * n_b]
+        blocks.append(block_row(f"{loc} {per}", sim_mb[:n_b], real_b))
         if heads:
             extra += headway_rows({k: float(np.mean([h[k] for h in heads])) for k in heads[0]}, pairs_headways(pairs))
             real_c = pairs_curve(pairs)
@@ -251,8 +287,7 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
                 return f"{fmt.format(m[k])} / {fmt.format(r[k])} ({100 * (m[k] - r[k]) / r[k]:+.0f} %)"
 
             rep.append(f"| {loc} {per} | {cell('speed_kmh')} | {cell('flow_vph', '{:.0f}')} | {cell('density_vpkm')} | "
-                       f"{np.mean([w.speed_kmh for w in rw]):.1f} km/h, {np.mean([w.peak_corr for w in rw]):.2f} | "
-                       f"{wave_cell(real_w)} | {np.mean([c.field_corr for c in rc]):.2f} | "
+                       f"{seeds_wave_cell(rw)} | {wave_cell(real_w)} | {np.mean([c.field_corr for c in rc]):.2f} | "
                        f"{np.mean([c.anomaly_corr for c in rc]):.2f} | "
                        f"{np.mean([c.wave_corr[-1] for c in rc]):.2f} / "
                        f"{np.mean([c.halves('wave_corr')[0] for c in rc]):.2f} | "
@@ -266,7 +301,7 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
     head = (f"Seeds {', '.join(map(str, seeds))}: figures are their mean, [min-max] over the seeds; "
             f"diagrams from seed {seeds[0]}.\n\n" if len(seeds) > 1 else "")
     tail = rep if replays else []
-    return head + "\n".join(md + waves + extra + tail) + "\n"
+    return head + "\n".join(md + waves + blocks + extra + tail) + "\n"
 
 
 def write_text(path: Path, text: str) -> None:
