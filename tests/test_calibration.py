@@ -216,6 +216,8 @@ def test_report_on_a_short_run(tmp_path, capsys):
     text = (out / "calibration.md").read_text()
     assert "| i80 0400-0415 |" in text and "time headway" in text and "6-8 (auxiliary and ramps): SUMO" in text
     assert text.startswith("Seeds 0, 1:") and text.count("] |") >= 6  # mean of the seeds, their range beside
+    assert "| period | 0-1 min |" in text  # one block of the one recorded minute
+    assert "(seeds: " in text  # each seed's wave figures beside their median
     assert (tmp_path / "runs" / "i80-0400-0415-s1" / "trajectories.parquet").exists()
     for stem in ("i80-0400-0415", "us101-0750-0805"):
         assert (out / f"{stem}-spacetime.png").stat().st_size > 5000
