@@ -354,6 +354,10 @@ def test_validation_within_picks_the_best_candidate_holding_the_section_figures_
     # a seed the validation did not have is run; the others are taken
     assert cal.main(argv[:7] + ["3,5"] + argv[8:]) == 0
     assert sorted(calls[6:]) == [(1, 5), (2, 5), (3, 5)]
+    # real fields of other contents: nothing is taken, every run is made again
+    (tmp_path / macro_files("i80", "0500-0515")[0]).write_bytes(b"other")
+    assert cal.main(argv[:7] + ["3,5"] + argv[8:]) == 0
+    assert len(calls) == 15
     assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--within", "15", "--workers", "1"]) == 2
     assert "--within" in capsys.readouterr().err
 

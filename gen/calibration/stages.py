@@ -203,12 +203,32 @@ def holds_within(runs: list[dict], within_pct: float) -> bool:
     return all(abs(r["sim"][k] - r["real"][k]) <= within_pct / 100 * abs(r["real"][k]) for r in runs for k in MACRO_KEYS)
 
 
-def _earlier_runs(entry: dict, n_rounds: int, minutes: float) -> dict[tuple[str, int], Trial]:
+def _scored_with(location: str, period: str, terms: list[str], macro: Path, pairs: str | None) -> dict:
+    """What a period's validation runs are scored against: the objective's terms and the contents
+    of its real fields files and of the pairs file (their digests), so that runs scored against
+    other files are not reused."""
+    import hashlib
+
+    from gen.macro import macro_files
+
+    def digest(files: list[Path]) -> str:
+        h = hashlib.sha256()
+        for f in files:
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+        return h.hexdigest()[:16]
+
+    return {"terms": list(terms), "macro_sha256": digest([Path(macro) / f for f in macro_files(location, period)]),
+            "pairs_sha256": digest([Path(pairs)]) if pairs else None}
+
+
+def _earlier_runs(entry: dict, n_rounds: int, minutes: float, scored: dict) -> dict[tuple[str, int], Trial]:
     """The runs of the entry's current validation (one of these same rounds, run length and
-    network), by (candidate parameters, seed): the same run made again would give the same figures."""
+    network, scored the same way against the same files: ``scored``), by (candidate parameters,
+    seed): the same run made again would give the same figures."""
     val = entry.get("validation")
     if not val or val.get("trials_of_rounds") != n_rounds or val.get("minutes") != minutes \
-            or val.get("network") != NETWORK_VERSION:
+            or val.get("network") != NETWORK_VERSION or val.get("scored_with") != scored:
         return {}
     return {(json.dumps(c["params"], sort_keys=True), int(sd)): Trial.from_dict(r)
             for c in val["candidates"] for sd, r in zip(val["seeds"], c["runs"])}
@@ -238,7 +258,8 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
                     seen.add(p)
                     top.append((t, rnd))
             jobs, cands = [], []
-            earlier = _earlier_runs(entry, len(rounds), minutes)
+            scored = _scored_with(loc, per, terms, macro, scored_pairs)
+            earlier = _earlier_runs(entry, len(rounds), minutes, scored)
             for t, rnd in top:
                 by_seed: dict[int, Trial] = {}
                 done = runs.runs_by_seed(t, rnd) if rnd.minutes == minutes else {}
@@ -264,7 +285,7 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
                 held = [c for c in cands if c["within"]] or cands
             best = min(held, key=lambda c: c["mean_objective"])
             entry["validation"] = dict(seeds=seeds, minutes=minutes, command=command, network=NETWORK_VERSION,
-                                       trials_of_rounds=len(rounds), candidates=cands, best=best,
+                                       trials_of_rounds=len(rounds), candidates=cands, best=best, scored_with=scored,
                                        **({"within_pct": within} if within is not None else {}))
             note = ""
             if within is not None:
