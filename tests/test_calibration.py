@@ -698,6 +698,8 @@ def test_optuna_round_is_reproducible_and_resumes(tmp_path, monkeypatch, capsys)
     calls.clear()
     assert cal.main(argv + ["--out", str(b)]) == 0 and calls == [] and "already in" in capsys.readouterr().err
     assert trials(b)[1] == ta
+    # the record alone asks its trials again (the shipped rounds' check, test_shipped_i80_rounds_are_reproducible)
+    assert redrawn_optuna_round("i80:0500-0515", ra, tmp_path / "redraw.journal") == [t["params"] for t in ra["trials"]]
     # another seed draws other trials
     assert cal.main(argv + ["--out", str(tmp_path / "c.json"), "--seed", "1"]) == 0
     assert trials(tmp_path / "c.json")[1][1:] != ta[1:]
