@@ -83,7 +83,11 @@ def profile_kmh(f: Fields) -> np.ndarray:
         return np.nanmean(f.speed_mps, axis=1) * 3.6
 
 
-def block_speed_kmh(f: Fields, lo: float = 0.0, hi: float = 0.5, block_s: float = 180.0) -> np.ndarray:
+BLOCK_S = 180.0
+"""The time blocks of :func:`block_speed_kmh` in the report and the objective's ``blocks`` term, s."""
+
+
+def block_speed_kmh(f: Fields, lo: float = 0.0, hi: float = 0.5, block_s: float = BLOCK_S) -> np.ndarray:
     """Mean cell speed, km/h, of the space rows whose centres lie within [``lo``, ``hi``] of the
     section (fractions), per time block of ``block_s`` (the last block may be shorter): how the
     section's traffic moves through the quarter-hour, which the time-averaged profile hides (a

@@ -830,3 +830,53 @@ def test_block_speeds_follow_a_queue_through_the_quarter_hour():
     assert block_speed_kmh(f, 0.0, 0.5, 45.0) == pytest.approx([(30 * 10 + 14 * 20) / 44 * 3.6, 72.0])
     v[:5, 6:] = np.nan
     assert np.isnan(block_speed_kmh(f, 0.0, 0.5, 30.0)[1])
+
+
+def test_block_error_hand_computed():
+    from gen.calibration.objective import block_error
+
+    # blocks 30 / 40 against 20 / 40: RMS 7.07 over a real mean of 30, halved
+    assert block_error([30.0, 40.0], [20.0, 40.0]) == pytest.approx(0.5 * np.sqrt(50.0) / 30.0)
+    assert block_error([30.0, np.nan, 50.0], [20.0, 40.0]) == pytest.approx(0.5 * 10.0 / 20.0)  # shared blocks only
+    assert block_error([np.nan], [20.0]) == 0.5 and block_error([25.0, 35.0], [25.0, 35.0]) == 0.0
+
+
+def test_a_blocks_round_scores_the_time_course_and_its_validation_too(tmp_path, monkeypatch, capsys):
+    """``--blocks``: the round's scoring holds the term ``blocks`` and every run is asked to score
+    the block speeds, with or without pairs; its validation asks the same; with ``--validate`` the
+    flag is refused (a validation scores as the rounds did)."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    from gen.macro import macro_files
+
+    asked = []
+
+    def fake_score(args):
+        asked.append(tuple(args[6:]))
+        _, _, params, seed, *_ = args
+        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
+        return Trial(params=params, seed=seed, objective=params["main_vph"] / 1e4, sim=fig, real=fig,
+                     teleports=0, collisions=0, wall_s=0.0)
+
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    for name in macro_files("i80", "0500-0515"):
+        (tmp_path / name).touch()
+    out = tmp_path / "c.json"
+    argv = ["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0500-0515", "--workers", "1"]
+    assert cal.main(argv + ["--blocks", "--trials", "2", "--search", "random", "--refine", "0"]) == 0
+    (r,) = json.loads(out.read_text())["periods"]["i80:0500-0515"]["rounds"]
+    assert r["scoring"]["terms"] == ["macro", "blocks"]
+    assert asked and all(a == (None, False, True) for a in asked)
+    asked.clear()
+    assert cal.main(argv + ["--validate", "1", "--seeds", "3"]) == 0
+    assert asked == [(None, False, True)]
+    assert cal.main(argv + ["--validate", "1", "--blocks"]) == 2
+    assert "--blocks scores a search round" in capsys.readouterr().err
+
+
+def test_score_extra_keeps_the_shorter_argument_forms():
+    from gen.calibration.runs import score_extra
+
+    assert score_extra(None, False, False) == () and score_extra("p", False, False) == ("p",)
+    assert score_extra("p", True, False) == ("p", True) and score_extra(None, True, False) == ()
+    assert score_extra("p", True, True) == ("p", True, True) and score_extra(None, False, True) == (None, False, True)

@@ -134,6 +134,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spacing", action="store_true",
                    help="with --pairs: score the spacing-speed relation against the pairs (spacing_error) and draw the "
                         "autos' IDM exponent idm_delta, on the period the pairs come from (default: off)")
+    p.add_argument("--blocks", action="store_true",
+                   help="score how the section moves through the quarter-hour: the upstream half's mean speed per "
+                        "3 minutes against the real (block_error; scoring term blocks) (default: off)")
     p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
                    help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly) "
                         "(default: none)")
@@ -228,6 +231,9 @@ def _main(argv: list[str] | None) -> int:
     if a.spacing and (a.pairs is None or a.drivers or a.validate):
         raise UsageError("--spacing scores a search round against the pairs: give it with --pairs FILE, without "
                          "--drivers or --validate (a validation scores as its period's rounds did)")
+    if a.blocks and (a.drivers or a.validate):
+        raise UsageError("--blocks scores a search round: give it without --drivers or --validate (a validation "
+                         "scores as its period's rounds did)")
     if a.within is not None and not a.validate:
         raise UsageError("--within chooses among the candidates of --validate K: give it with --validate")
     if a.drivers:
@@ -276,7 +282,7 @@ def _main(argv: list[str] | None) -> int:
     opt = stages.SearchRound(macro=a.macro, seed=a.seed, seeds=a.search_seeds or [a.seed], trials=a.trials,
                              search=a.search, batch=a.batch or BATCH, refine=6 if a.refine is None else a.refine,
                              minutes=a.minutes, executor=executor, pairs=a.pairs, fixed=fixed, box=box, starts=starts,
-                             lane_change=a.lane_change, spacing=a.spacing)
+                             lane_change=a.lane_change, spacing=a.spacing, blocks=a.blocks)
     stages.search_rounds(result, todo, opt, command=command, out=a.out)
     return 0
 

@@ -46,6 +46,20 @@ def spacing_error(sim, real) -> float:
     return rel("spacing_p50_m") + 0.5 * 0.5 * (rel("spacing_p10_m") + rel("spacing_p90_m"))
 
 
+def block_error(sim_blocks, real_blocks) -> float:
+    """Half the relative RMS error of the upstream half's mean speed per 3-minute block
+    (:func:`gen.macro.block_speed_kmh`) against the real, over the blocks both sample: how the
+    section moves through the quarter-hour, which the means and the along-section profile do not
+    see (a queue that reaches upstream only late). No block sampled on both sides counts 0.5."""
+    a, b = np.asarray(sim_blocks, np.float64), np.asarray(real_blocks, np.float64)
+    n = min(len(a), len(b))
+    a, b = a[:n], b[:n]
+    ok = np.isfinite(a) & np.isfinite(b)
+    if not ok.any():
+        return 0.5
+    return float(0.5 * np.sqrt(np.mean((a[ok] - b[ok]) ** 2)) / np.mean(b[ok]))
+
+
 def describe() -> str:
     """The objective in words (the three terms' docstrings), as a results file records it."""
     return " ".join(f.__doc__.strip().replace("\n    ", " ") for f in (objective, aux_error, headway_error))
@@ -55,11 +69,13 @@ DRIVER_PERIODS = (("i80", "0400-0415"),)
 """Periods with real car-following pairs (``shared/ngsim/i80_0400-0415_carfollowing_pairs.parquet``)."""
 
 
-def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs, spacing: bool = False) -> dict:
+def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs, spacing: bool = False,
+            blocks: bool = False) -> dict:
     """How a round's objectives are made: network version, objective terms, seeds and minutes.
     Objectives of two scorings are not comparable (another seed set alone moves a noisy mean).
-    With ``spacing`` the period with pairs adds :func:`spacing_error` (term ``spacing``)."""
+    With ``spacing`` the period with pairs adds :func:`spacing_error` (term ``spacing``); with
+    ``blocks`` every period adds :func:`block_error` (term ``blocks``)."""
     paired = pairs is not None and (location, period) in DRIVER_PERIODS
     terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (["headways"] if paired else []) + (
-        ["spacing"] if paired and spacing else [])
+        ["spacing"] if paired and spacing else []) + (["blocks"] if blocks else [])
     return {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}

@@ -80,6 +80,9 @@ class Trial:
     spacing: dict | None = None
     """Where the spacing-speed relation was scored (``--spacing``): ``{"error", "sim", "real"}``,
     :func:`~gen.calibration.objective.spacing_error` and both :class:`gen.spacing.SpacingCurve` dicts."""
+    blocks: dict | None = None
+    """Where the time course was scored (``--blocks``): ``{"error", "sim", "real"}``,
+    :func:`~gen.calibration.objective.block_error` and both block speed lists (km/h)."""
     aux_share: dict | None = None
     """US-101: share of time in the auxiliary and ramp lanes, ``{"sim", "real"}``."""
     lane_shares: dict | None = None

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from gen.args import quiet_worker
-from gen.macro import (CELL_M, block_speed_kmh, field_figures, fields, lane_shares, pairs_headways, profile_kmh,
+from gen.macro import (BLOCK_S, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, pairs_headways, profile_kmh,
                        read_real_fields,
                        table_figures, table_headways)
 from gen.spacing import curve_rows, pairs_curve, table_curve
@@ -171,10 +171,6 @@ def seeds_wave_cell(ws: list) -> str:
     each = " / ".join(f"{v:.1f}" if np.isfinite(v) else "lag 0" for v in speeds)
     return (f"{head}, {np.mean([w.peak_corr for w in ws]):.2f} (seeds: {each} km/h; "
             f"{' / '.join(f'{w.peak_corr:.2f}' for w in ws)})")
-
-
-BLOCK_S = 180.0
-"""The report's time blocks (:func:`gen.macro.block_speed_kmh`), s."""
 
 
 def block_row(name: str, sim, real) -> str:

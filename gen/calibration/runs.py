@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.calibration.objective import aux_error, headway_error, objective, spacing_error
+from gen.calibration.objective import aux_error, block_error, headway_error, objective, spacing_error
 from gen.calibration.records import Round, Trial
-from gen.macro import AUX_LANES, CELL_M, field_figures, fields, lane_shares, profile_kmh, read_real_fields, table_figures
+from gen.macro import (AUX_LANES, BLOCK_S, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
+                       read_real_fields, table_figures)
 from sumo_scenarios.periods import with_params
 
 
@@ -33,13 +34,15 @@ def simulate(location: str, settings, seed: int, minutes: float):
 
 
 def score(args) -> Trial:
-    """One run of ``(location, period, params, seed, minutes, macro[, pairs[, spacing]])`` scored:
-    the period's first settings with ``params`` applied, against the real fields in ``macro`` (and,
-    with ``pairs``, the real car-following pairs' headways; with ``spacing`` true, their
-    spacing-speed relation too)."""
+    """One run of ``(location, period, params, seed, minutes, macro[, pairs[, spacing[, blocks]]])``
+    scored: the period's first settings with ``params`` applied, against the real fields in
+    ``macro`` (and, with ``pairs``, the real car-following pairs' headways; with ``spacing`` true,
+    their spacing-speed relation too; with ``blocks`` true, the upstream half's speed per 3 minutes,
+    :func:`~gen.calibration.objective.block_error`; ``pairs`` may be None)."""
     location, period, params, seed, minutes, macro, *rest = args
     pairs = rest[0] if rest else None
     spacing = bool(rest[1]) if len(rest) > 1 else False
+    blocks = bool(rest[2]) if len(rest) > 2 else False
     from sumo_scenarios.periods import resolve_period
 
     base = resolve_period(location, period, calibrated=False)
@@ -50,10 +53,16 @@ def score(args) -> Trial:
     table, dur, stats = simulate(location, settings, seed, minutes)
     sim = table_figures(table, length, dur)
     real = field_figures(real_f)
-    sim_prof = profile_kmh(fields(table, length, dur))
-    obj = objective(sim, real, sim_prof, profile_kmh(real_f))
+    sim_f = fields(table, length, dur)
+    obj = objective(sim, real, profile_kmh(sim_f), profile_kmh(real_f))
     out = Trial(params=params, seed=seed, objective=obj, sim=sim, real=real, teleports=stats.teleports,
                 collisions=stats.collisions, wall_s=time.perf_counter() - t0)
+    if blocks:
+        sb, rb = block_speed_kmh(sim_f, block_s=BLOCK_S), block_speed_kmh(real_f, block_s=BLOCK_S)
+        err = block_error(sb, rb)
+        out.blocks = {"error": err, "sim": [None if not np.isfinite(v) else float(v) for v in sb],
+                      "real": [None if not np.isfinite(v) else float(v) for v in rb]}
+        out.objective = obj = obj + err
     if location in AUX_LANES:
         sim_l, real_l = lane_shares(table, macro, location, period)
         out.aux_share = {"sim": float(sim_l[-1]), "real": float(real_l[-1])}
@@ -90,14 +99,15 @@ def _real_pairs(pairs: str) -> tuple:
 
 
 def score_candidates(pool, location: str, period: str, cands: list[dict], seeds: list[int], minutes: float,
-                     macro: str, pairs: str | None = None, on_trial=None, spacing: bool = False) -> list[Trial]:
+                     macro: str, pairs: str | None = None, on_trial=None, spacing: bool = False,
+                     blocks: bool = False) -> list[Trial]:
     """Trials of ``cands``, each run on every seed, on ``pool`` (anything with ``map``: an
     :class:`gen.executor.Executor`). With one seed a trial is :func:`score`'s result; with several
     its objective is the mean over the seeds (``objective_by_seed``), its ``sim`` figures the mean
     of the runs', and every run is kept in ``runs``. ``on_trial(i, trial)`` is called as each
     candidate's last run finishes (an executor's ``on_result``), so a caller can record it before
     the others are done."""
-    extra = ((pairs, True) if spacing else (pairs,)) if pairs is not None else ()
+    extra = score_extra(pairs, spacing, blocks)
     jobs = [(location, period, c, sd, minutes, macro) + extra for c in cands for sd in seeds]
     if on_trial is None:
         res = pool.map(score, jobs)
@@ -112,6 +122,14 @@ def score_candidates(pool, location: str, period: str, cands: list[dict], seeds:
 
         res = pool.map(score, jobs, on_result=one)
     return [_fold(c, res[i * len(seeds):(i + 1) * len(seeds)]) for i, c in enumerate(cands)]
+
+
+def score_extra(pairs: str | None, spacing: bool, blocks: bool) -> tuple:
+    """The optional tail of :func:`score`'s arguments: ``(pairs[, spacing[, blocks]])`` as short
+    as it can be (none without pairs, spacing or blocks)."""
+    if blocks:
+        return (pairs, bool(spacing), True)
+    return ((pairs, True) if spacing else (pairs,)) if pairs is not None else ()
 
 
 def _fold(params: dict, runs: list[Trial]) -> Trial:

@@ -70,6 +70,8 @@ class SearchRound:
     spacing: bool = False
     """Score the spacing-speed relation against the pairs and draw the IDM exponent, where the
     period has pairs (``--spacing``)."""
+    blocks: bool = False
+    """Score the upstream half's speed per 3 minutes against the real (``--blocks``, term ``blocks``)."""
 
 
 def _recorded(entry: dict | None, head: dict) -> bool:
@@ -104,7 +106,7 @@ def round_box(loc: str, per: str, opt: SearchRound) -> RoundBox:
 
     fixed = opt.fixed
     site = get_site(loc)
-    how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing)
+    how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing, opt.blocks)
     joint = "headways" in how["terms"] and not {"tau_sd", "min_gap_m"} <= fixed.keys()
     hov = site.hov_lane is not None and "hov_share" not in fixed
     ramps = any(r.kind == "off" for r in site.ramps) and "offramp_share" not in fixed
@@ -148,7 +150,7 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
             rb = round_box(loc, per, opt)
             how, box, joint, hov, ramps, lanes = rb.how, rb.box, rb.joint, rb.hov, rb.ramps, rb.lanes
             pairs = str(opt.pairs) if "headways" in how["terms"] else None
-            spacing = "spacing" in how["terms"]
+            spacing, blocks = "spacing" in how["terms"], "blocks" in how["terms"]
             # the fits of the site's other periods are starting points too (traffic of neighbouring
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
             given = [dict(st) for st in opt.starts] + [
@@ -165,7 +167,7 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
 
             def score(cands: list[dict], on_trial=None) -> list[Trial]:
                 return runs.score_candidates(ex, loc, per, cands, opt.seeds, opt.minutes, str(opt.macro), pairs,
-                                             on_trial=on_trial, spacing=spacing)
+                                             on_trial=on_trial, spacing=spacing, blocks=blocks)
 
             journal = None
             if opt.search == "optuna":
@@ -250,7 +252,7 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
             rounds = entry_rounds(entry)
             terms = rounds[-1].effective_scoring()["terms"] or []
             scored_pairs = str(pairs) if "headways" in terms else None
-            extra = ((scored_pairs, True) if "spacing" in terms else (scored_pairs,)) if scored_pairs else ()
+            extra = runs.score_extra(scored_pairs, "spacing" in terms, "blocks" in terms)
             seen, top = set(), []
             for t, rnd in sorted(((t, r) for r in rounds for t in r.trials), key=lambda tr: tr[0].objective):
                 p = json.dumps(t.params, sort_keys=True)
