@@ -83,6 +83,15 @@ def profile_kmh(f: Fields) -> np.ndarray:
         return np.nanmean(f.speed_mps, axis=1) * 3.6
 
 
+def band_rows(n_rows: int, lo: float, hi: float) -> np.ndarray:
+    """Indices of the space rows whose centres lie within [lo, hi] of the section (fractions)."""
+    centre = (np.arange(n_rows) + 0.5) / n_rows
+    rows = np.flatnonzero((centre >= lo) & (centre <= hi))
+    if len(rows) == 0:
+        raise ValueError(f"band {lo:g}-{hi:g} holds no row of a {n_rows}-row field")
+    return rows
+
+
 BLOCK_S = 180.0
 """The time blocks of :func:`block_speed_kmh` in the report and the objective's ``blocks`` term, s."""
 
@@ -93,8 +102,7 @@ def block_speed_kmh(f: Fields, lo: float = 0.0, hi: float = 0.5, block_s: float 
     section's traffic moves through the quarter-hour, which the time-averaged profile hides (a
     queue that reaches the upstream end only late). NaN for a block without a sampled cell."""
     n_rows, n_cols = f.speed_mps.shape
-    centre = (np.arange(n_rows) + 0.5) / n_rows
-    rows = (centre >= lo) & (centre <= hi)
+    rows = band_rows(n_rows, lo, hi)
     per = max(1, int(round(block_s / f.cell_s)))
     out = []
     with np.errstate(invalid="ignore"):

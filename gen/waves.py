@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gen.macro import CELL_S
+from gen.macro import CELL_S, band_rows  # noqa: F401  (band_rows: part of this module's measures)
 
 BANDS: tuple[tuple[float, float], tuple[float, float]] = ((0.15, 0.25), (0.75, 0.85))
 """(upstream band, downstream band) as fractions of the section length from its upstream edge."""
@@ -61,15 +61,6 @@ class Wave:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def band_rows(n_rows: int, lo: float, hi: float) -> np.ndarray:
-    """Indices of the space rows whose centres lie within [lo, hi] of the section (fractions)."""
-    centre = (np.arange(n_rows) + 0.5) / n_rows
-    rows = np.flatnonzero((centre >= lo) & (centre <= hi))
-    if len(rows) == 0:
-        raise ValueError(f"band {lo:g}-{hi:g} holds no row of a {n_rows}-row field")
-    return rows
 
 
 def band_series(speed: np.ndarray, lo: float, hi: float) -> np.ndarray:

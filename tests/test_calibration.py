@@ -705,6 +705,18 @@ def test_optuna_round_is_reproducible_and_resumes(tmp_path, monkeypatch, capsys)
     assert trials(tmp_path / "c.json")[1][1:] != ta[1:]
 
 
+def recording_score(asked: list, objective):
+    """A stand-in for :func:`gen.calibration.runs.score`: records the optional arguments each run is
+    asked with (pairs, spacing, blocks) into ``asked`` and scores ``objective(params)``."""
+    def fake(args):
+        asked.append(tuple(args[6:]))
+        _, _, params, seed, *_ = args
+        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
+        return Trial(params=params, seed=seed, objective=objective(params), sim=fig, real=fig,
+                     teleports=0, collisions=0, wall_s=0.0)
+    return fake
+
+
 def test_a_spacing_round_scores_the_spacing_speed_relation_and_draws_the_idm_exponent(tmp_path, monkeypatch, capsys):
     """``--spacing --pairs``: the round's scoring holds the term ``spacing``, its box the IDM
     exponent, and every run is asked to score the pairs' spacing curve; a validation of that
@@ -716,15 +728,8 @@ def test_a_spacing_round_scores_the_spacing_speed_relation_and_draws_the_idm_exp
 
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
     asked = []
-
-    def fake_score(args):
-        asked.append(args[6:])
-        _, _, params, seed, *_ = args
-        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
-        return Trial(params=params, seed=seed, objective=abs(params.get("idm_delta", 4.0) - 1.5), sim=fig, real=fig,
-                     teleports=0, collisions=0, wall_s=0.0)
-
-    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    monkeypatch.setattr(gen.calibration.runs, "score",
+                        recording_score(asked, lambda params: abs(params.get("idm_delta", 4.0) - 1.5)))
     for name in macro_files("i80", "0400-0415"):
         (tmp_path / name).touch()
     out = tmp_path / "c.json"
@@ -850,15 +855,7 @@ def test_a_blocks_round_scores_the_time_course_and_its_validation_too(tmp_path, 
     from gen.macro import macro_files
 
     asked = []
-
-    def fake_score(args):
-        asked.append(tuple(args[6:]))
-        _, _, params, seed, *_ = args
-        fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
-        return Trial(params=params, seed=seed, objective=params["main_vph"] / 1e4, sim=fig, real=fig,
-                     teleports=0, collisions=0, wall_s=0.0)
-
-    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    monkeypatch.setattr(gen.calibration.runs, "score", recording_score(asked, lambda params: params["main_vph"] / 1e4))
     for name in macro_files("i80", "0500-0515"):
         (tmp_path / name).touch()
     out = tmp_path / "c.json"

@@ -230,7 +230,7 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
             figs.append(table_figures(sim, length, dur))
             sim_f = fields(sim, length, dur)
             sim_w.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
-            sim_b.append(block_speed_kmh(sim_f, block_s=BLOCK_S))
+            sim_b.append(block_speed_kmh(sim_f))
             if i == 0:
                 plot_period(loc, per, sim_f, real_f, out)
             if loc == "i80" and per == "0400-0415" and pairs is not None:
@@ -249,13 +249,12 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
                   f"{s['p10_kmh']:.0f} / {s['p50_kmh']:.0f} / {s['p90_kmh']:.0f} | "
                   f"{r['p10_kmh']:.0f} / {r['p50_kmh']:.0f} / {r['p90_kmh']:.0f} |")
         waves.append(f"| {loc} {per} | {seeds_wave_cell(sim_w)} | {wave_cell(real_w)} |")
-        sim_mb = np.mean(sim_b, axis=0)
-        n_b = min(len(sim_mb), len(block_speed_kmh(real_f, block_s=BLOCK_S)))  # the recorded minutes' blocks
-        real_b = block_speed_kmh(real_f, block_s=BLOCK_S)[:n_b]
+        sim_mb, real_b = np.mean(sim_b, axis=0), block_speed_kmh(real_f)
+        n_b = min(len(sim_mb), len(real_b))  # the recorded minutes' blocks
         if len(blocks) == 3:
             blocks += ["| period | " + " | ".join(f"{i * BLOCK_S / 60:g}-{min(dur, (i + 1) * BLOCK_S) / 60:g} min"
                                                  for i in range(n_b)) + " |", "|---|" + "---|" * n_b]
-        blocks.append(block_row(f"{loc} {per}", sim_mb[:n_b], real_b))
+        blocks.append(block_row(f"{loc} {per}", sim_mb[:n_b], real_b[:n_b]))
         if heads:
             extra += headway_rows({k: float(np.mean([h[k] for h in heads])) for k in heads[0]}, pairs_headways(pairs))
             real_c = pairs_curve(pairs)

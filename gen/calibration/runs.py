@@ -16,7 +16,7 @@ import numpy as np
 
 from gen.calibration.objective import aux_error, block_error, headway_error, objective, spacing_error
 from gen.calibration.records import Round, Trial
-from gen.macro import (AUX_LANES, BLOCK_S, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
+from gen.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
                        read_real_fields, table_figures)
 from sumo_scenarios.periods import with_params
 
@@ -58,10 +58,10 @@ def score(args) -> Trial:
     out = Trial(params=params, seed=seed, objective=obj, sim=sim, real=real, teleports=stats.teleports,
                 collisions=stats.collisions, wall_s=time.perf_counter() - t0)
     if blocks:
-        sb, rb = block_speed_kmh(sim_f, block_s=BLOCK_S), block_speed_kmh(real_f, block_s=BLOCK_S)
+        sb, rb = block_speed_kmh(sim_f), block_speed_kmh(real_f)
         err = block_error(sb, rb)
-        out.blocks = {"error": err, "sim": [None if not np.isfinite(v) else float(v) for v in sb],
-                      "real": [None if not np.isfinite(v) else float(v) for v in rb]}
+        out.blocks = {"error": err, **{k: [float(v) if np.isfinite(v) else None for v in b]
+                                       for k, b in (("sim", sb), ("real", rb))}}
         out.objective = obj = obj + err
     if location in AUX_LANES:
         sim_l, real_l = lane_shares(table, macro, location, period)
