@@ -253,9 +253,12 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
         "tau": "0.90", "accel": "3.50", "decel": "4.00", "lcSpeedGain": "2.00", "lcCooperative": "0.50",
         "speedFactor": "normc(1.1,0.1,0.5,1.5)", "probability": f"{settings.moto_share:.6f}",
     })
-    for t in types:  # the calibrated drivers' IDM exponent on the autos; trucks and motorcycles keep 4
-        delta = f"{d.idm_delta:g}" if t["id"].startswith("auto") else "4"
+    for t in types:  # the calibrated drivers' IDM exponent and action step on the autos; trucks and motorcycles keep 4
+        auto = t["id"].startswith("auto")
+        delta = f"{d.idm_delta:g}" if auto else "4"
         t.update({"carFollowModel": "IDM", "delta": delta, "emergencyDecel": "9.0", "laneChangeModel": "LC2013"})
+        if auto and d.action_step_s is not None:
+            t["actionStepLength"] = f"{d.action_step_s:.1f}"
     return types
 
 

@@ -53,6 +53,10 @@ class DriverDistribution:
     """IDM acceleration exponent delta of every auto (SUMO's ``delta``, default 4). The
     equilibrium spacing is L + (s0 + vT) / sqrt(1 - (v/v0)^delta): with delta 4 and v0 near the
     limit it is a straight line of slope T; a lower delta bends it upward with speed."""
+    action_step_s: float | None = None
+    """SUMO's ``actionStepLength`` of every auto: the interval between a driver's decisions
+    (acceleration and lane changes), its reaction time, s; a multiple of the 0.1 s step, at most
+    the shortest ``tau`` (0.6 s). None leaves SUMO's default, a decision every step."""
     stratified: bool = False
     """Draw the autos' length, s0, T, a and b at the midpoints of ``n_types`` equal-probability
     strata of each distribution (each parameter's values paired with the others' by a permutation
@@ -100,14 +104,16 @@ class PeriodSettings:
     """Driver-type distribution."""
 
     def to_dict(self) -> dict:
-        """The settings as plain values; the drivers' ``idm_delta`` only where it is not IDM's
-        default 4, so a run's key (:meth:`gen.simulate.RunSpec.key`) names only the drivers
+        """The settings as plain values; the drivers' ``idm_delta``, ``stratified`` and
+        ``action_step_s`` only where they are not the defaults (4, False, None), so a run's key (:meth:`gen.simulate.RunSpec.key`) names only the drivers
         it departs from the default with."""
         d = dataclasses.asdict(self)
         if d["drivers"]["idm_delta"] == DriverDistribution.idm_delta:
             del d["drivers"]["idm_delta"]
         if not d["drivers"]["stratified"]:
             del d["drivers"]["stratified"]
+        if d["drivers"]["action_step_s"] is None:
+            del d["drivers"]["action_step_s"]
         return d
 
 
@@ -148,8 +154,30 @@ parameters (:data:`FITTED_PARAMS`), applied on top of :data:`FIRST_SETTINGS` by 
 
 FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
                  "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic", "idm_delta",
-                 "stratified")
+                 "stratified", "action_step_s", "warmup_s")
 """Every parameter :func:`with_params` reads (what a calibration trial may set)."""
+
+
+def action_step(value) -> float | None:
+    """An action step in seconds as SUMO takes it: a multiple of the 0.1 s step (rounded to the
+    nearest), None for a decision every step (0 or one step); ``ValueError`` outside 0-0.6 s."""
+    v = float(value)
+    if not 0.0 <= v <= 0.6:
+        raise ValueError(f"action_step_s: 0 to 0.6 s (at most the shortest tau), got {value!r}")
+    steps = int(round(v / 0.1))
+    return None if steps <= 1 else round(steps * 0.1, 1)
+
+
+MAX_WARMUP_S = 3600.0
+"""The longest warm-up a preset may carry, s."""
+
+
+def warmup(value) -> float:
+    """A warm-up in seconds; ``ValueError`` outside 0-:data:`MAX_WARMUP_S`."""
+    v = float(value)
+    if not 0.0 <= v <= MAX_WARMUP_S:
+        raise ValueError(f"warmup_s: 0 to {MAX_WARMUP_S:g} s, got {value!r}")
+    return v
 
 
 def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
@@ -157,8 +185,10 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     speed, median time headway (``tau_s``), the log-spread of the time headway (``tau_sd``), the
     median jam distance (``min_gap_m``), the HOV share (``hov_share``) and the lane-change
     eagerness (``lc_speed_gain`` median, ``lc_keep_right``, ``lc_strategic``), the IDM
-    acceleration exponent (``idm_delta``) and the stratified driver draw (``stratified``, 0 or 1).
-    Absent keys keep ``base``'s."""
+    acceleration exponent (``idm_delta``), the stratified driver draw (``stratified``, 0 or 1)
+    and the autos' action step (``action_step_s``, s; 0 or absent: a decision every step), and
+    the warm-up before recording (``warmup_s``: a fit scored after a longer warm-up generates
+    with it). Absent keys keep ``base``'s."""
     d = base.drivers
     tau = d.tau_s
     tau = (float(params.get("tau_s", tau[0])), float(params.get("tau_sd", tau[1]))) + tuple(tau[2:])
@@ -170,6 +200,8 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
         if float(params["stratified"]) not in (0.0, 1.0):
             raise ValueError(f"stratified: 0 or 1, got {params['stratified']!r}")
         lc["stratified"] = bool(params["stratified"])
+    if "action_step_s" in params:
+        lc["action_step_s"] = action_step(params["action_step_s"])
     drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap, lc_speed_gain=gain, **lc)
     return dataclasses.replace(
         base, main_vph=float(params.get("main_vph", base.main_vph)),
@@ -177,7 +209,8 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
         offramp_share=float(params.get("offramp_share", base.offramp_share)),
         bottleneck_lanes=int(params.get("bottleneck_lanes", base.bottleneck_lanes)),
         bottleneck_speed_mps=float(params.get("bottleneck_speed_mps", base.bottleneck_speed_mps)),
-        hov_share=float(params.get("hov_share", base.hov_share)), drivers=drivers)
+        hov_share=float(params.get("hov_share", base.hov_share)), drivers=drivers,
+        warmup_s=warmup(params.get("warmup_s", base.warmup_s)))
 
 
 def read_presets(path: Path = PRESETS_FILE) -> dict[tuple[str, str], dict]:

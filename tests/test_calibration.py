@@ -3,6 +3,7 @@ congestion knob's ends, the calibration records (typed trials and rounds, mergin
 draws, and the shipped calibration: its round log, and the presets installed from it."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -275,7 +276,9 @@ def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
                       (["--search-seeds", "0,x"], "argument --search-seeds: not comma-separated integers: '0,x'"),
                       (["--drivers-from", "i80:0400-0415"], "--drivers-from i80:0400-0415: no fit"),
                       (["--box", "tau_s=2:1"], "--box 'tau_s=2:1'"), (["--box", "tau_s=a:b"], "is not a number range"),
-                      (["--start", "main_vph=9000"], "missing onramp_vph"), (["--start", "speed=3"], "'speed' is not one of")):
+                      (["--start", "main_vph=9000"], "missing onramp_vph"), (["--start", "speed=3"], "'speed' is not one of"),
+                      (["--fix", "action_step_s=0.8"], "action_step_s is 0 to 0.6 s"),
+                      (["--fix", "warmup_s=-5"], "warmup_s is 0 to 3600 s")):
         assert main(["--macro", str(tmp_path), "--out", str(tmp_path / "c.json"), *argv]) == 2
         assert msg in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
@@ -362,6 +365,39 @@ def test_validation_within_picks_the_best_candidate_holding_the_section_figures_
     assert "--within" in capsys.readouterr().err
 
 
+def test_validation_takes_a_search_run_only_from_the_current_network(tmp_path, monkeypatch):
+    """A search's own run on a validation seed is taken as that seed's run where the round ran as
+    long on the current network; a round of an older network's runs are made again."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    from gen.macro import macro_files
+    from sumo_scenarios.build import NETWORK_VERSION
+
+    calls = []
+
+    def fake_score(args):
+        _, _, params, seed, *_ = args
+        calls.append((params["main_vph"], seed))
+        return Trial(params=params, seed=seed, objective=0.5, sim={}, real={}, teleports=0, collisions=0, wall_s=0.0)
+
+    monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
+    for name in macro_files("i80", "0500-0515"):
+        (tmp_path / name).touch()
+    out = tmp_path / "c.json"
+    for network, made in ((NETWORK_VERSION, [(1, 4)]), (NETWORK_VERSION - 1, [(1, 3), (1, 4)])):
+        how = {"network": network, "terms": ["macro"], "seeds": [3], "minutes": 15.0}
+        searched = Trial(params={"main_vph": 1}, seed=3, objective=0.1, sim={}, real={}, teleports=0, collisions=0,
+                         wall_s=0.0)
+        rnd = Round(command="r", seed=3, minutes=15.0, search={}, trials=[searched], scoring=how, network=network)
+        out.write_text(json.dumps({"periods": {"i80:0500-0515": {"rounds": [rnd.to_dict()]}}}))
+        calls.clear()
+        assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--validate", "1", "--seeds", "3,4",
+                         "--minutes", "15", "--workers", "1"]) == 0
+        assert calls == made
+        runs = json.loads(out.read_text())["periods"]["i80:0500-0515"]["validation"]["best"]["runs"]
+        assert [r["objective"] for r in runs] == ([0.1, 0.5] if network == NETWORK_VERSION else [0.5, 0.5])
+
+
 def test_ramp_and_lane_change_parameters_reach_the_drivers():
     import gen.calibration.search as cal
     from sumo_scenarios.build import driver_types
@@ -402,6 +438,42 @@ def test_the_idm_exponent_reaches_the_autos_and_only_a_departure_from_4_enters_t
         assert list(a) == list(b) and {k: v for k, v in a.items() if k != "delta"} == {k: v for k, v in b.items() if k != "delta"}
     lo, hi = congestion_settings("i80", 0.0), congestion_settings("i80", 1.0)
     assert lo.drivers.idm_delta == hi.drivers.idm_delta == 4.0
+
+
+def test_the_action_step_reaches_the_autos_as_a_multiple_of_the_step_and_enters_the_key_only_when_set():
+    from sumo_scenarios.build import driver_types
+    from sumo_scenarios.periods import action_step, resolve_period
+
+    base = resolve_period("i80", "0400-0415")
+    assert not any("actionStepLength" in t for t in driver_types(base, 3))
+    assert "action_step_s" not in base.to_dict()["drivers"]
+    s = with_params(base, {"action_step_s": 0.44})
+    assert s.drivers.action_step_s == 0.4 and s.to_dict()["drivers"]["action_step_s"] == 0.4
+    types = driver_types(s, 3)
+    assert {t.get("actionStepLength") for t in types if t["id"].startswith("auto")} == {"0.4"}
+    assert not any("actionStepLength" in t for t in types if not t["id"].startswith("auto"))
+    for a, b in zip(driver_types(base, 3), types):  # nothing else moves
+        assert a == {k: v for k, v in b.items() if k != "actionStepLength"}
+    assert action_step(0) is None and action_step(0.1) is None and action_step(0.6) == 0.6
+    assert with_params(base, {"action_step_s": 0}).to_dict() == base.to_dict()
+    for bad in (0.7, -0.1, "x"):
+        with pytest.raises(ValueError):
+            action_step(bad)
+
+
+def test_a_fitted_warm_up_is_the_runs_warm_up_and_enters_the_key():
+    from gen.simulate import RunSpec
+    from sumo_scenarios.periods import resolve_period
+
+    base = resolve_period("i80", "0400-0415")
+    s = with_params(base, {"warmup_s": 900})
+    assert s.warmup_s == 900.0 and with_params(base, {}).warmup_s == base.warmup_s == 300.0
+    assert s.to_dict()["warmup_s"] == 900.0 and with_params(base, {"warmup_s": 300}).to_dict() == base.to_dict()
+    with pytest.raises(ValueError, match="warmup_s"):
+        with_params(base, {"warmup_s": 4000})
+    # gen-scenes --warmup-s still overrides a preset's
+    spec = RunSpec("i80", "0400-0415", None, 1.0, 0, Path("x"), warmup_s=60.0)
+    assert spec.settings().warmup_s == 60.0
 
 
 def redrawn_optuna_round(key: str, r: dict, journal) -> list[dict]:

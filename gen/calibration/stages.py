@@ -244,7 +244,8 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
     With ``within`` (a percentage) the preset is the best mean among the candidates whose section
     speed, flow and density are within that share of the real on every seed, where one is (the
     best mean of all otherwise, and the record says none held). Runs the entry's current
-    validation already made (same rounds, minutes and network) are taken from it, not made again."""
+    validation already made (same rounds, minutes and network) are taken from it, not made again,
+    as are a search's own runs on a validation seed (same minutes and network)."""
     with Executor(executor) as pool:
         for key in todo:
             loc, per = key.split(":")
@@ -264,7 +265,9 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
             earlier = _earlier_runs(entry, len(rounds), minutes, scored)
             for t, rnd in top:
                 by_seed: dict[int, Trial] = {}
-                done = runs.runs_by_seed(t, rnd) if rnd.minutes == minutes else {}
+                # a search run counts where it ran as long, on the current network
+                same = rnd.minutes == minutes and rnd.effective_scoring()["network"] == NETWORK_VERSION
+                done = runs.runs_by_seed(t, rnd) if same else {}
                 p = json.dumps(t.params, sort_keys=True)
                 for sd in seeds:
                     if sd in done:
