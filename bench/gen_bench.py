@@ -1,6 +1,8 @@
 """Generation benchmark: wall time of one ``gen-scenes`` run (build, libsumo, table, scenes,
-files) against bare ``sumo`` on the same configuration without outputs, and against
-``sumo --fcd-output`` to a file, in one script, printed as ratios. Target: <= 1.5 x bare sumo.
+files) against bare ``sumo`` on the same configuration without outputs, against
+``sumo --fcd-output`` to a file, and against libsumo stepping that same run from Python (how a
+replay with a control is run; ``gen-scenes`` runs the binary otherwise), in one script, printed as
+ratios. Target: <= 1.5 x bare sumo.
 
 ``gen-scenes`` holds a 15-minute run's ~1.8 M-row table in memory several times over, so its time
 depends on what fresh memory costs the machine: the script also times, in fresh processes, the
@@ -44,6 +46,10 @@ def main(argv=None) -> int:
         subprocess.run(sumo_command(sc, td / "fcd.parquet", None), check=True)
         fcd_pq = time.perf_counter() - t
         t = time.perf_counter()
+        subprocess.run([sys.executable, "-c", LIBSUMO_RUN, *sumo_command(sc, td / "fcd2.parquet", None),
+                        "--end", f"{sc.end_s:.1f}"], check=True)
+        fcd_lib = time.perf_counter() - t
+        t = time.perf_counter()
         rc = gen_main(["--location", a.location, "--period", a.period, "--minutes", str(a.minutes),
                        "--no-progress", "--out", str(td / "run")])
         gen = time.perf_counter() - t
@@ -52,10 +58,16 @@ def main(argv=None) -> int:
     print(f"  bare sumo (no outputs)        {bare:7.2f} s   1.00 x")
     print(f"  sumo --fcd-output (XML)       {fcd_xml:7.2f} s   {fcd_xml / bare:.2f} x")
     print(f"  sumo --fcd-output (parquet)   {fcd_pq:7.2f} s   {fcd_pq / bare:.2f} x")
+    print(f"  the same stepped by libsumo   {fcd_lib:7.2f} s   {fcd_lib / bare:.2f} x   (a replay's controls need it)")
     print(f"  gen-scenes (everything)       {gen:7.2f} s   {gen / bare:.2f} x   (target <= 1.50 x)")
     touch = [first_touch_s() for _ in range(3)]
     print("  first write of 400 MB in a fresh process: " + ", ".join(f"{x:.2f} s" for x in touch))
     return 0
+
+
+LIBSUMO_RUN = ("import sys, libsumo; libsumo.start(sys.argv[1:-2]); end = float(sys.argv[-1]); "
+               "[libsumo.simulation.step() for _ in range(int(round(end / 0.1)))]; libsumo.close()")
+"""A fresh process stepping the run with libsumo at 0.1 s, as a replay with a control is run."""
 
 
 def first_touch_s(mb: int = 400) -> float:

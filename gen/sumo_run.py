@@ -1,17 +1,20 @@
-"""Run a built scenario with libsumo and turn the recording into the canonical trajectory table.
+"""Run a built scenario and turn the recording into the canonical trajectory table.
 
-SUMO itself writes the floating-car data (parquet, restricted to the section's edges and junctions)
-while libsumo steps the simulation at 0.1 s and notes every vehicle that teleports or collides
-(and, in a replay, imposes the recorded speed at the section's end: :class:`EndSpeedControl`,
-:class:`EndSpeedTracker`);
+SUMO itself writes the floating-car data (parquet, restricted to the section's edges and junctions).
+A run without a control from Python is the ``sumo`` binary, its teleports read from its warnings
+and its collisions from its collision output (:func:`run_binary`); a replay whose end speed is
+imposed from Python (:class:`EndSpeedControl`, :class:`EndSpeedTracker`) is stepped at 0.1 s by
+libsumo, which notes every vehicle that teleports or collides (:func:`run_libsumo`).
 :func:`fcd_to_table` is the adapter from SUMO's frame (straight network along +x, left road edge at
-y = 0) to NGSIM's coordinates. Letting SUMO write the rows keeps the per-step Python work to two
-calls, which is what lets a run cost little more than bare ``sumo``.
+y = 0) to NGSIM's coordinates. Letting SUMO write the rows is what lets a run cost little more
+than bare ``sumo``.
 """
 
 from __future__ import annotations
 
 import functools
+import re
+import subprocess
 import tempfile
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
@@ -85,6 +88,65 @@ def write_selection(scenario: Scenario) -> set[str]:
     return set(edges)
 
 
+def run_sumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> RunStats:
+    """Run ``scenario`` to its end, writing FCD to ``fcd_file``; return its counts. A run with a
+    control stepped from Python (a replay's tracking sign or vehicle speeds) goes through libsumo;
+    every other run through the ``sumo`` binary, which steps the same simulation 5-20 % faster than
+    libsumo in this process (``bench/gen_bench.py``)."""
+    if steps_a_control(scenario):
+        return run_libsumo(scenario, fcd_file, progress)
+    return run_binary(scenario, fcd_file, progress)
+
+
+_TELEPORT = re.compile(r"Teleporting vehicle '([^']*)'")
+_STEP = re.compile(rb"Step #(\d+(?:\.\d+)?)")
+
+
+def run_binary(scenario: Scenario, fcd_file: Path, progress: bool = True) -> RunStats:
+    """Run ``scenario`` with the ``sumo`` binary, writing FCD to ``fcd_file``; return its counts,
+    the teleported vehicles read from its warnings and the collided ones from its collision
+    output (what libsumo's per-step lists give, :func:`run_libsumo`)."""
+    write_selection(scenario)
+    stats = RunStats()
+    with tempfile.TemporaryDirectory() as td:
+        td = Path(td)
+        stats_file, log, collisions = td / "stats.xml", td / "warnings.txt", td / "collisions.xml"
+        cmd = sumo_command(scenario, fcd_file, stats_file) + [
+            "--no-warnings", "false", "--error-log", str(log), "--collision-output", str(collisions)]
+        if progress:
+            cmd += ["--no-step-log", "false", "--step-log.period", "10"]  # piped output comes in 4 KB: ~70 sim s a chunk
+        bar = None
+        with open(td / "stderr.txt", "wb") as err:
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if progress else subprocess.DEVNULL, stderr=err)
+            try:
+                if progress:
+                    from tqdm import tqdm
+
+                    bar = tqdm(total=int(scenario.end_s), unit="sim s", leave=False,
+                               desc=f"{scenario.site.name} {scenario.settings.period} s{scenario.seed}")
+                    while chunk := proc.stdout.read1(4096):
+                        steps = _STEP.findall(chunk)
+                        if steps:
+                            bar.update(int(float(steps[-1])) - bar.n)
+                rc = proc.wait()
+            finally:
+                if proc.poll() is None:  # interrupted: the run is not left behind
+                    proc.kill()
+                    proc.wait()
+                if bar is not None:
+                    bar.close()
+        if rc != 0:
+            tail = (td / "stderr.txt").read_text(errors="replace").strip().splitlines()[-3:]
+            raise RuntimeError(f"sumo exited with {rc}: {' / '.join(tail)}")
+        if log.exists():
+            stats.teleported.update(_TELEPORT.findall(log.read_text(errors="replace")))
+        if collisions.exists() and collisions.stat().st_size > 0:
+            for c in ET.parse(collisions).getroot().iter("collision"):
+                stats.collided.update(v for v in (c.get("collider"), c.get("victim")) if v)
+        _read_statistics(stats_file, stats)
+    return stats
+
+
 def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> RunStats:
     """Step ``scenario`` with libsumo to its end, writing FCD to ``fcd_file``; return its counts."""
     import libsumo
@@ -131,12 +193,18 @@ CONTROL_EVERY = 10
 """Steps between two updates of a replay's end-speed control (1 s at 0.1 s steps)."""
 
 
+def steps_a_control(scenario: Scenario) -> bool:
+    """Whether a run of ``scenario`` needs a control stepped from Python: a replay other than
+    its ``"sign"`` (SUMO runs the sign file itself)."""
+    return scenario.replay is not None and scenario.replay.control != "sign"
+
+
 def end_control(scenario: Scenario) -> "EndSpeedControl | EndSpeedTracker | None":
-    """The control libsumo applies while it steps ``scenario``: none outside a replay and for a
-    replay's ``"sign"`` (SUMO runs its sign file itself)."""
-    rp = scenario.replay
-    if rp is None or rp.control == "sign":
+    """The control libsumo applies while it steps ``scenario`` (libsumo started): none where
+    :func:`steps_a_control` says so."""
+    if not steps_a_control(scenario):
         return None
+    rp = scenario.replay
     return EndSpeedControl(scenario) if rp.control == "vehicles" else EndSpeedTracker(scenario)
 
 
@@ -395,7 +463,7 @@ def record(scenario: Scenario, progress: bool = True, state: IdState | None = No
     (``state``, if given, receives the SUMO id -> vehicle id numbering)."""
     with tempfile.TemporaryDirectory() as td:
         fcd_file = Path(td) / "fcd.parquet"
-        stats = run_libsumo(scenario, fcd_file, progress=progress)
+        stats = run_sumo(scenario, fcd_file, progress=progress)
         fcd = pd.read_parquet(fcd_file) if fcd_file.exists() and fcd_file.stat().st_size > 0 else None
     if fcd is None or "vehicle_id" not in fcd.columns or fcd["vehicle_id"].notna().sum() == 0:  # no vehicle was out
         from gen.table import empty_table

@@ -158,14 +158,21 @@ FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", 
 """Every parameter :func:`with_params` reads (what a calibration trial may set)."""
 
 
+ACTION_GRID_S = 0.1
+"""The step an action step is a multiple of (:data:`sumo_scenarios.build.STEP_LENGTH_S`)."""
+
+
 def action_step(value) -> float | None:
-    """An action step in seconds as SUMO takes it: a multiple of the 0.1 s step (rounded to the
-    nearest), None for a decision every step (0 or one step); ``ValueError`` outside 0-0.6 s."""
+    """An action step in seconds as SUMO takes it: None for a decision every step (0 or one
+    step); ``ValueError`` outside 0-0.6 s or off the 0.1 s grid (a value that would run as
+    another is refused, so a record says what ran)."""
     v = float(value)
     if not 0.0 <= v <= 0.6:
         raise ValueError(f"action_step_s: 0 to 0.6 s (at most the shortest tau), got {value!r}")
-    steps = int(round(v / 0.1))
-    return None if steps <= 1 else round(steps * 0.1, 1)
+    steps = round(v / ACTION_GRID_S)
+    if abs(steps * ACTION_GRID_S - v) > 1e-6:
+        raise ValueError(f"action_step_s: a multiple of the {ACTION_GRID_S:g} s step, got {value!r}")
+    return None if steps <= 1 else round(steps * ACTION_GRID_S, 1)
 
 
 MAX_WARMUP_S = 3600.0
@@ -267,6 +274,7 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
     lane count, the HOV share, the off-ramp share, the drivers' median time headway, its spread and
     median jam distance and their lane-change eagerness (speed gain, keep right, strategic: where
     only one of the two periods sets one, the nearer period's) are interpolated piecewise-linearly
+    (the stratified draw, the action step and the warm-up: the nearer period's)
     through the recorded periods placed at their ``congestion`` level, so a recorded period's level
     gives its own settings; level 1 is a jam: demand of the most congested period with the
     bottleneck at 4 m/s and one lane fewer.
@@ -309,8 +317,11 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
         bottleneck_speed_mps=mix(lo.bottleneck_speed_mps, hi.bottleneck_speed_mps),
         hov_share=mix(lo.hov_share, hi.hov_share),
         offramp_share=mix(lo.offramp_share, hi.offramp_share),
+        warmup_s=(lo if w < 0.5 else hi).warmup_s,
         drivers=dataclasses.replace(
             lo.drivers,
+            stratified=(lo if w < 0.5 else hi).drivers.stratified,
+            action_step_s=(lo if w < 0.5 else hi).drivers.action_step_s,
             lc_speed_gain=(mix(lo.drivers.lc_speed_gain[0], hi.drivers.lc_speed_gain[0]), lo.drivers.lc_speed_gain[1]),
             **{k: mix_or_nearer(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in ("lc_keep_right", "lc_strategic")},
             idm_delta=mix(lo.drivers.idm_delta, hi.drivers.idm_delta),

@@ -277,7 +277,8 @@ def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
                       (["--drivers-from", "i80:0400-0415"], "--drivers-from i80:0400-0415: no fit"),
                       (["--box", "tau_s=2:1"], "--box 'tau_s=2:1'"), (["--box", "tau_s=a:b"], "is not a number range"),
                       (["--start", "main_vph=9000"], "missing onramp_vph"), (["--start", "speed=3"], "'speed' is not one of"),
-                      (["--fix", "action_step_s=0.8"], "action_step_s is 0 to 0.6 s"),
+                      (["--fix", "action_step_s=0.8"], "action_step_s: 0 to 0.6 s"),
+                      (["--fix", "action_step_s=0.25"], "a multiple of the 0.1 s step"),
                       (["--fix", "warmup_s=-5"], "warmup_s is 0 to 3600 s")):
         assert main(["--macro", str(tmp_path), "--out", str(tmp_path / "c.json"), *argv]) == 2
         assert msg in capsys.readouterr().err
@@ -447,7 +448,7 @@ def test_the_action_step_reaches_the_autos_as_a_multiple_of_the_step_and_enters_
     base = resolve_period("i80", "0400-0415")
     assert not any("actionStepLength" in t for t in driver_types(base, 3))
     assert "action_step_s" not in base.to_dict()["drivers"]
-    s = with_params(base, {"action_step_s": 0.44})
+    s = with_params(base, {"action_step_s": 0.4})
     assert s.drivers.action_step_s == 0.4 and s.to_dict()["drivers"]["action_step_s"] == 0.4
     types = driver_types(s, 3)
     assert {t.get("actionStepLength") for t in types if t["id"].startswith("auto")} == {"0.4"}
@@ -456,7 +457,11 @@ def test_the_action_step_reaches_the_autos_as_a_multiple_of_the_step_and_enters_
         assert a == {k: v for k, v in b.items() if k != "actionStepLength"}
     assert action_step(0) is None and action_step(0.1) is None and action_step(0.6) == 0.6
     assert with_params(base, {"action_step_s": 0}).to_dict() == base.to_dict()
-    for bad in (0.7, -0.1, "x"):
+    from sumo_scenarios.build import STEP_LENGTH_S
+    from sumo_scenarios.periods import ACTION_GRID_S
+
+    assert ACTION_GRID_S == STEP_LENGTH_S and action_step(0.3) == 0.3 and action_step(0.30000001) == 0.3
+    for bad in (0.7, -0.1, "x", 0.44, 0.15):
         with pytest.raises(ValueError):
             action_step(bad)
 
@@ -474,6 +479,21 @@ def test_a_fitted_warm_up_is_the_runs_warm_up_and_enters_the_key():
     # gen-scenes --warmup-s still overrides a preset's
     spec = RunSpec("i80", "0400-0415", None, 1.0, 0, Path("x"), warmup_s=60.0)
     assert spec.settings().warmup_s == 60.0
+
+
+def test_the_congestion_knob_gives_a_recorded_period_its_own_warm_up_and_draw(monkeypatch):
+    import dataclasses
+
+    for fitted_key in (("i80", "0400-0415"), ("i80", "0500-0515")):
+        with monkeypatch.context() as m:
+            p = PERIODS[fitted_key]
+            m.setitem(PERIODS, fitted_key, dataclasses.replace(
+                p, warmup_s=900.0, drivers=dataclasses.replace(p.drivers, stratified=True, action_step_s=0.3)))
+            for key, q in PERIODS.items():
+                if key[0] == "i80":
+                    s = congestion_settings("i80", q.congestion)
+                    want = (900.0, True, 0.3) if key == fitted_key else (300.0, False, None)
+                    assert (s.warmup_s, s.drivers.stratified, s.drivers.action_step_s) == want, key
 
 
 def redrawn_optuna_round(key: str, r: dict, journal) -> list[dict]:

@@ -78,3 +78,30 @@ def test_teleports_are_flagged_and_left_out(tmp_path):
     assert flagged
     scenes = extract_scenes(table, dataclasses.replace(WindowConfig(), stride_s=0.2), site=site)
     assert not np.isin(scenes.agent_id, list(flagged)).any()
+
+
+def test_the_binary_and_libsumo_record_the_same_run_and_the_same_teleports(tmp_path):
+    """A run without a control is the ``sumo`` binary: the same FCD bytes and counts as libsumo
+    stepping it, the teleported vehicles read from its warnings."""
+    from gen.sumo_run import run_binary, run_libsumo, run_sumo
+
+    site = tiny_site()
+    sc = build_scenario(site, tiny_settings(main_vph=3600.0, bottleneck_lanes=1, bottleneck_speed_mps=1.0), 5, 1.5, tmp_path / "s")
+    sc.config_file.write_text(sc.config_file.read_text().replace('time-to-teleport value="120"', 'time-to-teleport value="5"'))
+    a = run_binary(sc, tmp_path / "a.parquet", progress=True)
+    b = run_libsumo(sc, tmp_path / "b.parquet", progress=False)
+    c = run_sumo(sc, tmp_path / "c.parquet", progress=False)
+    assert a.teleported and a.teleported == b.teleported == c.teleported and a.collided == b.collided
+    assert a.to_dict() == b.to_dict() == c.to_dict()
+    assert (tmp_path / "a.parquet").read_bytes() == (tmp_path / "b.parquet").read_bytes() == (tmp_path / "c.parquet").read_bytes()
+
+
+def test_a_failing_sumo_binary_is_one_error_naming_its_message(tmp_path):
+    import pytest
+
+    from gen.sumo_run import run_binary
+
+    sc = build_scenario(tiny_site(), tiny_settings(), 0, 0.5, tmp_path / "s")
+    sc.route_file.write_text("<routes><vehicle/></routes>")
+    with pytest.raises(RuntimeError, match="sumo exited with"):
+        run_binary(sc, tmp_path / "a.parquet", progress=False)
