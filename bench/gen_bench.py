@@ -65,8 +65,8 @@ def main(argv=None) -> int:
     return 0
 
 
-LIBSUMO_RUN = ("import sys, libsumo; libsumo.start(sys.argv[1:-2]); end = float(sys.argv[-1]); "
-               "[libsumo.simulation.step() for _ in range(int(round(end / 0.1)))]; libsumo.close()")
+LIBSUMO_RUN = ("import sys, libsumo; from sumo_scenarios.build import STEP_LENGTH_S as dt; libsumo.start(sys.argv[1:-2]); "
+               "[libsumo.simulation.step() for _ in range(int(round(float(sys.argv[-1]) / dt)))]; libsumo.close()")
 """A fresh process stepping the run with libsumo at 0.1 s, as a replay with a control is run."""
 
 

@@ -31,7 +31,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gen.macro import CELL_S, band_rows  # noqa: F401  (band_rows: part of this module's measures)
+from gen.macro import CELL_S, band_rows
 
 BANDS: tuple[tuple[float, float], tuple[float, float]] = ((0.15, 0.25), (0.75, 0.85))
 """(upstream band, downstream band) as fractions of the section length from its upstream edge."""

@@ -183,7 +183,7 @@ def warmup(value) -> float:
     """A warm-up in seconds; ``ValueError`` outside 0-:data:`MAX_WARMUP_S`."""
     v = float(value)
     if not 0.0 <= v <= MAX_WARMUP_S:
-        raise ValueError(f"warmup_s: 0 to {MAX_WARMUP_S:g} s, got {value!r}")
+        raise ValueError(f"warmup_s is 0 to {MAX_WARMUP_S:g} s, got {value!r}")
     return v
 
 
@@ -302,6 +302,8 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
     def mix(a: float, b: float) -> float:
         return (1 - w) * a + w * b
 
+    nearer = lo if w < 0.5 else hi
+
     def mix_or_nearer(a: float | None, b: float | None) -> float | None:
         """Interpolated where both periods set it, else the nearer period's (None: SUMO's default)."""
         return mix(a, b) if a is not None and b is not None else (a if w < 0.5 else b)
@@ -317,11 +319,11 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
         bottleneck_speed_mps=mix(lo.bottleneck_speed_mps, hi.bottleneck_speed_mps),
         hov_share=mix(lo.hov_share, hi.hov_share),
         offramp_share=mix(lo.offramp_share, hi.offramp_share),
-        warmup_s=(lo if w < 0.5 else hi).warmup_s,
+        warmup_s=nearer.warmup_s,
         drivers=dataclasses.replace(
             lo.drivers,
-            stratified=(lo if w < 0.5 else hi).drivers.stratified,
-            action_step_s=(lo if w < 0.5 else hi).drivers.action_step_s,
+            stratified=nearer.drivers.stratified,
+            action_step_s=nearer.drivers.action_step_s,
             lc_speed_gain=(mix(lo.drivers.lc_speed_gain[0], hi.drivers.lc_speed_gain[0]), lo.drivers.lc_speed_gain[1]),
             **{k: mix_or_nearer(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in ("lc_keep_right", "lc_strategic")},
             idm_delta=mix(lo.drivers.idm_delta, hi.drivers.idm_delta),

@@ -74,7 +74,7 @@ from gen.calibration.records import entry_rounds, fitted_params, read_results
 from gen.calibration.search import BOX_KEYS, PARAMS, START_KEYS
 from gen.executor import add_executor_args, executor_from_args
 from gen.output import check_writable
-from sumo_scenarios.periods import MAX_WARMUP_S, action_step
+from sumo_scenarios.periods import action_step, warmup
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -165,13 +165,11 @@ def key_values(text: str, flag: str) -> dict:
             raise UsageError(f"{flag} {kv!r}: stratified is 0 or 1")
         if k == "bottleneck_lanes" and flag != "--box" and out[k] < 1:
             raise UsageError(f"{flag} {kv!r}: bottleneck_lanes must be >= 1")
-        if k == "action_step_s":
+        if k in ("action_step_s", "warmup_s"):
             try:
-                action_step(out[k])
+                (action_step if k == "action_step_s" else warmup)(out[k])
             except ValueError as e:
                 raise UsageError(f"{flag} {kv!r}: {e}") from None
-        if k == "warmup_s" and not 0.0 <= out[k] <= MAX_WARMUP_S:
-            raise UsageError(f"{flag} {kv!r}: warmup_s is 0 to {MAX_WARMUP_S:g} s")
     return out
 
 

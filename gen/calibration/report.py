@@ -21,8 +21,7 @@ import pandas as pd
 
 from gen.args import quiet_worker
 from gen.macro import (BLOCK_S, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, pairs_headways, profile_kmh,
-                       read_real_fields,
-                       table_figures, table_headways)
+                       read_real_fields, table_figures, table_headways)
 from gen.spacing import curve_rows, pairs_curve, table_curve
 from gen.waves import field_match, wave_measure
 
