@@ -16,7 +16,7 @@ def smooth_positions(table: pd.DataFrame, window_s: float = 1.0) -> tuple[pd.Dat
     differences (one-sided at the ends). Returns the table and a description for the metadata."""
     half = int(round(window_s / FRAME_DT_S)) // 2
     w = 2 * half + 1
-    out = conform(table)  # sorted by vehicle and frame
+    out = conform(table).copy()  # sorted by vehicle and frame; a copy: the caller's table is never changed
     key = out.groupby(["location", "period", "vehicle_id"], observed=True, sort=False).ngroup().to_numpy()
     n = len(out)
     start = np.r_[0, np.flatnonzero(key[1:] != key[:-1]) + 1]

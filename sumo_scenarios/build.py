@@ -259,14 +259,49 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
         t.update({"carFollowModel": "IDM", "delta": delta, "emergencyDecel": "9.0", "laneChangeModel": "LC2013"})
         if auto and d.action_step_s is not None:
             t["actionStepLength"] = f"{d.action_step_s:.1f}"
+        if auto:
+            t.update(behaviour_attrs(d))
     return types
+
+
+PARAM_PREFIX = "param:"
+"""A vType dict key ``param:KEY`` is written as the child ``<param key="KEY" value=.../>``
+(SUMO reads device settings from a vType's generic parameters)."""
+
+
+def behaviour_attrs(d) -> dict[str, str]:
+    """The autos' behaviour settings of a driver distribution as vType attributes and
+    ``param:`` keys (:data:`PARAM_PREFIX`): the driver-state device and its error process, and
+    LC2013's assertiveness, impatience and lateral imperfection; only those set."""
+    out = {}
+    for field, attr in (("lc_assertive", "lcAssertive"), ("lc_impatience", "lcImpatience"), ("lc_sigma", "lcSigma")):
+        if getattr(d, field) is not None:
+            out[attr] = f"{getattr(d, field):.3f}"
+    if d.awareness is not None:
+        out[PARAM_PREFIX + "has.driverstate.device"] = "true"
+        out[PARAM_PREFIX + "device.driverstate.initialAwareness"] = f"{d.awareness:.3f}"
+        for field, key in (("error_time_scale", "errorTimeScaleCoefficient"), ("error_noise", "errorNoiseIntensityCoefficient")):
+            if getattr(d, field) is not None:
+                out[PARAM_PREFIX + "device.driverstate." + key] = f"{getattr(d, field):.3f}"
+    return out
+
+
+def vtype_row(t: dict) -> str:
+    """One ``<vType>`` element of a vType dict: attributes, and a ``<param>`` child per
+    :data:`PARAM_PREFIX` key."""
+    attrs = {k: v for k, v in t.items() if not k.startswith(PARAM_PREFIX)}
+    params = [(k[len(PARAM_PREFIX):], v) for k, v in t.items() if k.startswith(PARAM_PREFIX)]
+    if not params:
+        return f"    <vType {_attrs(**attrs)}/>"
+    kids = "".join(f"\n      <param {_attrs(key=k, value=v)}/>" for k, v in params)
+    return f"    <vType {_attrs(**attrs)}>{kids}\n    </vType>"
 
 
 def _route_parts(site: SiteSpec, settings: PeriodSettings, seed: int):
     """What both route writers start from: the driver-type rows, the first and last segments,
     the off- and on-ramps, and the through lanes' shares (summing to 1)."""
     rows = ['  <vTypeDistribution id="mix">']
-    rows += [f"    <vType {_attrs(**t)}/>" for t in driver_types(settings, seed)]
+    rows += [vtype_row(t) for t in driver_types(settings, seed)]
     rows.append("  </vTypeDistribution>")
     share = np.asarray(settings.lane_share, float)
     return (rows, site.segments[0], site.segments[-1], [r for r in site.ramps if r.kind == "off"],

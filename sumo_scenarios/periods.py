@@ -57,6 +57,26 @@ class DriverDistribution:
     """SUMO's ``actionStepLength`` of every auto: the interval between a driver's decisions
     (acceleration and lane changes), its reaction time, s; a multiple of the 0.1 s step, at most
     the shortest ``tau`` (0.6 s). None leaves SUMO's default, a decision every step."""
+    awareness: float | None = None
+    """SUMO's driver-state device on every auto, at this ``initialAwareness`` (0.1-1): the driver
+    perceives the gap and the speed difference to the leader with an error that follows an
+    Ornstein-Uhlenbeck process whose noise grows as awareness falls; None leaves the device off
+    (perfect perception)."""
+    error_time_scale: float | None = None
+    """Driver state's ``errorTimeScaleCoefficient``: the OU error's time scale, s, is this times the
+    awareness (SUMO's default 100); None leaves SUMO's default. Read only with ``awareness``."""
+    error_noise: float | None = None
+    """Driver state's ``errorNoiseIntensityCoefficient``: the OU error's noise intensity is this
+    times (1 - awareness) (SUMO's default 0.2); None leaves SUMO's default. Read only with ``awareness``."""
+    lc_assertive: float | None = None
+    """LC2013 ``lcAssertive`` of every auto (willingness to accept smaller gaps on changing lanes,
+    SUMO's default 1); None leaves SUMO's default."""
+    lc_impatience: float | None = None
+    """LC2013 ``lcImpatience`` of every auto (how waiting lowers the gap a driver accepts, SUMO's
+    default 0); None leaves SUMO's default."""
+    lc_sigma: float | None = None
+    """``lcSigma`` of every auto: lateral positioning imperfection (random lateral wander about the
+    lane centre, m/s of lateral drift; SUMO's default 0); None leaves SUMO's default."""
     stratified: bool = False
     """Draw the autos' length, s0, T, a and b at the midpoints of ``n_types`` equal-probability
     strata of each distribution (each parameter's values paired with the others' by a permutation
@@ -112,9 +132,15 @@ class PeriodSettings:
             del d["drivers"]["idm_delta"]
         if not d["drivers"]["stratified"]:
             del d["drivers"]["stratified"]
-        if d["drivers"]["action_step_s"] is None:
-            del d["drivers"]["action_step_s"]
+        for k in OPTIONAL_DRIVER_FIELDS:
+            if d["drivers"][k] is None:
+                del d["drivers"][k]
         return d
+
+
+OPTIONAL_DRIVER_FIELDS = ("action_step_s", "awareness", "error_time_scale", "error_noise", "lc_assertive",
+                          "lc_impatience", "lc_sigma")
+"""Driver fields that are None unless set (SUMO's default then); a run's key names them only where set."""
 
 
 _I80_SHARE = (0.19, 0.17, 0.16, 0.16, 0.16, 0.16)
@@ -154,7 +180,8 @@ parameters (:data:`FITTED_PARAMS`), applied on top of :data:`FIRST_SETTINGS` by 
 
 FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
                  "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic", "idm_delta",
-                 "stratified", "action_step_s", "warmup_s")
+                 "stratified", "action_step_s", "warmup_s", "awareness", "error_time_scale", "error_noise",
+                 "lc_assertive", "lc_impatience", "lc_sigma", "lc_cooperative", "speed_dev")
 """Every parameter :func:`with_params` reads (what a calibration trial may set)."""
 
 
@@ -187,6 +214,26 @@ def warmup(value) -> float:
     return v
 
 
+BEHAVIOUR_BOUNDS = {"awareness": (0.1, 1.0), "error_time_scale": (0.1, 1000.0), "error_noise": (0.0, 10.0),
+                    "lc_assertive": (0.01, 20.0), "lc_impatience": (-1.0, 1.0), "lc_sigma": (0.0, 2.0)}
+"""The behaviour parameters (:data:`OPTIONAL_DRIVER_FIELDS` but the action step) and the range each
+is accepted in: SUMO's own bounds where it has them (awareness at least its ``minAwareness`` 0.1,
+impatience in [-1, 1]), else a range outside which a value is a typing error."""
+
+
+def bounded(name: str, value, lo: float, hi: float) -> float:
+    """``value`` as a float in [lo, hi]; ``ValueError`` naming ``name`` otherwise (NaN included)."""
+    v = float(value)
+    if not lo <= v <= hi:
+        raise ValueError(f"{name}: {lo:g} to {hi:g}, got {value!r}")
+    return v
+
+
+def behaviour_params(params: dict) -> dict[str, float]:
+    """The behaviour parameters among ``params``, each checked against :data:`BEHAVIOUR_BOUNDS`."""
+    return {k: bounded(k, params[k], *b) for k, b in BEHAVIOUR_BOUNDS.items() if k in params}
+
+
 def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     """``base`` with calibrated parameters replaced: demand, on-ramp demand, off-ramp share, bottleneck lanes and
     speed, median time headway (``tau_s``), the log-spread of the time headway (``tau_sd``), the
@@ -195,7 +242,10 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
     acceleration exponent (``idm_delta``), the stratified driver draw (``stratified``, 0 or 1)
     and the autos' action step (``action_step_s``, s; 0 or absent: a decision every step), and
     the warm-up before recording (``warmup_s``: a fit scored after a longer warm-up generates
-    with it). Absent keys keep ``base``'s."""
+    with it), and the drivers' behaviour: the driver-state device (``awareness``,
+    ``error_time_scale``, ``error_noise``), the lane-change model's ``lc_assertive``,
+    ``lc_impatience``, ``lc_sigma`` and ``lc_cooperative`` (every auto the same), and the spread of
+    the desired speed factor (``speed_dev``). Absent keys keep ``base``'s."""
     d = base.drivers
     tau = d.tau_s
     tau = (float(params.get("tau_s", tau[0])), float(params.get("tau_sd", tau[1]))) + tuple(tau[2:])
@@ -209,6 +259,12 @@ def with_params(base: PeriodSettings, params: dict) -> PeriodSettings:
         lc["stratified"] = bool(params["stratified"])
     if "action_step_s" in params:
         lc["action_step_s"] = action_step(params["action_step_s"])
+    lc.update(behaviour_params(params))
+    if "lc_cooperative" in params:
+        c = bounded("lc_cooperative", params["lc_cooperative"], 0.0, 1.0)
+        lc["lc_cooperative"] = (c, c)
+    if "speed_dev" in params:
+        lc["speed_factor"] = (d.speed_factor[0], bounded("speed_dev", params["speed_dev"], 0.0, 0.5))
     drivers = dataclasses.replace(d, tau_s=tau, min_gap_m=gap, lc_speed_gain=gain, **lc)
     return dataclasses.replace(
         base, main_vph=float(params.get("main_vph", base.main_vph)),
@@ -272,8 +328,9 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
     Level 0 is free flow: the bottleneck is removed (all lanes open at the limit) and demand is
     55 % of the calibrated periods'. Between 0 and 1 the demand, bottleneck speed and bottleneck
     lane count, the HOV share, the off-ramp share, the drivers' median time headway, its spread and
-    median jam distance and their lane-change eagerness (speed gain, keep right, strategic: where
-    only one of the two periods sets one, the nearer period's) are interpolated piecewise-linearly
+    median jam distance, their lane-change eagerness (speed gain, keep right, strategic) and
+    behaviour (:data:`BEHAVIOUR_BOUNDS`, cooperativeness, speed-factor spread; where only one of
+    the two periods sets one, the nearer period's) are interpolated piecewise-linearly
     (the stratified draw, the action step and the warm-up: the nearer period's)
     through the recorded periods placed at their ``congestion`` level, so a recorded period's level
     gives its own settings; level 1 is a jam: demand of the most congested period with the
@@ -302,7 +359,15 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
     def mix(a: float, b: float) -> float:
         return (1 - w) * a + w * b
 
+    def mix_exact(a: float, b: float) -> float:
+        """:func:`mix` that gives ``a`` itself where both are equal (a written value stays as written)."""
+        return a if a == b else mix(a, b)
+
     nearer = lo if w < 0.5 else hi
+
+    def nearer_or_exact(a: float | None, b: float | None) -> float | None:
+        """:func:`mix_exact` where both periods set it, else the nearer period's."""
+        return mix_exact(a, b) if a is not None and b is not None else (a if w < 0.5 else b)
 
     def mix_or_nearer(a: float | None, b: float | None) -> float | None:
         """Interpolated where both periods set it, else the nearer period's (None: SUMO's default)."""
@@ -326,6 +391,9 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
             action_step_s=nearer.drivers.action_step_s,
             lc_speed_gain=(mix(lo.drivers.lc_speed_gain[0], hi.drivers.lc_speed_gain[0]), lo.drivers.lc_speed_gain[1]),
             **{k: mix_or_nearer(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in ("lc_keep_right", "lc_strategic")},
+            **{k: nearer_or_exact(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in BEHAVIOUR_BOUNDS},
+            lc_cooperative=tuple(mix_exact(a, b) for a, b in zip(lo.drivers.lc_cooperative, hi.drivers.lc_cooperative)),
+            speed_factor=(lo.drivers.speed_factor[0], mix_exact(lo.drivers.speed_factor[1], hi.drivers.speed_factor[1])),
             idm_delta=mix(lo.drivers.idm_delta, hi.drivers.idm_delta),
             tau_s=(mix(lo.drivers.tau_s[0], hi.drivers.tau_s[0]), mix(lo.drivers.tau_s[1], hi.drivers.tau_s[1]))
             + tuple(lo.drivers.tau_s[2:]),

@@ -12,6 +12,7 @@ from gen.macro import Fields, density_by_speed, edie, fields, profile_kmh, speed
 from gen.calibration.install import ROUNDS_FILE
 from gen.calibration.records import Round, Trial, fitted_params, preset_params
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
+from gen.calibration.runs import ScoreTerms
 from tests.factories import SerialPool, make_table, need_shared
 
 
@@ -166,7 +167,7 @@ def test_candidates_scored_on_several_seeds(monkeypatch):
     from gen.calibration.search import JOINT_DRIVERS, candidates
 
     def fake_score(args):
-        _, _, params, seed, *_ = args
+        params, seed = args.params, args.seed
         v = params["main_vph"] / 100 + seed
         return Trial(params=params, seed=seed, objective=v, sim={"speed_kmh": 10.0 * v}, real={"speed_kmh": 1.0},
                      teleports=seed, collisions=0, wall_s=1.0)
@@ -325,7 +326,7 @@ def test_validation_within_picks_the_best_candidate_holding_the_section_figures_
     calls = []
 
     def fake_score(args):
-        _, _, params, seed, *_ = args
+        params, seed = args.params, args.seed
         calls.append((params["main_vph"], seed))
         real = {"speed_kmh": 30.0, "flow_vph": 7000.0, "density_vpkm": 250.0}
         sim = dict(real, speed_kmh=30.0 * speed[(params["main_vph"], seed)])
@@ -377,7 +378,7 @@ def test_validation_takes_a_search_run_only_from_the_current_network(tmp_path, m
     calls = []
 
     def fake_score(args):
-        _, _, params, seed, *_ = args
+        params, seed = args.params, args.seed
         calls.append((params["main_vph"], seed))
         return Trial(params=params, seed=seed, objective=0.5, sim={}, real={}, teleports=0, collisions=0, wall_s=0.0)
 
@@ -570,7 +571,7 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
     from gen.calibration.search import LANE_CHANGE_SEARCH
 
     def fake_score(args):
-        _, _, params, seed, *_ = args
+        params, seed = args.params, args.seed
         obj = abs(params["tau_s"] - 1.45) + seed  # the start (tau_s 1.45) is the best candidate
         fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
         return Trial(params=params, seed=seed, objective=obj, sim=fig, real=fig, teleports=0, collisions=0, wall_s=0.0)
@@ -612,7 +613,7 @@ def test_one_fixed_driver_leaves_the_other_drawn(tmp_path, monkeypatch):
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
 
     def fake_score(args):
-        _, _, params, seed, *_ = args
+        params, seed = args.params, args.seed
         fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
         return Trial(params=params, seed=seed, objective=params["tau_s"], sim=fig, real=fig, teleports=0, collisions=0,
                      wall_s=0.0)
@@ -725,7 +726,7 @@ def _tiny_score(args) -> Trial:
     from sumo_scenarios.sites import tiny_site
     from tests.factories import tiny_settings
 
-    _, _, params, seed, *_ = args
+    params, seed = args.params, args.seed
     settings = tiny_settings(main_vph=params["main_vph"] / 3, bottleneck_lanes=1,
                              bottleneck_speed_mps=params["bottleneck_speed_mps"])
     with tempfile.TemporaryDirectory() as td:
@@ -751,7 +752,7 @@ def test_optuna_round_is_reproducible_and_resumes(tmp_path, monkeypatch, capsys)
     calls = []
 
     def score(args):
-        calls.append(args[2])
+        calls.append(args.params)
         if len(calls) == stop_at:
             raise KeyboardInterrupt
         return _tiny_score(args)
@@ -799,10 +800,10 @@ def test_optuna_round_is_reproducible_and_resumes(tmp_path, monkeypatch, capsys)
 
 def recording_score(asked: list, objective):
     """A stand-in for :func:`gen.calibration.runs.score`: records the optional arguments each run is
-    asked with (pairs, spacing, blocks) into ``asked`` and scores ``objective(params)``."""
+    asked with (its :class:`~gen.calibration.runs.ScoreTerms`) into ``asked`` and scores ``objective(params)``."""
     def fake(args):
-        asked.append(tuple(args[6:]))
-        _, _, params, seed, *_ = args
+        asked.append(args.terms)
+        params, seed = args.params, args.seed
         fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
         return Trial(params=params, seed=seed, objective=objective(params), sim=fig, real=fig,
                      teleports=0, collisions=0, wall_s=0.0)
@@ -834,11 +835,11 @@ def test_a_spacing_round_scores_the_spacing_speed_relation_and_draws_the_idm_exp
     assert r["search"]["idm_delta"] == list(SPACING_SEARCH["idm_delta"])
     lo, hi = SPACING_SEARCH["idm_delta"]
     assert all(lo <= t["params"]["idm_delta"] <= hi for t in r["trials"][:3])
-    assert asked and all(a == (str(pairs), True) for a in asked)
+    assert asked and all(a == ScoreTerms(pairs=str(pairs), spacing=True) for a in asked)
     asked.clear()
     assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0400-0415", "--workers", "1",
                      "--validate", "1", "--seeds", "0,1", "--pairs", str(pairs)]) == 0
-    assert asked and all(a == (str(pairs), True) for a in asked)
+    assert asked and all(a == ScoreTerms(pairs=str(pairs), spacing=True) for a in asked)
     # a round without --spacing keeps the scoring and box it had
     out2 = tmp_path / "d.json"
     assert cal.main(argv[:3] + [str(out2)] + argv[4:] + ["--pairs", str(pairs), "--trials", "2", "--search", "random",
@@ -861,11 +862,11 @@ def test_the_driver_stage_on_optuna_starts_from_the_fit_keeps_its_demand_and_res
     calls = []
 
     def fake_score(args):
-        calls.append(args[2])
+        calls.append(args.params)
         if len(calls) == stop_at:
             raise KeyboardInterrupt
-        _, _, params, seed, *_ = args
-        assert args[6] == str(pairs)
+        params, seed = args.params, args.seed
+        assert args.terms.pairs == str(pairs)
         fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
         h = {"th_p10": 1.0, "th_p50": 2.0, "th_p90": 3.0}
         return Trial(params=params, seed=seed, objective=abs(params["tau_s"] - 1.3) + abs(params.get("min_gap_m", 1.7) - 2.0),
@@ -955,17 +956,78 @@ def test_a_blocks_round_scores_the_time_course_and_its_validation_too(tmp_path, 
     assert cal.main(argv + ["--blocks", "--trials", "2", "--search", "random", "--refine", "0"]) == 0
     (r,) = json.loads(out.read_text())["periods"]["i80:0500-0515"]["rounds"]
     assert r["scoring"]["terms"] == ["macro", "blocks"]
-    assert asked and all(a == (None, False, True) for a in asked)
+    assert asked and all(a == ScoreTerms(blocks=True) for a in asked)
     asked.clear()
     assert cal.main(argv + ["--validate", "1", "--seeds", "3"]) == 0
-    assert asked == [(None, False, True)]
+    assert asked == [ScoreTerms(blocks=True)]
     assert cal.main(argv + ["--validate", "1", "--blocks"]) == 2
     assert "--blocks scores a search round" in capsys.readouterr().err
 
 
-def test_score_extra_keeps_the_shorter_argument_forms():
-    from gen.calibration.runs import score_extra
+def test_score_terms_follow_the_rounds_scoring():
+    """A round's scoring terms name the optional terms each run is scored with, and the real file
+    each reads: the pairs for headways and I-80's behaviour, the subset for US-101's."""
+    from gen.calibration.stages import score_terms
 
-    assert score_extra(None, False, False) == () and score_extra("p", False, False) == ("p",)
-    assert score_extra("p", True, False) == ("p", True) and score_extra(None, True, False) == ()
-    assert score_extra("p", True, True) == ("p", True, True) and score_extra(None, False, True) == (None, False, True)
+    assert score_terms("i80", "0500-0515", ["macro"], Path("p"), Path("s")) == ScoreTerms()
+    assert score_terms("i80", "0400-0415", ["macro", "headways", "spacing"], Path("p"), None) == \
+        ScoreTerms(pairs="p", spacing=True)
+    assert score_terms("i80", "0400-0415", ["macro", "behaviour"], Path("p"), Path("s")) == ScoreTerms(behaviour="p")
+    assert score_terms("us101", "0805-0820", ["macro", "aux", "behaviour", "blocks"], Path("p"), Path("s")) == \
+        ScoreTerms(blocks=True, behaviour="s")
+
+def test_a_behaviour_round_scores_behaviour_where_real_trajectories_exist(tmp_path, monkeypatch, capsys):
+    """``--behaviour --subset``: a US-101 round's scoring holds the term ``behaviour``, its box the
+    drivers' behaviour, every run is asked to score against the subset, and its validation asks
+    the same (and refuses to run without the subset); an I-80 5:00 round has no real trajectories
+    and scores as before."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    from gen.calibration.search import BEHAVIOUR_SEARCH
+    from gen.macro import macro_files
+
+    subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
+    asked = []
+    monkeypatch.setattr(gen.calibration.runs, "score", recording_score(asked, lambda params: params["main_vph"] / 1e4))
+    for name in macro_files("us101", "0805-0820") + macro_files("i80", "0500-0515"):
+        (tmp_path / name).touch()
+    out = tmp_path / "c.json"
+    argv = ["--macro", str(tmp_path), "--out", str(out), "--workers", "1"]
+    assert cal.main(argv + ["--periods", "us101:0805-0820,i80:0500-0515", "--behaviour", "--subset", str(subset),
+                            "--trials", "3", "--batch", "3"]) == 0
+    periods = json.loads(out.read_text())["periods"]
+    (r,) = periods["us101:0805-0820"]["rounds"]
+    assert r["scoring"]["terms"] == ["macro", "aux", "behaviour"]
+    assert set(BEHAVIOUR_SEARCH) <= set(r["search"])
+    assert all(set(BEHAVIOUR_SEARCH) <= set(t["params"]) for t in r["trials"][-3:])
+    (r80,) = periods["i80:0500-0515"]["rounds"]
+    assert r80["scoring"]["terms"] == ["macro"] and "awareness" not in r80["search"]
+    assert ScoreTerms(behaviour=str(subset)) in asked and ScoreTerms() in asked
+    asked.clear()
+    assert cal.main(argv + ["--periods", "us101:0805-0820", "--validate", "1", "--seeds", "7"]) == 2
+    assert "needs --subset FILE" in capsys.readouterr().err
+    assert cal.main(argv + ["--periods", "us101:0805-0820", "--validate", "1", "--seeds", "7", "--subset", str(subset)]) == 0
+    assert asked == [ScoreTerms(behaviour=str(subset))]
+    assert cal.main(argv + ["--behaviour"]) == 2
+    assert "--behaviour needs the real trajectories" in capsys.readouterr().err
+    assert cal.main(argv + ["--fix", "awareness=0.01"]) == 2
+    assert "awareness" in capsys.readouterr().err
+
+
+def test_behaviour_error_and_the_real_targets():
+    from gen.behaviour import figure
+    from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_error, real_behaviour
+
+    pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
+    rb = real_behaviour(str(pairs), "i80", "0400-0415")
+    assert rb.lanes == (1, 2, 3) and rb.figures == BEHAVIOUR_TARGETS[("i80", "0400-0415")].figures
+    assert behaviour_error(rb.behaviour, rb.behaviour, rb.figures) == 0.0
+    import dataclasses
+
+    half = dataclasses.replace(rb.behaviour, dv_1s_sd_mps=rb.behaviour.dv_1s_sd_mps / 2,
+                               cv_lon_rmse_m=rb.behaviour.cv_lon_rmse_m[:-1] + (float("nan"),))
+    # dv_1s off by 50 %, the 5 s error unsampled (1), dv_5s exact: mean 0.5
+    assert behaviour_error(half, rb.behaviour, rb.figures) == pytest.approx(0.5)
+    assert figure(rb.behaviour, "cv_lon_rmse_5s") == rb.behaviour.cv_lon_rmse_m[-1]
+    with pytest.raises(ValueError, match="no real trajectories"):
+        real_behaviour(str(pairs), "i80", "0500-0515")

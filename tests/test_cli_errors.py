@@ -390,7 +390,7 @@ def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, m
     from sumo_scenarios.periods import PRESETS_FILE
 
     def fake_score(args):
-        _, _, params, seed, *_ = args
+        params, seed = args.params, args.seed
         fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
         return Trial(params=params, seed=seed, objective=abs(params["tau_s"] - 1.45), sim=fig, real=fig,
                      teleports=0, collisions=0, wall_s=0.0)

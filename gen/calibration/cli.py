@@ -54,6 +54,11 @@ and applied on top of it while that fit stays the best.
 ``--spacing`` (with ``--pairs``) adds the spacing-speed relation to a search round's scoring on
 the period of the pairs (``spacing_error``: median spacing and its 10th/90th percentiles per
 speed bin against the pairs') and draws the autos' IDM exponent ``idm_delta``.
+
+``--behaviour`` (with ``--pairs`` and/or ``--subset``) adds the behaviour figures to a search
+round's scoring where the period has real trajectories (``behaviour_error``: I-80 4:00-4:15 lanes
+1-3 against the pairs, the US-101 periods lanes 1-5 against the subset smoothed over 1 s) and draws
+the drivers' behaviour (:data:`gen.calibration.search.BEHAVIOUR_SEARCH`).
 """
 
 from __future__ import annotations
@@ -69,12 +74,12 @@ from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, 
 from gen.calibration import install as installing
 from gen.calibration import stages
 from gen.calibration.optuna_round import BATCH
-from gen.calibration.objective import DRIVER_PERIODS, describe
+from gen.calibration.objective import DRIVER_PERIODS, behaviour_material, describe
 from gen.calibration.records import entry_rounds, fitted_params, read_results
 from gen.calibration.search import BOX_KEYS, PARAMS, START_KEYS
 from gen.executor import add_executor_args, executor_from_args
 from gen.output import check_writable
-from sumo_scenarios.periods import action_step, warmup
+from sumo_scenarios.periods import BEHAVIOUR_BOUNDS, action_step, behaviour_params, warmup
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -138,6 +143,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--blocks", action="store_true",
                    help="score how the section moves through the quarter-hour: the upstream half's mean speed per "
                         "3 minutes against the real (block_error; scoring term blocks) (default: off)")
+    p.add_argument("--behaviour", action="store_true",
+                   help="score the behaviour figures (constant-velocity error, speed changes, lane changes: "
+                        "gen.behaviour) against the real trajectories of the periods that have them (I-80 4:00-4:15: "
+                        "--pairs; US-101: --subset) and draw the drivers' behaviour (driver-state awareness, lane-change "
+                        "eagerness, assertiveness, impatience, lateral imperfection); scoring term behaviour (default: off)")
+    p.add_argument("--subset", type=Path, default=None, metavar="FILE",
+                   help="the real US-101 metric subset (us101_subset_metric.csv.gz): the US-101 periods' behaviour "
+                        "is scored against it with --behaviour (default: none)")
     p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
                    help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly) "
                         "(default: none)")
@@ -165,9 +178,10 @@ def key_values(text: str, flag: str) -> dict:
             raise UsageError(f"{flag} {kv!r}: stratified is 0 or 1")
         if k == "bottleneck_lanes" and flag != "--box" and out[k] < 1:
             raise UsageError(f"{flag} {kv!r}: bottleneck_lanes must be >= 1")
-        if k in ("action_step_s", "warmup_s"):
+        if k in ("action_step_s", "warmup_s") or (k in BEHAVIOUR_BOUNDS and flag != "--box"):
             try:
-                (action_step if k == "action_step_s" else warmup)(out[k])
+                (action_step if k == "action_step_s" else warmup if k == "warmup_s" else
+                 lambda v: behaviour_params({k: v}))(out[k])
             except ValueError as e:
                 raise UsageError(f"{flag} {kv!r}: {e}") from None
     return out
@@ -202,6 +216,15 @@ def _check_paths(a) -> None:
             pairs_headways(pd.read_parquet(a.pairs))
         except (OSError, ValueError, KeyError) as e:
             raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
+    if a.subset is not None:
+        from gen.ngsim_read import read_metric_subset
+
+        if not a.subset.is_file():
+            raise UsageError(f"--subset {a.subset}: not a file")
+        try:
+            read_metric_subset(a.subset)
+        except (OSError, ValueError, KeyError, EOFError) as e:
+            raise UsageError(f"--subset {a.subset}: not a metric NGSIM subset ({type(e).__name__}: {e})") from None
 
 
 def _check_macro(macro: Path, periods) -> None:
@@ -229,7 +252,7 @@ def _main(argv: list[str] | None) -> int:
     command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
     executor = executor_from_args(a, 2)
     if executor.kind == "ray":  # the tasks read the real fields (and pairs) themselves, on any node
-        a.macro, a.pairs = a.macro.absolute(), a.pairs and a.pairs.absolute()
+        a.macro, a.pairs, a.subset = a.macro.absolute(), a.pairs and a.pairs.absolute(), a.subset and a.subset.absolute()
     if a.search == "optuna" and a.refine is not None:
         raise UsageError("--refine: perturbs the best of a random search; give it with --search random")
     if a.search == "random" and a.batch is not None:
@@ -240,6 +263,11 @@ def _main(argv: list[str] | None) -> int:
     if a.blocks and (a.drivers or a.validate):
         raise UsageError("--blocks scores a search round: give it without --drivers or --validate (a validation "
                          "scores as its period's rounds did)")
+    if a.behaviour and (a.drivers or a.validate):
+        raise UsageError("--behaviour scores a search round: give it without --drivers or --validate (a validation "
+                         "scores as its period's rounds did)")
+    if a.behaviour and a.pairs is None and a.subset is None:
+        raise UsageError("--behaviour needs the real trajectories: --pairs FILE (I-80 4:00-4:15) and/or --subset FILE (US-101)")
     if a.within is not None and not a.validate:
         raise UsageError("--within chooses among the candidates of --validate K: give it with --validate")
     if a.drivers:
@@ -261,11 +289,15 @@ def _main(argv: list[str] | None) -> int:
             entry = result["periods"].get(key)
             if entry is None or not entry.get("rounds"):
                 raise UsageError(f"--validate: {key} has no rounds in {a.out}")
-            if "headways" in (entry_rounds(entry)[-1].effective_scoring()["terms"] or []) and a.pairs is None:
+            terms = entry_rounds(entry)[-1].effective_scoring()["terms"] or []
+            if "headways" in terms and a.pairs is None:
                 raise UsageError(f"--validate: {key}'s rounds scored headways: --validate needs --pairs FILE")
+            if "behaviour" in terms and behaviour_material(*key.split(":"), a.pairs, a.subset) is None:
+                what = "--pairs FILE" if key.startswith("i80") else "--subset FILE"
+                raise UsageError(f"--validate: {key}'s rounds scored behaviour: --validate needs {what}")
         _check_macro(a.macro, [tuple(k.split(":")) for k in todo])
         stages.validate(result, todo, k=a.validate, seeds=a.seeds, minutes=a.minutes, macro=a.macro, pairs=a.pairs,
-                        executor=executor, command=command, out=a.out, within=a.within)
+                        executor=executor, command=command, out=a.out, within=a.within, subset=a.subset)
         return 0
     from gen.macro import REAL_FILES
 
@@ -288,7 +320,8 @@ def _main(argv: list[str] | None) -> int:
     opt = stages.SearchRound(macro=a.macro, seed=a.seed, seeds=a.search_seeds or [a.seed], trials=a.trials,
                              search=a.search, batch=a.batch or BATCH, refine=6 if a.refine is None else a.refine,
                              minutes=a.minutes, executor=executor, pairs=a.pairs, fixed=fixed, box=box, starts=starts,
-                             lane_change=a.lane_change, spacing=a.spacing, blocks=a.blocks)
+                             lane_change=a.lane_change, spacing=a.spacing, blocks=a.blocks, behaviour=a.behaviour,
+                             subset=a.subset)
     stages.search_rounds(result, todo, opt, command=command, out=a.out)
     return 0
 

@@ -8,6 +8,9 @@ car-following pairs; a round adds it with ``--spacing`` (the term ``spacing`` of
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+
 import numpy as np
 
 from gen.macro import AUX_LANES
@@ -60,6 +63,82 @@ def block_error(sim_blocks, real_blocks) -> float:
     return float(0.5 * np.sqrt(np.mean((a[ok] - b[ok]) ** 2)) / np.mean(b[ok]))
 
 
+@dataclass(frozen=True)
+class BehaviourTarget:
+    """What a period's behaviour term compares (:func:`behaviour_error`)."""
+
+    material: str
+    """Which real file holds the period's trajectories: ``pairs`` (the I-80 car-following pairs,
+    smoothed by their publisher) or ``subset`` (the US-101 metric subset, raw, smoothed here over
+    :data:`SUBSET_SMOOTH_S`)."""
+    lanes: tuple[int, ...]
+    """The lanes measured on both sides."""
+    figures: tuple[str, ...]
+    """The :data:`gen.behaviour.FIGURES` scored."""
+
+
+SUBSET_SMOOTH_S = 1.0
+"""The real US-101 subset's positions are smoothed over this window before their behaviour is
+measured (its video-tracking noise is not behaviour), s."""
+
+_US101_BEHAVIOUR = BehaviourTarget("subset", (1, 2, 3, 4, 5),
+                                   ("cv_lon_rmse_5s", "cv_lat_rmse_5s", "dv_5s_sd_mps", "lane_changes_per_vkm"))
+BEHAVIOUR_TARGETS: dict[tuple[str, str], BehaviourTarget] = {
+    ("i80", "0400-0415"): BehaviourTarget("pairs", (1, 2, 3), ("cv_lon_rmse_5s", "dv_1s_sd_mps", "dv_5s_sd_mps")),
+    ("us101", "0750-0805"): _US101_BEHAVIOUR,
+    ("us101", "0805-0820"): _US101_BEHAVIOUR,
+    ("us101", "0820-0835"): _US101_BEHAVIOUR,
+}
+"""The periods with real trajectories and what their behaviour term scores: I-80 4:00-4:15 lanes
+1-3 against the pairs (car following only: no lane changes there), the three US-101 periods lanes
+1-5 against the subset. I-80 5:00-5:30 has no real trajectories offline."""
+
+
+def behaviour_error(sim, real, figures) -> float:
+    """Mean relative error of the behaviour ``figures`` (:func:`gen.behaviour.figure`) of ``sim``
+    against ``real`` (both :class:`gen.behaviour.Behaviour`); a figure the run did not sample
+    counts as an error of 1."""
+    from gen.behaviour import figure
+
+    errs = []
+    for name in figures:
+        a, b = figure(sim, name), figure(real, name)
+        errs.append(abs(a - b) / b if np.isfinite(a) else 1.0)
+    return float(np.mean(errs))
+
+
+@dataclass(frozen=True)
+class RealBehaviour:
+    behaviour: object
+    """The real :class:`gen.behaviour.Behaviour`."""
+    lanes: tuple[int, ...]
+    figures: tuple[str, ...]
+
+
+@functools.lru_cache(maxsize=4)
+def real_behaviour(path: str, location: str, period: str) -> RealBehaviour:
+    """The real behaviour of a period (:data:`BEHAVIOUR_TARGETS`) from its file ``path``, read
+    once per process; ``ValueError`` for a period without real trajectories."""
+    import pandas as pd
+
+    from gen.behaviour import behaviour
+
+    target = BEHAVIOUR_TARGETS.get((location, period))
+    if target is None:
+        raise ValueError(f"{location} {period}: no real trajectories to score behaviour against")
+    if target.material == "pairs":
+        from gen.ngsim_pairs import pairs_table
+
+        table = pairs_table(pd.read_parquet(path), location, period)
+    else:
+        from gen.ngsim_read import read_metric_subset
+        from gen.smooth import smooth_positions
+
+        sub, _ = read_metric_subset(path, location, period)
+        table, _ = smooth_positions(sub, SUBSET_SMOOTH_S)
+    return RealBehaviour(behaviour(table, lanes=target.lanes), target.lanes, target.figures)
+
+
 def describe() -> str:
     """The objective in words (the three terms' docstrings), as a results file records it."""
     return " ".join(f.__doc__.strip().replace("\n    ", " ") for f in (objective, aux_error, headway_error))
@@ -69,13 +148,25 @@ DRIVER_PERIODS = (("i80", "0400-0415"),)
 """Periods with real car-following pairs (``shared/ngsim/i80_0400-0415_carfollowing_pairs.parquet``)."""
 
 
+def behaviour_material(location: str, period: str, pairs, subset):
+    """The real file a period's behaviour is scored against (:data:`BEHAVIOUR_TARGETS`): the pairs
+    or the subset where given, None where the period has none or it was not given."""
+    target = BEHAVIOUR_TARGETS.get((location, period))
+    if target is None:
+        return None
+    return pairs if target.material == "pairs" else subset
+
+
 def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs, spacing: bool = False,
-            blocks: bool = False) -> dict:
+            blocks: bool = False, behaviour: bool = False, subset=None) -> dict:
     """How a round's objectives are made: network version, objective terms, seeds and minutes.
     Objectives of two scorings are not comparable (another seed set alone moves a noisy mean).
     With ``spacing`` the period with pairs adds :func:`spacing_error` (term ``spacing``); with
-    ``blocks`` every period adds :func:`block_error` (term ``blocks``)."""
+    ``blocks`` every period adds :func:`block_error` (term ``blocks``); with ``behaviour`` a period
+    whose real trajectories are given (``pairs`` or ``subset``, :func:`behaviour_material`) adds
+    :func:`behaviour_error` (term ``behaviour``)."""
     paired = pairs is not None and (location, period) in DRIVER_PERIODS
+    behaves = behaviour and behaviour_material(location, period, pairs, subset) is not None
     terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (["headways"] if paired else []) + (
-        ["spacing"] if paired and spacing else []) + (["blocks"] if blocks else [])
+        ["spacing"] if paired and spacing else []) + (["blocks"] if blocks else []) + (["behaviour"] if behaves else [])
     return {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}

@@ -83,6 +83,10 @@ class Trial:
     blocks: dict | None = None
     """Where the time course was scored (``--blocks``): ``{"error", "sim", "real"}``,
     :func:`~gen.calibration.objective.block_error` and both block speed lists (km/h)."""
+    behaviour: dict | None = None
+    """Where the behaviour was scored (``--behaviour``): ``{"error", "figures", "sim", "real"}``,
+    :func:`~gen.calibration.objective.behaviour_error`, the figures it scored and both
+    :class:`gen.behaviour.Behaviour` dicts."""
     aux_share: dict | None = None
     """US-101: share of time in the auxiliary and ramp lanes, ``{"sim", "real"}``."""
     lane_shares: dict | None = None

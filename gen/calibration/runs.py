@@ -1,6 +1,7 @@
 """One calibration candidate run in SUMO and scored against the real fields, on one or several seeds.
 
-:func:`score` is what a pool worker runs (one candidate, one seed: a :class:`Trial`);
+:func:`score` is what a pool worker runs (one candidate on one seed: a :class:`ScoreJob` in, a
+:class:`Trial` out);
 :func:`score_candidates` runs every candidate on every seed and folds each candidate's runs into
 one trial whose objective is their mean.
 """
@@ -10,11 +11,13 @@ from __future__ import annotations
 import functools
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from gen.calibration.objective import aux_error, block_error, headway_error, objective, spacing_error
+from gen.calibration.objective import (aux_error, behaviour_error, block_error, headway_error, objective, real_behaviour,
+                                       spacing_error)
 from gen.calibration.records import Round, Trial
 from gen.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
                        read_real_fields, table_figures)
@@ -33,55 +36,92 @@ def simulate(location: str, settings, seed: int, minutes: float):
     return table, minutes * 60.0, stats
 
 
-def score(args) -> Trial:
-    """One run of ``(location, period, params, seed, minutes, macro[, pairs[, spacing[, blocks]]])``
-    scored: the period's first settings with ``params`` applied, against the real fields in
-    ``macro`` (and, with ``pairs``, the real car-following pairs' headways; with ``spacing`` true,
-    their spacing-speed relation too; with ``blocks`` true, the upstream half's speed per 3 minutes,
-    :func:`~gen.calibration.objective.block_error`; ``pairs`` may be None)."""
-    location, period, params, seed, minutes, macro, *rest = args
-    pairs = rest[0] if rest else None
-    spacing = bool(rest[1]) if len(rest) > 1 else False
-    blocks = bool(rest[2]) if len(rest) > 2 else False
+@dataclass(frozen=True)
+class ScoreTerms:
+    """The objective's optional terms of a run (the macroscopic figures are always scored)."""
+
+    pairs: str | None = None
+    """Real car-following pairs: the headways scored against them
+    (:func:`~gen.calibration.objective.headway_error`); None: not scored."""
+    spacing: bool = False
+    """Score the spacing-speed relation against ``pairs`` (:func:`~gen.calibration.objective.spacing_error`)."""
+    blocks: bool = False
+    """Score the upstream half's speed per 3 minutes (:func:`~gen.calibration.objective.block_error`)."""
+    behaviour: str | None = None
+    """The real trajectories the behaviour figures are scored against
+    (:func:`~gen.calibration.objective.behaviour_error`): the pairs file (I-80 4:00-4:15) or the
+    metric subset (US-101); None: not scored."""
+
+
+@dataclass(frozen=True)
+class ScoreJob:
+    """One calibration run to make and score (what a pool worker runs, :func:`score`)."""
+
+    location: str
+    period: str
+    params: dict
+    """The candidate's parameters, applied to the period's first settings."""
+    seed: int
+    """SUMO seed."""
+    minutes: float
+    """Recorded minutes after the warm-up."""
+    macro: str
+    """Folder of the real fields."""
+    terms: ScoreTerms = ScoreTerms()
+    """The optional terms."""
+
+
+def score(job: ScoreJob) -> Trial:
+    """One run of ``job`` scored: the period's first settings with the job's parameters applied,
+    against the real fields in its ``macro`` folder, plus its optional :class:`ScoreTerms`."""
     from sumo_scenarios.periods import resolve_period
 
+    location, period, params, terms = job.location, job.period, job.params, job.terms
     base = resolve_period(location, period, calibrated=False)
     settings = with_params(base, params)
-    real_f = read_real_fields(macro, location, period)
+    real_f = read_real_fields(job.macro, location, period)
     length = real_f.speed_mps.shape[0] * CELL_M
     t0 = time.perf_counter()
-    table, dur, stats = simulate(location, settings, seed, minutes)
+    table, dur, stats = simulate(location, settings, job.seed, job.minutes)
     sim = table_figures(table, length, dur)
     real = field_figures(real_f)
     sim_f = fields(table, length, dur)
     obj = objective(sim, real, profile_kmh(sim_f), profile_kmh(real_f))
-    out = Trial(params=params, seed=seed, objective=obj, sim=sim, real=real, teleports=stats.teleports,
+    out = Trial(params=params, seed=job.seed, objective=obj, sim=sim, real=real, teleports=stats.teleports,
                 collisions=stats.collisions, wall_s=time.perf_counter() - t0)
-    if blocks:
+    if terms.blocks:
         sb, rb = block_speed_kmh(sim_f), block_speed_kmh(real_f)
         err = block_error(sb, rb)
         out.blocks = {"error": err, **{k: [float(v) if np.isfinite(v) else None for v in b]
                                        for k, b in (("sim", sb), ("real", rb))}}
         out.objective = obj = obj + err
     if location in AUX_LANES:
-        sim_l, real_l = lane_shares(table, macro, location, period)
+        sim_l, real_l = lane_shares(table, job.macro, location, period)
         out.aux_share = {"sim": float(sim_l[-1]), "real": float(real_l[-1])}
         out.lane_shares = {"sim": sim_l.tolist(), "real": real_l.tolist()}
         out.objective = obj = obj + aux_error(sim_l[-1], real_l[-1])
-    if pairs is not None:
+    if terms.pairs is not None:
         from gen.macro import table_headways
 
-        hr, rc = _real_pairs(pairs)
+        hr, rc = _real_pairs(terms.pairs)
         hs = table_headways(table)
         out.macro_objective, out.objective = obj, obj + headway_error(hs, hr)
         out.sim_headways, out.real_headways = hs, hr
-        if spacing:
+        if terms.spacing:
             from gen.spacing import table_curve
 
             sc = table_curve(table)
             err = spacing_error(sc, rc)
             out.spacing = {"error": err, "sim": sc.to_dict(), "real": rc.to_dict()}
             out.objective += err
+    if terms.behaviour is not None:
+        from gen.behaviour import behaviour
+
+        target = real_behaviour(terms.behaviour, location, period)
+        sb = behaviour(table, lanes=target.lanes)
+        err = behaviour_error(sb, target.behaviour, target.figures)
+        out.behaviour = {"error": err, "figures": list(target.figures), "sim": sb.to_dict(), "real": target.behaviour.to_dict()}
+        out.objective += err
     return out
 
 
@@ -99,16 +139,14 @@ def _real_pairs(pairs: str) -> tuple:
 
 
 def score_candidates(pool, location: str, period: str, cands: list[dict], seeds: list[int], minutes: float,
-                     macro: str, pairs: str | None = None, on_trial=None, spacing: bool = False,
-                     blocks: bool = False) -> list[Trial]:
+                     macro: str, terms: ScoreTerms = ScoreTerms(), on_trial=None) -> list[Trial]:
     """Trials of ``cands``, each run on every seed, on ``pool`` (anything with ``map``: an
     :class:`gen.executor.Executor`). With one seed a trial is :func:`score`'s result; with several
     its objective is the mean over the seeds (``objective_by_seed``), its ``sim`` figures the mean
     of the runs', and every run is kept in ``runs``. ``on_trial(i, trial)`` is called as each
     candidate's last run finishes (an executor's ``on_result``), so a caller can record it before
-    the others are done."""
-    extra = score_extra(pairs, spacing, blocks)
-    jobs = [(location, period, c, sd, minutes, macro) + extra for c in cands for sd in seeds]
+    the others are done. Every run is scored with ``terms``."""
+    jobs = [ScoreJob(location, period, c, sd, minutes, macro, terms) for c in cands for sd in seeds]
     if on_trial is None:
         res = pool.map(score, jobs)
     else:
@@ -122,14 +160,6 @@ def score_candidates(pool, location: str, period: str, cands: list[dict], seeds:
 
         res = pool.map(score, jobs, on_result=one)
     return [_fold(c, res[i * len(seeds):(i + 1) * len(seeds)]) for i, c in enumerate(cands)]
-
-
-def score_extra(pairs: str | None, spacing: bool, blocks: bool) -> tuple:
-    """The optional tail of :func:`score`'s arguments: ``(pairs[, spacing[, blocks]])`` as short
-    as it can be (none without pairs, spacing or blocks)."""
-    if blocks:
-        return (pairs, bool(spacing), True)
-    return ((pairs, True) if spacing else (pairs,)) if pairs is not None else ()
 
 
 def _fold(params: dict, runs: list[Trial]) -> Trial:

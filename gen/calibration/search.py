@@ -36,14 +36,21 @@ LANE_CHANGE_SEARCH = {"lc_speed_gain": (0.3, 1.5), "lc_keep_right": (0.1, 1.0), 
 """Drawn as well where the lanes' use is scored (US-101, :func:`gen.calibration.objective.aux_error`):
 LC2013's median speed-gain eagerness, keep-right eagerness and strategic lookahead of the autos."""
 
+BEHAVIOUR_SEARCH = {"awareness": (0.1, 1.0), "lc_assertive": (0.5, 5.0), "lc_impatience": (0.0, 1.0),
+                    "lc_speed_gain": (0.5, 8.0), "lc_keep_right": (0.0, 1.0), "lc_sigma": (0.0, 0.5)}
+"""Drawn as well where the behaviour is scored (``--behaviour``): the driver-state device's
+awareness (perception errors of gap and speed difference), and the lane-change model's
+assertiveness, impatience, speed-gain and keep-right eagerness and lateral imperfection; its
+ranges replace :data:`LANE_CHANGE_SEARCH`'s for the keys both hold."""
+
 DRIVER_SEARCH = {"tau_s_factor": (0.8, 1.2), "tau_sd": (0.15, 0.6), "min_gap_m": (1.0, 3.0)}
 """The driver stage's box: a factor of the fitted median T, T's log-spread, the median s0."""
 
 PARAMS = FITTED_PARAMS
 """Every parameter a trial may set (:func:`sumo_scenarios.periods.with_params`)."""
 
-BOX_KEYS = (tuple(SEARCH) + tuple(JOINT_DRIVERS) + tuple(HOV_SEARCH) + tuple(RAMP_SEARCH) + tuple(LANE_CHANGE_SEARCH)
-            + tuple(SPACING_SEARCH))
+BOX_KEYS = tuple(dict.fromkeys(tuple(SEARCH) + tuple(JOINT_DRIVERS) + tuple(HOV_SEARCH) + tuple(RAMP_SEARCH)
+                               + tuple(LANE_CHANGE_SEARCH) + tuple(SPACING_SEARCH) + tuple(BEHAVIOUR_SEARCH)))
 """The ranges ``--box`` may replace."""
 
 START_KEYS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s")
@@ -51,22 +58,22 @@ START_KEYS = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mp
 
 
 def search_box(drivers: bool = False, hov: bool = False, ramps: bool = False, lanes: bool = False,
-               box: dict | None = None, spacing: bool = False) -> dict:
+               box: dict | None = None, spacing: bool = False, behaviour: bool = False) -> dict:
     """A round's search box: :data:`SEARCH`, plus :data:`JOINT_DRIVERS` with ``drivers``,
     :data:`HOV_SEARCH` with ``hov``, :data:`RAMP_SEARCH` with ``ramps``,
-    :data:`LANE_CHANGE_SEARCH` with ``lanes`` and :data:`SPACING_SEARCH` with ``spacing``, with
-    any range replaced by ``box``'s."""
+    :data:`LANE_CHANGE_SEARCH` with ``lanes``, :data:`SPACING_SEARCH` with ``spacing`` and
+    :data:`BEHAVIOUR_SEARCH` with ``behaviour``, with any range replaced by ``box``'s."""
     full = SEARCH | (JOINT_DRIVERS if drivers else {}) | (HOV_SEARCH if hov else {}) | (RAMP_SEARCH if ramps else {}) | (
-        LANE_CHANGE_SEARCH if lanes else {}) | (SPACING_SEARCH if spacing else {})
+        LANE_CHANGE_SEARCH if lanes else {}) | (SPACING_SEARCH if spacing else {}) | (BEHAVIOUR_SEARCH if behaviour else {})
     return full | {k: v for k, v in (box or {}).items() if k in full}
 
 
 def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dict | None = None,
                drivers: bool = False, hov: bool = False, ramps: bool = False, lanes: bool = False,
-               box: dict | None = None, spacing: bool = False) -> list[dict]:
+               box: dict | None = None, spacing: bool = False, behaviour: bool = False) -> list[dict]:
     """``n`` random draws from :func:`search_box` (of the same arguments), or, ``around`` a
     trial's parameters, ``n`` small perturbations of them."""
-    search = search_box(drivers, hov, ramps, lanes, box, spacing)
+    search = search_box(drivers, hov, ramps, lanes, box, spacing, behaviour)
     extra = {k: v for k, v in search.items() if k not in SEARCH}
     limits = search_box(True, True, True, True, box, True)
     limits = {k: v for k, v in limits.items() if k not in SEARCH}

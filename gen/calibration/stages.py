@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.calibration import optuna_round, runs
-from gen.calibration.objective import scoring
+from gen.calibration.objective import behaviour_material, scoring
 from gen.calibration.records import Round, Trial, entry_rounds, fitted_params, merge_entry, preset_params, write_results
 from gen.args import UsageError
 from gen.calibration.search import DRIVER_SEARCH, LANE_CHANGE_SEARCH, SEARCH, candidates, driver_candidates, search_box
@@ -72,6 +72,19 @@ class SearchRound:
     period has pairs (``--spacing``)."""
     blocks: bool = False
     """Score the upstream half's speed per 3 minutes against the real (``--blocks``, term ``blocks``)."""
+    behaviour: bool = False
+    """Score the behaviour figures against the real trajectories and draw the drivers' behaviour
+    (:data:`gen.calibration.search.BEHAVIOUR_SEARCH`), where the period has real trajectories
+    given (``--behaviour``, term ``behaviour``)."""
+    subset: Path | None = None
+    """The real US-101 metric subset (``--subset``): the US-101 periods' behaviour is scored against it."""
+
+
+def score_terms(loc: str, per: str, terms: list[str], pairs: Path | None, subset: Path | None) -> runs.ScoreTerms:
+    """The optional terms a round's scoring names (its ``terms``), with the real files they read."""
+    material = behaviour_material(loc, per, pairs, subset) if "behaviour" in terms else None
+    return runs.ScoreTerms(pairs=str(pairs) if "headways" in terms else None, spacing="spacing" in terms,
+                           blocks="blocks" in terms, behaviour=str(material) if material is not None else None)
 
 
 def _recorded(entry: dict | None, head: dict) -> bool:
@@ -106,12 +119,13 @@ def round_box(loc: str, per: str, opt: SearchRound) -> RoundBox:
 
     fixed = opt.fixed
     site = get_site(loc)
-    how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing, opt.blocks)
+    how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing, opt.blocks, opt.behaviour, opt.subset)
     joint = "headways" in how["terms"] and not {"tau_sd", "min_gap_m"} <= fixed.keys()
     hov = site.hov_lane is not None and "hov_share" not in fixed
     ramps = any(r.kind == "off" for r in site.ramps) and "offramp_share" not in fixed
     lanes = (loc in AUX_LANES or opt.lane_change) and not set(LANE_CHANGE_SEARCH) & fixed.keys()
-    box = search_box(joint, hov, ramps, lanes, opt.box, "spacing" in how["terms"] and "idm_delta" not in fixed)
+    box = search_box(joint, hov, ramps, lanes, opt.box, "spacing" in how["terms"] and "idm_delta" not in fixed,
+                     "behaviour" in how["terms"])
     box = {k: v for k, v in box.items() if k in SEARCH or k not in fixed}
     return RoundBox(how=how, box=box, joint=joint, hov=hov, ramps=ramps, lanes=lanes)
 
@@ -149,8 +163,8 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
             n_lanes = len(get_site(loc).main_lanes)
             rb = round_box(loc, per, opt)
             how, box, joint, hov, ramps, lanes = rb.how, rb.box, rb.joint, rb.hov, rb.ramps, rb.lanes
-            pairs = str(opt.pairs) if "headways" in how["terms"] else None
-            spacing, blocks = "spacing" in how["terms"], "blocks" in how["terms"]
+            terms = score_terms(loc, per, how["terms"], opt.pairs, opt.subset)
+            spacing = terms.spacing
             # the fits of the site's other periods are starting points too (traffic of neighbouring
             # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
             given = [dict(st) for st in opt.starts] + [
@@ -166,8 +180,8 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
                 continue
 
             def score(cands: list[dict], on_trial=None) -> list[Trial]:
-                return runs.score_candidates(ex, loc, per, cands, opt.seeds, opt.minutes, str(opt.macro), pairs,
-                                             on_trial=on_trial, spacing=spacing, blocks=blocks)
+                return runs.score_candidates(ex, loc, per, cands, opt.seeds, opt.minutes, str(opt.macro), terms,
+                                             on_trial=on_trial)
 
             journal = None
             if opt.search == "optuna":
@@ -179,7 +193,8 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
             else:
                 rng = np.random.default_rng([opt.seed, zlib.crc32(f"{loc}:{per}".encode())])
                 first = candidates(base, n_lanes, rng, opt.trials, drivers=joint, hov=hov, ramps=ramps, lanes=lanes,
-                                   box=opt.box, spacing=spacing and "idm_delta" not in fixed)
+                                   box=opt.box, spacing=spacing and "idm_delta" not in fixed,
+                                   behaviour="behaviour" in how["terms"])
                 trials = score([c | fixed for c in first] + given)
                 best = min(trials, key=lambda t: t.objective)
                 trials += score([c | fixed for c in candidates(base, n_lanes, rng, opt.refine, around=best.params,
@@ -205,7 +220,8 @@ def holds_within(runs: list[dict], within_pct: float) -> bool:
     return all(abs(r["sim"][k] - r["real"][k]) <= within_pct / 100 * abs(r["real"][k]) for r in runs for k in MACRO_KEYS)
 
 
-def _scored_with(location: str, period: str, terms: list[str], macro: Path, pairs: str | None) -> dict:
+def _scored_with(location: str, period: str, terms: list[str], macro: Path, pairs: str | None,
+                 behaviour: str | None = None) -> dict:
     """What a period's validation runs are scored against: the objective's terms and the contents
     of its real fields files and of the pairs file (their digests), so that runs scored against
     other files are not reused."""
@@ -220,8 +236,11 @@ def _scored_with(location: str, period: str, terms: list[str], macro: Path, pair
             h.update(f.read_bytes())
         return h.hexdigest()[:16]
 
-    return {"terms": list(terms), "macro_sha256": digest([Path(macro) / f for f in macro_files(location, period)]),
-            "pairs_sha256": digest([Path(pairs)]) if pairs else None}
+    out = {"terms": list(terms), "macro_sha256": digest([Path(macro) / f for f in macro_files(location, period)]),
+           "pairs_sha256": digest([Path(pairs)]) if pairs else None}
+    if behaviour:  # only where scored, so earlier validations' records still match
+        out["behaviour_sha256"] = digest([Path(behaviour)])
+    return out
 
 
 def _earlier_runs(entry: dict, n_rounds: int, minutes: float, scored: dict) -> dict[tuple[str, int], Trial]:
@@ -237,7 +256,8 @@ def _earlier_runs(entry: dict, n_rounds: int, minutes: float, scored: dict) -> d
 
 
 def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes: float, macro: Path,
-             pairs: Path | None, executor: ExecutorSpec, command: str, out: Path, within: float | None = None) -> None:
+             pairs: Path | None, executor: ExecutorSpec, command: str, out: Path, within: float | None = None,
+             subset: Path | None = None) -> None:
     """Near capacity one run is a noisy estimate (flow breaks down on some seeds and not on
     others): rerun each period's ``k`` best trials with every seed of ``seeds`` and keep the best
     mean. Each run is scored as the period's rounds were (with the pairs where they scored headways).
@@ -253,7 +273,7 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
             rounds = entry_rounds(entry)
             terms = rounds[-1].effective_scoring()["terms"] or []
             scored_pairs = str(pairs) if "headways" in terms else None
-            extra = runs.score_extra(scored_pairs, "spacing" in terms, "blocks" in terms)
+            st = score_terms(loc, per, terms, pairs, subset)
             seen, top = set(), []
             for t, rnd in sorted(((t, r) for r in rounds for t in r.trials), key=lambda tr: tr[0].objective):
                 p = json.dumps(t.params, sort_keys=True)
@@ -261,7 +281,7 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
                     seen.add(p)
                     top.append((t, rnd))
             jobs, cands = [], []
-            scored = _scored_with(loc, per, terms, macro, scored_pairs)
+            scored = _scored_with(loc, per, terms, macro, scored_pairs, st.behaviour)
             earlier = _earlier_runs(entry, len(rounds), minutes, scored)
             for t, rnd in top:
                 by_seed: dict[int, Trial] = {}
@@ -275,7 +295,7 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
                     elif (p, sd) in earlier:
                         by_seed[sd] = earlier[(p, sd)]  # ... or in the validation this one replaces
                     else:
-                        jobs.append((len(cands), sd, (loc, per, t.params, sd, minutes, str(macro)) + extra))
+                        jobs.append((len(cands), sd, runs.ScoreJob(loc, per, t.params, sd, minutes, str(macro), st)))
                 cands.append({"params": t.params, "runs": by_seed})
             for (i, sd, _), res in zip(jobs, pool.map(runs.score, [j[2] for j in jobs])):
                 cands[i]["runs"][sd] = res
@@ -334,8 +354,8 @@ def fit_drivers(result: dict, todo: list[tuple[str, str]], *, trials: int, seed:
                 journal = optuna_round.journal_path(out, loc, f"{per}-drivers")
 
                 def score(cands: list[dict], on_trial=None) -> list[Trial]:
-                    return runs.score_candidates(pool, loc, per, cands, [seed], minutes, str(macro), str(pairs),
-                                                 on_trial=on_trial)
+                    return runs.score_candidates(pool, loc, per, cands, [seed], minutes, str(macro),
+                                                 runs.ScoreTerms(pairs=str(pairs)), on_trial=on_trial)
 
                 scored = optuna_round.run_round(
                     journal=journal, name=f"drivers:{loc}:{per}", identity=identity, seed=seed, space=space,
@@ -345,7 +365,8 @@ def fit_drivers(result: dict, todo: list[tuple[str, str]], *, trials: int, seed:
             else:
                 rng = np.random.default_rng([seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
                 cands = [dict(fitted)] + driver_candidates(fitted, rng, trials)  # the fit as it is, first
-                scored = pool.map(runs.score, [(loc, per, c, seed, minutes, str(macro), str(pairs)) for c in cands])
+                scored = pool.map(runs.score, [runs.ScoreJob(loc, per, c, seed, minutes, str(macro),
+                                                             runs.ScoreTerms(pairs=str(pairs))) for c in cands])
                 journal, sampler = None, None
             best = min(scored, key=lambda t: t.objective)
             entry["drivers"] = dict(base_params=fitted, best=best.to_dict(), trials=[t.to_dict() for t in scored],
