@@ -256,7 +256,8 @@ def _draw_driver_types(settings: PeriodSettings, seed: int) -> list[dict]:
     for t in types:  # the calibrated drivers' IDM exponent and action step on the autos; trucks and motorcycles keep 4
         auto = t["id"].startswith("auto")
         delta = f"{d.idm_delta:g}" if auto else "4"
-        t.update({"carFollowModel": "IDM", "delta": delta, "emergencyDecel": "9.0", "laneChangeModel": "LC2013"})
+        lc_model = "LC2013" if d.lateral_resolution_m is None else "SL2015"  # the sublane model's own
+        t.update({"carFollowModel": "IDM", "delta": delta, "emergencyDecel": "9.0", "laneChangeModel": lc_model})
         if auto and d.action_step_s is not None:
             t["actionStepLength"] = f"{d.action_step_s:.1f}"
         if auto:
@@ -269,12 +270,17 @@ PARAM_PREFIX = "param:"
 (SUMO reads device settings from a vType's generic parameters)."""
 
 
+LC_ATTRS = (("lc_assertive", "lcAssertive"), ("lc_impatience", "lcImpatience"), ("lc_sigma", "lcSigma"),
+            ("lc_speed_gain_right", "lcSpeedGainRight"), ("lc_overtake_right", "lcOvertakeRight"))
+"""Driver-distribution fields written as the autos' lane-change attributes of the same value."""
+
+
 def behaviour_attrs(d) -> dict[str, str]:
     """The autos' behaviour settings of a driver distribution as vType attributes and
     ``param:`` keys (:data:`PARAM_PREFIX`): the driver-state device and its error process, and
     LC2013's assertiveness, impatience and lateral imperfection; only those set."""
     out = {}
-    for field, attr in (("lc_assertive", "lcAssertive"), ("lc_impatience", "lcImpatience"), ("lc_sigma", "lcSigma")):
+    for field, attr in LC_ATTRS:
         if getattr(d, field) is not None:
             out[attr] = f"{getattr(d, field):.3f}"
     if d.awareness is not None:
@@ -448,6 +454,10 @@ def build_scenario(
         elif replay.control not in CONTROLS:
             raise ValueError(f"replay control {replay.control!r}: not one of {', '.join(CONTROLS)}")
     additional = f'\n    <additional-files value="{add.name}"/>' if add is not None else ""
+    res = settings.drivers.lateral_resolution_m  # sublanes move vehicles laterally themselves
+    duration = settings.drivers.lane_change_duration_s or LANE_CHANGE_DURATION_S
+    lateral = (f'<lanechange.duration value="{duration}"/>' if res is None else
+               f'<lateral-resolution value="{res:.2f}"/>')
     sel = directory / "section_edges.txt"
     sel.write_text("".join(f"edge:{e}\n" for e in site.section_edges()))
     cfg = directory / "site.sumocfg"
@@ -462,7 +472,7 @@ def build_scenario(
     <step-length value="{STEP_LENGTH_S}"/>
   </time>
   <processing>
-    <lanechange.duration value="{LANE_CHANGE_DURATION_S}"/>
+    {lateral}
     <collision.action value="warn"/>
     <collision.mingap-factor value="0"/>
     <time-to-teleport value="120"/>

@@ -77,6 +77,22 @@ class DriverDistribution:
     lc_sigma: float | None = None
     """``lcSigma`` of every auto: lateral positioning imperfection (random lateral wander about the
     lane centre, m/s of lateral drift; SUMO's default 0); None leaves SUMO's default."""
+    lc_speed_gain_right: float | None = None
+    """LC2013 ``lcSpeedGainRight`` of every auto: how eagerly a driver changes to the right for
+    speed compared with to the left (SUMO's default 0.1, a keep-left-to-pass rule; 1 treats both
+    sides alike, as US freeway drivers do); None leaves SUMO's default."""
+    lc_overtake_right: float | None = None
+    """LC2013 ``lcOvertakeRight`` of every auto: the probability of passing on the right (SUMO's
+    default 0); None leaves SUMO's default."""
+    lane_change_duration_s: float | None = None
+    """How long a lane change takes, s (SUMO's ``--lanechange.duration``, the whole run; the
+    lateral position moves continuously across it); None: 3 s
+    (:data:`sumo_scenarios.build.LANE_CHANGE_DURATION_S`). Not read with ``lateral_resolution_m``."""
+    lateral_resolution_m: float | None = None
+    """SUMO's sublane model for the whole run: lanes divided into sublanes of this width, m
+    (``--lateral-resolution``), vehicles placed and moved laterally in continuous steps (the
+    lane-change model becomes SL2015, which reads the same LC2013 eagerness terms, and
+    ``lc_sigma`` then wanders within the lane); None: no sublanes."""
     stratified: bool = False
     """Draw the autos' length, s0, T, a and b at the midpoints of ``n_types`` equal-probability
     strata of each distribution (each parameter's values paired with the others' by a permutation
@@ -139,7 +155,8 @@ class PeriodSettings:
 
 
 OPTIONAL_DRIVER_FIELDS = ("action_step_s", "awareness", "error_time_scale", "error_noise", "lc_assertive",
-                          "lc_impatience", "lc_sigma")
+                          "lc_impatience", "lc_sigma", "lc_speed_gain_right", "lc_overtake_right", "lane_change_duration_s",
+                          "lateral_resolution_m")
 """Driver fields that are None unless set (SUMO's default then); a run's key names them only where set."""
 
 
@@ -181,7 +198,8 @@ parameters (:data:`FITTED_PARAMS`), applied on top of :data:`FIRST_SETTINGS` by 
 FITTED_PARAMS = ("main_vph", "onramp_vph", "offramp_share", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s", "tau_sd",
                  "min_gap_m", "hov_share", "lc_speed_gain", "lc_keep_right", "lc_strategic", "idm_delta",
                  "stratified", "action_step_s", "warmup_s", "awareness", "error_time_scale", "error_noise",
-                 "lc_assertive", "lc_impatience", "lc_sigma", "lc_cooperative", "speed_dev")
+                 "lc_assertive", "lc_impatience", "lc_sigma", "lc_cooperative", "speed_dev", "lc_speed_gain_right",
+                 "lc_overtake_right", "lane_change_duration_s", "lateral_resolution_m")
 """Every parameter :func:`with_params` reads (what a calibration trial may set)."""
 
 
@@ -215,7 +233,9 @@ def warmup(value) -> float:
 
 
 BEHAVIOUR_BOUNDS = {"awareness": (0.1, 1.0), "error_time_scale": (0.1, 1000.0), "error_noise": (0.0, 10.0),
-                    "lc_assertive": (0.01, 20.0), "lc_impatience": (-1.0, 1.0), "lc_sigma": (0.0, 2.0)}
+                    "lc_assertive": (0.01, 20.0), "lc_impatience": (-1.0, 1.0), "lc_sigma": (0.0, 2.0),
+                    "lc_speed_gain_right": (0.0, 10.0), "lc_overtake_right": (0.0, 1.0), "lane_change_duration_s": (1.0, 10.0),
+                    "lateral_resolution_m": (0.1, 3.6)}
 """The behaviour parameters (:data:`OPTIONAL_DRIVER_FIELDS` but the action step) and the range each
 is accepted in: SUMO's own bounds where it has them (awareness at least its ``minAwareness`` 0.1,
 impatience in [-1, 1]), else a range outside which a value is a typing error."""
@@ -391,7 +411,9 @@ def congestion_settings(location: str, level: float) -> PeriodSettings:
             action_step_s=nearer.drivers.action_step_s,
             lc_speed_gain=(mix(lo.drivers.lc_speed_gain[0], hi.drivers.lc_speed_gain[0]), lo.drivers.lc_speed_gain[1]),
             **{k: mix_or_nearer(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in ("lc_keep_right", "lc_strategic")},
-            **{k: nearer_or_exact(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in BEHAVIOUR_BOUNDS},
+            **{k: nearer_or_exact(getattr(lo.drivers, k), getattr(hi.drivers, k)) for k in BEHAVIOUR_BOUNDS
+               if k != "lateral_resolution_m"},
+            lateral_resolution_m=nearer.drivers.lateral_resolution_m,
             lc_cooperative=tuple(mix_exact(a, b) for a, b in zip(lo.drivers.lc_cooperative, hi.drivers.lc_cooperative)),
             speed_factor=(lo.drivers.speed_factor[0], mix_exact(lo.drivers.speed_factor[1], hi.drivers.speed_factor[1])),
             idm_delta=mix(lo.drivers.idm_delta, hi.drivers.idm_delta),

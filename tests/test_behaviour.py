@@ -170,7 +170,8 @@ def test_real_files_give_the_published_figures():
 
 
 BEHAVIOUR = {"awareness": 0.3, "error_noise": 0.4, "error_time_scale": 20.0, "lc_assertive": 2.5, "lc_impatience": 0.5,
-             "lc_sigma": 0.2, "lc_cooperative": 0.3, "speed_dev": 0.2}
+             "lc_sigma": 0.2, "lc_cooperative": 0.3, "speed_dev": 0.2, "lc_speed_gain_right": 1.0, "lc_overtake_right": 0.4,
+             "lane_change_duration_s": 5.5}
 
 
 def test_behaviour_settings_reach_the_vtypes_sumo_runs(tmp_path):
@@ -185,6 +186,8 @@ def test_behaviour_settings_reach_the_vtypes_sumo_runs(tmp_path):
     assert autos
     for t in autos:
         assert t.get("lcAssertive") == "2.500" and t.get("lcImpatience") == "0.500" and t.get("lcSigma") == "0.200"
+        assert t.get("lcSpeedGainRight") == "1.000" and t.get("lcOvertakeRight") == "0.400"
+        assert t.get("laneChangeModel") == "LC2013"
         assert t.get("lcCooperative") == "0.30" and t.get("speedFactor") == "normc(1.0,0.2,0.5,1.5)"
         params = {p.get("key"): p.get("value") for p in t.iter("param")}
         assert params == {"has.driverstate.device": "true", "device.driverstate.initialAwareness": "0.300",
@@ -192,6 +195,26 @@ def test_behaviour_settings_reach_the_vtypes_sumo_runs(tmp_path):
                           "device.driverstate.errorTimeScaleCoefficient": "20.000"}
     others = [t for t in ET.parse(sc.route_file).getroot().iter("vType") if not t.get("id").startswith("auto")]
     assert all(t.get("lcAssertive") is None and not list(t.iter("param")) for t in others)
+    cfg = ET.parse(sc.config_file).getroot()
+    assert cfg.find("processing/lanechange.duration").get("value") == "5.5"
+    assert cfg.find("processing/lateral-resolution") is None
+
+
+def test_the_sublane_model_replaces_the_lane_change_duration(tmp_path):
+    from gen.sumo_run import record
+    from sumo_scenarios.build import build_scenario
+    from sumo_scenarios.periods import with_params
+    from sumo_scenarios.sites import tiny_site
+
+    s = with_params(tiny_settings(main_vph=3000.0), {"lateral_resolution_m": 0.9, "lc_sigma": 0.3})
+    sc = build_scenario(tiny_site(section_m=300.0), s, seed=3, minutes=0.5, directory=tmp_path)
+    cfg = ET.parse(sc.config_file).getroot()
+    assert cfg.find("processing/lateral-resolution").get("value") == "0.90"
+    assert cfg.find("processing/lanechange.duration") is None
+    assert {t.get("laneChangeModel") for t in ET.parse(sc.route_file).getroot().iter("vType")} == {"SL2015"}
+    table, _ = record(sc, progress=False)
+    # sublanes and lcSigma: the autos wander about their lane centre
+    assert behaviour(table).lateral_dev_sd_m > 0.05
 
 
 def test_driver_state_moves_the_run_and_defaults_keep_the_key(tmp_path):

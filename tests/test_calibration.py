@@ -211,11 +211,19 @@ def test_report_on_a_short_run(tmp_path, capsys):
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
     from gen.calibration.report_cli import main
 
+    subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
     out = tmp_path / "report"
     assert main(["--macro", str(macro), "--pairs", str(pairs), "--periods", "i80:0400-0415,us101:0750-0805",
                  "--minutes", "1", "--warmup-s", "120", "--runs", str(tmp_path / "runs"), "--out", str(out),
-                 "--seeds", "0,1"]) == 0
+                 "--seeds", "0,1", "--subset", str(subset)]) == 0
     text = (out / "calibration.md").read_text()
+    # the behaviour section: both periods with real trajectories, the seeds' range, the real figures
+    assert "Behaviour, i80 0400-0415, lanes 1, 2, 3" in text and "Behaviour, us101 0750-0805, lanes 1, 2, 3, 4, 5" in text
+    row = next(line for line in text.splitlines() if line.startswith("| lane changes per vehicle-km |")
+               and "[" in line and float(line.split("|")[3]) > 1.0)  # US-101's real rate, 1.26
+    assert row
+    for stem in ("i80-0400-0415", "us101-0750-0805"):
+        assert (out / f"{stem}-behaviour.png").stat().st_size > 5000
     assert "| i80 0400-0415 |" in text and "time headway" in text and "6-8 (auxiliary and ramps): SUMO" in text
     assert text.startswith("Seeds 0, 1:") and text.count("] |") >= 6  # mean of the seeds, their range beside
     assert "| period | 0-1 min |" in text  # one block of the one recorded minute

@@ -1,6 +1,6 @@
 """``calibration-report``: simulated against real traffic for each recorded period.
 
-    calibration-report --macro DIR [--pairs FILE] [--runs DIR] [--minutes 15] [--periods ...]
+    calibration-report --macro DIR [--pairs FILE] [--subset FILE] [--runs DIR] [--minutes 15] [--periods ...]
                        [--seeds 0,1,2] [--workers 2] [--out DIR] [--overwrite] [--replay [--replay-control C]]
 
 Runs each period with ``gen-scenes`` (or reads the run already in ``--runs`` with the same
@@ -9,7 +9,8 @@ speed, flow and density; the 10/50/90th percentiles of 20 ft x 5 s cell speeds),
 time-headway and spacing distributions against the real car-following pairs (``--pairs``), and the
 US-101 share of time spent in each lane (auxiliary and ramp lanes together) against the real
 per-lane densities, each period's waves (wave speed and peak correlation, :mod:`gen.waves`) and
-the I-80 spacing-speed relation (:mod:`gen.spacing`); writes side-by-side space-time speed diagrams,
+the I-80 spacing-speed relation (:mod:`gen.spacing`), and with ``--pairs``/``--subset`` the
+behaviour figures against the real trajectories (:mod:`gen.calibration.behaviour_report`); writes side-by-side space-time speed diagrams,
 along-section speed profiles and the spacing-speed curves as PNG (:mod:`gen.calibration.report`).
 With ``--replay`` each period is also replayed (``gen-scenes --replay``, the recorded boundaries
 read from ``--macro``) and reported: its figures, waves, the cell-by-cell correlation of its speed
@@ -27,6 +28,7 @@ from pathlib import Path
 import pandas as pd
 
 from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, real, recorded_periods, seed_list
+from gen.calibration.behaviour_report import behaviour_section
 from gen.calibration.report import period_run, render, run_periods, write_text
 from gen.macro import REAL_FILES, macro_files, pairs_headways
 from gen.output import check_writable
@@ -39,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of the real NGSIM_*_Data.txt.gz fields (required)")
     p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
                    help="I-80 car-following pairs parquet: adds the headway rows (default: none)")
+    p.add_argument("--subset", type=Path, default=None, metavar="FILE",
+                   help="the real US-101 metric subset (us101_subset_metric.csv.gz): adds the US-101 periods' "
+                        "behaviour rows (with --pairs, I-80 4:00-4:15's too) (default: none)")
     p.add_argument("--runs", type=Path, default=Path("data/sumo"), metavar="DIR",
                    help="where the gen-scenes runs are read or made (default %(default)s)")
     p.add_argument("--minutes", type=real(0, MAX_SIM_S / 60, above=True), default=15.0,
@@ -83,6 +88,15 @@ def _main(argv: list[str] | None) -> int:
             pairs_headways(pairs)
         except (OSError, ValueError, KeyError) as e:
             raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
+    if a.subset is not None:
+        from gen.ngsim_read import read_metric_subset
+
+        if not a.subset.is_file():
+            raise UsageError(f"--subset {a.subset}: not a file")
+        try:
+            read_metric_subset(a.subset)
+        except (OSError, ValueError, KeyError, EOFError) as e:
+            raise UsageError(f"--subset {a.subset}: not a metric NGSIM subset ({type(e).__name__}: {e})") from None
     check_writable(a.out)
     check_writable(a.runs, "--runs")
     jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in a.seeds]
@@ -101,6 +115,7 @@ def _main(argv: list[str] | None) -> int:
     for j, path in zip(jobs, run_periods(jobs, a.workers)):
         (replays if len(j) > 7 else by_period).setdefault((j[0], j[1]), []).append(path)
     text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None, a.replay_control)
+    text += "".join(line + "\n" for line in behaviour_section(todo, by_period, a.pairs, a.subset, a.out))
     write_text(a.out / "calibration.md", text)
     print(text)
     return 0

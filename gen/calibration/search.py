@@ -36,12 +36,13 @@ LANE_CHANGE_SEARCH = {"lc_speed_gain": (0.3, 1.5), "lc_keep_right": (0.1, 1.0), 
 """Drawn as well where the lanes' use is scored (US-101, :func:`gen.calibration.objective.aux_error`):
 LC2013's median speed-gain eagerness, keep-right eagerness and strategic lookahead of the autos."""
 
-BEHAVIOUR_SEARCH = {"awareness": (0.1, 1.0), "lc_assertive": (0.5, 5.0), "lc_impatience": (0.0, 1.0),
-                    "lc_speed_gain": (0.5, 8.0), "lc_keep_right": (0.0, 1.0), "lc_sigma": (0.0, 0.5)}
+BEHAVIOUR_SEARCH = {"awareness": (0.1, 1.0), "error_noise": (0.2, 1.0), "lc_speed_gain": (0.5, 10.0),
+                    "lc_assertive": (0.5, 5.0), "lc_speed_gain_right": (0.1, 1.0), "lc_keep_right": (0.0, 1.0),
+                    "lane_change_duration_s": (2.0, 7.0)}
 """Drawn as well where the behaviour is scored (``--behaviour``): the driver-state device's
-awareness (perception errors of gap and speed difference), and the lane-change model's
-assertiveness, impatience, speed-gain and keep-right eagerness and lateral imperfection; its
-ranges replace :data:`LANE_CHANGE_SEARCH`'s for the keys both hold."""
+awareness and error intensity (perception errors of gap and speed difference), the lane-change
+model's speed-gain eagerness, assertiveness, right-side speed gain and keep-right eagerness, and
+the duration of a lane change; its ranges replace :data:`LANE_CHANGE_SEARCH`'s for the keys both hold."""
 
 DRIVER_SEARCH = {"tau_s_factor": (0.8, 1.2), "tau_sd": (0.15, 0.6), "min_gap_m": (1.0, 3.0)}
 """The driver stage's box: a factor of the fitted median T, T's log-spread, the median s0."""

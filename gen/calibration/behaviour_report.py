@@ -1,0 +1,75 @@
+"""The calibration report's behaviour section: how hard the simulated traffic is to predict,
+against the real, for every period with real trajectories.
+
+For each period of :data:`gen.calibration.objective.BEHAVIOUR_TARGETS` whose real file is given
+(the I-80 pairs, the US-101 subset), the behaviour figures (:mod:`gen.behaviour`) of the
+simulated runs (mean of the seeds, [min-max] over them) beside the real, on the target's lanes,
+with the ratio; and one PNG per period of the constant-velocity RMSE against horizon, both axes.
+The real US-101 subset is judged after the smoothing the behaviour term uses
+(:data:`~gen.calibration.objective.SUBSET_SMOOTH_S`), so its tracking noise is not read as behaviour.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from gen.behaviour import FIGURES, HORIZONS_S, behaviour, figure
+from gen.calibration.objective import BEHAVIOUR_TARGETS, SUBSET_SMOOTH_S, behaviour_material, real_behaviour
+
+
+def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], pairs: Path | None,
+                      subset: Path | None, out: Path) -> list[str]:
+    """Markdown lines of the behaviour section over the periods of ``todo`` that have real
+    trajectories given (none: no lines); ``paths`` are each period's simulated trajectories
+    files, one per seed; a PNG per period into ``out``."""
+    lines: list[str] = []
+    for loc, per in todo:
+        material = behaviour_material(loc, per, pairs, subset)
+        if material is None:
+            continue
+        target = BEHAVIOUR_TARGETS[(loc, per)]
+        real = real_behaviour(str(material), loc, per).behaviour
+        sims = [behaviour(pd.read_parquet(p), lanes=target.lanes) for p in paths[(loc, per)]]
+        what = ("the real car-following pairs (smoothed by their publisher)" if target.material == "pairs" else
+                f"the real subset's rows of this period, positions smoothed over {SUBSET_SMOOTH_S:g} s")
+        lines += ["", f"Behaviour, {loc} {per}, lanes {', '.join(map(str, target.lanes))}: SUMO (mean of the seeds, "
+                  f"[min-max]) against {what}; {real.vehicles} real and {np.mean([s.vehicles for s in sims]):.0f} "
+                  f"simulated vehicles, {real.windows} and {np.mean([s.windows for s in sims]):.0f} windows "
+                  "(3 s + 5 s, a current frame every 2 s). Scored in the objective: "
+                  + ", ".join(f"`{f}`" for f in target.figures) + ".", "",
+                  "| figure | SUMO | real | SUMO / real |", "|---|---|---|---|"]
+        for name, words in FIGURES:
+            vals = [figure(s, name) for s in sims]
+            m, r = float(np.mean(vals)), figure(real, name)
+            rng = f" [{min(vals):.3f}-{max(vals):.3f}]" if len(vals) > 1 else ""
+            ratio = f"{m / r:.2f}" if np.isfinite(r) and r != 0 and np.isfinite(m) else "-"
+            lines.append(f"| {words} | {m:.3f}{rng} | {r:.3f} | {ratio} |")
+        plot_behaviour(loc, per, sims, real, out)
+    return lines
+
+
+def plot_behaviour(location: str, period: str, sims: list, real, out: Path) -> None:
+    """``LOC-PERIOD-behaviour.png``: constant-velocity RMSE against horizon, longitudinal and
+    lateral, each simulated seed beside the real."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gen.calibration.report import _savefig
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    for ax, attr, title in ((axes[0], "cv_lon_rmse_m", "longitudinal"), (axes[1], "cv_lat_rmse_m", "lateral")):
+        for i, s in enumerate(sims):
+            ax.plot(HORIZONS_S, getattr(s, attr), color="tab:blue", alpha=0.6, label="SUMO" if i == 0 else None)
+        ax.plot(HORIZONS_S, getattr(real, attr), color="black", lw=2, label="real")
+        ax.set_xlabel("horizon, s")
+        ax.set_ylabel("constant-velocity RMSE, m")
+        ax.set_title(f"{location} {period}: {title}")
+        ax.legend()
+    fig.tight_layout()
+    _savefig(fig, out / f"{location}-{period}-behaviour.png")
+    plt.close(fig)
