@@ -256,3 +256,19 @@ def test_congestion_knob_carries_behaviour_of_the_nearer_period(monkeypatch):
     s = periods.congestion_settings("i80", rec[key].congestion)
     assert s.drivers.awareness == 0.25 and s.drivers.lc_sigma == 0.1
     assert dataclasses.replace(s.drivers).speed_factor == rec[key].drivers.speed_factor
+
+
+def test_the_same_seed_gives_the_same_run_with_perception_errors(tmp_path):
+    """The driver-state device draws its errors from SUMO's seeded generator: two runs of one seed
+    are the same rows, another seed differs."""
+    from gen.sumo_run import record
+    from sumo_scenarios.build import build_scenario
+    from sumo_scenarios.periods import with_params
+    from sumo_scenarios.sites import tiny_site
+
+    s = with_params(tiny_settings(main_vph=3000.0, bottleneck_lanes=1, bottleneck_speed_mps=8.0),
+                    {"awareness": 0.2, "lc_assertive": 3.0, "lc_speed_gain_right": 1.0})
+    tables = [record(build_scenario(tiny_site(section_m=300.0, with_ramp=True), s, seed=sd, minutes=1.0,
+                                    directory=tmp_path / f"{i}"), progress=False)[0] for i, sd in enumerate((4, 4, 5))]
+    pd.testing.assert_frame_equal(tables[0], tables[1])
+    assert not tables[0].equals(tables[2])
