@@ -10,6 +10,7 @@ import dataclasses
 import math
 import signal
 import sys
+from pathlib import Path
 from typing import Callable
 
 SEED_MAX = 2**31 - 1
@@ -103,6 +104,20 @@ def recorded_periods(text: str) -> list[tuple[str, str]]:
             raise argparse.ArgumentTypeError(f"{item!r} is given twice")
         out.append((loc, per))
     return out
+
+
+def metric_subset(text: str) -> Path:
+    """A real NGSIM metric subset file (``--subset``), read once to check it."""
+    from gen.ngsim_read import read_metric_subset
+
+    path = Path(text)
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{text}: not a file")
+    try:
+        read_metric_subset(path)
+    except (OSError, ValueError, KeyError, EOFError) as e:
+        raise argparse.ArgumentTypeError(f"{text}: not a metric NGSIM subset ({type(e).__name__}: {e})") from None
+    return path
 
 
 def quiet_worker() -> None:

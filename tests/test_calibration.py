@@ -1020,6 +1020,12 @@ def test_a_behaviour_round_scores_behaviour_where_real_trajectories_exist(tmp_pa
     assert "--behaviour needs the real trajectories" in capsys.readouterr().err
     assert cal.main(argv + ["--fix", "awareness=0.01"]) == 2
     assert "awareness" in capsys.readouterr().err
+    bad = tmp_path / "bad.csv.gz"
+    bad.write_bytes(subset.read_bytes()[:5000])  # a truncated subset
+    for path in (tmp_path / "absent.csv.gz", bad):
+        assert cal.main(argv + ["--behaviour", "--subset", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert "--subset" in err and str(path) in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
 def test_behaviour_error_and_the_real_targets():

@@ -70,7 +70,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, real, recorded_periods, seed, seed_list
+from gen.args import (MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, metric_subset, real, recorded_periods,
+                      seed, seed_list)
 from gen.calibration import install as installing
 from gen.calibration import stages
 from gen.calibration.optuna_round import BATCH
@@ -148,7 +149,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "gen.behaviour) against the real trajectories of the periods that have them (I-80 4:00-4:15: "
                         "--pairs; US-101: --subset) and draw the drivers' behaviour (driver-state awareness, lane-change "
                         "eagerness, assertiveness, impatience, lateral imperfection); scoring term behaviour (default: off)")
-    p.add_argument("--subset", type=Path, default=None, metavar="FILE",
+    p.add_argument("--subset", type=metric_subset, default=None, metavar="FILE",
                    help="the real US-101 metric subset (us101_subset_metric.csv.gz): the US-101 periods' behaviour "
                         "is scored against it with --behaviour (default: none)")
     p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
@@ -216,15 +217,6 @@ def _check_paths(a) -> None:
             pairs_headways(pd.read_parquet(a.pairs))
         except (OSError, ValueError, KeyError) as e:
             raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
-    if a.subset is not None:
-        from gen.ngsim_read import read_metric_subset
-
-        if not a.subset.is_file():
-            raise UsageError(f"--subset {a.subset}: not a file")
-        try:
-            read_metric_subset(a.subset)
-        except (OSError, ValueError, KeyError, EOFError) as e:
-            raise UsageError(f"--subset {a.subset}: not a metric NGSIM subset ({type(e).__name__}: {e})") from None
 
 
 def _check_macro(macro: Path, periods) -> None:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, real, recorded_periods, seed_list
+from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, metric_subset, real, recorded_periods, seed_list
 from gen.calibration.behaviour_report import behaviour_section
 from gen.calibration.report import period_run, render, run_periods, write_text
 from gen.macro import REAL_FILES, macro_files, pairs_headways
@@ -41,7 +41,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of the real NGSIM_*_Data.txt.gz fields (required)")
     p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
                    help="I-80 car-following pairs parquet: adds the headway rows (default: none)")
-    p.add_argument("--subset", type=Path, default=None, metavar="FILE",
+    p.add_argument("--subset", type=metric_subset, default=None, metavar="FILE",
                    help="the real US-101 metric subset (us101_subset_metric.csv.gz): adds the US-101 periods' "
                         "behaviour rows (with --pairs, I-80 4:00-4:15's too) (default: none)")
     p.add_argument("--runs", type=Path, default=Path("data/sumo"), metavar="DIR",
@@ -88,15 +88,6 @@ def _main(argv: list[str] | None) -> int:
             pairs_headways(pairs)
         except (OSError, ValueError, KeyError) as e:
             raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
-    if a.subset is not None:
-        from gen.ngsim_read import read_metric_subset
-
-        if not a.subset.is_file():
-            raise UsageError(f"--subset {a.subset}: not a file")
-        try:
-            read_metric_subset(a.subset)
-        except (OSError, ValueError, KeyError, EOFError) as e:
-            raise UsageError(f"--subset {a.subset}: not a metric NGSIM subset ({type(e).__name__}: {e})") from None
     check_writable(a.out)
     check_writable(a.runs, "--runs")
     jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in a.seeds]
