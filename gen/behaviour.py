@@ -15,8 +15,10 @@ lane, and what explains it:
   :data:`LANE_HELD_S` (so tracking flicker across a lane line is not a change), per vehicle and
   per vehicle-km driven, with its duration (the time its lateral position takes from 10 % to 90 %
   of the way between the two lanes' centres);
-- **lateral deviation** from the lane centre (each lane's median ``local_x`` in the table), away
-  from lane changes (:data:`LANE_CHANGE_GUARD_S` either side of any change of lane id).
+- **lateral deviation** from the lane centre (each lane's median ``local_x`` in the table per
+  :data:`LANE_CENTRE_BIN_M` of road: NGSIM's lane lines are not parallel to its ``local_y`` axis,
+  they drift by up to a metre over the US-101 section), away from lane changes (rows more than
+  :data:`LANE_CHANGE_GUARD_S` from any change of lane id).
 
 The figures are computed on the rows of the lanes asked for (``lanes``; windows by the current
 frame's lane), unflagged rows only. Tracking noise in raw NGSIM inflates the constant-velocity
@@ -43,6 +45,8 @@ LANE_HELD_S = 3.0
 """A lane change counts where the new lane is held at least this long, s."""
 LANE_CHANGE_GUARD_S = 4.0
 """Rows this close to a change of lane id are left out of the lateral deviation, s."""
+LANE_CENTRE_BIN_M = 50.0
+"""A lane's centre is its median lateral position per this length of road, m."""
 BEHAVIOUR_WINDOWS = WindowConfig(stride_s=2.0)
 """The windows of the constant-velocity error: the studies' 3 s + 5 s at 5 Hz, a current frame every 2 s."""
 
@@ -118,10 +122,13 @@ def _rmse(e: np.ndarray) -> float:
     return float(np.sqrt(np.mean(e ** 2))) if len(e) else float("nan")
 
 
-def lane_centres(table: pd.DataFrame) -> dict[int, float]:
-    """Each lane's median lateral position in ``table``, m (its centre as driven)."""
-    g = table.groupby("lane_id", observed=True)["local_x_m"].median()
-    return {int(k): float(v) for k, v in g.items()}
+def lane_centres(lane: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Each row's lane centre as driven, m: the median lateral position of the rows of its lane in
+    its :data:`LANE_CENTRE_BIN_M` bin of road."""
+    b = np.floor(y / LANE_CENTRE_BIN_M).astype(np.int64)
+    key = pd.MultiIndex.from_arrays([lane, b])
+    med = pd.Series(x).groupby(key).transform("median")
+    return med.to_numpy(np.float64)
 
 
 def _held_runs(lane: np.ndarray, vid: np.ndarray, held: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -195,13 +202,14 @@ def behaviour(table: pd.DataFrame, lanes=None, cfg: WindowConfig = BEHAVIOUR_WIN
     change = same & (rl[1:] != rl[:-1])
     if lanes is not None:
         change &= np.isin(rl[1:], list(lanes)) & np.isin(rl[:-1], list(lanes))
-    centres = lane_centres(t)
+    centre = lane_centres(lane, x, y)  # (rows,) the centre of each row's own lane, m
     durations = []
     for j in np.flatnonzero(change):
         lo_row, hi_row = rs[j], re[j + 1]
         # the first row of the new lane after the old run: where the lane id switched
         switch = re[j] + 1 + int(np.argmax(lane[re[j] + 1:rs[j + 1] + 1] == rl[j + 1]))
-        durations.append(_duration(x, frame, lo_row, hi_row, switch, centres[int(rl[j])], centres[int(rl[j + 1])]))
+        # the two lanes' centres where the vehicle crossed: the old lane's last row, the new one's first
+        durations.append(_duration(x, frame, lo_row, hi_row, switch, centre[switch - 1], centre[switch]))
     durations = np.asarray(durations)
     n_changes = int(change.sum())
 
@@ -213,11 +221,10 @@ def behaviour(table: pd.DataFrame, lanes=None, cfg: WindowConfig = BEHAVIOUR_WIN
     guard = int(round(LANE_CHANGE_GUARD_S / FRAME_DT_S))
     sw = np.flatnonzero((lane[1:] != lane[:-1]) & (key[1:] == key[:-1])) + 1
     near = np.zeros(len(t) + 1, np.int64)
-    np.add.at(near, np.clip(sw - guard, 0, len(t)), 1)
-    np.add.at(near, np.clip(sw + guard, 0, len(t)), -1)
+    np.add.at(near, np.clip(sw - guard, 0, len(t)), 1)  # rows sw - guard .. sw + guard - 1 ...
+    np.add.at(near, np.clip(sw + guard, 0, len(t)), -1)  # ... from the old lane's last row on: 4 s each side
     away = (np.cumsum(near)[:len(t)] == 0) & inl
-    c_of = np.array([centres.get(int(ln), np.nan) for ln in range(int(lane.max(initial=0)) + 1)])
-    dev = x[away] - c_of[lane[away]] if away.any() else np.zeros(0)
+    dev = x[away] - centre[away]
 
     return Behaviour(
         vehicles=n_veh, windows=int(len(cur)),

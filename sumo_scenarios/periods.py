@@ -75,15 +75,17 @@ class DriverDistribution:
     """LC2013 ``lcImpatience`` of every auto (how waiting lowers the gap a driver accepts, SUMO's
     default 0); None leaves SUMO's default."""
     lc_sigma: float | None = None
-    """``lcSigma`` of every auto: lateral positioning imperfection (random lateral wander about the
-    lane centre, m/s of lateral drift; SUMO's default 0); None leaves SUMO's default."""
+    """``lcSigma`` of every auto: lateral positioning imperfection, a random drift of the lateral
+    position about the lane centre with a spread of this many metres over a time scale of
+    (1 - sigma) x 100 s, scaled by speed over the limit (SUMO's default 0; below 1: at 1 the time
+    scale collapses to a step and the vehicle jumps); None leaves SUMO's default."""
     lc_speed_gain_right: float | None = None
     """LC2013 ``lcSpeedGainRight`` of every auto: how eagerly a driver changes to the right for
     speed compared with to the left (SUMO's default 0.1, a keep-left-to-pass rule; 1 treats both
     sides alike, as US freeway drivers do); None leaves SUMO's default."""
     lc_overtake_right: float | None = None
-    """LC2013 ``lcOvertakeRight`` of every auto: the probability of passing on the right (SUMO's
-    default 0); None leaves SUMO's default."""
+    """LC2013 ``lcOvertakeRight`` of every auto: the probability, drawn at each decision, that a
+    driver passes on the right where the rule forbids it (SUMO's default 0); None leaves SUMO's default."""
     lane_change_duration_s: float | None = None
     """How long a lane change takes, s (SUMO's ``--lanechange.duration``, the whole run; the
     lateral position moves continuously across it); None: 3 s
@@ -233,7 +235,7 @@ def warmup(value) -> float:
 
 
 BEHAVIOUR_BOUNDS = {"awareness": (0.1, 1.0), "error_time_scale": (0.1, 1000.0), "error_noise": (0.0, 10.0),
-                    "lc_assertive": (0.01, 20.0), "lc_impatience": (-1.0, 1.0), "lc_sigma": (0.0, 2.0),
+                    "lc_assertive": (0.01, 20.0), "lc_impatience": (-1.0, 1.0), "lc_sigma": (0.0, 0.9),
                     "lc_speed_gain_right": (0.0, 10.0), "lc_overtake_right": (0.0, 1.0), "lane_change_duration_s": (1.0, 10.0),
                     "lateral_resolution_m": (0.1, 3.6)}
 """The behaviour parameters (:data:`OPTIONAL_DRIVER_FIELDS` but the action step) and the range each

@@ -78,6 +78,18 @@ def test_sinusoidal_speed_gives_the_known_spread():
     assert b.dv_5s_sd_mps == pytest.approx(math.sqrt(2) * amp * abs(math.sin(5 * w / 2)), rel=1e-6)
 
 
+def _background(frames, lanes=(1, 2, 3), per_lane=3, first_id=100) -> dict:
+    """Vehicles on their lane centres the whole time (every lane-and-road bin's centre is theirs,
+    as in a run or a real period, where most rows are not changing lanes)."""
+    out = {}
+    for i, ln in enumerate(lanes):
+        for k in range(per_lane):
+            n = len(frames)
+            out[first_id + per_lane * i + k] = {"frame": frames, "x": np.full(n, _centre(ln)), "y": 10.0 * frames / 10 + 7 * k,
+                                                "v": np.full(n, 10.0), "lane": np.full(n, ln)}
+    return out
+
+
 def _lane_change_track(frames, t_start_s, dur_s, lane_from, lane_to):
     """x moving linearly from one lane centre to the other over ``dur_s`` from ``t_start_s``."""
     ts = frames / 10
@@ -98,11 +110,12 @@ def test_lane_changes_counted_with_their_duration_and_flicker_ignored():
     x2b, _ = _lane_change_track(f, 20.0, 5.0, 3, 2)
     x2 = np.where(f / 10 < 15, x2a, x2b)
     l2 = np.where(np.abs(x2 - _centre(2)) <= LANE_W / 2, 2, 3)
-    t = _table({1: {"frame": f, "x": x1, "y": y, "v": v, "lane": l1}, 2: {"frame": f, "x": x2, "y": y, "v": v, "lane": l2}})
+    t = _table({1: {"frame": f, "x": x1, "y": y, "v": v, "lane": l1}, 2: {"frame": f, "x": x2, "y": y, "v": v, "lane": l2},
+                **_background(f)})
     b = behaviour(t)
-    assert b.lane_changes == 3
-    assert b.lane_changes_per_vehicle == pytest.approx(1.5)
-    assert b.lane_changes_per_vkm == pytest.approx(3 / (2 * 0.399))
+    assert b.lane_changes == 3 and b.vehicles == 11
+    assert b.lane_changes_per_vehicle == pytest.approx(3 / 11)
+    assert b.lane_changes_per_vkm == pytest.approx(3 / (11 * 0.399))
     assert b.lane_change_duration_s == pytest.approx(4.0, abs=0.11)  # median of 3.2, 4.0, 4.0
     only_12 = behaviour(t, lanes=(1, 2))  # the changes to and from lane 3 are outside
     assert only_12.lane_changes == 1
@@ -114,12 +127,13 @@ def test_lateral_deviation_is_measured_away_from_lane_changes():
     wander = 0.3 * np.sin(2 * math.pi * ts / 7.0)
     x1, l1 = _lane_change_track(f, 30.0, 4.0, 1, 2)
     t = _table({1: {"frame": f, "x": _centre(2) + wander, "y": 10 * ts, "v": np.full(600, 10.0), "lane": np.full(600, 2)},
-                2: {"frame": f, "x": x1, "y": 10 * ts + 50, "v": np.full(600, 10.0), "lane": l1}})
+                2: {"frame": f, "x": x1, "y": 10 * ts + 50, "v": np.full(600, 10.0), "lane": l1}, **_background(f, (1, 2))})
     b = behaviour(t)
-    # vehicle 2 sits on its lane centres away from its change; vehicle 1 wanders 0.3 sin: sd 0.3/sqrt2
-    n1, n2 = 600, 600 - 2 * 40 - 1  # vehicle 2 loses 4 s either side of its one switch
-    expect = math.sqrt(np.mean(wander ** 2) * n1 / (n1 + n2))
-    assert b.lateral_dev_sd_m == pytest.approx(expect, rel=0.05)
+    # vehicle 2 and the background sit on their lane centres away from vehicle 2's change; vehicle 1
+    # wanders 0.3 sin about its lane's centre
+    n1, n2, nb = 600, 600 - 2 * 40, 6 * 600  # vehicle 2 loses the 80 rows within 4 s of its switch
+    dev = np.r_[wander, np.zeros(n2 + nb)]
+    assert b.lateral_dev_sd_m == pytest.approx(np.std(dev), rel=1e-3)
 
 
 def test_flagged_rows_and_gaps_break_windows():
@@ -128,7 +142,9 @@ def test_flagged_rows_and_gaps_break_windows():
     t = _table({1: {"frame": f, "x": np.full(n, 1.8), "y": f / 1.0, "v": np.full(n, 10.0), "lane": np.ones(n, int)}})
     whole = _table({1: {"frame": np.arange(600), "x": np.full(600, 1.8), "y": np.arange(600) / 1.0,
                         "v": np.full(600, 10.0), "lane": np.ones(600, int)}})
-    assert behaviour(t).windows < behaviour(whole).windows
+    # current frames every 20 frames with 28 frames before and 50 after: 40 .. 540 (26) in the whole
+    # track; 40 .. 140 and 300 .. 540 (6 + 13) beside the gap
+    assert behaviour(whole).windows == 26 and behaviour(t).windows == 19
     flagged = whole.copy()
     flagged["flagged"] = True
     assert behaviour(flagged).windows == 0
@@ -238,7 +254,7 @@ def test_driver_state_moves_the_run_and_defaults_keep_the_key(tmp_path):
 
 
 @pytest.mark.parametrize("key,value", [("awareness", 0.05), ("awareness", float("nan")), ("lc_impatience", 2.0),
-                                       ("lc_sigma", -0.1), ("lc_cooperative", 1.5), ("speed_dev", 0.9)])
+                                       ("lc_sigma", -0.1), ("lc_sigma", 1.0), ("lc_cooperative", 1.5), ("speed_dev", 0.9)])
 def test_behaviour_settings_out_of_range_are_refused(key, value):
     from sumo_scenarios.periods import with_params
 

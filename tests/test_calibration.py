@@ -1034,14 +1034,42 @@ def test_behaviour_error_and_the_real_targets():
 
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
     rb = real_behaviour(str(pairs), "i80", "0400-0415")
-    assert rb.lanes == (1, 2, 3) and rb.figures == BEHAVIOUR_TARGETS[("i80", "0400-0415")].figures
-    assert behaviour_error(rb.behaviour, rb.behaviour, rb.figures) == 0.0
+    assert rb.target == BEHAVIOUR_TARGETS[("i80", "0400-0415")] and rb.target.lanes == (1, 2, 3)
+    figs = rb.target.figures
+    assert behaviour_error(rb.behaviour, rb.behaviour, figs) == 0.0
     import dataclasses
 
     half = dataclasses.replace(rb.behaviour, dv_1s_sd_mps=rb.behaviour.dv_1s_sd_mps / 2,
                                cv_lon_rmse_m=rb.behaviour.cv_lon_rmse_m[:-1] + (float("nan"),))
-    # dv_1s off by 50 %, the 5 s error unsampled (1), dv_5s exact: mean 0.5
-    assert behaviour_error(half, rb.behaviour, rb.figures) == pytest.approx(0.5)
+    # dv_1s off by 50 %, the 5 s error unsampled (1), the other two exact: mean 1.5 / 4
+    assert behaviour_error(half, rb.behaviour, figs) == pytest.approx(1.5 / len(figs))
+    assert behaviour_error(half, rb.behaviour, figs, lost_share=0.1) == pytest.approx(1.5 / len(figs) + 0.1)
     assert figure(rb.behaviour, "cv_lon_rmse_5s") == rb.behaviour.cv_lon_rmse_m[-1]
     with pytest.raises(ValueError, match="no real trajectories"):
         real_behaviour(str(pairs), "i80", "0500-0515")
+    # the US-101 targets: 7:50 its own vehicles, 8:05 and 8:20 the three periods pooled
+    subset = str(need_shared("ngsim", "us101_subset_metric.csv.gz"))
+    own, pooled = real_behaviour(subset, "us101", "0750-0805"), real_behaviour(subset, "us101", "0805-0820")
+    assert own.behaviour.vehicles == 239 and pooled.behaviour.vehicles == 300
+    assert real_behaviour(subset, "us101", "0820-0835").behaviour == pooled.behaviour
+    assert own.behaviour.lane_changes_per_vkm == pytest.approx(1.26, abs=0.02)
+
+
+def test_a_target_measures_both_sides_alike():
+    """The I-80 target measures car following as the pairs hold it: a vehicle that changes lanes
+    or follows for less than 30 s leaves no window; the US-101 target smooths before measuring."""
+    from gen.calibration.objective import BEHAVIOUR_TARGETS, measured_rows
+    from gen.table import derive_leaders
+
+    f = np.arange(0, 500)
+    tracks = {1: [(int(k), 1.8, 100.0 + k, 1) for k in f], 2: [(int(k), 1.8, 80.0 + k, 1) for k in f],
+              3: [(int(k), 5.4, 60.0 + k, 2) for k in f[:200]]}  # 3 has no leader
+    t = derive_leaders(make_table(tracks))
+    rows = measured_rows(t, BEHAVIOUR_TARGETS[("i80", "0400-0415")])
+    assert set(rows["vehicle_id"]) == {2}  # the follower only, all of its 50 s
+    assert len(rows) == 500
+    noisy = t.copy()
+    noisy["local_y_m"] += np.where(noisy["frame"] % 2 == 0, 0.05, -0.05).astype("float32")
+    sm = measured_rows(noisy, BEHAVIOUR_TARGETS[("us101", "0750-0805")])
+    inner = sm["frame"].between(10, 480) & (sm["vehicle_id"] == 1)
+    assert np.abs(sm.loc[inner, "local_y_m"] - (100.0 + sm.loc[inner, "frame"])).max() < 0.01

@@ -5,8 +5,9 @@ For each period of :data:`gen.calibration.objective.BEHAVIOUR_TARGETS` whose rea
 (the I-80 pairs, the US-101 subset), the behaviour figures (:mod:`gen.behaviour`) of the
 simulated runs (mean of the seeds, [min-max] over them) beside the real, on the target's lanes,
 with the ratio; and one PNG per period of the constant-velocity RMSE against horizon, both axes.
-The real US-101 subset is judged after the smoothing the behaviour term uses
-(:data:`~gen.calibration.objective.SUBSET_SMOOTH_S`), so its tracking noise is not read as behaviour.
+Both sides are selected and smoothed as the period's target says
+(:func:`gen.calibration.objective.measured_rows`): car following as the pairs hold it on I-80,
+positions smoothed over 1 s on US-101 (the subset's tracking noise is not behaviour).
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.behaviour import FIGURES, HORIZONS_S, behaviour, figure
-from gen.calibration.objective import BEHAVIOUR_TARGETS, SUBSET_SMOOTH_S, behaviour_material, real_behaviour
+from gen.behaviour import FIGURES, HORIZONS_S, figure
+from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measure, real_behaviour
 
 
 def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], pairs: Path | None,
@@ -32,9 +33,11 @@ def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], 
             continue
         target = BEHAVIOUR_TARGETS[(loc, per)]
         real = real_behaviour(str(material), loc, per).behaviour
-        sims = [behaviour(pd.read_parquet(p), lanes=target.lanes) for p in paths[(loc, per)]]
-        what = ("the real car-following pairs (smoothed by their publisher)" if target.material == "pairs" else
-                f"the real subset's rows of this period, positions smoothed over {SUBSET_SMOOTH_S:g} s")
+        sims = [measure(pd.read_parquet(p), target) for p in paths[(loc, per)]]
+        what = ("car following (one leader in one lane for 30 s or more, time headway under 5 s) on both sides, "
+                "the real from the car-following pairs (smoothed by their publisher)" if target.following else
+                f"the real subset's rows of {', '.join(target.real_periods)}, positions on both sides smoothed over "
+                f"{target.smooth_s:g} s")
         lines += ["", f"Behaviour, {loc} {per}, lanes {', '.join(map(str, target.lanes))}: SUMO (mean of the seeds, "
                   f"[min-max]) against {what}; {real.vehicles} real and {np.mean([s.vehicles for s in sims]):.0f} "
                   f"simulated vehicles, {real.windows} and {np.mean([s.windows for s in sims]):.0f} windows "

@@ -65,54 +65,95 @@ def block_error(sim_blocks, real_blocks) -> float:
 
 @dataclass(frozen=True)
 class BehaviourTarget:
-    """What a period's behaviour term compares (:func:`behaviour_error`)."""
+    """What a period's behaviour term compares (:func:`behaviour_error`), and how both sides are
+    prepared (:func:`measured_rows`): the same selection and smoothing for the simulated rows as
+    for the real."""
 
     material: str
     """Which real file holds the period's trajectories: ``pairs`` (the I-80 car-following pairs,
-    smoothed by their publisher) or ``subset`` (the US-101 metric subset, raw, smoothed here over
-    :data:`SUBSET_SMOOTH_S`)."""
+    smoothed by their publisher) or ``subset`` (the US-101 metric subset, raw)."""
     lanes: tuple[int, ...]
     """The lanes measured on both sides."""
     figures: tuple[str, ...]
     """The :data:`gen.behaviour.FIGURES` scored."""
+    real_periods: tuple[str, ...]
+    """The real file's periods measured (pooled where one period holds too few vehicles)."""
+    following: bool = False
+    """Measure only car following as the pairs hold it (:func:`gen.spacing.following_rows`: one
+    leader in one lane for at least 30 s, time headway below 5 s), on both sides."""
+    smooth_s: float | None = None
+    """Positions smoothed over this window on both sides before measuring
+    (:func:`gen.smooth.smooth_positions`: the subset's tracking noise is not behaviour), s."""
 
 
 SUBSET_SMOOTH_S = 1.0
-"""The real US-101 subset's positions are smoothed over this window before their behaviour is
-measured (its video-tracking noise is not behaviour), s."""
+"""The US-101 subset's positions, and the simulated ones they are compared with, are smoothed
+over this window before their behaviour is measured, s."""
 
-_US101_BEHAVIOUR = BehaviourTarget("subset", (1, 2, 3, 4, 5),
-                                   ("cv_lon_rmse_5s", "cv_lat_rmse_5s", "dv_5s_sd_mps", "lane_changes_per_vkm"))
+US101_PERIODS = ("0750-0805", "0805-0820", "0820-0835")
+_US101_FIGURES = ("cv_lon_rmse_5s", "dv_5s_sd_mps", "lane_changes_per_vkm", "lateral_dev_sd_m")
 BEHAVIOUR_TARGETS: dict[tuple[str, str], BehaviourTarget] = {
-    ("i80", "0400-0415"): BehaviourTarget("pairs", (1, 2, 3), ("cv_lon_rmse_5s", "dv_1s_sd_mps", "dv_5s_sd_mps")),
-    ("us101", "0750-0805"): _US101_BEHAVIOUR,
-    ("us101", "0805-0820"): _US101_BEHAVIOUR,
-    ("us101", "0820-0835"): _US101_BEHAVIOUR,
+    ("i80", "0400-0415"): BehaviourTarget("pairs", (1, 2, 3), ("cv_lon_rmse_5s", "dv_1s_sd_mps", "dv_5s_sd_mps",
+                                                                "lateral_dev_sd_m"), ("0400-0415",), following=True),
+    ("us101", "0750-0805"): BehaviourTarget("subset", (1, 2, 3, 4, 5), _US101_FIGURES, ("0750-0805",),
+                                            smooth_s=SUBSET_SMOOTH_S),
+    ("us101", "0805-0820"): BehaviourTarget("subset", (1, 2, 3, 4, 5), _US101_FIGURES, US101_PERIODS,
+                                            smooth_s=SUBSET_SMOOTH_S),
+    ("us101", "0820-0835"): BehaviourTarget("subset", (1, 2, 3, 4, 5), _US101_FIGURES, US101_PERIODS,
+                                            smooth_s=SUBSET_SMOOTH_S),
 }
-"""The periods with real trajectories and what their behaviour term scores: I-80 4:00-4:15 lanes
-1-3 against the pairs (car following only: no lane changes there), the three US-101 periods lanes
-1-5 against the subset. I-80 5:00-5:30 has no real trajectories offline."""
+"""The periods with real trajectories and what their behaviour term scores. I-80 4:00-4:15, lanes
+1-3: car following against the pairs (which hold no lane changes). US-101, lanes 1-5, against the
+subset: 7:50-8:05 against its own 239 vehicles; 8:05-8:20 and 8:20-8:35 (51 and 10 vehicles)
+against the three periods' 300 pooled. The lateral constant-velocity error is reported, not
+scored: on real positions it is dominated by the noise of a 0.2 s lateral velocity (on the
+subset's windows without a lane change, 0.90 m against 0.44 m for no lateral motion at all). I-80
+5:00-5:30 has no real trajectories offline."""
 
 
-def behaviour_error(sim, real, figures) -> float:
+def measured_rows(table, target: BehaviourTarget):
+    """The rows of ``table`` a target measures, selected and smoothed as it says (either side)."""
+    from gen.table import conform
+
+    if target.following:
+        from gen.spacing import following_rows
+
+        table = conform(table.loc[following_rows(table, lanes=target.lanes).index])
+    if target.smooth_s is not None:
+        from gen.smooth import smooth_positions
+
+        table, _ = smooth_positions(table, target.smooth_s)
+    return table
+
+
+def measure(table, target: BehaviourTarget):
+    """The :class:`gen.behaviour.Behaviour` of ``table`` as ``target`` measures it."""
+    from gen.behaviour import behaviour
+
+    return behaviour(measured_rows(table, target), lanes=target.lanes)
+
+
+def behaviour_error(sim, real, figures, lost_share: float = 0.0) -> float:
     """Mean relative error of the behaviour ``figures`` (:func:`gen.behaviour.figure`) of ``sim``
-    against ``real`` (both :class:`gen.behaviour.Behaviour`); a figure the run did not sample
-    counts as an error of 1."""
+    against ``real`` (both :class:`gen.behaviour.Behaviour`), a figure the run did not sample
+    counting as an error of 1; plus ``lost_share``, the share of the run's vehicles that
+    teleported or collided (left out of the figures: a run may not shed its hardest drivers)."""
     from gen.behaviour import figure
 
     errs = []
     for name in figures:
         a, b = figure(sim, name), figure(real, name)
         errs.append(abs(a - b) / b if np.isfinite(a) else 1.0)
-    return float(np.mean(errs))
+    return float(np.mean(errs)) + float(lost_share)
 
 
 @dataclass(frozen=True)
 class RealBehaviour:
+    """A period's real behaviour and the target it was measured for."""
+
     behaviour: object
     """The real :class:`gen.behaviour.Behaviour`."""
-    lanes: tuple[int, ...]
-    figures: tuple[str, ...]
+    target: BehaviourTarget
 
 
 @functools.lru_cache(maxsize=4)
@@ -120,8 +161,6 @@ def real_behaviour(path: str, location: str, period: str) -> RealBehaviour:
     """The real behaviour of a period (:data:`BEHAVIOUR_TARGETS`) from its file ``path``, read
     once per process; ``ValueError`` for a period without real trajectories."""
     import pandas as pd
-
-    from gen.behaviour import behaviour
 
     target = BEHAVIOUR_TARGETS.get((location, period))
     if target is None:
@@ -132,11 +171,10 @@ def real_behaviour(path: str, location: str, period: str) -> RealBehaviour:
         table = pairs_table(pd.read_parquet(path), location, period)
     else:
         from gen.ngsim_read import read_metric_subset
-        from gen.smooth import smooth_positions
 
-        sub, _ = read_metric_subset(path, location, period)
-        table, _ = smooth_positions(sub, SUBSET_SMOOTH_S)
-    return RealBehaviour(behaviour(table, lanes=target.lanes), target.lanes, target.figures)
+        sub, _ = read_metric_subset(path, location)  # every period, told apart by the file
+        table = sub[sub["period"].isin(target.real_periods).to_numpy()]
+    return RealBehaviour(measure(table, target), target)
 
 
 def describe() -> str:

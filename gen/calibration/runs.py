@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.calibration.objective import (aux_error, behaviour_error, block_error, headway_error, objective, real_behaviour,
-                                       spacing_error)
+from gen.calibration.objective import (aux_error, behaviour_error, block_error, headway_error, measure, objective,
+                                       real_behaviour, spacing_error)
 from gen.calibration.records import Round, Trial
 from gen.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
                        read_real_fields, table_figures)
@@ -115,12 +115,13 @@ def score(job: ScoreJob) -> Trial:
             out.spacing = {"error": err, "sim": sc.to_dict(), "real": rc.to_dict()}
             out.objective += err
     if terms.behaviour is not None:
-        from gen.behaviour import behaviour
-
-        target = real_behaviour(terms.behaviour, location, period)
-        sb = behaviour(table, lanes=target.lanes)
-        err = behaviour_error(sb, target.behaviour, target.figures)
-        out.behaviour = {"error": err, "figures": list(target.figures), "sim": sb.to_dict(), "real": target.behaviour.to_dict()}
+        real_b = real_behaviour(terms.behaviour, location, period)
+        sb = measure(table, real_b.target)
+        n_veh = table["vehicle_id"].nunique()
+        lost = table.loc[table["flagged"], "vehicle_id"].nunique() / n_veh if n_veh else 0.0
+        err = behaviour_error(sb, real_b.behaviour, real_b.target.figures, lost)
+        out.behaviour = {"error": err, "figures": list(real_b.target.figures), "lost_share": lost, "sim": sb.to_dict(),
+                         "real": real_b.behaviour.to_dict()}
         out.objective += err
     return out
 

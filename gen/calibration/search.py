@@ -38,11 +38,11 @@ LC2013's median speed-gain eagerness, keep-right eagerness and strategic lookahe
 
 BEHAVIOUR_SEARCH = {"awareness": (0.1, 1.0), "error_noise": (0.2, 1.0), "lc_speed_gain": (0.5, 10.0),
                     "lc_assertive": (0.5, 5.0), "lc_speed_gain_right": (0.1, 1.0), "lc_keep_right": (0.0, 1.0),
-                    "lane_change_duration_s": (2.0, 7.0)}
+                    "lane_change_duration_s": (2.0, 7.0), "lc_sigma": (0.0, 0.8)}
 """Drawn as well where the behaviour is scored (``--behaviour``): the driver-state device's
 awareness and error intensity (perception errors of gap and speed difference), the lane-change
-model's speed-gain eagerness, assertiveness, right-side speed gain and keep-right eagerness, and
-the duration of a lane change; its ranges replace :data:`LANE_CHANGE_SEARCH`'s for the keys both hold."""
+model's speed-gain eagerness, assertiveness, right-side speed gain and keep-right eagerness, the
+duration of a lane change and the lateral drift within the lane (``lcSigma``); its ranges replace :data:`LANE_CHANGE_SEARCH`'s for the keys both hold."""
 
 DRIVER_SEARCH = {"tau_s_factor": (0.8, 1.2), "tau_sd": (0.15, 0.6), "min_gap_m": (1.0, 3.0)}
 """The driver stage's box: a factor of the fitted median T, T's log-spread, the median s0."""
@@ -76,7 +76,7 @@ def candidates(base, n_lanes: int, rng: np.random.Generator, n: int, around: dic
     trial's parameters, ``n`` small perturbations of them."""
     search = search_box(drivers, hov, ramps, lanes, box, spacing, behaviour)
     extra = {k: v for k, v in search.items() if k not in SEARCH}
-    limits = search_box(True, True, True, True, box, True)
+    limits = search_box(True, True, True, True, box, True, behaviour)  # a behaviour round's ranges where it draws them
     limits = {k: v for k, v in limits.items() if k not in SEARCH}
     out = []
     for _ in range(n):
