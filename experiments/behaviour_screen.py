@@ -3,10 +3,12 @@
 
 An experiment, not product: it runs each (variant, period, seed) once in SUMO, appends one JSON
 line per run to ``--out`` (resumable: a line already there is not run again) and prints the
-table of figures. Variants are the preset's parameters with the variant's applied
+table of figures, each measured as the calibration's behaviour target measures it
+(:func:`gen.calibration.objective.measure`: I-80 car following as the real pairs hold it, US-101
+positions smoothed over 1 s like the real subset's). Variants are the preset's parameters with the variant's applied
 (:func:`sumo_scenarios.periods.with_params`).
 
-    python experiments/behaviour_screen.py --out experiments/behaviour_screen.jsonl --seeds 50 --minutes 10
+    python experiments/behaviour_screen.py --out experiments/behaviour_screen.jsonl --seeds 50 --minutes 5
 """
 
 from __future__ import annotations
@@ -26,36 +28,27 @@ LC = {"lc_speed_gain": 5.0, "lc_assertive": 3.0, "lc_impatience": 1.0, "lc_keep_
 VARIANTS: dict[str, dict] = {
     "shipped": {},
     "aw0.5": {"awareness": 0.5},
-    "aw0.2": {"awareness": 0.2},
     "aw0.1": {"awareness": 0.1},
     "aw0.2-noise0.4": {"awareness": 0.2, "error_noise": 0.4},
-    "aw0.3-ts20": {"awareness": 0.3, "error_time_scale": 20.0},
     "speeddev0.2": {"speed_dev": 0.2},
     "lc": LC,
+    "lc-right": {**LC, "lc_speed_gain_right": 1.0, "lc_overtake_right": 0.5},
+    "lc-dur6": {**LC, "lane_change_duration_s": 6.0},
+    "lc-sigma0.3": {**LC, "lc_sigma": 0.3},
     "lc-aw0.2": {**LC, "awareness": 0.2},
-    "lc-aw0.2-sigma0.3": {**LC, "awareness": 0.2, "lc_sigma": 0.3},
-    "lc-aw0.2-act0.3": {**LC, "awareness": 0.2, "action_step_s": 0.3},
 }
 PERIODS = (("i80", "0400-0415"), ("us101", "0750-0805"))
-LANES = {"i80": (1, 2, 3), "us101": (1, 2, 3, 4, 5)}
 
 
 def real_behaviour():
-    from gen.behaviour import behaviour
-    from gen.ngsim_pairs import pairs_table
-    from gen.ngsim_read import read_metric_subset
-    from gen.smooth import smooth_positions
+    from gen.calibration.objective import real_behaviour as real
 
-    out = {("i80", "0400-0415"): behaviour(pairs_table(pd.read_parquet(SHARED / "i80_0400-0415_carfollowing_pairs.parquet")),
-                                           lanes=LANES["i80"])}
-    sub, _ = read_metric_subset(SHARED / "us101_subset_metric.csv.gz")
-    sm, _ = smooth_positions(sub[sub["period"] == "0750-0805"], 1.0)
-    out[("us101", "0750-0805")] = behaviour(sm, lanes=LANES["us101"])
-    return out
+    return {("i80", "0400-0415"): real(str(SHARED / "i80_0400-0415_carfollowing_pairs.parquet"), "i80", "0400-0415").behaviour,
+            ("us101", "0750-0805"): real(str(SHARED / "us101_subset_metric.csv.gz"), "us101", "0750-0805").behaviour}
 
 
 def run_one(variant: str, loc: str, per: str, seed: int, minutes: float) -> dict:
-    from gen.behaviour import behaviour
+    from gen.calibration.objective import BEHAVIOUR_TARGETS, measure
     from gen.calibration.runs import simulate
     from gen.macro import CELL_M, field_figures, read_real_fields, table_figures
     from sumo_scenarios.periods import resolve_period, with_params
@@ -66,7 +59,7 @@ def run_one(variant: str, loc: str, per: str, seed: int, minutes: float) -> dict
     real_f = read_real_fields(SHARED / "macro", loc, per)
     sim = table_figures(table, real_f.speed_mps.shape[0] * CELL_M, dur)
     real = field_figures(real_f)
-    b = behaviour(table, lanes=LANES[loc])
+    b = measure(table, BEHAVIOUR_TARGETS[(loc, per)])  # selected and smoothed as the calibration's target
     return {"variant": variant, "params": VARIANTS[variant], "location": loc, "period": per, "seed": seed,
             "minutes": minutes, "wall_s": round(time.perf_counter() - t0, 1), "teleports": stats.teleports,
             "collisions": stats.collisions,
@@ -79,7 +72,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--seeds", default="50")
-    p.add_argument("--minutes", type=float, default=10.0)
+    p.add_argument("--minutes", type=float, default=5.0)
     p.add_argument("--variants", default=",".join(VARIANTS))
     a = p.parse_args(argv)
     done = set()
