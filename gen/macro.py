@@ -23,7 +23,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.spacing import SPEED_BINS_MPS
 from gen.table import FRAME_DT_S, FT_M
 
 CELL_M = 20 * FT_M  # 20 ft, m
@@ -110,19 +109,6 @@ def block_speed_kmh(f: Fields, lo: float = 0.0, hi: float = 0.5, block_s: float 
             block = f.speed_mps[rows, c:c + per]
             out.append(np.nanmean(block) * 3.6 if np.isfinite(block).any() else np.nan)
     return np.asarray(out, np.float64)
-
-
-def density_by_speed(f: Fields, bins: tuple[tuple[float, float], ...] = SPEED_BINS_MPS) -> tuple[float, ...]:
-    """Median density, veh/km (all lanes), of the cells whose speed lies in each speed bin
-    (m/s, ``lo < v <= hi``; default :data:`gen.spacing.SPEED_BINS_MPS`): the field's density
-    against speed, to set beside the car-following spacing at that speed. NaN for an empty bin."""
-    v, k = f.speed_mps, f.density_vpm
-    ok = np.isfinite(v) & np.isfinite(k)
-    out = []
-    for lo, hi in bins:
-        sel = ok & (v > lo) & (v <= hi)
-        out.append(float(1000.0 * np.median(k[sel])) if sel.any() else float("nan"))
-    return tuple(out)
 
 
 REAL_FILES = {

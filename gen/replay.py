@@ -38,7 +38,7 @@ END_BAND = (0.90, 0.975)
 field's edge)."""
 END_LEAD_S = 15.0
 """The end speed series shows the band's speed this much earlier than the band sees it, s: the
-lag at which the replays' end band follows the series the control imposes (``bench/replay_controls.py``,
+lag at which the replays' end band follows the series the control imposes (``experiments/replay_controls.py``,
 "end band behind the imposed series": 10-19 s over the six periods, both controls, two sets of
 drivers), in whole 5 s cells."""
 RAMP_MARGIN = 0.05

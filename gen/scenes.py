@@ -79,9 +79,6 @@ def _frames(seconds: float, name: str) -> int:
     return int(round(k))
 
 
-LABELS = ("source", "location", "period", "seed", "congestion")
-
-
 AGENT_ARRAYS = ("pos", "mask", "agent_id", "lane")
 """The fields of :class:`Scenes` with an agent axis (axis 1)."""
 
@@ -121,10 +118,6 @@ class Scenes:
     @property
     def future(self) -> int:
         return int(self.pos.shape[2]) - self.history
-
-    @property
-    def hist_pos(self) -> np.ndarray:
-        return self.pos[:, :, : self.history]  # (S, N, H, 2)
 
     @property
     def fut_pos(self) -> np.ndarray:

@@ -104,7 +104,7 @@ def lagged_corr(down: np.ndarray, up: np.ndarray, max_lag: int) -> np.ndarray:
     return out
 
 
-def _peak_lag(c: np.ndarray) -> tuple[int, float]:
+def peak_lag(c: np.ndarray) -> tuple[int, float]:
     """The sample of a lagged correlation's peak and its refinement by a parabola through the peak
     and its two neighbours (a shift within -0.5..0.5 samples; 0 at an end or a flat top)."""
     k = int(np.nanargmax(c))
@@ -130,7 +130,7 @@ def wave_measure(speed: np.ndarray, cell_m: float, cell_s: float, bands=BANDS, d
     c = lagged_corr(down, up, int(round(max_lag_s / cell_s)))
     if not np.isfinite(c).any():
         return Wave(float("nan"), float("nan"), float("nan"), float(dist))
-    k, shift = _peak_lag(c)
+    k, shift = peak_lag(c)
     lag_s = (k + shift) * cell_s
     speed_kmh = -3.6 * dist / lag_s if lag_s > 0 else float("nan")
     return Wave(float(speed_kmh), float(c[k]), float(lag_s), float(dist))
@@ -200,19 +200,3 @@ def field_match(sim: np.ndarray, real: np.ndarray, n_bands: int = PROFILE_BANDS,
             rk.append(float(3.6 * np.nanmean(sb)))
     return FieldMatch(field_correlation(a, b), _pearson(am.ravel(), bm.ravel()), tuple(corr), tuple(wave), tuple(sk),
                       tuple(rk))
-
-
-def response_delay(inp: np.ndarray, out: np.ndarray, cell_s: float, max_lag_s: float = 60.0,
-                   detrend_s: float = DETREND_S) -> float:
-    """The lag, s, at which ``out`` follows ``inp`` best: the peak of the Pearson correlation of
-    ``inp[t]`` with ``out[t + lag]`` over lags of 0-``max_lag_s``, both series detrended as
-    :func:`wave_measure` detrends them, refined by a parabola; NaN where no lag correlates. A
-    series that leads instead (a negative lag) shows as 0."""
-    window = int(round(detrend_s / cell_s))
-    n = min(len(inp), len(out))
-    c = lagged_corr(detrend(np.asarray(inp[:n], np.float64), window), detrend(np.asarray(out[:n], np.float64), window),
-                    int(round(max_lag_s / cell_s)))
-    if not np.isfinite(c).any():
-        return float("nan")
-    k, shift = _peak_lag(c)
-    return float((k + shift) * cell_s)

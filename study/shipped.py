@@ -25,7 +25,6 @@ from pathlib import Path
 from gen.output import write_text_atomic
 
 MODELS_DIR = Path(__file__).parent / "models"
-INDEX = MODELS_DIR / "index.json"
 MAX_BYTES = 10 * 1024 * 1024
 
 

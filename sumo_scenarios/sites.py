@@ -7,9 +7,9 @@ its NGSIM lane number. The SUMO network is laid out straight along +x with the l
 y = 0, so a vehicle's SUMO front position (x, y) maps to NGSIM's ``local_y = x - origin_x_m`` and
 ``local_x = -y`` (lateral offset from the left edge), with no curve fitting.
 
-The numbers come from the NGSIM CAD drawings and documentation (see ``shared/ngsim/README.md``;
-:mod:`sumo_scenarios.geometry` re-derives the lane spacing and lengths from the CAD files and the
-tests check them against these constants). The product needs no shared file at run time.
+The numbers come from the NGSIM CAD drawings and documentation (the lane centre lines of
+``geometry/centerlines80.txt`` and ``centerlines101.txt`` in the NGSIM release, from which
+``tests/test_sites.py`` re-derives the lane spacing). The product needs no NGSIM file at run time.
 """
 
 from __future__ import annotations
@@ -181,31 +181,3 @@ def get_site(name: str) -> SiteSpec:
         return SITES[name]
     except KeyError:
         raise ValueError(f"unknown location {name!r}; choose one of {sorted(SITES)}") from None
-
-
-def tiny_site(n_lanes: int = 2, section_m: float = 150.0, with_ramp: bool = False) -> SiteSpec:
-    """A small straight freeway for tests: ``n_lanes`` lanes, a short section, optional on-ramp."""
-    lanes = tuple(range(n_lanes, 0, -1))
-    merge = (n_lanes + 1,) + lanes
-    segs = [Segment("up", -100.0, 0.0, lanes), Segment("s0", 0.0, section_m / 2, lanes)]
-    if with_ramp:
-        segs.append(Segment("s1", section_m / 2, section_m, merge))
-    else:
-        segs.append(Segment("s1", section_m / 2, section_m, lanes))
-    segs += [
-        Segment("down", section_m, section_m + 60.0, lanes),
-        Segment("bn", section_m + 60.0, section_m + 120.0, lanes, bottleneck=True),
-        Segment("exit", section_m + 120.0, section_m + 160.0, lanes),
-    ]
-    main = tuple(range(1, n_lanes + 1))
-    ramps = (Ramp("onramp", "on", n_lanes + 1, "s1", 80.0),) if with_ramp else ()
-    return SiteSpec(
-        name="tiny",
-        title="tiny test freeway",
-        section_length_m=section_m,
-        lane_width_m=3.5,
-        segments=tuple(segs),
-        ramps=ramps,
-        main_lanes=main,
-        lateral_rank=_ranks(main, {n_lanes + 1: n_lanes + 1}),
-    )

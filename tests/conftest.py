@@ -13,7 +13,7 @@ def tiny_run(tmp_path_factory):
     """(scenario, table, stats) of a 1-minute run on the tiny two-lane freeway with an on-ramp."""
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
-    from sumo_scenarios.sites import tiny_site
+    from tests.factories import tiny_site
 
     d = tmp_path_factory.mktemp("tiny")
     # a 300 m section with a one-lane bottleneck downstream: slow enough for full 8 s windows

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gen.macro import Fields, density_by_speed, edie, fields, profile_kmh, speed_percentiles
+from gen.macro import Fields, edie, fields, profile_kmh, speed_percentiles
 from gen.calibration.install import ROUNDS_FILE
 from gen.calibration.records import Round, Trial, fitted_params, preset_params
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
@@ -42,12 +42,6 @@ def test_fields_hand_computed():
     assert profile_kmh(f)[1] == pytest.approx(36.0)
     p = speed_percentiles(f)
     assert p["p10_kmh"] <= p["p50_kmh"] <= p["p90_kmh"]
-    # the cells at 5 (B alone), 7.5 and 10 m/s fall in the 2-5, 5-8 and 8-12 m/s bins; none is faster
-    d = density_by_speed(f)
-    assert d[0] == pytest.approx(1000 * 5.0 / 250.0) and d[1] == pytest.approx(1000 * 10.0 / 250.0)
-    assert d[2] == pytest.approx(1000 * f.density_vpm[1, 1]) and np.isnan(d[3])
-    g = Fields(np.array([[3.0, 3.5, 4.0]]), np.array([[0.01, 0.02, 0.06]]), np.zeros((1, 3)))
-    assert density_by_speed(g, bins=((2.0, 5.0),)) == (20.0,)  # the median cell, veh/km
 
 
 @pytest.mark.slow
@@ -722,8 +716,7 @@ def _tiny_score(args) -> Trial:
 
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
-    from sumo_scenarios.sites import tiny_site
-    from tests.factories import tiny_settings
+    from tests.factories import tiny_settings, tiny_site
 
     _, _, params, seed, *_ = args
     settings = tiny_settings(main_vph=params["main_vph"] / 3, bottleneck_lanes=1,

@@ -16,8 +16,7 @@ from model.checkpoint import Checkpoint, load_checkpoint
 from model.train import TrainConfig, train
 from study.live import LiveConfig, closed_loop_report, offline_metrics, run_scenario, write_outputs
 from sumo_scenarios.build import build_scenario
-from sumo_scenarios.sites import tiny_site
-from tests.factories import tiny_settings
+from tests.factories import tiny_settings, tiny_site
 
 SETTINGS = tiny_settings(main_vph=3000.0, bottleneck_lanes=1, bottleneck_speed_mps=8.0)
 

@@ -16,8 +16,8 @@ import pytest
 
 from sumo_scenarios.build import build_scenario, replay_intervals
 from sumo_scenarios.replay import Replay, replay_settings
-from sumo_scenarios.sites import get_site, tiny_site
-from tests.factories import need_shared, tiny_settings
+from sumo_scenarios.sites import get_site
+from tests.factories import need_shared, tiny_settings, tiny_site
 
 
 def tiny_replay(**kw) -> Replay:

@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 
 from sumo_scenarios.build import build_scenario, driver_types, write_network
-from sumo_scenarios.geometry import lateral_offsets_m, read_polylines
 from sumo_scenarios.periods import ALIASES, PERIODS, congestion_settings, resolve_period
-from sumo_scenarios.sites import I80, SITES, US101, get_site, tiny_site
-from tests.factories import need_shared, tiny_settings
+from sumo_scenarios.sites import I80, SITES, US101, get_site
+from tests.factories import lateral_offsets_m, need_shared, read_polylines, tiny_settings, tiny_site
 
 
 def test_lane_spacing_matches_cad():

@@ -8,8 +8,7 @@ from gen.ngsim_write import write_raw
 from gen.sumo_run import record
 from gen.table import COLUMNS
 from sumo_scenarios.build import build_scenario
-from sumo_scenarios.sites import tiny_site
-from tests.factories import tiny_settings
+from tests.factories import tiny_settings, tiny_site
 
 
 def test_recorded_table_is_canonical_and_plausible(tiny_run):

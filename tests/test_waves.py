@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gen.macro import CELL_M, CELL_S
-from gen.waves import band_rows, band_series, detrend, field_correlation, field_match, response_delay, wave_measure
+from gen.waves import band_rows, band_series, detrend, field_correlation, field_match, wave_measure
 from tests.factories import need_shared
 
 
@@ -83,14 +83,6 @@ def test_field_match_tells_the_mean_profile_from_the_waves():
     m = field_match(noisy, slow + rng.normal(0.0, 1.0, slow.shape))
     assert min(m.band_corr) > 0.8 and max(np.abs(m.wave_corr)) < 0.4
     assert np.isnan(field_match(np.full((20, 30), np.nan), real).field_corr)
-
-
-def test_response_delay():
-    rng = np.random.default_rng(5)
-    x = np.convolve(rng.normal(0, 1, 400), np.ones(6) / 6, mode="same")  # a wavy series, 5 s steps
-    assert response_delay(x, np.concatenate([np.zeros(3), x[:-3]]), 5.0) == pytest.approx(15.0, abs=2.0)
-    assert response_delay(x, x, 5.0) == pytest.approx(0.0, abs=1.0)
-    assert np.isnan(response_delay(np.full(50, np.nan), x[:50], 5.0))
 
 
 def test_real_waves_cross_the_section_upstream():

@@ -43,7 +43,7 @@ def sumo_figures(directory: Path) -> dict:
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import PeriodSettings
-    from sumo_scenarios.sites import tiny_site
+    from tests.factories import tiny_site
 
     settings = PeriodSettings("tiny", "tiny", "tiny test", 0.5, 3000.0, (0.5, 0.5), 300.0,
                               bottleneck_lanes=1, bottleneck_speed_mps=8.0, warmup_s=20.0)

@@ -3,7 +3,7 @@ replayed or synthetic, each scored on the spacing-speed relation (per bin; besid
 diagnosis, the relation read at the real followers' speeds, :func:`gen.spacing.matched_spacing`), the waves, the field correlation
 and the section figures; printed as one Markdown table.
 
-    python bench/cf_models.py --macro DIR --pairs FILE [--location i80] [--period 0400-0415]
+    python -m experiments.cf_models --macro DIR --pairs FILE [--location i80] [--period 0400-0415]
         [--minutes 5] [--seed 0] [--synthetic | --control sign|track|vehicles [--end-lead-s S]] [--variant NAME:MODEL[:KEY=VALUE,...]] ...
 
 A variant runs the period's preset drivers (their per-driver ``tau``, ``minGap``, ``accel`` and
@@ -62,11 +62,12 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
     import pandas as pd
 
     from gen.calibration.objective import spacing_error
-    from gen.macro import CELL_M, Fields, density_by_speed, field_figures, fields, read_real_fields, table_figures
+    from experiments.measures import density_by_speed, response_delay
+    from gen.macro import CELL_M, Fields, field_figures, fields, read_real_fields, table_figures
     from gen.replay import END_BAND, END_LEAD_S, read_replay
     from gen.spacing import pairs_curve, table_curve
     from gen.sumo_run import record
-    from gen.waves import band_series, field_correlation, field_match, response_delay, wave_measure
+    from gen.waves import band_series, field_correlation, field_match, wave_measure
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import FITTED_PARAMS, resolve_period, with_params
     from sumo_scenarios.replay import replay_settings

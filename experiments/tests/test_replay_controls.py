@@ -1,28 +1,17 @@
-"""bench/replay_controls.py end to end on one short replay of a real period: its run line, the goals
-summary and the table that says where the field correlation is lost (gen.waves.field_match,
-gen.waves.response_delay, gen.macro.density_by_speed), and its argument checks."""
-
-import sys
-from pathlib import Path
+"""experiments/replay_controls.py end to end on one short replay of a real period: its run line, the
+goals summary and the table that says where the field correlation is lost (gen.waves.field_match,
+experiments.measures), and its argument checks."""
 
 import pytest
 
+from experiments import replay_controls
 from tests.factories import need_shared
-
-BENCH = Path(__file__).resolve().parents[1] / "bench"
-
-
-def bench():
-    sys.path.insert(0, str(BENCH))
-    import replay_controls
-
-    return replay_controls
 
 
 @pytest.mark.slow
 def test_replay_controls_prints_the_goals_and_where_the_field_is_lost(capsys):
     macro = need_shared("ngsim", "macro")
-    assert bench().main(["--macro", str(macro), "--periods", "i80:0500-0515", "--controls", "track", "--seeds", "0",
+    assert replay_controls.main(["--macro", str(macro), "--periods", "i80:0500-0515", "--controls", "track", "--seeds", "0",
                          "--minutes", "2", "--end-lead-s", "10", "--drivers", "tau_s=1.3,stratified=1"]) == 0
     out = capsys.readouterr().out
     tables = [line for line in out.splitlines() if line.startswith("| i80 0500-0515 | track |")]
@@ -41,6 +30,6 @@ def test_replay_controls_prints_the_goals_and_where_the_field_is_lost(capsys):
 def test_replay_controls_bad_arguments(capsys):
     for argv in (["--end-lead-s", "-5"], ["--track-measure-m", "-1"], ["--controls", "both"]):
         with pytest.raises(SystemExit) as e:
-            bench().main(["--macro", "nowhere", *argv])
+            replay_controls.main(["--macro", "nowhere", *argv])
         assert e.value.code == 2
         assert argv[0] in capsys.readouterr().err

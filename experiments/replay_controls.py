@@ -1,9 +1,9 @@
 """Replay end-speed controls against the real road: every period replayed under each control on
-several seeds, scored as ``bench/cf_models.py`` scores a run, and summed up per period and control
+several seeds, scored as ``experiments/cf_models.py`` scores a run, and summed up per period and control
 against the replay goals (wave speed within 30 % of the real, peak correlation at least 0.6 of
 the real, field correlation at least 0.5).
 
-    python bench/replay_controls.py --macro DIR [--controls track,sign] [--seeds 0,1,2]
+    python -m experiments.replay_controls --macro DIR [--controls track,sign] [--seeds 0,1,2]
         [--periods i80:0400-0415,...] [--minutes 15] [--drivers KEY=VALUE,...] [--pairs FILE] [--end-lead-s S]
         [--track-measure-m M]
 
@@ -19,8 +19,8 @@ says where the field correlation is lost (:func:`gen.waves.field_match`): the fi
 with each row's own mean removed, the band correlations over time of the upstream and downstream
 halves, the same with trends slower than a minute removed (the end tenth, the tenth at 70-80 %
 and the upstream half), the mean speed of the upstream and the end tenth, the lag of the end band behind the end
-speed series the control imposes (:func:`gen.waves.response_delay`) and the cells' density per
-speed bin against the real (:func:`gen.macro.density_by_speed`). One SUMO process at a time;
+speed series the control imposes (:func:`experiments.measures.response_delay`) and the cells' density per
+speed bin against the real (:func:`experiments.measures.density_by_speed`). One SUMO process at a time;
 nothing is written.
 """
 
@@ -91,9 +91,7 @@ def diagnosis_row(period: str, control: str, runs: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
-    import cf_models
-
+    from experiments import cf_models
     from gen.calibration.objective import DRIVER_PERIODS
     from sumo_scenarios.replay import CONTROLS
 
