@@ -1,4 +1,5 @@
-"""``gen-scenes``: run a calibrated SUMO period with libsumo and write trajectories and scenes.
+"""``gen-scenes``: run a calibrated SUMO period and write trajectories and scenes (the ``sumo``
+binary runs it; libsumo steps a replay whose end-speed control is applied from Python).
 
     gen-scenes [--location i80|us101] [--period P | --congestion LEVEL] [--minutes M] [--seed S]
                [--replications R] [--workers W] [--executor local|ray[:ADDRESS]] [--ngsim-txt] [--out DIR]
@@ -123,7 +124,7 @@ def _main(argv: list[str] | None) -> int:
     if executor.kind == "ray":  # the tasks write in place, under the same absolute paths on every node
         specs = [dataclasses.replace(s, out=s.out.absolute(), replay=s.replay and Path(s.replay).absolute())
                  for s in specs]
-    try:  # one process or task per seed: libsumo holds one simulation per process
+    try:  # one process or task per seed (libsumo, where a control is stepped, holds one simulation per process)
         map_units(executor, run_one, specs, outputs=specs[0].out.parent)
     except BaseException:
         for o in outs:  # the stopped workers' temporary directories

@@ -9,7 +9,7 @@ Edie's generalised definitions over a space-time region of length L and duration
 
 The fields use NGSIM's published grid (20 ft x 5 s cells): speed = mean of the speed samples in
 a cell (as the published speed field), density and flow by Edie's definitions per cell. The real
-fields in ``shared/ngsim/macro`` are in ft/s, veh/ft and veh/s; :func:`read_real_fields` converts
+fields (NGSIM's ``NGSIM_*_Data.txt.gz``, the folder every ``--macro`` names) are in ft/s, veh/ft and veh/s; :func:`read_real_fields` converts
 them to m/s, veh/m and veh/s and cuts each 15-minute period out. The calibration
 (:mod:`gen.calibration`) scores runs with these figures.
 """

@@ -1,6 +1,7 @@
 """The simulated run: :class:`RunSpec` says what one run is (site, period or congestion level,
 minutes, seed, window, output directory) and :func:`run_one` builds the SUMO scenario, records it
-with libsumo, cuts its scenes and writes the run directory (``trajectories.parquet``,
+(:func:`gen.sumo_run.record`: the ``sumo`` binary, or libsumo where a replay's control is stepped
+from Python), cuts its scenes and writes the run directory (``trajectories.parquet``,
 ``scenes.npz``, ``meta.json``, optionally ``trajectories.txt``). ``gen-scenes`` (:mod:`gen.cli`),
 the study runner and calibration call it.
 

@@ -459,8 +459,9 @@ def _fill_within(values: np.ndarray, group: np.ndarray) -> np.ndarray:
 
 
 def record(scenario: Scenario, progress: bool = True, state: IdState | None = None) -> tuple[pd.DataFrame, RunStats]:
-    """Run ``scenario`` with libsumo and return its canonical trajectory table and counts
-    (``state``, if given, receives the SUMO id -> vehicle id numbering)."""
+    """Run ``scenario`` (:func:`run_sumo`: the ``sumo`` binary, or libsumo where a control is
+    stepped) and return its canonical trajectory table and counts (``state``, if given, receives
+    the SUMO id -> vehicle id numbering)."""
     with tempfile.TemporaryDirectory() as td:
         fcd_file = Path(td) / "fcd.parquet"
         stats = run_sumo(scenario, fcd_file, progress=progress)

@@ -20,8 +20,7 @@ run against the real quarter-hour it replays). :func:`field_match` takes it apar
 fields (what is left is when each place runs faster or slower than its mean, not the mean speed
 profile along the section), and per tenth of the section the correlation over time of the two
 band series, the same with trends slower than a minute removed (the waves alone) and the two
-mean speeds. :func:`response_delay` is the lag at which one series
-follows another best (a replay's end band behind the speed its control imposes).
+mean speeds.
 """
 
 from __future__ import annotations

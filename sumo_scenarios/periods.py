@@ -4,8 +4,9 @@ A :class:`PeriodSettings` is everything about a run that is not geometry: demand
 vehicle mix, the distribution of driver types for car following (IDM) and lane changing (LC2013),
 and the downstream bottleneck that makes the queue that spills back into the section.
 
-``FIRST_SETTINGS`` are taken from the facts in ``shared/ngsim/README.md`` (flows, the IDM fit on the
-I-80 car-following pairs, vehicle mix); ``PERIODS``, the presets, are those with each period's
+``FIRST_SETTINGS`` are starting points from the NGSIM data (each period's flow in its real
+macroscopic fields, the per-driver IDM fit of the real I-80 car-following pairs, the vehicle mix of
+the I-80 sample); ``PERIODS``, the presets, are those with each period's
 fitted parameters applied (:func:`with_params`), read from the plain file :data:`PRESETS_FILE`
 (``presets.json`` beside this file). The parameters are fitted to the real macroscopic fields by
 ``calibrate`` (:mod:`gen.calibration`), whose ``calibrate --install FILE`` alone writes that file.
