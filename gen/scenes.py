@@ -308,24 +308,44 @@ def _empty(cfg: WindowConfig) -> Scenes:
     )
 
 
-def _extract_one(df: dict[str, np.ndarray], cfg: WindowConfig, site: SiteSpec, require_future: bool = True,
-                 current_frames: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Windows of one location and period. Dense (vehicle x 5 Hz frame) arrays, then one
-    vectorised neighbour query per current frame."""
-    step, H, Fu, N = cfg.step, cfg.history, cfg.future, cfg.max_agents
-    T = H + Fu
+@dataclass
+class _Grid:
+    """One location and period's rows on the dense (vehicle x 5 Hz frame) grid."""
+
+    vids: np.ndarray
+    """(V,) vehicle ids, sorted: row v of every array below."""
+    f0: int
+    """10 Hz frame number of column 0."""
+    seen: int
+    """Columns that hold a row (the rest, if any, are unknown futures: padding)."""
+    x: np.ndarray
+    """(V, F) float32 local_x, m."""
+    y: np.ndarray
+    """(V, F) float32 local_y, m."""
+    present: np.ndarray
+    """(V, F) bool: the vehicle has a row at that frame."""
+    lane: np.ndarray
+    """(V, F) int8 NGSIM lane, 0 where absent."""
+    flag: np.ndarray
+    """(V, F) bool: the row is flagged."""
+    rank: np.ndarray
+    """(V, F) int16 lateral rank of the lane; 0 = lane unknown to the site (never a neighbour)."""
+
+
+def _dense_grid(df: dict[str, np.ndarray], step: int, pad_future: int, site: SiteSpec) -> _Grid | None:
+    """The rows on the 5 Hz frames (every ``step``-th 10 Hz frame) as (vehicle, frame) arrays,
+    ``pad_future`` padding frames after the last one seen; None without a row."""
     frame = np.asarray(df["frame"], np.int64)
     on = frame % step == 0
     frame = frame[on]
-    empty = {k: v for k, v in _empty(cfg)._arrays().items() if k in ("pos", "mask", "agent_id", "lane", "frame")}
     if len(frame) == 0:
-        return empty
+        return None
     vid_all = np.asarray(df["vehicle_id"])[on]
     vids, vi = np.unique(vid_all, return_inverse=True)
     f0 = frame.min()
     fi = (frame - f0) // step
     V, F_seen = len(vids), int(fi.max()) + 1
-    F = F_seen if require_future else F_seen + Fu  # unknown futures are padding, masked out
+    F = F_seen + pad_future
     X = np.zeros((V, F), np.float32)
     Y = np.zeros((V, F), np.float32)
     present = np.zeros((V, F), bool)
@@ -336,87 +356,116 @@ def _extract_one(df: dict[str, np.ndarray], cfg: WindowConfig, site: SiteSpec, r
     present[vi, fi] = True
     lane[vi, fi] = np.asarray(df["lane_id"], np.int8)[on]
     flag[vi, fi] = np.asarray(df["flagged"], bool)[on]
-
     rank_lut = np.zeros(128, np.int16)
     for ln, r in site.lateral_rank.items():
         rank_lut[ln] = r
-    rank = rank_lut[lane]  # (V, F); 0 = lane unknown to the site (e.g. shoulder): never a neighbour
+    return _Grid(vids, f0, F_seen, X, Y, present, lane, flag, rank_lut[lane])
 
-    # complete, unflagged windows: frames c-H+1 .. c+Fu all present
-    ok_row = present & ~flag
-    cs = np.zeros((V, F + 1), np.int32)
+
+def _current_columns(g: _Grid, cfg: WindowConfig, require_future: bool,
+                     current_frames: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The current frames (columns) to cut at, and (V, C) which vehicles are egos at each: a
+    complete, unflagged window (frames c-H+1 .. c+Fu present; .. c without ``require_future``)
+    in a lane the site knows."""
+    step, H, Fu = cfg.step, cfg.history, cfg.future
+    F = g.present.shape[1]
+    ok_row = g.present & ~g.flag
+    cs = np.zeros((len(g.vids), F + 1), np.int32)
     np.cumsum(ok_row, axis=1, out=cs[:, 1:])
     cur = np.arange(H - 1, F - Fu)
     if current_frames is not None:
-        want = (np.asarray(current_frames, np.int64) - f0) // step
-        cur = cur[np.isin(cur, want[(np.asarray(current_frames) - f0) % step == 0])]
+        want = (np.asarray(current_frames, np.int64) - g.f0) // step
+        cur = cur[np.isin(cur, want[(np.asarray(current_frames) - g.f0) % step == 0])]
     else:
-        abs_step = (f0 // step) + cur
+        abs_step = (g.f0 // step) + cur
         cur = cur[abs_step % cfg.stride == 0]
     if len(cur) == 0:
-        return empty
-    need = T if require_future else H
+        return cur, np.zeros((len(g.vids), 0), bool)
+    need = H + Fu if require_future else H
     full = (cs[:, cur + 1 + (Fu if require_future else 0)] - cs[:, cur - H + 1]) == need  # (V, C)
-    full &= rank[:, cur] > 0
+    full &= g.rank[:, cur] > 0
+    return cur, full
 
-    idx_rows, frames_out = [], []
-    for j, c in enumerate(cur):
-        egos = np.flatnonzero(full[:, j])
-        if len(egos) == 0:
-            continue
-        here = np.flatnonzero(present[:, c] & (rank[:, c] > 0))
-        # vehicles present now, in increasing longitudinal position: the 30 m reach of each ego is
-        # a contiguous run found by binary search, so only (E, window) pairs are compared
-        yh = Y[here, c]
-        srt = np.argsort(yh, kind="stable")
-        here, yh = here[srt], yh[srt]
-        rh = rank[here, c]
-        lo = np.searchsorted(yh, Y[egos, c] - cfg.radius_m, side="left")
-        hi = np.searchsorted(yh, Y[egos, c] + cfg.radius_m, side="right")
-        width = int((hi - lo).max(initial=1))
-        cand = lo[:, None] + np.arange(width)[None, :]  # (E, W) indices into here
-        inside = cand < hi[:, None]
-        cand = np.minimum(cand, len(here) - 1)
-        cv = here[cand]  # (E, W) vehicle rows
-        dy = np.abs(yh[cand] - Y[egos, c][:, None])  # (E, W) m
-        near = inside & (np.abs(rh[cand] - rank[egos, c][:, None]) <= 1) & (cv != egos[:, None])
-        # ego first, then neighbours by distance, ties by vehicle id (rows are in id order)
-        key = np.where(near, dy, np.inf) + 0.0
-        key2 = np.where(near, cv, np.iinfo(np.int64).max)
-        order = np.lexsort((key2, key), axis=1)[:, : N - 1] if width > 0 else np.zeros((len(egos), 0), np.int64)
-        chosen = np.take_along_axis(np.where(near, cv, -1), order, axis=1)  # (E, <=N-1)
-        rows = np.concatenate([egos[:, None], chosen], axis=1)
-        if rows.shape[1] < N:
-            rows = np.pad(rows, ((0, 0), (0, N - rows.shape[1])), constant_values=-1)
-        idx_rows.append(rows)
-        frames_out.append(np.full(len(egos), c))
-    if not idx_rows:
-        return empty
-    idx = np.concatenate(idx_rows)  # (S, N) vehicle rows, -1 = padding (always after the real ones)
+
+def _agent_rows(g: _Grid, egos: np.ndarray, c: int, cfg: WindowConfig) -> np.ndarray:
+    """(E, N) vehicle rows of each ego's scene at column ``c``: the ego, then the vehicles within
+    ``radius_m`` along the road in its lane or the next ones, nearest first (ties by vehicle id),
+    -1 for padding."""
+    N = cfg.max_agents
+    here = np.flatnonzero(g.present[:, c] & (g.rank[:, c] > 0))
+    # vehicles present now, in increasing longitudinal position: the 30 m reach of each ego is
+    # a contiguous run found by binary search, so only (E, window) pairs are compared
+    yh = g.y[here, c]
+    srt = np.argsort(yh, kind="stable")
+    here, yh = here[srt], yh[srt]
+    rh = g.rank[here, c]
+    lo = np.searchsorted(yh, g.y[egos, c] - cfg.radius_m, side="left")
+    hi = np.searchsorted(yh, g.y[egos, c] + cfg.radius_m, side="right")
+    width = int((hi - lo).max(initial=1))
+    cand = lo[:, None] + np.arange(width)[None, :]  # (E, W) indices into here
+    inside = cand < hi[:, None]
+    cand = np.minimum(cand, len(here) - 1)
+    cv = here[cand]  # (E, W) vehicle rows
+    dy = np.abs(yh[cand] - g.y[egos, c][:, None])  # (E, W) m
+    near = inside & (np.abs(rh[cand] - g.rank[egos, c][:, None]) <= 1) & (cv != egos[:, None])
+    # ego first, then neighbours by distance, ties by vehicle id (rows are in id order)
+    key = np.where(near, dy, np.inf) + 0.0
+    key2 = np.where(near, cv, np.iinfo(np.int64).max)
+    order = np.lexsort((key2, key), axis=1)[:, : N - 1] if width > 0 else np.zeros((len(egos), 0), np.int64)
+    chosen = np.take_along_axis(np.where(near, cv, -1), order, axis=1)  # (E, <=N-1)
+    rows = np.concatenate([egos[:, None], chosen], axis=1)
+    if rows.shape[1] < N:
+        rows = np.pad(rows, ((0, 0), (0, N - rows.shape[1])), constant_values=-1)
+    return rows
+
+
+def _gather(g: _Grid, idx: np.ndarray, cfr: np.ndarray, cfg: WindowConfig) -> dict[str, np.ndarray]:
+    """The scene arrays of agent rows ``idx`` (S, N; -1 = padding, always after the real ones)
+    around current columns ``cfr`` (S,); scenes holding a flagged row are left out."""
+    from numpy.lib.stride_tricks import sliding_window_view as windows
+
+    H, T = cfg.history, cfg.history + cfg.future
     idx = idx[:, : max(1, int((idx >= 0).sum(axis=1).max()))]  # only the agent slots used
-    cfr = np.concatenate(frames_out)  # (S,) current 5 Hz frame index
     valid = idx >= 0
     safe = np.where(valid, idx, 0)
     start = (cfr - H + 1)[:, None]  # (S, 1) first window frame
-    # each agent's window is a contiguous run of T frames: gather blocks from sliding views
-    from numpy.lib.stride_tricks import sliding_window_view as windows
-
+    # each agent's window is a contiguous run of T frames: gather blocks from sliding views;
     # frames past the last one seen are padding: gather only up to it (live windows end there)
-    Tg = int(min(T, F_seen - int(start.min(initial=F_seen))))
-    m = windows(present, Tg, axis=1)[safe, start] & valid[:, :, None]  # (S, N, Tg)
-    bad = (windows(flag, Tg, axis=1)[safe, start] & m).any(axis=(1, 2))
+    Tg = int(min(T, g.seen - int(start.min(initial=g.seen))))
+    m = windows(g.present, Tg, axis=1)[safe, start] & valid[:, :, None]  # (S, N, Tg)
+    bad = (windows(g.flag, Tg, axis=1)[safe, start] & m).any(axis=(1, 2))
     keep = ~bad
     m, safe, valid, start, cfr = m[keep], safe[keep], valid[keep], start[keep], cfr[keep]
     pos = np.zeros(m.shape[:2] + (T, 2), np.float32)  # (S, N, T, 2) m
-    pos[:, :, :Tg, 0] = windows(X, Tg, axis=1)[safe, start]
-    pos[:, :, :Tg, 1] = windows(Y, Tg, axis=1)[safe, start]
+    pos[:, :, :Tg, 0] = windows(g.x, Tg, axis=1)[safe, start]
+    pos[:, :, :Tg, 1] = windows(g.y, Tg, axis=1)[safe, start]
     pos[:, :, :Tg] *= m[..., None]
     if Tg < T:
         m = np.concatenate([m, np.zeros(m.shape[:2] + (T - Tg,), bool)], axis=2)
     return {
         "pos": pos,
         "mask": m,
-        "agent_id": np.where(valid, vids[safe], 0).astype(np.int32),
-        "lane": np.where(valid, lane[safe, cfr[:, None]], 0).astype(np.int8),
-        "frame": (f0 + cfr * step).astype(np.int32),
+        "agent_id": np.where(valid, g.vids[safe], 0).astype(np.int32),
+        "lane": np.where(valid, g.lane[safe, cfr[:, None]], 0).astype(np.int8),
+        "frame": (g.f0 + cfr * cfg.step).astype(np.int32),
     }
+
+
+def _extract_one(df: dict[str, np.ndarray], cfg: WindowConfig, site: SiteSpec, require_future: bool = True,
+                 current_frames: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Windows of one location and period. Dense (vehicle x 5 Hz frame) arrays, then one
+    vectorised neighbour query per current frame."""
+    empty = {k: v for k, v in _empty(cfg)._arrays().items() if k in ("pos", "mask", "agent_id", "lane", "frame")}
+    g = _dense_grid(df, cfg.step, 0 if require_future else cfg.future, site)  # unknown futures are padding
+    if g is None:
+        return empty
+    cur, full = _current_columns(g, cfg, require_future, current_frames)
+    idx_rows, frames_out = [], []
+    for j, c in enumerate(cur):
+        egos = np.flatnonzero(full[:, j])
+        if len(egos):
+            idx_rows.append(_agent_rows(g, egos, c, cfg))
+            frames_out.append(np.full(len(egos), c))
+    if not idx_rows:
+        return empty
+    return _gather(g, np.concatenate(idx_rows), np.concatenate(frames_out), cfg)

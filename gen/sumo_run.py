@@ -115,36 +115,48 @@ def run_binary(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Run
             "--no-warnings", "false", "--error-log", str(log), "--collision-output", str(collisions)]
         if progress:
             cmd += ["--no-step-log", "false", "--step-log.period", "10"]  # piped output comes in 4 KB: ~70 sim s a chunk
-        bar = None
         with open(td / "stderr.txt", "wb") as err:
             proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if progress else subprocess.DEVNULL, stderr=err)
             try:
                 if progress:
-                    from tqdm import tqdm
-
-                    bar = tqdm(total=int(scenario.end_s), unit="sim s", leave=False,
-                               desc=f"{scenario.site.name} {scenario.settings.period} s{scenario.seed}")
-                    while chunk := proc.stdout.read1(4096):
-                        steps = _STEP.findall(chunk)
-                        if steps:
-                            bar.update(int(float(steps[-1])) - bar.n)
+                    _follow_step_log(proc, scenario)
                 rc = proc.wait()
             finally:
                 if proc.poll() is None:  # interrupted: the run is not left behind
                     proc.kill()
                     proc.wait()
-                if bar is not None:
-                    bar.close()
         if rc != 0:
             tail = (td / "stderr.txt").read_text(errors="replace").strip().splitlines()[-3:]
             raise RuntimeError(f"sumo exited with {rc}: {' / '.join(tail)}")
-        if log.exists():
-            stats.teleported.update(_TELEPORT.findall(log.read_text(errors="replace")))
-        if collisions.exists() and collisions.stat().st_size > 0:
-            for c in ET.parse(collisions).getroot().iter("collision"):
-                stats.collided.update(v for v in (c.get("collider"), c.get("victim")) if v)
+        _read_incidents(log, collisions, stats)
         _read_statistics(stats_file, stats)
     return stats
+
+
+def _follow_step_log(proc: subprocess.Popen, scenario: Scenario) -> None:
+    """A progress bar of simulated seconds, moved by the step log ``sumo`` pipes to ``proc``'s
+    stdout, until that ends; the bar is cleared however it ends."""
+    from tqdm import tqdm
+
+    bar = tqdm(total=int(scenario.end_s), unit="sim s", leave=False,
+               desc=f"{scenario.site.name} {scenario.settings.period} s{scenario.seed}")
+    try:
+        while chunk := proc.stdout.read1(4096):
+            steps = _STEP.findall(chunk)
+            if steps:
+                bar.update(int(float(steps[-1])) - bar.n)
+    finally:
+        bar.close()
+
+
+def _read_incidents(log: Path, collisions: Path, stats: RunStats) -> None:
+    """The teleported vehicles from ``sumo``'s warnings log and the collided ones from its
+    collision output, into ``stats``."""
+    if log.exists():
+        stats.teleported.update(_TELEPORT.findall(log.read_text(errors="replace")))
+    if collisions.exists() and collisions.stat().st_size > 0:
+        for c in ET.parse(collisions).getroot().iter("collision"):
+            stats.collided.update(v for v in (c.get("collider"), c.get("victim")) if v)
 
 
 def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> RunStats:
@@ -355,6 +367,27 @@ def adapter_maps(scenario: Scenario) -> tuple[dict[str, float], dict[str, tuple[
     return lane_map, types
 
 
+def _vehicle_numbers(codes: np.ndarray, names: np.ndarray, frame: np.ndarray, state: IdState | None) -> np.ndarray:
+    """(len(names),) int32 vehicle id of each SUMO id ``names[j]`` (rows' codes ``codes``, at
+    ``frame``): numbered by first appearance, ties by SUMO id; with ``state``, carried over from
+    earlier calls and extended."""
+    first = np.full(len(names), np.iinfo(np.int64).max)
+    np.minimum.at(first, codes, frame)
+    order = np.lexsort((np.arange(len(names)), first))  # by first frame, ties by SUMO id
+    num = np.empty(len(names), np.int32)
+    if state is None:
+        num[order] = np.arange(1, len(names) + 1)
+    else:
+        ids = state.ids
+        for j in order:
+            n = ids.get(names[j])
+            if n is None:
+                n = ids[names[j]] = len(ids) + 1
+                state.sids.append(names[j])
+            num[j] = n
+    return num
+
+
 def adapt_fcd(t_s: np.ndarray, sid: np.ndarray, x: np.ndarray, y: np.ndarray, speed: np.ndarray,
               accel: np.ndarray, lane: np.ndarray, vtype: np.ndarray, scenario: Scenario,
               flagged: set[str] = frozenset(), state: IdState | None = None, maps=None) -> dict[str, np.ndarray]:
@@ -376,21 +409,7 @@ def adapt_fcd(t_s: np.ndarray, sid: np.ndarray, x: np.ndarray, y: np.ndarray, sp
 
     # strings are factorised once; everything after works on integer codes
     codes, names = pd.factorize(np.asarray(sid, object), sort=True)
-    first = np.full(len(names), np.iinfo(np.int64).max)
-    np.minimum.at(first, codes, frame)
-    order = np.lexsort((np.arange(len(names)), first))  # by first frame, ties by SUMO id
-    num = np.empty(len(names), np.int32)
-    if state is None:
-        num[order] = np.arange(1, len(names) + 1)
-    else:
-        ids = state.ids
-        for j in order:
-            n = ids.get(names[j])
-            if n is None:
-                n = ids[names[j]] = len(ids) + 1
-                state.sids.append(names[j])
-            num[j] = n
-    vehicle_id = num[codes]
+    vehicle_id = _vehicle_numbers(codes, names, frame, state)[codes]
 
     lane_map, types = adapter_maps(scenario) if maps is None else maps
     lcodes, lnames = pd.factorize(np.asarray(lane, object))
