@@ -22,8 +22,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from gen.args import MAX_SIM_S, SEED_MAX
-from gen.output import (NoDataError, OutputError, check_replaceable, check_writable, read_meta, staged_dir, versions,
-                        write_run)
+from gen.output import (NoDataError, OutputError, check_replaceable, check_writable, is_complete, read_meta, staged_dir,
+                        versions, write_run)
 from gen.scenes import WindowConfig, extract_scenes
 from sumo_scenarios.periods import congestion_settings, resolve_period
 from sumo_scenarios.sites import get_site
@@ -165,14 +165,16 @@ def replay_suffix(control: str | None) -> str:
 
 
 def preflight(spec: RunSpec, flag: str = "--out") -> dict | None:
-    """The meta of the finished identical run in ``spec.out`` (to skip), or None when the run is
-    to be made; :class:`OutputError` (naming ``flag``) when ``spec.out`` may not be written (see
-    :func:`gen.output.check_replaceable`)."""
+    """The meta of the finished identical run in ``spec.out`` (to skip: same key, and complete,
+    every recorded file present with its hash, :func:`gen.output.is_complete`), or None when the
+    run is to be made; :class:`OutputError` (naming ``flag``) when ``spec.out`` may not be written
+    (see :func:`gen.output.check_replaceable`)."""
     try:
         meta = read_meta(spec.out)
     except OutputError:
         meta = None
-    if meta is not None and meta.get("source") == "sumo" and meta.get("key") == spec.key():
+    if (meta is not None and meta.get("source") == "sumo" and meta.get("key") == spec.key()
+            and is_complete(spec.out, meta)):
         return meta
     check_writable(spec.out, flag)
     check_replaceable(spec.out, "sumo", spec.request(), RunSpec.recorded, spec.overwrite, flag)
@@ -240,9 +242,9 @@ def run_one(spec: RunSpec) -> dict:
             },
             "files": ["trajectories.parquet", "scenes.npz", "meta.json"] + (["trajectories.txt"] if spec.ngsim_txt else []),
         }
-        write_run(tmp, table, scenes, meta)
-        if spec.ngsim_txt:
+        if spec.ngsim_txt:  # before the meta, which records every file
             write_raw(table, tmp / "trajectories.txt")
+        write_run(tmp, table, scenes, meta)
     c = meta["counts"]
     print(
         f"{spec.out}: {c['vehicles']} vehicles, {c['rows']} rows, {c['scenes']} scenes, "

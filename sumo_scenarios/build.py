@@ -167,6 +167,10 @@ def write_network(site: SiteSpec, settings: PeriodSettings, directory: Path) -> 
     res = subprocess.run(cmd, capture_output=True, text=True)
     if res.returncode != 0:
         raise RuntimeError(f"netconvert failed for site {site.name!r}:\n{res.stderr.strip()}")
+    # netconvert has no option to leave out its header comment (a timestamp and the temporary
+    # directory's paths): cut it, so one seed gives the same bytes
+    text = tmp.read_text()
+    tmp.write_text(re.sub(r"<!-- generated on .*?-->\n*", "", text, count=1, flags=re.S))
     tmp.replace(net)
     return net
 

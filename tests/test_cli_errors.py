@@ -18,6 +18,7 @@ from gen.cli import main as scenes_main
 from gen.macro import REAL_FILES, macro_files
 from gen.ngsim_write import write_raw
 from gen.ngsim_cli import main as ngsim_main
+from gen.output import STAGING_MARKER, file_record
 from gen.scenes import WindowConfig
 from tests.factories import make_table
 from tests.test_ngsim import three_period_table, write_export
@@ -91,10 +92,13 @@ def sumo_meta(**kw) -> dict:
 
 
 def run_dir(path: Path, meta: dict | str, *extra: str) -> Path:
-    """A run directory holding ``meta`` (a dict, or raw text), the run files and ``extra`` files."""
+    """A run directory holding ``meta`` (a dict, with the record of the run files it wrote; or raw
+    text), the run files and ``extra`` files (the user's: not in the record)."""
     path.mkdir(parents=True)
-    (path / "meta.json").write_text(meta if isinstance(meta, str) else json.dumps(meta))
     (path / "trajectories.parquet").write_bytes(b"PAR1")
+    if isinstance(meta, dict):
+        meta = meta | {"written": file_record(path)}
+    (path / "meta.json").write_text(meta if isinstance(meta, str) else json.dumps(meta))
     for name in extra:
         (path / name).write_text("the user's own file\n")
     return path
@@ -154,7 +158,7 @@ def test_gen_scenes_bad_arguments(work, capsys, argv, needle, with_out):
     (lambda d: run_dir(d, sumo_meta(seed=5)), [], "seed: 5 there, 0 here"),
     (lambda d: run_dir(d, sumo_meta(minutes=15.0)), [], "minutes"),
     (lambda d: (d.mkdir(), (d / "notes.txt").write_text("mine"))[0], ["--overwrite"], "notes.txt"),
-    (lambda d: (d.mkdir(), (d / "trajectories.parquet").write_text("?"))[0], [], "no meta.json"),
+    (lambda d: (d.mkdir(), (d / "trajectories.parquet").write_text("?"))[0], [], "trajectories.parquet"),
     (lambda d: d.write_text("a file"), [], "not a directory"),
 ])
 def test_gen_scenes_leaves_other_directories_alone(work, capsys, make, argv, needle):
@@ -213,13 +217,17 @@ def test_gen_scenes_replaces_only_its_own_runs(tmp_path, capsys):
     dead.wait()
     stale = tmp_path / f".run.tmp-{dead.pid}"
     alive = tmp_path / f".run.tmp-{os.getppid()}"  # a live process's: not ours to remove
-    for d in (stale, alive):
+    users = [tmp_path / f".run.tmp-{dead.pid + 1}", tmp_path / f".run.old-{dead.pid}"]  # no marker, no record
+    for d in (stale, alive, *users):
         d.mkdir()
         (d / "meta.json").write_text("{}")
+    for d in (stale, alive):
+        (d / STAGING_MARKER).write_text("")
     assert scenes_main(base + ["--seed", "1", "--overwrite"]) == 0
     assert json.loads((out / "meta.json").read_text())["seed"] == 1
     assert (out / "trajectories.parquet").read_bytes() != first
     assert not stale.exists() and alive.exists()
+    assert all((d / "meta.json").read_text() == "{}" for d in users)  # a user's, whatever its name
     (out / "notes.txt").write_text("mine")
     refused(scenes_main, base + ["--seed", "2", "--overwrite"], capsys, "notes.txt")
     assert (out / "notes.txt").read_text() == "mine"
