@@ -199,6 +199,61 @@ def _check_units(df: pd.DataFrame, name: str, metres: bool, header_lines: int) -
             )
 
 
+INT32_MAX = 2**31 - 1
+
+COLUMN_BOUNDS: dict[str, tuple[float, float, bool, bool]] = {
+    # column: (lowest, highest, whole numbers, a length in feet (scaled to metres in metric files))
+    "Vehicle_ID": (1, INT32_MAX, True, False),  # ids from 1; the table holds int32
+    "Frame_ID": (0, INT32_MAX, True, False),  # 10 Hz frames, restarting each period
+    "Total_Frames": (0, INT32_MAX, True, False),
+    "Global_Time": (0, 10**14, True, False),  # ms since 1970
+    "Local_X": (-130.0, 130.0, False, True),  # lateral: a section is < 115 ft wide
+    "Local_Y": (-2700.0, 2700.0, False, True),  # longitudinal: a section is < 2,300 ft long
+    "Global_X": (-1e8, 1e8, False, False),  # state-plane feet (about 6e6), unused by the table
+    "Global_Y": (-1e8, 1e8, False, False),
+    "v_Length": (0.0, 100.0, False, True),  # the longest trucks are about 80 ft
+    "v_Width": (0.0, 20.0, False, True),
+    "v_Class": (1, 3, True, False),  # 1 motorcycle, 2 auto, 3 truck
+    "v_Vel": (0.0, 200.0, False, True),  # ft/s, about 220 km/h
+    "v_Acc": (-100.0, 100.0, False, True),  # ft/s^2, about 3 g either way
+    "Lane_ID": (1, 20, True, False),  # freeway lanes, ramps and shoulder: 1-9 in the files
+    "Preceding": (0, INT32_MAX, True, False),  # 0: none
+    "Following": (0, INT32_MAX, True, False),
+    "Space_Headway": (0.0, 10_000.0, False, True),  # ft; 0: none
+    "Time_Headway": (0.0, NO_HEADWAY, False, False),  # s; 9999.99: none
+}
+"""The physical bounds of every raw NGSIM column (feet, seconds): a value outside them, a value
+that is not finite, or a fraction in a whole-number column stops the read with its file, line and
+column named, before any cast (a cast would wrap or truncate it without a word)."""
+
+
+def _check_values(df: pd.DataFrame, name: str, header_lines: int, metres: bool) -> None:
+    """Every column finite, within :data:`COLUMN_BOUNDS` and, where whole numbers, integral."""
+    for col, (lo, hi, whole, length) in COLUMN_BOUNDS.items():
+        if col not in df:
+            continue
+        a = df[col].to_numpy()
+        if a.dtype.kind not in "iu":
+            a = a.astype(np.float64)
+        if length and metres:
+            lo, hi = lo * FT_M, hi * FT_M
+        with np.errstate(invalid="ignore"):
+            bad = ~((a >= lo) & (a <= hi)) if a.dtype.kind in "iu" else ~(np.isfinite(a) & (a >= lo) & (a <= hi))
+            if whole and a.dtype.kind == "f":
+                bad |= np.isfinite(a) & (a != np.floor(a))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            v = a[i]
+            if a.dtype.kind == "f" and not np.isfinite(v):
+                why = "missing or NaN value" if np.isnan(v) else f"{v} is not finite"
+            elif whole and a.dtype.kind == "f" and v != np.floor(v):
+                why = f"{v!r} is not a whole number"
+            else:
+                unit = "m" if length and metres else ("ft" if length else "")
+                why = f"{v!r} is outside [{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
+            raise NgsimFormatError(f"{name}: line {i + 1 + header_lines}, column {col!r}: {why}")
+
+
 def _check_nan(df: pd.DataFrame, name: str, header_lines: int, cols: list[str]) -> None:
     for col in cols:
         bad = np.flatnonzero(~np.isfinite(df[col].to_numpy(np.float64)))
@@ -310,6 +365,7 @@ def _finish(df, name, location, period, metres, header_lines, summary, sorted_in
         raise NgsimFormatError(f"{name}: no data rows")
     _check_nan(df, name, header_lines, ["Vehicle_ID", "Frame_ID", "Global_Time", "Local_X", "Local_Y", "v_Vel", "Lane_ID"])
     _check_units(df, name, metres, header_lines)
+    _check_values(df, name, header_lines, metres)
     pcode, pnames = _periods(df, location, name, header_lines, period)
     if sorted_input:
         _check_frames(df, pcode, name, header_lines)
@@ -441,6 +497,38 @@ def detect_format(path: str | Path) -> str:
     return "metric" if "local_x(m)" in head.lower() else "export"
 
 
+COLLISION_KEY = ["location", "period", "vehicle_id", "frame"]
+"""What one row of the canonical table stands for: rows of two files sharing it are the same row
+given twice (dropped, counted) or a conflict (refused)."""
+
+
+def _drop_cross_file_duplicates(table: pd.DataFrame, src: np.ndarray, files: list[str]) -> tuple[pd.DataFrame, int]:
+    """``table`` (the files' tables in turn, ``src`` each row's file) without the rows that repeat
+    an earlier file's row exactly, and how many; :class:`NgsimFormatError` naming both files where
+    two rows of one (location, period, vehicle, frame) differ in any column."""
+    coll = table.duplicated(COLLISION_KEY, keep=False).to_numpy()
+    if not coll.any():
+        return table, 0
+    sub = table.loc[coll]
+    distinct = sub.drop_duplicates()
+    per_key = distinct.groupby(COLLISION_KEY, observed=True).size()
+    if (per_key > 1).any():
+        k = per_key.index[int(np.flatnonzero(per_key.to_numpy() > 1)[0])]
+        at = np.flatnonzero(coll)[(sub[COLLISION_KEY].astype(object) == list(k)).all(axis=1).to_numpy()]
+
+        def same(x, y) -> bool:
+            return x == y or (pd.isna(x) and pd.isna(y))
+
+        first = table.iloc[at[0]]
+        j = next(int(r) for r in at[1:] if not all(same(first[c], table.iloc[r][c]) for c in table.columns))
+        cols = [c for c in table.columns if not same(first[c], table.iloc[j][c])]
+        raise NgsimFormatError(
+            f"{files[src[at[0]]]} and {files[src[j]]}: vehicle {k[2]} frame {k[3]} ({k[0]} {k[1]}) is given twice with "
+            f"different values ({', '.join(cols)}); the files disagree: give one of them")
+    dupe = table.duplicated(COLLISION_KEY).to_numpy()
+    return table.loc[~dupe].reset_index(drop=True), int(dupe.sum())
+
+
 def read_ngsim(paths, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
     """Read any mix of NGSIM files into one canonical table (format told from each file)."""
     tables, total = [], ReadSummary()
@@ -460,10 +548,10 @@ def read_ngsim(paths, location: str | None = None, period: str | None = None) ->
         for k, v in s.periods.items():
             total.periods[k] = total.periods.get(k, 0) + v
     table = conform(pd.concat(tables, ignore_index=True))
-    dupe = table.duplicated(["location", "period", "vehicle_id", "frame"]).to_numpy()
-    if dupe.any():  # the same rows given in two files
-        total.duplicates_dropped += int(dupe.sum())
-        table = table.loc[~dupe].reset_index(drop=True)
+    if len(tables) > 1:
+        src = np.repeat(np.arange(len(tables)), [len(t) for t in tables])
+        table, dropped = _drop_cross_file_duplicates(table, src, total.files)
+        total.duplicates_dropped += dropped
     total.rows_kept = len(table)
     total.vehicles = int(table.groupby(["location", "period"], observed=True)["vehicle_id"].nunique().sum())
     return table, total
