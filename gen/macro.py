@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from gen.inputs import load_text_table
 from gen.spacing import SPEED_BINS_MPS
 from gen.table import FRAME_DT_S, FT_M
 
@@ -142,11 +143,7 @@ def read_real_fields(macro_dir: str | Path, location: str, period: str) -> Field
 
     def load(what: str) -> np.ndarray:  # (space rows, this period's 180 columns); ValueError if it is not one
         path = d / f"{stem}_{what}_Data.txt.gz"
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")  # an empty file: refused below, not warned about
-            a = np.loadtxt(path, ndmin=2)
+        a = load_text_table(path, "a real NGSIM field")
         if a.shape[1] < 180 * (k + 1) or a.shape[0] < 2:
             raise ValueError(f"{path}: {a.shape[0]} x {a.shape[1]} values, not a field of {180 * (k + 1)} "
                              f"five-second columns")
@@ -194,6 +191,22 @@ def pairs_headways(pairs) -> dict[str, float]:
     return headway_figures(pairs["time_headway"].to_numpy(), pairs["space_headway"].to_numpy())
 
 
+def read_pairs(path: str | Path, flag: str = "--pairs"):
+    """The real car-following pairs parquet, checked where it is opened: readable, with the
+    headway columns, rows, and finite headway figures (an empty or all-missing file would report
+    "nan"); :class:`gen.inputs.InputError` naming ``flag`` and the file otherwise."""
+    from gen.inputs import InputError, read_parquet
+
+    try:
+        pairs = read_parquet(path, "a car-following pairs parquet", ("time_headway", "space_headway"))
+    except InputError as e:
+        raise InputError(f"{flag}: {e}") from None
+    figures = pairs_headways(pairs)
+    if not all(np.isfinite(v) for v in figures.values()):
+        raise InputError(f"{flag}: {path}: no usable headway rows (its headway figures are not finite)")
+    return pairs
+
+
 AUX_LANES = {"us101": 6}
 """Sites whose lanes from this number up are auxiliary and ramp lanes (US-101: 6, 7, 8)."""
 
@@ -208,6 +221,26 @@ def macro_files(location: str, period: str) -> list[str]:
     stem, _ = REAL_FILES[(location, period)]
     names = [f"{stem}_{q}_Data.txt.gz" for q in ("Velocity", "Density", "Flow")]
     return names + [f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz" for lane in LANE_FIELDS.get(location, ())]
+
+
+def check_fields(macro_dir: str | Path, periods, flag: str = "--macro") -> None:
+    """Every published file the ``periods`` ((location, period) pairs) read is in ``macro_dir``
+    and opens as a finite table of numbers (a truncated ``.gz`` is found here, before any run):
+    :class:`gen.inputs.InputError` naming ``flag`` and the file otherwise."""
+    from gen.inputs import InputError
+
+    d = Path(macro_dir)
+    if not d.is_dir():
+        raise InputError(f"{flag} {d}: not a folder")
+    for loc, per in periods:
+        missing = [f for f in macro_files(loc, per) if not (d / f).is_file()]
+        if missing:
+            raise InputError(f"{flag} {d}: lacks {', '.join(missing)} ({loc}:{per})")
+    for f in sorted({f for loc, per in periods for f in macro_files(loc, per)}):
+        try:
+            load_text_table(d / f, "a real NGSIM field")
+        except InputError as e:
+            raise InputError(f"{flag}: {e}") from None
 
 
 def lane_shares(table, macro_dir: str | Path, location: str, period: str) -> tuple[np.ndarray, np.ndarray]:
@@ -228,7 +261,7 @@ def _real_lane_shares(macro_dir: str, location: str, period: str) -> np.ndarray:
     k = REAL_FILES[(location, period)][1]
     dens = []
     for lane in LANE_FIELDS[location]:
-        a = np.loadtxt(Path(macro_dir) / f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz")
+        a = load_text_table(Path(macro_dir) / f"NGSIM_US101_Lane{lane}_Density_Data.txt.gz", "a real NGSIM field")
         n = a.shape[1]
         dens.append(a[:, int(k * n / 3): int((k + 1) * n / 3)].mean())
     dens = np.asarray(dens)

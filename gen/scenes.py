@@ -237,11 +237,15 @@ class Scenes:
 
     @staticmethod
     def load(path: str | Path) -> "Scenes":
-        with np.load(Path(path), allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-        history = int(arrays.pop("history"))
-        dt_s = float(arrays.pop("dt_s"))
-        return Scenes(**arrays, history=history, dt_s=dt_s)
+        from gen.inputs import InputError, load_npz
+
+        arrays = load_npz(path, "a scenes file", ("history", "dt_s"))
+        try:
+            history = int(arrays.pop("history"))
+            dt_s = float(arrays.pop("dt_s"))
+            return Scenes(**arrays, history=history, dt_s=dt_s)
+        except (TypeError, ValueError) as e:
+            raise InputError(f"{path}: not a scenes file ({e})") from None
 
 
 def load_scenes(path: str | Path) -> Scenes:

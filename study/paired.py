@@ -55,8 +55,10 @@ class WindowErrors:
 
     @staticmethod
     def load(path: Path) -> "WindowErrors":
-        with np.load(path, allow_pickle=False) as z:
-            return WindowErrors(z["sq_m2"], z["scored"], z["vehicle"], z["frame"], float(z["dt_s"]))
+        from gen.inputs import load_npz
+
+        z = load_npz(path, "a cell's window errors", ("sq_m2", "scored", "vehicle", "frame", "dt_s"))
+        return WindowErrors(z["sq_m2"], z["scored"], z["vehicle"], z["frame"], float(z["dt_s"]))
 
     def per_vehicle(self, order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(sums (V, F) m^2, counts (V, F)) per vehicle of ``order`` (sorted unique keys)."""

@@ -58,3 +58,12 @@ class SerialPool:
 
     map = staticmethod(lambda f, xs: [f(x) for x in xs])
 
+
+
+def tiny_field(path: Path) -> Path:
+    """A readable stand-in for a published field file (a 2 x 2 table of ones, gzipped): enough for
+    the commands' up-front checks, which open every field; the fake scores read none."""
+    import gzip
+
+    path.write_bytes(gzip.compress(b"1 1\n1 1\n", mtime=0))
+    return path

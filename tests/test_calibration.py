@@ -2,6 +2,7 @@
 congestion knob's ends, the calibration records (typed trials and rounds, merging), the search's
 draws, and the shipped calibration: its round log, and the presets installed from it."""
 
+import gzip
 import json
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from gen.macro import Fields, density_by_speed, edie, fields, profile_kmh, speed
 from gen.calibration.install import ROUNDS_FILE
 from gen.calibration.records import Round, Trial, fitted_params, preset_params
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
-from tests.factories import SerialPool, make_table, need_shared
+from tests.factories import SerialPool, make_table, need_shared, tiny_field
 
 
 def two_vehicles():
@@ -334,7 +335,7 @@ def test_validation_within_picks_the_best_candidate_holding_the_section_figures_
 
     monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
     for name in macro_files("i80", "0500-0515"):
-        (tmp_path / name).touch()
+        tiny_field(tmp_path / name)
     how = {"network": 2, "terms": ["macro"], "seeds": [0], "minutes": 15.0}
     trials = [Trial(params={"main_vph": v}, objective=0.1 * v, sim={}, real={}, teleports=0, collisions=0, wall_s=0.0)
               for v in (1, 2, 3)]
@@ -359,7 +360,7 @@ def test_validation_within_picks_the_best_candidate_holding_the_section_figures_
     assert cal.main(argv[:7] + ["3,5"] + argv[8:]) == 0
     assert sorted(calls[6:]) == [(1, 5), (2, 5), (3, 5)]
     # real fields of other contents: nothing is taken, every run is made again
-    (tmp_path / macro_files("i80", "0500-0515")[0]).write_bytes(b"other")
+    (tmp_path / macro_files("i80", "0500-0515")[0]).write_bytes(gzip.compress(b"2 2\n2 2\n", mtime=0))
     assert cal.main(argv[:7] + ["3,5"] + argv[8:]) == 0
     assert len(calls) == 15
     assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--within", "15", "--workers", "1"]) == 2
@@ -383,7 +384,7 @@ def test_validation_takes_a_search_run_only_from_the_current_network(tmp_path, m
 
     monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
     for name in macro_files("i80", "0500-0515"):
-        (tmp_path / name).touch()
+        tiny_field(tmp_path / name)
     out = tmp_path / "c.json"
     for network, made in ((NETWORK_VERSION, [(1, 4)]), (NETWORK_VERSION - 1, [(1, 3), (1, 4)])):
         how = {"network": network, "terms": ["macro"], "seeds": [3], "minutes": 15.0}
@@ -579,7 +580,7 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
     from gen.macro import macro_files
 
     for name in macro_files("us101", "0805-0820") + macro_files("i80", "0400-0415"):
-        (tmp_path / name).touch()  # the fields are looked for up front; the fake score reads none
+        tiny_field(tmp_path / name)  # the fields are looked for up front; the fake score reads none
     out = tmp_path / "c.json"
     start = "main_vph=8800,onramp_vph=250,offramp_share=0.04,bottleneck_speed_mps=13,tau_s=1.45"
     assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "us101:0805-0820", "--search", "random",
@@ -621,7 +622,7 @@ def test_one_fixed_driver_leaves_the_other_drawn(tmp_path, monkeypatch):
     from gen.macro import macro_files
 
     for name in macro_files("i80", "0400-0415"):
-        (tmp_path / name).touch()
+        tiny_field(tmp_path / name)
     out = tmp_path / "c.json"
     for search in ("random", "optuna"):
         assert cal.main(["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0400-0415", "--search", search,
@@ -747,7 +748,7 @@ def test_optuna_round_is_reproducible_and_resumes(tmp_path, monkeypatch, capsys)
     from gen.macro import macro_files
 
     for name in macro_files("i80", "0500-0515"):
-        (tmp_path / name).touch()  # looked for up front; the tiny score reads none
+        tiny_field(tmp_path / name)  # looked for up front; the tiny score reads none
     calls = []
 
     def score(args):
@@ -823,7 +824,7 @@ def test_a_spacing_round_scores_the_spacing_speed_relation_and_draws_the_idm_exp
     monkeypatch.setattr(gen.calibration.runs, "score",
                         recording_score(asked, lambda params: abs(params.get("idm_delta", 4.0) - 1.5)))
     for name in macro_files("i80", "0400-0415"):
-        (tmp_path / name).touch()
+        tiny_field(tmp_path / name)
     out = tmp_path / "c.json"
     argv = ["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0400-0415", "--workers", "1"]
     assert cal.main(argv + ["--spacing", "--trials", "3"]) == 2
@@ -873,7 +874,7 @@ def test_the_driver_stage_on_optuna_starts_from_the_fit_keeps_its_demand_and_res
 
     monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
     for name in macro_files("i80", "0400-0415"):
-        (tmp_path / name).touch()
+        tiny_field(tmp_path / name)
     fit = {"main_vph": 8000.0, "onramp_vph": 700.0, "bottleneck_lanes": 5, "bottleneck_speed_mps": 15.0, "tau_s": 1.2}
     start = {"periods": {"i80:0400-0415": {"best": {"params": fit}, "rounds": []}}}
     argv = ["--macro", str(tmp_path), "--drivers", "--pairs", str(pairs), "--trials", "4", "--batch", "2", "--workers", "1"]
@@ -949,7 +950,7 @@ def test_a_blocks_round_scores_the_time_course_and_its_validation_too(tmp_path, 
     asked = []
     monkeypatch.setattr(gen.calibration.runs, "score", recording_score(asked, lambda params: params["main_vph"] / 1e4))
     for name in macro_files("i80", "0500-0515"):
-        (tmp_path / name).touch()
+        tiny_field(tmp_path / name)
     out = tmp_path / "c.json"
     argv = ["--macro", str(tmp_path), "--out", str(out), "--periods", "i80:0500-0515", "--workers", "1"]
     assert cal.main(argv + ["--blocks", "--trials", "2", "--search", "random", "--refine", "0"]) == 0

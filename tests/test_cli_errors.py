@@ -313,12 +313,13 @@ def test_gen_ngsim_period_counts_kept_rows_and_reruns(work, i80_raw, capsys):
 
 @pytest.fixture
 def macro(work):
-    """A folder with (empty) files of every period's published fields: enough for the up-front checks."""
+    """A folder with tiny readable files (a 2 x 2 table of ones, gzipped) of every period's
+    published fields: enough for the up-front checks, which open each one."""
     d = work / "macro"
     d.mkdir()
     for loc, per in REAL_FILES:
         for name in macro_files(loc, per):
-            (d / name).touch()
+            (d / name).write_bytes(gzip.compress(b"1 1\n1 1\n", mtime=0))
     return d
 
 

@@ -175,7 +175,7 @@ def key_values(text: str, flag: str) -> dict:
 
 def _check_paths(a) -> None:
     """``--out``, ``--macro`` and ``--pairs`` usable, before any run."""
-    from gen.macro import pairs_headways
+    from gen.macro import read_pairs
 
     if a.out is None:
         raise UsageError("--out FILE is required: the results file to write (e.g. runs/calibration/calibrated.json); "
@@ -194,23 +194,13 @@ def _check_paths(a) -> None:
     if not a.macro.is_dir():
         raise UsageError(f"--macro {a.macro}: not a folder")
     if a.pairs is not None:
-        if not a.pairs.is_file():
-            raise UsageError(f"--pairs {a.pairs}: not a file")
-        import pandas as pd
-
-        try:
-            pairs_headways(pd.read_parquet(a.pairs))
-        except (OSError, ValueError, KeyError) as e:
-            raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
+        read_pairs(a.pairs)
 
 
 def _check_macro(macro: Path, periods) -> None:
-    from gen.macro import macro_files
+    from gen.macro import check_fields
 
-    for loc, per in periods:
-        missing = [f for f in macro_files(loc, per) if not (macro / f).is_file()]
-        if missing:
-            raise UsageError(f"--macro {macro}: lacks {', '.join(missing)} ({loc}:{per})")
+    check_fields(macro, periods)  # every field present and readable, before a journal or run
 
 
 def _main(argv: list[str] | None) -> int:

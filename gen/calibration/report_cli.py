@@ -28,7 +28,7 @@ import pandas as pd
 
 from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, real, recorded_periods, seed_list
 from gen.calibration.report import period_run, render, run_periods, write_text
-from gen.macro import REAL_FILES, macro_files, pairs_headways
+from gen.macro import REAL_FILES, check_fields, read_pairs
 from gen.output import check_writable
 from sumo_scenarios.replay import CONTROLS
 
@@ -70,19 +70,10 @@ def _main(argv: list[str] | None) -> int:
     if not a.macro.is_dir():
         raise UsageError(f"--macro {a.macro}: not a folder")
     todo = list(REAL_FILES) if a.periods is None else a.periods
-    for loc, per in todo:
-        missing = [f for f in macro_files(loc, per) if not (a.macro / f).is_file()]
-        if missing:
-            raise UsageError(f"--macro {a.macro}: lacks {', '.join(missing)} ({loc}:{per})")
+    check_fields(a.macro, todo)  # every field present and readable, before any run or write
     pairs = None
     if a.pairs is not None:
-        if not a.pairs.is_file():
-            raise UsageError(f"--pairs {a.pairs}: not a file")
-        try:
-            pairs = pd.read_parquet(a.pairs)
-            pairs_headways(pairs)
-        except (OSError, ValueError, KeyError) as e:
-            raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
+        pairs = read_pairs(a.pairs)
     check_writable(a.out)
     check_writable(a.runs, "--runs")
     jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in a.seeds]
