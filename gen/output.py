@@ -241,20 +241,55 @@ def forget_stale(directory: Path, keep, patterns: tuple[str, ...], tool: str) ->
 
 
 @contextmanager
+def owned_outputs(directory: Path, patterns: tuple[str, ...], tool: str, flag: str = "--out") -> Iterator[None]:
+    """Around a command that writes loose files matching ``patterns`` into ``directory`` (a study's
+    tables, a report's Markdown and figures): before it, every existing match must be one ``tool``
+    recorded (:func:`claim`); after it succeeds, the matches it wrote are recorded (:func:`note`)
+    and the ones it wrote on an earlier run but not now (outputs of earlier settings) are removed
+    (:func:`forget_stale`). What it wrote is told by modification time against a probe file made
+    in ``directory`` at the start (the file system's own clock)."""
+    directory = Path(directory)
+    claim(sorted({p for pat in patterns for p in directory.glob(pat)}), flag, tool)
+    existed = directory.is_dir()
+    t0 = 0  # a directory made by the block holds only what it wrote
+    if existed:
+        fd, probe = tempfile.mkstemp(prefix=".trajadapt-start-", dir=directory)
+        os.close(fd)
+        try:
+            t0 = os.stat(probe).st_mtime_ns
+        finally:
+            os.unlink(probe)
+    try:
+        yield
+    except BaseException:
+        if not existed and directory.is_dir() and not any(directory.iterdir()):
+            directory.rmdir()  # nothing written: no empty --out left behind
+        raise
+    now = sorted({p for pat in patterns for p in directory.glob(pat)
+                  if p.is_file() and not p.is_symlink() and p.stat().st_mtime_ns >= t0})
+    note(now, tool)
+    forget_stale(directory, now, patterns, tool)
+
+
+@contextmanager
 def written_in_order(paths, tool: str) -> Iterator[dict[Path, Path]]:
     """Yield ``{path: temporary name}`` for a set of files to write; once the block succeeds every
     temporary is renamed onto its path and the set recorded (:func:`note`); on failure or Ctrl-C
-    the temporaries are removed and the paths are left as they were."""
+    the temporaries are removed and the paths are left as they were. A path whose temporary the
+    block did not write loses an earlier run's file there (only one the ledger proves ours)."""
     tmps = {Path(p): Path(p).with_name(f".{Path(p).name}.tmp-{os.getpid()}") for p in paths}
     try:
         yield tmps
         for p, t in tmps.items():
-            t.replace(p)
+            if t.is_file():
+                t.replace(p)
+            elif p.is_file() and _ledger(p.parent).get(p.name, {}).get("sha256") == content_hash(p):
+                p.unlink()  # not written this time (nothing to write): an earlier run's would not match the set
     except BaseException:
         for t in tmps.values():
             t.unlink(missing_ok=True)
         raise
-    note(list(tmps), tool)
+    note([p for p in tmps if p.is_file()], tool)
 
 
 def _differences(request: dict, recorded: dict | None) -> list[str]:

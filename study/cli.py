@@ -82,8 +82,30 @@ def _volume(text: str) -> list[float]:
 
 
 def _check_out_dir(out: Path, flag: str = "--out") -> None:
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"{flag} {out}: exists and is not a directory")
+    """``out`` usable as an output directory (absent or a directory, writable), before any work."""
+    from gen.output import check_writable
+
+    check_writable(out, flag)
+
+
+def _check_ngsim(files: list[Path]) -> None:
+    """Every ``--ngsim`` file present and opening as an NGSIM file (decompressed, its format told
+    from its first line), before any simulation or training."""
+    from gen.ngsim_read import NgsimFormatError, detect_format
+
+    for f in files:
+        if not f.exists():
+            raise ValueError(f"--ngsim {f}: no such file")
+        if not f.is_file():
+            raise ValueError(f"--ngsim {f}: not a file")
+        try:
+            detect_format(f)
+        except NgsimFormatError as e:
+            raise ValueError(f"--ngsim: {e}") from None
+
+
+TABLE_FILES = ("tables.md", "tables.json", "*.csv", "*.png")
+"""The loose files a study (and a sweep: ``sweep.md``) writes at the top of its ``--out``."""
 
 
 LIVE_OPTIONS = {
@@ -122,7 +144,9 @@ def live_main(argv: list[str]) -> int:
     add_config_args(p, LiveConfig, LIVE_OPTIONS)
 
     def body() -> int:
+        from gen.output import claim
         from study.live import closed_loop_report, run_live, write_outputs
+        from study.live_output import LIVE_FILES
         from sumo_scenarios.periods import resolve_period
         from sumo_scenarios.sites import get_site
         from model.checkpoint import load_checkpoint
@@ -132,6 +156,7 @@ def live_main(argv: list[str]) -> int:
         if abs(k - round(k)) > 1e-6:
             raise ValueError(f"--predict-every {a.predict_every_s}: must be a multiple of 0.2 s")
         _check_out_dir(a.out)
+        claim([a.out / f for f in LIVE_FILES], "--out", "study live")  # before the checkpoint and the run
         site = get_site(a.location)
         resolve_period(a.location, a.period)
         if a.checkpoint is None:
@@ -186,13 +211,14 @@ def sweep_main(argv: list[str]) -> int:
     add_config_args(p, SweepConfig, SWEEP_OPTIONS)
 
     def body() -> int:
+        from gen.output import owned_outputs
+
         a = p.parse_args(argv)
-        for f in a.ngsim:
-            if not f.is_file():
-                raise ValueError(f"--ngsim {f}: no such file")
+        _check_ngsim(a.ngsim)
         out = a.out or Path("runs") / f"{a.study}-{a.preset}"
         _check_out_dir(out)
-        root = run_sweep(config_from_args(SweepConfig, a, out=out))
+        with owned_outputs(out, ("sweep.md",), "study sweep"):
+            root = run_sweep(config_from_args(SweepConfig, a, out=out))
         print((root / "sweep.md").read_text())
         return 0
 
@@ -210,9 +236,10 @@ def results_main(argv: list[str]) -> int:
     def body() -> int:
         from study.results import write_results
 
+        from gen.output import check_writable
+
         a = p.parse_args(argv)
-        if a.out.exists() and a.out.is_dir():
-            raise ValueError(f"--out {a.out}: is a directory")
+        check_writable(a.out, file=True)
         print(write_results(a.runs, a.out, a.keep))
         return 0
 
@@ -220,20 +247,22 @@ def results_main(argv: list[str]) -> int:
 
 
 def ship_main(argv: list[str]) -> int:
-    """``study ship CELL_DIR --name NAME [--default-for SITE] [--ngsim FILE]``"""
+    """``study ship CELL_DIR --name NAME [--default-for SITE] [--ngsim FILE] [--overwrite]``"""
     p = Parser(prog="study ship", description="a finished study cell as a model shipped in the package (study/models/)")
     p.add_argument("cell", type=Path, help="the cell directory (cells/<setting>/<model>/<name>/)")
     p.add_argument("--name", required=True, help="the shipped model's name (file study/models/NAME.pt)")
     p.add_argument("--default-for", choices=["i80", "us101"], help="make it the model `study live` uses for this site")
     p.add_argument("--ngsim", type=Path, help="real US-101 file(s) whose 7:50-8:05 test block the card scores the shipped weights on")
+    p.add_argument("--overwrite", action="store_true", help="replace a shipped model of this name (its files only where "
+                   "study ship recorded writing them) (default: off, refused)")
 
     def body() -> int:
         from study.shipped import ship
 
         a = p.parse_args(argv)
-        if a.ngsim is not None and not a.ngsim.is_file():
-            raise ValueError(f"--ngsim {a.ngsim}: no such file")
-        print(ship(a.cell, a.name, a.default_for, a.ngsim))
+        if a.ngsim is not None:
+            _check_ngsim([a.ngsim])
+        print(ship(a.cell, a.name, a.default_for, a.ngsim, overwrite=a.overwrite))
         return 0
 
     return guarded("study ship", body, (RuntimeError,))
@@ -257,18 +286,19 @@ def main(argv: list[str] | None = None) -> int:
     add_executor_args(p, 1, "cells")
 
     def body() -> int:
+        from gen.output import owned_outputs
+
         a = p.parse_args(argv)
-        for f in a.ngsim:
-            if not f.exists():
-                raise ValueError(f"--ngsim {f}: no such file")
-            if not f.is_file():
-                raise ValueError(f"--ngsim {f}: not a file")
+        _check_ngsim(a.ngsim)
         if a.volume and a.thin_source:
             raise ValueError("--thin-source: a data-volume run (--volume) has no thinned setting; run them apart")
         out = a.out or Path("runs") / (a.study + ("" if a.preset == "full" else f"-{a.preset}") + ("-volume" if a.volume else ""))
         _check_out_dir(out)
+        if a.cache is not None:
+            _check_out_dir(a.cache, "--cache")
         cfg = config_from_args(StudyConfig, a, out=out)
-        run_study(cfg, progress=not a.no_progress, executor=executor_from_args(a, 1))
+        with owned_outputs(out, TABLE_FILES, "study"):  # a user's tables.md there is refused; old settings' go
+            run_study(cfg, progress=not a.no_progress, executor=executor_from_args(a, 1))
         print((cfg.out / "tables.md").read_text())
         return 0
 

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from gen.output import write_json
+from gen.output import write_json, written_in_order
 from gen.scenes import Scenes, WindowConfig
 from gen.table import FRAME_DT_S
 from model.metrics import MetricsResult
@@ -46,12 +46,20 @@ def summary(res: "LiveResult", extra: dict) -> dict:
             **extra}
 
 
+LIVE_FILES = ("live.json", "overlay.html", "overlay.gif")
+"""What a live run writes into its ``--out`` (recorded in the directory's ledger,
+:func:`gen.output.note`)."""
+
+
 def write_outputs(res: "LiveResult", out: Path, extra: dict) -> None:
-    """``live.json``, ``overlay.html`` and ``overlay.gif`` into ``out``, each atomically."""
+    """``live.json``, ``overlay.html`` and ``overlay.gif`` into ``out``: all three under
+    temporary names first, then renamed (:func:`gen.output.written_in_order`), so an interrupt
+    leaves the earlier set or the new one, never a new ``live.json`` beside an old overlay."""
     from study.overlay import write_gif, write_html
 
     out.mkdir(parents=True, exist_ok=True)
     s = summary(res, extra)
-    write_json(out / "live.json", s)
-    write_html(res.overlay, s, out / "overlay.html")
-    write_gif(res.overlay, out / "overlay.gif")
+    with written_in_order([out / f for f in LIVE_FILES], "study live") as tmp:
+        write_json(tmp[out / "live.json"], s)
+        write_html(res.overlay, s, tmp[out / "overlay.html"])
+        write_gif(res.overlay, tmp[out / "overlay.gif"])

@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.output import write_text_atomic
+from gen.inputs import InputError, read_json
+from gen.output import claim, forget_stale, note, write_text_atomic
 from model import registry
 from model.train import VAL_METRICS
 from study.paired import PairedDifference, paired_by_seed
@@ -36,14 +37,19 @@ def _load(run: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
     f = run / "tables.json"
     if not f.is_file():
         raise ValueError(f"{run}: no tables.json (not a finished study run)")
-    js = json.loads(f.read_text())
+    js = read_json(f, "a study run's tables.json", ("summary",))
     if "cells" not in js:
         raise ValueError(f"{f}: lists no cells (rendered by an older version: rerun the study command to re-render)")
+    if not isinstance(js["cells"], list) or not all(isinstance(c, str) for c in js["cells"]):
+        raise InputError(f"{f}: its cells are not a list of cell directories")
     cells = []
     for rel in js["cells"]:
         d = run / rel
-        r = json.loads((d / "result.json").read_text())
-        cells.append((Cell(**r["cell"]), d, r))
+        r = read_json(d / "result.json", "a study cell's result.json", ("cell",))
+        try:
+            cells.append((Cell(**r["cell"]), d, r))
+        except TypeError as e:
+            raise InputError(f"{d / 'result.json'}: not a study cell's result ({e})") from None
     return js, cells
 
 
@@ -176,9 +182,28 @@ def kept_parts(page: str, names: set[str]) -> tuple[list[str], list[str], list[s
     return kept, goals, [x for n in kept for x in sections[n]]
 
 
+TOOL = "study results"
+
+
+def labels(runs: list[Path]) -> list[str]:
+    """Each run's name on the page (its section, goal lines and figure folder): its folder's name,
+    or where two runs share one, its path (``A/run`` and ``B/run`` stay apart)."""
+    names = [run.name for run in runs]
+    if len(set(names)) == len(names):
+        return names
+    full = [str(run.absolute()) for run in runs]
+    if len(set(full)) < len(full):
+        dup = next(r for r in runs if full.count(str(r.absolute())) > 1)
+        raise ValueError(f"{dup}: given twice")
+    return [str(run).strip("/").replace("/", "-") if names.count(run.name) > 1 else run.name for run in runs]
+
+
 def write_results(runs: list[Path], out: Path, keep: bool = False) -> Path:
     """Write the results page ``out`` (and its figures under ``<out stem>/``) from ``runs``; with
-    ``keep``, the goal lines and sections of the other runs ``out`` holds stay as they are."""
+    ``keep``, the goal lines and sections of the other runs ``out`` holds stay as they are. An
+    existing page (and figure) is replaced only where the tool recorded writing it
+    (:func:`gen.output.claim`): one of a user's is refused before anything is read."""
+    claim([out], "--out", TOOL)
     out.parent.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=".results-", dir=out.parent))
     try:
@@ -188,10 +213,13 @@ def write_results(runs: list[Path], out: Path, keep: bool = False) -> Path:
 
 
 def _write(runs: list[Path], out: Path, keep: bool, scratch: Path) -> Path:
-    loaded = [(run, *rendered(run, scratch / run.name)) for run in runs]
-    names = {run.name for run in runs}
-    kept, kept_goals, kept_sections = (kept_parts(out.read_text(), names) if keep and out.is_file() else ([], [], []))
+    names = labels(runs)
+    loaded = [(run, name, *rendered(run, scratch / str(i))) for i, (run, name) in enumerate(zip(runs, names))]
     fig_dir = out.parent / out.stem
+    figures = {name: sorted(p.name for p in (scratch / str(i)).glob("*.png")) for i, name in enumerate(names)}
+    claim([fig_dir / name / f for name, fs in figures.items() for f in fs], "--out", TOOL)
+    names = set(names)
+    kept, kept_goals, kept_sections = (kept_parts(out.read_text(), names) if keep and out.is_file() else ([], [], []))
     md = ["# Results", "",
           f"Written by `study results {' '.join(str(r) for r in runs)} --out {out}{' --keep' if keep else ''}` from those "
           "runs' cells (their results and per-window errors; tables and figures rendered afresh from them); every number "
@@ -200,29 +228,32 @@ def _write(runs: list[Path], out: Path, keep: bool, scratch: Path) -> Path:
              if kept else "")
           + " Simulated data is marked `sumo (simulated)`, real data `ngsim (real)`.", "", "## Goals, as measured", ""]
     md += kept_goals
-    for run, js, cells in loaded:
-        md += goal_lines(run.name, js, cells)
+    for run, name, js, cells in loaded:
+        md += goal_lines(name, js, cells)
     md.append("")
     md += kept_sections
-    for run, js, cells in loaded:
+    for i, (run, name, js, cells) in enumerate(loaded):
         s = js["summary"]
         hw = s.get("hardware", {})
-        md += [f"## {run.name}", "", f"Command: `{command(s, run)}`", "",
+        md += [f"## {name}", "", f"Command: `{command(s, run)}`", "",
                f"Wall: {s.get('cells_train_wall_s', 0):.0f} s of training summed over {s.get('cells', len(cells))} cells, "
                f"the last invocation {s.get('wall_s', 0):.0f} s; hardware: {hw.get('cpus')} CPUs ({hw.get('machine')}), "
                f"CUDA: {hw.get('cuda')}.", ""]
-        dest = fig_dir / run.name
+        dest = fig_dir / name
         dest.mkdir(parents=True, exist_ok=True)
-        for png in sorted((scratch / run.name).glob("*.png")):
-            shutil.copyfile(png, dest / png.name)
-        body = (scratch / run.name / "tables.md").read_text().splitlines()
+        for png in figures[name]:
+            shutil.copyfile(scratch / str(i) / png, dest / png)
+        note([dest / png for png in figures[name]], TOOL)
+        forget_stale(dest, figures[name], ("*.png",), TOOL)  # the figures of the run's earlier settings
+        body = (scratch / str(i) / "tables.md").read_text().splitlines()
         for line in body[1:]:  # the run's own title is the section heading above
             if line.startswith("#"):
                 line = "#" + line
-            md.append(line.replace("](volume.png)", f"]({out.stem}/{run.name}/volume.png)"))
-        figs = [p.name for p in sorted(dest.glob("*target_test.png"))]
+            md.append(line.replace("](volume.png)", f"]({out.stem}/{name}/volume.png)"))
+        figs = [f for f in figures[name] if f.endswith("target_test.png")]
         if figs:
-            md += ["", "RMSE against horizon, target test:", ""] + [f"![{f}]({out.stem}/{run.name}/{f})" for f in figs]
+            md += ["", "RMSE against horizon, target test:", ""] + [f"![{f}]({out.stem}/{name}/{f})" for f in figs]
         md.append("")
     write_text_atomic(out, "\n".join(md) + "\n")
+    note([out], TOOL)
     return out

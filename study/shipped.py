@@ -22,16 +22,25 @@ import datetime as _dt
 import json
 from pathlib import Path
 
-from gen.output import write_text_atomic
+from gen.inputs import InputError, read_json
+from gen.output import OutputError, claim, written_in_order
 
 MODELS_DIR = Path(__file__).parent / "models"
 INDEX = MODELS_DIR / "index.json"
 MAX_BYTES = 10 * 1024 * 1024
 
 
+TOOL = "study ship"
+
+
 def index(models_dir: Path | None = None) -> dict:
     f = (models_dir or MODELS_DIR) / "index.json"
-    return json.loads(f.read_text()) if f.is_file() else {"models": {}, "defaults": {}}
+    if not f.is_file():
+        return {"models": {}, "defaults": {}}
+    idx = read_json(f, "the shipped models' index", ("models", "defaults"))
+    if not isinstance(idx["models"], dict) or not isinstance(idx["defaults"], dict):
+        raise InputError(f"{f}: not the shipped models' index (models and defaults are not objects)")
+    return idx
 
 
 def default_checkpoint(location: str, models_dir: Path | None = None) -> Path:
@@ -60,8 +69,13 @@ def real_test_figures(ckpt: Path, ngsim: Path) -> dict:
     return evaluate(model, split.test, norm).to_dict()
 
 
-def ship(cell: Path, name: str, default_for: str | None, ngsim: Path | None, models_dir: Path | None = None) -> Path:
-    """Write the shipped model ``name`` from the finished cell directory ``cell``."""
+def ship(cell: Path, name: str, default_for: str | None, ngsim: Path | None, models_dir: Path | None = None,
+         overwrite: bool = False) -> Path:
+    """Write the shipped model ``name`` from the finished cell directory ``cell``: its weights,
+    card and index entry under temporary names first, then renamed together
+    (:func:`gen.output.written_in_order`), so a failure leaves no weights without card or entry. A
+    name already shipped is refused without ``overwrite``; with it, only files ``study ship``
+    recorded writing are replaced (:func:`gen.output.claim`)."""
     models_dir = models_dir or MODELS_DIR
     import torch
 
@@ -72,36 +86,54 @@ def ship(cell: Path, name: str, default_for: str | None, ngsim: Path | None, mod
     res_f = cell / "result.json"
     if not res_f.is_file() or not (cell / "model.pt").is_file():
         raise ValueError(f"{cell}: not a finished study cell (no result.json and model.pt)")
-    result = json.loads(res_f.read_text())
+    out, card_f, index_f = models_dir / f"{name}.pt", models_dir / f"{name}.md", models_dir / "index.json"
+    idx = index(models_dir)
+    if not overwrite and (name in idx["models"] or out.exists() or card_f.exists()):
+        raise ValueError(f"--name {name}: a model of this name is shipped already ({out}); pass --overwrite to replace it")
+    if overwrite:
+        claim([out, card_f], "--name", TOOL)
+    try:
+        claim([index_f], "--name", TOOL)
+    except OutputError:
+        raise OutputError(f"{index_f}: was not written by {TOOL} (or has changed since); it is never replaced: "
+                          f"restore it (git checkout) or move it away") from None
+    result = read_json(res_f, "a study cell's result.json", ("cell", "source_test", "target_test"))
+    cell_rec = result["cell"]
+    if not isinstance(cell_rec, dict) or not {"setting", "labelled", "seed"} <= set(cell_rec):
+        raise InputError(f"{res_f}: not a study cell's result (its cell lacks setting, labelled or seed)")
+    if len(cell.absolute().parents) < 4:
+        raise ValueError(f"{cell}: not a cell directory of a study run (<run>/cells/<setting>/<model>/<cell>)")
+    run = cell.parents[3] if len(cell.parents) > 3 else cell.absolute().parents[3]
     ck = Checkpoint.load(cell / "model.pt")
     weights = {k: (v.to(torch.bfloat16) if v.is_floating_point() else v) for k, v in ck.state_dict.items()}
     small = dataclasses.replace(ck, state_dict=weights, last_state=None, optimizer=None,
                                 train_state={"epoch": ck.train_state.get("epoch"), "best_val": ck.train_state.get("best_val")},
                                 done=True)
     models_dir.mkdir(parents=True, exist_ok=True)
-    out = models_dir / f"{name}.pt"
-    small.save(out)
-    size = out.stat().st_size
-    if size > MAX_BYTES:
-        out.unlink()
-        raise ValueError(f"{cell}: the shipped file would be {size / 2**20:.1f} MB, over 10 MB")
-    run = cell.parents[3]
-    tables = json.loads((run / "tables.json").read_text()) if (run / "tables.json").is_file() else {}
+    tables = read_json(run / "tables.json", "a study run's tables.json", ("summary",)) if (run / "tables.json").is_file() else {}
     from study.results import command
 
-    card = {"name": name, "model": ck.model, "config": ck.config, "params": int(sum(v.numel() for v in weights.values())),
-            "bytes": out.stat().st_size, "cell": result["cell"], "data": ck.data,
-            "command": command(tables["summary"], run) if tables else None,
-            "test": {"source_test": result["source_test"], "target_test": result["target_test"]},
-            "date": _dt.date.today().isoformat()}
-    if ngsim is not None:
-        card["real_test_block"] = {"file": ngsim.name, **real_test_figures(out, ngsim)}
-    idx = index(models_dir)
-    idx["models"][name] = card
-    if default_for:
-        idx["defaults"][default_for] = name
-    write_text_atomic(models_dir / f"{name}.md", model_card(card))
-    write_text_atomic(models_dir / "index.json", json.dumps(idx, indent=2, sort_keys=True) + "\n")
+    with written_in_order([out, card_f, index_f], TOOL) as tmp:
+        small.save(tmp[out])
+        size = tmp[out].stat().st_size
+        if size > MAX_BYTES:
+            raise ValueError(f"{cell}: the shipped file would be {size / 2**20:.1f} MB, over 10 MB")
+        card = {"name": name, "model": ck.model, "config": ck.config, "params": int(sum(v.numel() for v in weights.values())),
+                "bytes": size, "cell": cell_rec, "data": ck.data,
+                "command": command(tables["summary"], run) if tables else None,
+                "test": {"source_test": result["source_test"], "target_test": result["target_test"]},
+                "date": _dt.date.today().isoformat()}
+        if ngsim is not None:
+            card["real_test_block"] = {"file": ngsim.name, **real_test_figures(tmp[out], ngsim)}
+        idx["models"][name] = card
+        if default_for:
+            idx["defaults"][default_for] = name
+        try:
+            text = model_card(card)
+        except (KeyError, TypeError) as e:
+            raise InputError(f"{res_f}: not a study cell's result (its test figures lack {e})") from None
+        tmp[card_f].write_text(text)
+        tmp[index_f].write_text(json.dumps(idx, indent=2, sort_keys=True) + "\n")
     return out
 
 

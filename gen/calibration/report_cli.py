@@ -29,8 +29,13 @@ import pandas as pd
 from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, real, recorded_periods, seed_list
 from gen.calibration.report import period_run, render, run_periods, write_text
 from gen.macro import REAL_FILES, check_fields, read_pairs
-from gen.output import check_writable
+from gen.output import check_writable, owned_outputs
 from sumo_scenarios.replay import CONTROLS
+
+
+REPORT_FILES = ("calibration.md", "*.png")
+"""What the report writes into ``--out``: recorded there, and only those replaced
+(:func:`gen.output.owned_outputs`)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -86,13 +91,13 @@ def _main(argv: list[str] | None) -> int:
         spec = period_run(*j)
         spec.validate()
         preflight(spec, "--runs")
-    a.out.mkdir(parents=True, exist_ok=True)
-    by_period: dict[tuple[str, str], list[str]] = {}
-    replays: dict[tuple[str, str], list[str]] = {}
-    for j, path in zip(jobs, run_periods(jobs, a.workers)):
-        (replays if len(j) > 7 else by_period).setdefault((j[0], j[1]), []).append(path)
-    text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None, a.replay_control)
-    write_text(a.out / "calibration.md", text)
+    with owned_outputs(a.out, REPORT_FILES, "calibration-report"):  # a user's calibration.md is refused up front
+        by_period: dict[tuple[str, str], list[str]] = {}
+        replays: dict[tuple[str, str], list[str]] = {}
+        for j, path in zip(jobs, run_periods(jobs, a.workers)):
+            (replays if len(j) > 7 else by_period).setdefault((j[0], j[1]), []).append(path)
+        text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None, a.replay_control)
+        write_text(a.out / "calibration.md", text)
     print(text)
     return 0
 
