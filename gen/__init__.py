@@ -3,7 +3,11 @@
 Second stage of ``sumo_scenarios -> gen -> model -> study``.
 """
 
-from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes
-from gen.table import COLUMNS, conform
+from gen.startup import quiet_start
+
+quiet_start()  # before the heavy imports below: a Ctrl-C during them is one line, not a traceback
+
+from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes  # noqa: E402
+from gen.table import COLUMNS, conform  # noqa: E402
 
 __all__ = ["COLUMNS", "Scenes", "WindowConfig", "conform", "extract_scenes", "load_scenes"]

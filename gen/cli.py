@@ -31,7 +31,7 @@ from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, 
 from gen.executor import add_executor_args, executor_from_args, map_units
 from gen.output import clean_stale
 from gen.scenes import WindowConfig
-from gen.simulate import RunSpec, preflight, replay_suffix, run_one
+from gen.simulate import MAX_REPLICATIONS, RunSpec, preflight, replay_suffix, run_one
 from sumo_scenarios.periods import congestion_settings, resolve_period
 from sumo_scenarios.replay import CONTROLS
 from sumo_scenarios.sites import SITES, get_site
@@ -50,8 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup-s", type=real(0, MAX_SIM_S), default=None, metavar="SECONDS",
                    help="simulated seconds before recording, 0 to 86400 (default: the period's, 300)")
     p.add_argument("--seed", type=seed, default=0, help=f"first SUMO seed, 0 to {SEED_MAX} (default %(default)s)")
-    p.add_argument("--replications", type=integer(1), default=1, metavar="R",
-                   help="independent runs with seeds seed..seed+R-1 (default %(default)s)")
+    p.add_argument("--replications", type=integer(1, MAX_REPLICATIONS), default=1, metavar="R",
+                   help=f"independent runs with seeds seed..seed+R-1, 1 to {MAX_REPLICATIONS} (default %(default)s)")
     add_executor_args(p, 1, "replications")
     p.add_argument("--ngsim-txt", action="store_true",
                    help="also write trajectories.txt in NGSIM's raw 18-column format, feet (default: off)")

@@ -321,7 +321,7 @@ def _periods(df: pd.DataFrame, location: str, name: str, header_lines: int, peri
             i = int(np.flatnonzero(inv == j)[0])
             raise NgsimFormatError(
                 f"{name}: line {i + 1 + header_lines}, column 'Global_Time': period cannot be told "
-                f"(Global_Time - 100*Frame_ID = {c} starts at no NGSIM period of {location}); pass --period"
+                f"(Global_Time - 100*Frame_ID = {c} starts at no NGSIM period of {location}: Global_Time is not in ms since 1970, or the file is not a recorded period's)"
             )
         per_const.append(p)
     names = sorted(set(per_const))

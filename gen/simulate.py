@@ -29,6 +29,28 @@ from sumo_scenarios.periods import congestion_settings, resolve_period
 from sumo_scenarios.sites import get_site
 
 
+MAX_REPLICATIONS = 10_000
+"""Most runs one ``gen-scenes`` call makes (``--replications``): each is a directory of its own."""
+
+ROW_BYTES = 600
+"""Peak memory per recorded row (vehicle and 0.1 s frame) while a run records and windows it, bytes:
+the recorder's output, the canonical table and the scenes cut from it (measured: about 560, the
+peak resident memory of a 6-minute I-80 run less a 1-minute one, over the rows between them)."""
+
+JAM_SPACING_M = 7.0
+"""Front-to-front spacing of a standing queue, m: the most vehicles a lane of the section holds."""
+
+
+def memory_bytes() -> int | None:
+    """This machine's physical memory, bytes (None where it cannot be told)."""
+    import os
+
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """One simulated run."""
@@ -100,11 +122,30 @@ class RunSpec:
             self._validate_replay()
         elif self.replay_control is not None:
             raise ValueError("--replay-control: is read only with --replay")
+        self._validate_size()
         span_s = self.window.history_s + self.window.future_s
         if self.minutes * 60 < span_s:
             raise ValueError(f"--minutes {self.minutes:g}: {self.minutes * 60:g} s of recording is shorter than one scene "
                              f"window ({self.window.history_s:g} s history + {self.window.future_s:g} s future): "
                              f"no scene could be cut; give at least --minutes {math.ceil(span_s / 60 * 1000) / 1000:g}")
+
+    def recording_bytes(self) -> float:
+        """The most memory the run's recording can take: ``--minutes`` times the vehicles the
+        section holds when jammed (every lane full at :data:`JAM_SPACING_M`), at 10 Hz, times
+        :data:`ROW_BYTES`."""
+        site = get_site(self.location)
+        lanes = max(len(seg.lanes) for seg in site.segments)
+        vehicles = lanes * site.section_length_m / JAM_SPACING_M
+        return self.minutes * 600 * vehicles * ROW_BYTES
+
+    def _validate_size(self) -> None:
+        mem = memory_bytes()
+        need = self.recording_bytes()
+        if mem is not None and need > mem:
+            most = self.minutes * mem / need
+            raise ValueError(f"--minutes {self.minutes:g}: a jammed section recorded that long may take "
+                             f"{need / 2**30:.0f} GiB, more than this machine's {mem / 2**30:.0f} GiB; "
+                             f"record at most --minutes {math.floor(most):g} per run (use --replications for more)")
 
     def _validate_replay(self) -> None:
         from gen.macro import macro_files
