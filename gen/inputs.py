@@ -21,7 +21,7 @@ if TYPE_CHECKING:
     import pandas as pd
 
 DAMAGE = (OSError, EOFError, ValueError, KeyError, IndexError, TypeError, UnicodeDecodeError, zipfile.BadZipFile,
-          zlib.error, OverflowError)
+          zlib.error, OverflowError, NotImplementedError, RuntimeError)
 """What reading a damaged file raises from the libraries underneath (gzip, zipfile, numpy, pyarrow)."""
 
 

@@ -23,6 +23,7 @@ import dataclasses
 import gzip
 import io
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -75,7 +76,7 @@ def _open_text(path: Path) -> tuple[str, bytes]:
     if data[:2] == b"\x1f\x8b":
         try:
             data = gzip.decompress(data)
-        except (OSError, EOFError) as e:
+        except (OSError, EOFError, zlib.error) as e:
             raise NgsimFormatError(f"{path}: truncated or corrupt gzip file ({e})") from None
     elif data[:4] == b"PK\x03\x04":
         try:
@@ -91,6 +92,11 @@ def _open_text(path: Path) -> tuple[str, bytes]:
         raise NgsimFormatError(f"{name}: empty file")
     if b"\x00" in data[:65536]:
         raise NgsimFormatError(f"{name}: a binary file, not NGSIM text (raw .txt, CSV export or metric subset)")
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = data[:e.start].count(b"\n") + 1
+        raise NgsimFormatError(f"{name}: line {line}: not text (byte {e.start} is not UTF-8): a damaged file?") from None
     return name, data
 
 
@@ -547,11 +553,12 @@ def read_ngsim(paths, location: str | None = None, period: str | None = None) ->
         total.lanes_from_local_x |= s.lanes_from_local_x
         for k, v in s.periods.items():
             total.periods[k] = total.periods.get(k, 0) + v
-    table = conform(pd.concat(tables, ignore_index=True))
+    table = pd.concat(tables, ignore_index=True)  # the files' rows in turn: ``src`` below follows them
     if len(tables) > 1:
         src = np.repeat(np.arange(len(tables)), [len(t) for t in tables])
         table, dropped = _drop_cross_file_duplicates(table, src, total.files)
         total.duplicates_dropped += dropped
+    table = conform(table)
     total.rows_kept = len(table)
     total.vehicles = int(table.groupby(["location", "period"], observed=True)["vehicle_id"].nunique().sum())
     return table, total

@@ -101,16 +101,17 @@ def ship(cell: Path, name: str, default_for: str | None, ngsim: Path | None, mod
     cell_rec = result["cell"]
     if not isinstance(cell_rec, dict) or not {"setting", "labelled", "seed"} <= set(cell_rec):
         raise InputError(f"{res_f}: not a study cell's result (its cell lacks setting, labelled or seed)")
-    if len(cell.absolute().parents) < 4:
-        raise ValueError(f"{cell}: not a cell directory of a study run (<run>/cells/<setting>/<model>/<cell>)")
-    run = cell.parents[3] if len(cell.parents) > 3 else cell.absolute().parents[3]
+    up = cell.absolute().parents
+    # <run>/cells/<setting>/<model>/<cell>: the run's command goes on the card; a cell elsewhere has none
+    run = (cell.parents[3] if len(cell.parents) > 3 else up[3]) if len(up) > 3 and up[2].name == "cells" else None
     ck = Checkpoint.load(cell / "model.pt")
     weights = {k: (v.to(torch.bfloat16) if v.is_floating_point() else v) for k, v in ck.state_dict.items()}
     small = dataclasses.replace(ck, state_dict=weights, last_state=None, optimizer=None,
                                 train_state={"epoch": ck.train_state.get("epoch"), "best_val": ck.train_state.get("best_val")},
                                 done=True)
     models_dir.mkdir(parents=True, exist_ok=True)
-    tables = read_json(run / "tables.json", "a study run's tables.json", ("summary",)) if (run / "tables.json").is_file() else {}
+    tables = (read_json(run / "tables.json", "a study run's tables.json", ("summary",))
+              if run is not None and (run / "tables.json").is_file() else {})
     from study.results import command
 
     with written_in_order([out, card_f, index_f], TOOL) as tmp:
