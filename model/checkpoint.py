@@ -81,7 +81,7 @@ class Checkpoint:
         write never leaves a truncated checkpoint under the real name."""
         path = Path(path)
         tmp = path.with_name(path.name + ".tmp")
-        torch.save(self.to_dict(), tmp)
+        torch.save(_canonical(self.to_dict()), tmp)
         tmp.replace(path)
 
     @staticmethod
@@ -135,6 +135,22 @@ class Checkpoint:
 
 def _inconsistent(path: Path | None, e: Exception) -> CheckpointError:
     return CheckpointError(f"checkpoint {path}: inconsistent contents ({type(e).__name__}: {str(e)[:200]})")
+
+
+def _canonical(obj, seen: dict | None = None):
+    """``obj`` rebuilt so that its pickle depends on its values alone: the pickler writes an object
+    met twice as a reference, so a value shared in memory (an epoch's validation figure that is
+    also the best one) would give other bytes than the same values read back from a file (a
+    resumed run). Equal strings, floats and ints become one object each; tensors are kept."""
+    seen = {} if seen is None else seen
+    if isinstance(obj, dict):
+        return {_canonical(k, seen): _canonical(v, seen) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        out = [_canonical(v, seen) for v in obj]
+        return out if isinstance(obj, list) else tuple(out)
+    if type(obj) in (str, float, int):
+        return seen.setdefault((type(obj), repr(obj)), obj)
+    return obj
 
 
 def load_checkpoint(path: str | Path, device: str = "auto") -> tuple[Predictor, Normalizer, Checkpoint]:

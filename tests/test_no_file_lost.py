@@ -461,3 +461,28 @@ def test_ctrl_c_while_a_command_starts_is_one_line(tmp_path):
                        env={"PYTHONPATH": str(Path(__file__).parents[1]), "PATH": "/usr/bin:/bin"})
     assert r.returncode == 130 and "Traceback" not in r.stderr
     assert r.stderr.strip() == "gen-scenes: interrupted while starting; nothing was written"
+
+
+def test_a_checkpoint_read_back_saves_to_the_same_bytes(tmp_path):
+    """Reproduction 10: a resumed cell's model.pt held other bytes than an unbroken one's though
+    its values were equal: the pickle wrote values shared in memory (the best validation figure,
+    also in the epoch log) as references, and the same values read back from the file apart."""
+    import dataclasses
+
+    import torch
+
+    from model.checkpoint import Checkpoint
+
+    ck = Checkpoint.load(Path(__file__).parents[1] / "study" / "models" / "i80-lstm.pt")
+    best = 0.123456789
+    log = [{"epoch": 1, "val_rmse_average_m": best, "note": "x" * 3}, {"epoch": 2, "val_rmse_average_m": 0.2}]
+    shared = dataclasses.replace(ck, train_state={"epoch": 2, "best_val": best, "log": log, "done": False},
+                                 last_state={k: v.clone() for k, v in ck.state_dict.items()})
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    shared.save(tmp_path / "a" / "model.pt")
+    back = Checkpoint.load(tmp_path / "a" / "model.pt")  # the values as a resumed run holds them: none shared
+    assert back.train_state == shared.train_state
+    dataclasses.replace(back, last_state={k: v.clone() for k, v in back.state_dict.items()}).save(tmp_path / "b" / "model.pt")
+    assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
+    assert torch.load(tmp_path / "b" / "model.pt", weights_only=True)["train_state"]["best_val"] == best
