@@ -23,7 +23,7 @@ from gen.macro import REAL_FILES, macro_files, read_pairs
 from gen.ngsim_cli import main as ngsim_main
 from gen.ngsim_read import NgsimFormatError, read_ngsim
 from gen.ngsim_write import write_raw
-from gen.output import LEDGER, OutputError, claim, file_record, is_complete, note, owned_outputs
+from gen.output import LEDGER, OutputError, claim, file_record, is_complete, owned_outputs
 from study.cli import main as study_main
 from tests.factories import make_table, tiny_field
 from tests.test_ngsim import three_period_table

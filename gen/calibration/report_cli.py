@@ -24,7 +24,6 @@ import argparse
 import sys
 from pathlib import Path
 
-import pandas as pd
 
 from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, real, recorded_periods, seed_list
 from gen.calibration.report import period_run, render, run_periods, write_text
