@@ -486,3 +486,25 @@ def test_a_checkpoint_read_back_saves_to_the_same_bytes(tmp_path):
     dataclasses.replace(back, last_state={k: v.clone() for k, v in back.state_dict.items()}).save(tmp_path / "b" / "model.pt")
     assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
     assert torch.load(tmp_path / "b" / "model.pt", weights_only=True)["train_state"]["best_val"] == best
+
+
+def test_a_set_written_in_order_is_all_old_or_all_new(tmp_path):
+    """Reproductions 5 and 6: an interrupt while ``study live`` (or ``study ship``) writes its set
+    leaves the earlier set as it was and no temporary behind; on success all are new and recorded."""
+    from gen.output import written_in_order
+
+    names = [tmp_path / n for n in ("live.json", "overlay.html", "overlay.gif")]
+    with written_in_order(names, "study live") as tmp:
+        for p in names:
+            tmp[p].write_text("old " + p.name)
+    with pytest.raises(KeyboardInterrupt):
+        with written_in_order(names, "study live") as tmp:
+            tmp[names[0]].write_text("new")
+            raise KeyboardInterrupt
+    assert [p.read_text() for p in names] == ["old " + p.name for p in names]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([LEDGER] + [p.name for p in names])
+    with written_in_order(names, "study live") as tmp:
+        for p in names:
+            tmp[p].write_text("new")
+    assert all(p.read_text() == "new" for p in names)
+    claim(names, "--out", "study live")  # all recorded: replaceable
