@@ -114,3 +114,11 @@ def lateral_offsets_m(centres: dict[str, np.ndarray], names: list[str]) -> np.nd
         d = np.sqrt(((ref[:, None, :] - other[None, :, :]) ** 2).sum(-1)).min(axis=1)
         offs.append(np.median(d) * FT_M)
     return np.asarray(offs)
+
+def tiny_field(path: Path) -> Path:
+    """A readable stand-in for a published field file (a 2 x 2 table of ones, gzipped): enough for
+    the commands' up-front checks, which open every field; the fake scores read none."""
+    import gzip
+
+    path.write_bytes(gzip.compress(b"1 1\n1 1\n", mtime=0))
+    return path

@@ -25,14 +25,18 @@ import argparse
 import sys
 from pathlib import Path
 
-import pandas as pd
 
 from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, metric_subset, real, recorded_periods, seed_list
 from gen.calibration.behaviour_report import behaviour_section
 from gen.calibration.report import period_run, render, run_periods, write_text
-from gen.macro import REAL_FILES, macro_files, pairs_headways
-from gen.output import check_writable
+from gen.macro import REAL_FILES, check_fields, read_pairs
+from gen.output import check_writable, owned_outputs
 from sumo_scenarios.replay import CONTROLS
+
+
+REPORT_FILES = ("calibration.md", "*.png")
+"""What the report writes into ``--out``: recorded there, and only those replaced
+(:func:`gen.output.owned_outputs`)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -75,19 +79,10 @@ def _main(argv: list[str] | None) -> int:
     if not a.macro.is_dir():
         raise UsageError(f"--macro {a.macro}: not a folder")
     todo = list(REAL_FILES) if a.periods is None else a.periods
-    for loc, per in todo:
-        missing = [f for f in macro_files(loc, per) if not (a.macro / f).is_file()]
-        if missing:
-            raise UsageError(f"--macro {a.macro}: lacks {', '.join(missing)} ({loc}:{per})")
+    check_fields(a.macro, todo)  # every field present and readable, before any run or write
     pairs = None
     if a.pairs is not None:
-        if not a.pairs.is_file():
-            raise UsageError(f"--pairs {a.pairs}: not a file")
-        try:
-            pairs = pd.read_parquet(a.pairs)
-            pairs_headways(pairs)
-        except (OSError, ValueError, KeyError) as e:
-            raise UsageError(f"--pairs {a.pairs}: not a car-following pairs parquet ({type(e).__name__}: {e})") from None
+        pairs = read_pairs(a.pairs)
     check_writable(a.out)
     check_writable(a.runs, "--runs")
     jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in a.seeds]
@@ -100,14 +95,14 @@ def _main(argv: list[str] | None) -> int:
         spec = period_run(*j)
         spec.validate()
         preflight(spec, "--runs")
-    a.out.mkdir(parents=True, exist_ok=True)
-    by_period: dict[tuple[str, str], list[str]] = {}
-    replays: dict[tuple[str, str], list[str]] = {}
-    for j, path in zip(jobs, run_periods(jobs, a.workers)):
-        (replays if len(j) > 7 else by_period).setdefault((j[0], j[1]), []).append(path)
-    text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None, a.replay_control)
-    text += "".join(line + "\n" for line in behaviour_section(todo, by_period, a.pairs, a.subset, a.out))
-    write_text(a.out / "calibration.md", text)
+    with owned_outputs(a.out, REPORT_FILES, "calibration-report"):  # a user's calibration.md is refused up front
+        by_period: dict[tuple[str, str], list[str]] = {}
+        replays: dict[tuple[str, str], list[str]] = {}
+        for j, path in zip(jobs, run_periods(jobs, a.workers)):
+            (replays if len(j) > 7 else by_period).setdefault((j[0], j[1]), []).append(path)
+        text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None, a.replay_control)
+        text += "".join(line + "\n" for line in behaviour_section(todo, by_period, a.pairs, a.subset, a.out))
+        write_text(a.out / "calibration.md", text)
     print(text)
     return 0
 
