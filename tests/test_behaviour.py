@@ -193,7 +193,7 @@ BEHAVIOUR = {"awareness": 0.3, "error_noise": 0.4, "error_time_scale": 20.0, "lc
 def test_behaviour_settings_reach_the_vtypes_sumo_runs(tmp_path):
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import with_params
-    from sumo_scenarios.sites import tiny_site
+    from tests.factories import tiny_site
 
     s = with_params(tiny_settings(), BEHAVIOUR)
     sc = build_scenario(tiny_site(section_m=300.0), s, seed=3, minutes=0.5, directory=tmp_path)
@@ -220,7 +220,7 @@ def test_the_sublane_model_replaces_the_lane_change_duration(tmp_path):
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import with_params
-    from sumo_scenarios.sites import tiny_site
+    from tests.factories import tiny_site
 
     s = with_params(tiny_settings(main_vph=3000.0), {"lateral_resolution_m": 0.9, "lc_sigma": 0.3})
     sc = build_scenario(tiny_site(section_m=300.0), s, seed=3, minutes=0.5, directory=tmp_path)
@@ -239,7 +239,7 @@ def test_driver_state_moves_the_run_and_defaults_keep_the_key(tmp_path):
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import with_params
-    from sumo_scenarios.sites import tiny_site
+    from tests.factories import tiny_site
 
     base = tiny_settings(main_vph=3000.0, bottleneck_lanes=1, bottleneck_speed_mps=8.0)
     assert with_params(base, {}).to_dict() == base.to_dict()
@@ -280,7 +280,7 @@ def test_the_same_seed_gives_the_same_run_with_perception_errors(tmp_path):
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import with_params
-    from sumo_scenarios.sites import tiny_site
+    from tests.factories import tiny_site
 
     s = with_params(tiny_settings(main_vph=3000.0, bottleneck_lanes=1, bottleneck_speed_mps=8.0),
                     {"awareness": 0.2, "lc_assertive": 3.0, "lc_speed_gain_right": 1.0})
