@@ -19,7 +19,18 @@ class Prediction:
     :meth:`Predictor.egos`; normalised ego-relative units (as ``batch.fut``)."""
     domain_logit: torch.Tensor | None = None
     """(B,) domain classifier logits (target = 1) of each scene's ego trajectory, for
-    domain-adversarial models."""
+    domain-adversarial models; (B, H) one per history frame where the classifier reads every
+    frame's latent (then ``domain_mask`` says which frames were observed)."""
+    domain_mask: torch.Tensor | None = None
+    """(B, H) bool: the observed frames of per-frame ``domain_logit``; None for per-trajectory logits."""
+
+    def trajectory_logit(self) -> torch.Tensor | None:
+        """(B,) one domain logit per ego trajectory: ``domain_logit`` itself, or the mean of its
+        per-frame logits over the observed frames."""
+        if self.domain_logit is None or self.domain_mask is None:
+            return self.domain_logit
+        w = self.domain_mask.to(self.domain_logit.dtype)  # (B, H)
+        return (self.domain_logit * w).sum(1) / w.sum(1).clamp(min=1.0)
 
 
 class Predictor(nn.Module):
@@ -43,7 +54,17 @@ class Predictor(nn.Module):
         if not self.interacts:
             batch = batch.first_agent()
         out = self(batch, teacher_forcing=teacher_forcing, grl_lambda=grl_lambda)
-        return Prediction(out.pred[:, 0], out.domain_logit)
+        return Prediction(out.pred[:, 0], out.domain_logit, out.domain_mask)
+
+    def domain_parameters(self) -> list[nn.Parameter]:
+        """The domain classifier's parameters (none for a model without one): the trainer clips
+        their gradient apart from the predictor's."""
+        return []
+
+    def ego_latent(self, batch: Batch) -> torch.Tensor | None:
+        """(B, d) the vector summarising each ego's observed history that the model predicts from,
+        for the domain probe (:mod:`study.probe`); None for a model without one."""
+        return None
 
     def predict_egos(self, batch: Batch) -> torch.Tensor:
         """(B, F, 2) the egos' predictions at inference (:meth:`egos`)."""

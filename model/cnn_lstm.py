@@ -82,6 +82,13 @@ class CNNLSTM(Predictor):
         _, (h, _) = self.enc(torch.relu(self.embed(x)))
         return unpack_agents(h[-1], am)
 
+    def ego_latent(self, batch: Batch) -> torch.Tensor:
+        """(B, soc + 32) the egos' decoder context (social convolution and own encoding), for the
+        domain probe."""
+        enc = self.encode(batch)  # (B, N, C)
+        s = self.pool(torch.relu(self.conv2(torch.relu(self.conv1(self.social_grid(enc, batch)[:, 0]))))).flatten(1)
+        return torch.cat([s, torch.relu(self.dyn(enc[:, 0]))], -1)
+
     def decode(self, grid: torch.Tensor, enc: torch.Tensor, prev: torch.Tensor, vel: torch.Tensor,
                fut: torch.Tensor | None, ratio: torch.Tensor) -> torch.Tensor:
         """Social convolution of each predicted vehicle's grid (M, C, 13, 3) and its own encoding

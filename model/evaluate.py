@@ -52,8 +52,26 @@ def domain_accuracy(model, scenes: Scenes, domain: np.ndarray, norm: Normalizer,
     for idx in index_batches(len(scenes), batch_size):
         b = make_batch(scenes.subset(idx), norm, domain[idx]).to(device)
         out = model.egos(b)
-        acc.update(out.domain_logit.float().cpu().numpy(), b.domain.cpu().numpy())
+        acc.update(out.trajectory_logit().float().cpu().numpy(), b.domain.cpu().numpy())
     return acc.compute()
+
+
+@torch.no_grad()
+def domain_logits(model, scenes: Scenes, norm: Normalizer, batch_size: int = 256) -> np.ndarray:
+    """(S,) an adversarial model's per-trajectory domain logits of the egos of ``scenes``."""
+    device = next(model.parameters()).device
+    model.eval()
+    out = [model.egos(make_batch(scenes.subset(idx), norm).to(device)).trajectory_logit().float().cpu().numpy()
+           for idx in index_batches(len(scenes), batch_size)]
+    return np.concatenate(out) if out else np.zeros(0, np.float32)
+
+
+def domain_auc(model, scenes: Scenes, domain: np.ndarray, norm: Normalizer, batch_size: int = 256) -> float:
+    """Area under the ROC curve of an adversarial model's own domain classifier on the egos of
+    ``scenes`` (``domain`` (S,) 0 source / 1 target): threshold-free, unlike the balanced accuracy."""
+    from model.metrics import roc_auc
+
+    return roc_auc(domain_logits(model, scenes, norm, batch_size), domain)
 
 
 def ego_errors(model, scenes: Scenes, norm: Normalizer, batch_size: int = 256) -> tuple[np.ndarray, np.ndarray]:

@@ -27,7 +27,7 @@ from torch import nn
 from model.base import N_FEATURES, Prediction, agent_inputs, metres
 from model.batch import Batch
 from model.layers import DomainClassifier, GraphConv, adjacency, grad_reverse, pack_agents, unpack_agents
-from model.transformer import TransformerCore
+from model.transformer import TransformerCore, trajectory_latent
 
 
 @dataclass
@@ -60,6 +60,11 @@ class GCNTransformerConfig:
     """Add the gradient-reversal domain classifier on the encoder latent."""
     disc_hidden: int = 128
     """Hidden size of the domain classifier MLP."""
+    domain_align: str = "mean"
+    """What the domain classifier reads: ``mean`` (the encoder latent's mean over the observed
+    history frames, one classification per trajectory, as in the paper) or ``frames`` (every
+    observed frame's latent classified on its own, the BCE averaged over a trajectory's frames:
+    the decoder attends to all of them, so all are aligned)."""
 
 
 class GCNTransformer(TransformerCore):
@@ -68,7 +73,9 @@ class GCNTransformer(TransformerCore):
     interacts = True  # through the GCN; time is modelled per vehicle
 
     def __init__(self, cfg: GCNTransformerConfig = GCNTransformerConfig(), future: int = 25):
-        super().__init__(cfg, future)  # gc1, gc2, skip, core, disc, in this order
+        if cfg.domain_align not in DOMAIN_ALIGN:
+            raise ValueError(f"unknown domain_align {cfg.domain_align!r}; choose one of {', '.join(DOMAIN_ALIGN)}")
+        super().__init__(cfg, future)  # gc1, gc2, skip, core, then disc from its own generator
         self.adversarial = cfg.adversarial
 
     def add_embedding(self, cfg: GCNTransformerConfig) -> None:
@@ -93,32 +100,42 @@ class GCNTransformer(TransformerCore):
         embeddings feed the ego's), the second only on the ego's row of the graph, and the
         Transformer, which attends along time within a vehicle, on the ego's tokens alone - a
         scene of N agents costs one vehicle's Transformer pass instead of N."""
+        ego = batch.first_agent()
+        y, mem = self.encode_decode(ego, teacher_forcing, tokens=self.ego_tokens(batch))  # (E, F, 2), (E, H, d)
+        pred = unpack_agents(y, ego.agent_mask)[:, 0]  # (B, F, 2)
+        if self.disc is None:
+            return Prediction(pred)
+        mem = unpack_agents(mem, ego.agent_mask)[:, 0]  # (B, H, d)
+        return Prediction(pred, *self._classify(mem, ego.hist_mask[:, 0], grl_lambda))
+
+    def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
+        am = batch.agent_mask
+        y, mem = self.encode_decode(batch, teacher_forcing)  # mem (M, H, d): the encoder latent
+        if self.disc is None:
+            return Prediction(unpack_agents(y, am))
+        ego_mem = unpack_agents(mem, am)[:, 0]  # (B, H, d): the ego's trajectory, as in :meth:`egos`
+        return Prediction(unpack_agents(y, am), *self._classify(ego_mem, batch.hist_mask[:, 0], grl_lambda))
+
+    def _classify(self, mem: torch.Tensor, hist_mask: torch.Tensor, grl_lambda: float):
+        """(logits, frame mask or None) of the egos' encoder latents ``mem`` (B, H, d) with their
+        observed frames ``hist_mask`` (B, H), through the gradient reversal (``cfg.domain_align``)."""
+        if self.cfg.domain_align == "frames":
+            return self.disc(grad_reverse(mem, grl_lambda)), hist_mask  # (B, H), (B, H)
+        return self.disc(grad_reverse(trajectory_latent(mem, hist_mask), grl_lambda)), None  # (B,)
+
+    def domain_parameters(self) -> list[nn.Parameter]:
+        return [] if self.disc is None else list(self.disc.parameters())
+
+    def ego_tokens(self, batch: Batch) -> torch.Tensor:
+        """(E, H, d) the egos' GCN tokens, exactly: the first graph convolution runs on every agent
+        (its embeddings feed the ego's), the second on the ego's row of the graph only."""
         a = adjacency(metres(batch.hist, batch), batch.hist_mask, self.cfg.radius_m)  # (B, H, N, N)
         x = agent_inputs(batch).permute(0, 2, 1, 3)  # (B, H, N, C), C = 5 input features
         h = self.gc2.rows(self.gc1(x, a), a[:, :, :1])  # (B, H, 1, d)
         if self.skip is not None:
             h = h + self.skip(x[:, :, :1])
-        ego = batch.first_agent()
-        tok = pack_agents(h.permute(0, 2, 1, 3), ego.agent_mask)  # (E, H, d)
-        y, mem = self.encode_decode(ego, teacher_forcing, tokens=tok)  # (E, F, 2), (E, H, d)
-        logit = None
-        if self.disc is not None:
-            z = trajectory_latent(mem, ego.hist_mask[ego.agent_mask])  # (E, d)
-            logit = unpack_agents(self.disc(grad_reverse(z, grl_lambda))[:, None], ego.agent_mask)[:, 0, 0]  # (B,)
-        return Prediction(unpack_agents(y, ego.agent_mask)[:, 0], logit)
-
-    def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
-        am = batch.agent_mask
-        y, mem = self.encode_decode(batch, teacher_forcing)  # mem (M, H, d): the encoder latent
-        logit = None
-        if self.disc is not None:  # the ego's trajectory, as in :meth:`egos`
-            z = unpack_agents(trajectory_latent(mem, batch.hist_mask[am]), am)[:, 0]  # (B, d)
-            logit = self.disc(grad_reverse(z, grl_lambda))
-        return Prediction(unpack_agents(y, am), logit)
+        return pack_agents(h.permute(0, 2, 1, 3), batch.agent_mask[:, :1])  # (E, H, d)
 
 
-def trajectory_latent(mem: torch.Tensor, hist_mask: torch.Tensor) -> torch.Tensor:
-    """(M, H, d) encoder latent, (M, H) observed frames -> (M, d) mean over the observed frames:
-    the one vector per trajectory the domain classifier reads."""
-    w = hist_mask.to(mem.dtype)[..., None]  # (M, H, 1)
-    return (mem * w).sum(1) / w.sum(1).clamp(min=1.0)
+DOMAIN_ALIGN = ("mean", "frames")
+"""The values of :attr:`GCNTransformerConfig.domain_align`."""

@@ -75,6 +75,11 @@ class GRIP(Predictor):
             x = blk(x, a1, a2, m)
         return x.permute(0, 2, 1, 3)
 
+    def ego_latent(self, batch: Batch) -> torch.Tensor:
+        """(B, hidden) the egos' GRU encoder state after the history (the decoder's start), last
+        layer, for the domain probe."""
+        return self.enc(self.interactions(batch)[:, 0])[1][-1]
+
     def decode(self, feats: torch.Tensor, prev: torch.Tensor, vel: torch.Tensor, fut: torch.Tensor | None,
                ratio: torch.Tensor) -> torch.Tensor:
         """The per-vehicle GRU encoder-decoder: feats (M, H, C) -> (M, F, 2); ``fut`` = teacher forcing."""

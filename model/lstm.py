@@ -46,6 +46,10 @@ class LSTMEncDec(Predictor):
         _, (h, c) = self.enc(torch.relu(self.embed(x)))
         return h[-1], (h, c)
 
+    def ego_latent(self, batch: Batch) -> torch.Tensor:
+        """(B, hidden) the egos' encoder context (the decoder's input), for the domain probe."""
+        return self.encode(agent_inputs(batch)[:, 0])[0]
+
     def rollout(self, ctx: torch.Tensor, state, last: torch.Tensor, vel: torch.Tensor, fut: torch.Tensor | None,
                 ratio: torch.Tensor) -> torch.Tensor:
         """Decode F frames; with ``fut`` given, feed true previous positions (teacher forcing)."""

@@ -139,3 +139,34 @@ class DomainAccuracy:
         if not seen.any():
             return float("nan")
         return float(np.mean(self.correct[seen] / self.total[seen]))
+
+
+def roc_auc(score: np.ndarray, y: np.ndarray) -> float:
+    """Area under the ROC curve of ``score`` for the positives ``y == 1`` (the Mann-Whitney
+    statistic, ties counted half); nan without both classes."""
+    y = np.asarray(y) > 0.5
+    n1, n0 = int(y.sum()), int((~y).sum())
+    if n1 == 0 or n0 == 0:
+        return float("nan")
+    order = np.argsort(score, kind="mergesort")
+    s = np.asarray(score)[order]
+    ranks = np.empty(len(s))
+    i = 0
+    while i < len(s):  # average ranks over ties
+        j = i
+        while j + 1 < len(s) and s[j + 1] == s[i]:
+            j += 1
+        ranks[i : j + 1] = 0.5 * (i + j) + 1.0
+        i = j + 1
+    r = np.empty(len(s))
+    r[order] = ranks
+    return float((r[y].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def balanced_accuracy(logit: np.ndarray, y: np.ndarray) -> float:
+    """Mean of the two classes' recalls at logit 0 (nan without both classes)."""
+    y = np.asarray(y) > 0.5
+    if y.all() or not y.any():
+        return float("nan")
+    hit = (np.asarray(logit) > 0) == y
+    return float(0.5 * (hit[y].mean() + hit[~y].mean()))

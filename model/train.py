@@ -30,7 +30,7 @@ from model import registry
 from model.batch import Normalizer, make_batch
 from model.checkpoint import Checkpoint
 from model.evaluate import evaluate
-from model.losses import domain_bce, ego_mse_m, grl_schedule
+from model.losses import domain_bce, ego_mse_m, grl_schedule, prior_entropy
 from model.metrics import DomainAccuracy
 from model.precision import autocast, pick_device, resolve
 
@@ -53,9 +53,23 @@ class TrainConfig:
     """Optimiser steps over which the rate rises linearly from 0 to ``lr`` before the schedule
     (the cosine then runs over the remaining steps); 0 = none."""
     clip_grad_norm: float = 0.0
-    """Clip the gradient's global norm to this value before each step; 0 = no clipping."""
+    """Clip the gradient's global norm to this value before each step; 0 = no clipping. A domain
+    classifier's parameters are clipped apart (their own norm, at the same value), so its gradient
+    neither takes the predictor's clipping budget nor is scaled down by the predictor's."""
     patience: int = 10
-    """Epochs without validation improvement before stopping."""
+    """Epochs without validation improvement before stopping (``stop = patience``)."""
+    stop: str = "patience"
+    """Stopping rule: ``patience`` (stop after ``patience`` epochs without a new best) or
+    ``plateau`` (:func:`plateaued`: stop once the best validation figure of the last
+    ``plateau_share`` of the evaluations is not ``plateau_tol`` below the best before them; the
+    maximum epochs then only a safety cap). An "epoch" is ``steps_per_epoch`` steps: the
+    evaluation schedule is fixed in steps."""
+    plateau_share: float = 0.2
+    """``stop = plateau``: the share of the evaluations so far that must bring an improvement."""
+    plateau_tol: float = 0.01
+    """``stop = plateau``: the relative improvement that counts (0.01 = 1 %)."""
+    min_epochs: int = 0
+    """No stopping rule ends training before this many epochs (evaluations)."""
     val_metric: str = "rmse_average"
     """The validation figure that picks the kept epoch and drives early stopping: ``rmse_average``
     (the mean of the horizon RMSEs 0..5 s, the paper's Average, in step with the squared-error
@@ -76,13 +90,14 @@ class TrainConfig:
     family trains free-running, on the rollouts it is scored on, so no family is favoured or
     hurt by exposure bias; on is the ablation (the paper's Transformers train this way)."""
     grl_gamma: float = 10.0
-    """Gradient-reversal ramp 2/(1+exp(-gamma p))-1 over ramp progress p."""
+    """Gradient-reversal schedule ``grl_max`` x (2/(1+exp(-gamma p))-1) over the training progress
+    p (Ganin and Lempitsky, 2015: gamma = 10, p over the whole run)."""
     grl_max: float = 1.0
-    """Final gradient-reversal weight."""
-    grl_ramp_epochs: int = 10
-    """Epochs over which the reversal weight ramps to ``grl_max`` (p = step / (this x batches per
-    epoch), capped by ``epochs``); a fixed count, so early stopping cannot leave it half-way
-    unknowingly: the value reached is logged per epoch."""
+    """Final (maximum) gradient-reversal weight."""
+    grl_ramp_steps: int = 0
+    """Optimiser steps p runs over (p = step / this, then held at 1); 0 = the whole run, the
+    maximum epochs' steps (Ganin's). A fixed count, so early stopping cannot move it: the value
+    reached is logged per epoch."""
     domain_weight: float = 1.0
     """Weight of the BCE domain loss beside the regression loss. The regression loss is the egos'
     MSE in m^2 divided by constant velocity's MSE on the same labelled training windows (a fixed
@@ -104,7 +119,8 @@ class TrainConfig:
     ``batch_size`` drawn from all windows together. Without source windows it has no effect."""
 
 
-KEY_OPTIONAL = {"domain_balance": False, "source_batch": 0}
+KEY_OPTIONAL = {"domain_balance": False, "source_batch": 0, "stop": "patience", "plateau_share": 0.2,
+                "plateau_tol": 0.01, "min_epochs": 0}
 """Training options left out of :func:`config_dict` at these values, so configs and result keys
 written before the option existed still read as the same config."""
 
@@ -133,6 +149,32 @@ def _epoch_batches(n: int, size: int, steps: int, rng: np.random.Generator):
         idx = order[k * size : (k + 1) * size]
         if len(idx):
             yield idx
+
+
+def plateaued(vals: list[float], share: float = 0.2, tol: float = 0.01, min_evals: int = 0) -> bool:
+    """Whether a validation curve (lower is better, one value per evaluation) has converged: the
+    best of its last ``ceil(share x n)`` values is not ``tol`` (relative) below the best of the
+    values before them. Needs at least ``max(min_evals, 2)`` values; nan counts as no value (a
+    curve with no finite value before its recent part never plateaus: the step cap ends it)."""
+    n = len(vals)
+    if n < max(min_evals, 2):
+        return False
+    k = min(n - 1, max(1, math.ceil(share * n)))
+    v = np.where(np.isfinite(vals), np.asarray(vals, np.float64), np.inf)
+    before, recent = v[: n - k].min(), v[n - k :].min()
+    return bool(np.isfinite(before) and not recent < before * (1.0 - tol))
+
+
+def should_stop(cfg: "TrainConfig", state: dict) -> bool:
+    """The stopping rule of ``cfg`` on the trainer's ``state`` (the epochs' log and patience)."""
+    if state["epoch"] >= cfg.epochs:
+        return True
+    if state["epoch"] < cfg.min_epochs:
+        return False
+    if cfg.stop == "plateau":
+        return plateaued([e[VAL_METRICS[cfg.val_metric]] for e in state["log"]], cfg.plateau_share, cfg.plateau_tol,
+                         cfg.min_epochs)
+    return state["bad_epochs"] >= cfg.patience
 
 
 def constant_velocity_mse_m2(scenes: Scenes, labelled: np.ndarray) -> float:
@@ -176,6 +218,8 @@ def train(
     device = pick_device(cfg.device)
     precision = resolve(cfg.precision, device)
     lr_at(cfg, 0, 1)  # an unknown schedule fails before any work
+    if cfg.stop not in ("patience", "plateau"):
+        raise ValueError(f"unknown stopping rule {cfg.stop!r}; choose patience or plateau")
     if cfg.val_metric not in VAL_METRICS:
         raise ValueError(f"unknown validation metric {cfg.val_metric!r}; choose one of {', '.join(VAL_METRICS)}")
     torch.manual_seed(cfg.seed)
@@ -191,6 +235,7 @@ def train(
     # per-domain weights of the BCE (source, target), from the target's share of what a batch holds
     share_t = cfg.batch_size / (cfg.batch_size + cfg.source_batch) if mixed else float(dom_tr.mean())
     dom_w = (0.5 / (1 - share_t), 0.5 / share_t) if cfg.domain_balance and both_domains else (1.0, 1.0)
+    prior_bce = prior_entropy(share_t, dom_w)  # the domain BCE's floor without domain signal
 
     meta = Checkpoint(
         model=model_name, config=asdict(model.cfg), future=train_set.future, history=train_set.history,
@@ -225,8 +270,11 @@ def train(
 
     t_idx, s_idx = np.flatnonzero(dom_tr == 1), np.flatnonzero(dom_tr == 0)
     n_batches = cfg.steps_per_epoch or math.ceil((len(t_idx) if mixed else len(train_set)) / cfg.batch_size)
-    ramp_steps = max(1, min(cfg.epochs, cfg.grl_ramp_epochs) * n_batches)
-    while state["epoch"] < cfg.epochs and state["bad_epochs"] < cfg.patience:
+    ramp_steps = max(1, cfg.grl_ramp_steps or cfg.epochs * n_batches)
+    dom_params = model.domain_parameters()
+    ids = {id(p) for p in dom_params}
+    pred_params = [p for p in model.parameters() if id(p) not in ids]
+    while not should_stop(cfg, state):
         ep = state["epoch"]
         rng = np.random.default_rng([cfg.seed, ep])
         torch.manual_seed(cfg.seed * 100_003 + ep)
@@ -253,14 +301,16 @@ def train(
             mse = ego_mse_m(out.pred, batch)  # m^2, fp32
             loss = mse / reg_scale
             if out.domain_logit is not None and both_domains:
-                bce = domain_bce(out.domain_logit, batch, dom_w)
+                bce = domain_bce(out.domain_logit, batch, dom_w, out.domain_mask)
                 loss = loss + cfg.domain_weight * bce
                 sums["bce"] += float(bce.detach())
-                acc.update(out.domain_logit.detach().float().cpu().numpy(), batch.domain.cpu().numpy())
+                acc.update(out.trajectory_logit().detach().float().cpu().numpy(), batch.domain.cpu().numpy())
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            if cfg.clip_grad_norm > 0:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.clip_grad_norm)
+            if cfg.clip_grad_norm > 0:  # the predictor and the domain classifier apart
+                torch.nn.utils.clip_grad_norm_(pred_params, cfg.clip_grad_norm)
+                if dom_params:
+                    torch.nn.utils.clip_grad_norm_(dom_params, cfg.clip_grad_norm)
             for group in opt.param_groups:
                 group["lr"] = lr_at(cfg, ep * n_batches + k, cfg.epochs * n_batches)
             opt.step()
@@ -274,11 +324,12 @@ def train(
         scores = _validate(model, val_set, norm, cfg)
         val = scores[cfg.val_metric]
         entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]),
-                 **{VAL_METRICS[k]: v for k, v in scores.items()}, "steps": n_batches}
+                 **{VAL_METRICS[k]: v for k, v in scores.items()}, "steps": n_batches, "step": (ep + 1) * n_batches}
         if model.adversarial and both_domains:
             entry["train_bce"] = sums["bce"] / max(1, sums["n"])
             entry["domain_balanced_acc"] = acc.compute()
             entry["grl_lambda"] = lam
+            entry["prior_entropy"] = prior_bce
         state["log"].append(entry)
         if progress:
             print(f"{model_name} epoch {ep + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in entry.items() if k != "epoch"), file=sys.stderr)
@@ -289,7 +340,7 @@ def train(
         else:
             state["bad_epochs"] += 1
         state["epoch"] = ep + 1
-        state["done"] = state["epoch"] >= cfg.epochs or state["bad_epochs"] >= cfg.patience
+        state["done"] = should_stop(cfg, state)
         save(best_state, state["done"])
         if on_epoch is not None:
             on_epoch(entry)

@@ -39,22 +39,35 @@ class TransformerConfig:
     """Dropout."""
 
 
+HEAD_SEED_OFFSET = 7919
+"""The heads' generator is seeded with the global seed plus this (:class:`TransformerCore`)."""
+
+
 class TransformerCore(Predictor):
     """What both Transformers share: the encoder-decoder over per-vehicle token sequences and the
     rollout from the last observed position. A subclass embeds the tokens (:meth:`tokens`).
 
-    Construction registers, in this order, the subclass's embedding (:meth:`add_embedding`), the
-    encoder-decoder ``core``, the subclass's heads (:meth:`add_heads`), then re-initialises every
-    linear layer: the order fixes the parameters' order and so a seed's initial weights."""
+    Construction registers the subclass's embedding (:meth:`add_embedding`) and the encoder-decoder
+    ``core`` and re-initialises their linear layers; then the subclass's heads (:meth:`add_heads`)
+    are built and initialised from their own generator (:data:`HEAD_SEED_OFFSET`), with the global
+    random stream restored afterwards. So a model with a head (the adapted GCN-Transformer's domain
+    classifier) and one without start from the same shared weights at a seed, and every random
+    draw after construction (dropout, the noise of the golden figures) is the same for both."""
 
     def __init__(self, cfg, future: int = 25):
         super().__init__()
         self.cfg, self.future = cfg, future
         self.add_embedding(cfg)
         self.core = Seq2SeqTransformer(cfg.d_model, cfg.heads, cfg.d_ff, cfg.enc_layers, cfg.dec_layers, cfg.dropout)
-        self.add_heads(cfg)
         init_weights(self)
         self.core.zero_output()
+        shared = set(self._modules)
+        with torch.random.fork_rng(devices=[]):  # the heads draw from their own stream
+            torch.manual_seed((torch.initial_seed() + HEAD_SEED_OFFSET) % 2**63)
+            self.add_heads(cfg)
+            for name, module in self._modules.items():
+                if name not in shared and module is not None:
+                    init_weights(module)
 
     def add_embedding(self, cfg) -> None:
         """Register the modules turning inputs into ``cfg.d_model``-wide tokens."""
@@ -82,6 +95,18 @@ class TransformerCore(Predictor):
             y = self.core.decode_iterative(mem, last, vel, self.future, ratio)
         return y, mem
 
+    def ego_tokens(self, batch: Batch) -> torch.Tensor:
+        """(E, H, d) the egos' tokens (agents are independent here: the ego alone)."""
+        return self.tokens(batch.first_agent())
+
+    def ego_latent(self, batch: Batch) -> torch.Tensor:
+        """(B, d) the egos' encoder latent averaged over their observed history frames (what the
+        adapted model's domain classifier reads), for the domain probe."""
+        ego = batch.first_agent()
+        am = ego.agent_mask  # (B, 1)
+        mem = self.core.encode(self.ego_tokens(batch))  # (E, H, d)
+        return unpack_agents(trajectory_latent(mem, ego.hist_mask[am]), am)[:, 0]  # (B, d)
+
     def forward(self, batch: Batch, teacher_forcing: bool = False, grl_lambda: float = 0.0) -> Prediction:
         y, _ = self.encode_decode(batch, teacher_forcing)
         return Prediction(unpack_agents(y, batch.agent_mask))
@@ -100,3 +125,10 @@ class Transformer(TransformerCore):
 
     def tokens(self, batch: Batch) -> torch.Tensor:
         return pack_agents(self.embed(agent_inputs(batch)), batch.agent_mask)  # (M, H, d)
+
+
+def trajectory_latent(mem: torch.Tensor, hist_mask: torch.Tensor) -> torch.Tensor:
+    """(M, H, d) encoder latent, (M, H) observed frames -> (M, d) mean over the observed frames:
+    the one vector per trajectory the domain classifier reads."""
+    w = hist_mask.to(mem.dtype)[..., None]  # (M, H, 1)
+    return (mem * w).sum(1) / w.sum(1).clamp(min=1.0)
