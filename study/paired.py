@@ -4,11 +4,17 @@ A cell saves the squared error of every test window (ego, future frame) with its
 RMSE of the tables can be recomputed and resampled. :func:`paired_difference` compares two models
 on the same test windows and seeds (for instance GCN-Transformer (DA) against GCN-Transformer):
 the point estimate is the mean over seeds of ``RMSE_a - RMSE_b``. Its 95 % interval adds two
-parts of its uncertainty: the test vehicles' (a bootstrap that resamples them, all windows of a
-vehicle together, the same draw for both models and every seed) and the training seeds' (Student's
-t over the per-seed differences, K - 1 degrees of freedom: with three seeds its factor is 4.30,
-which a bootstrap of three seeds would understate). The half-width is the root of the sum of
-both half-widths squared.
+parts of its uncertainty: the test set's (a clustered bootstrap, the same draw for both models and
+every seed) and the training seeds' (Student's t over the per-seed differences, K - 1 degrees of
+freedom: with three seeds its factor is 4.30, which a bootstrap of three seeds would understate).
+The half-width is the root of the sum of both half-widths squared.
+
+The bootstrap resamples what is independent (:data:`CLUSTERS`, :func:`cluster_rule`): for a
+simulated test set, its SUMO runs and then, within each drawn run, its vehicles (vehicles of one
+run share its waves, so run-to-run variability belongs in the interval; with one test run the
+run stage resamples nothing and the interval is the vehicles' alone); for a real one, contiguous
+time blocks of :data:`BLOCK_S` (all windows whose current frame falls in a block together:
+vehicles in one wave are not independent).
 """
 
 from __future__ import annotations
@@ -31,6 +37,58 @@ T975 = (12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2
 
 def t975(df: int) -> float:
     return T975[df - 1] if df <= len(T975) else 1.96
+
+
+CLUSTERS = ("vehicle", "run", "time")
+"""Bootstrap schemes: ``vehicle`` (vehicles, all their windows together), ``run`` (runs, then
+vehicles within each drawn run), ``time`` (contiguous time blocks of :data:`BLOCK_S` per run)."""
+
+BLOCK_S = 60.0
+"""Length of the time blocks of the ``time`` scheme, s."""
+
+FRAME_HZ = 10.0
+"""Rate of :attr:`WindowErrors.frame` (the trajectory table's frames), Hz."""
+
+
+def cluster_rule(vehicle: np.ndarray) -> str:
+    """The scheme for a test set with these vehicle keys (source/location/period/seed/id): ``time``
+    for real (NGSIM) windows, ``run`` for simulated ones."""
+    return "time" if len(vehicle) and all(str(v).startswith("ngsim") for v in vehicle[:1]) else "run"
+
+
+def _run_of(keys: np.ndarray) -> np.ndarray:
+    """The run part (source/location/period/seed) of vehicle or block keys."""
+    return np.array([k.rsplit("/", 1)[0] for k in keys.astype(str)])
+
+
+def units_of(err: "WindowErrors", cluster: str) -> np.ndarray:
+    """(S,) the resampling unit of each window: its vehicle key, or its run and time block."""
+    if cluster == "time":
+        block = (np.asarray(err.frame) // int(round(BLOCK_S * FRAME_HZ))).astype(np.int64)
+        return np.array([f"{r}/{b}" for r, b in zip(_run_of(err.vehicle), block)])
+    return err.vehicle.astype(str)
+
+
+def unit_weights(order: np.ndarray, cluster: str, n_boot: int, rng: np.random.Generator) -> np.ndarray:
+    """(n_boot, U) how often each unit of ``order`` (sorted unit keys) is drawn per replicate:
+    ``vehicle`` and ``time`` draw U units with replacement; ``run`` draws the runs with
+    replacement and, for each drawn run, as many of its vehicles as it holds, with replacement."""
+    U = len(order)
+    if U == 0:
+        return np.zeros((n_boot, 0))
+    if cluster != "run":
+        return rng.multinomial(U, np.full(U, 1.0 / U), size=n_boot).astype(np.float64)
+    runs = _run_of(order)
+    names, idx = np.unique(runs, return_inverse=True)
+    members = [np.flatnonzero(idx == r) for r in range(len(names))]
+    w = np.zeros((n_boot, U))
+    picks = rng.multinomial(len(names), np.full(len(names), 1.0 / len(names)), size=n_boot)  # (B, R)
+    for b in range(n_boot):
+        for r, times in enumerate(picks[b]):
+            if times:
+                m = members[r]
+                w[b, m] += rng.multinomial(times * len(m), np.full(len(m), 1.0 / len(m)))
+    return w
 
 
 @dataclass
@@ -58,10 +116,12 @@ class WindowErrors:
         with np.load(path, allow_pickle=False) as z:
             return WindowErrors(z["sq_m2"], z["scored"], z["vehicle"], z["frame"], float(z["dt_s"]))
 
-    def per_vehicle(self, order: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(sums (V, F) m^2, counts (V, F)) per vehicle of ``order`` (sorted unique keys)."""
-        vi = np.searchsorted(order, self.vehicle)
-        if not np.array_equal(order[np.minimum(vi, len(order) - 1)], self.vehicle):
+    def per_vehicle(self, order: np.ndarray, units: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(sums (V, F) m^2, counts (V, F)) per vehicle of ``order`` (sorted unique keys), or per
+        unit of ``order`` where each window's unit is given (``units`` (S,): :func:`units_of`)."""
+        keys = self.vehicle if units is None else units
+        vi = np.searchsorted(order, keys)
+        if not np.array_equal(order[np.minimum(vi, len(order) - 1)], keys):
             raise ValueError("window errors hold a vehicle outside the given order")
         V, F = len(order), self.sq_m2.shape[1]
         sums, counts = np.zeros((V, F)), np.zeros((V, F))
@@ -95,6 +155,12 @@ class PairedDifference:
     n_boot: int
     per_seed_average: list[float]
     """The paired difference of the Average at each seed, m."""
+    cluster: str = "vehicle"
+    """The bootstrap's scheme (:data:`CLUSTERS`)."""
+    runs: int = 1
+    """Independent runs (simulated) or recordings (real) in the test set."""
+    units: int = 0
+    """Resampled units: vehicles (``vehicle``, ``run``) or time blocks (``time``)."""
 
     def verdict(self, row: str = "average") -> str:
         """What the difference says on ``row``: a lower or higher error with 0 outside the 95 %
@@ -110,25 +176,30 @@ class PairedDifference:
         return "0 lies inside the interval: no difference it can tell"
 
 
-def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int = 2000, seed: int = 0) -> PairedDifference:
+def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int = 2000, seed: int = 0,
+                      cluster: str | None = None) -> PairedDifference:
     """Paired difference ``a - b``; ``a[k]`` and ``b[k]`` are the two models at seed k on the same
-    test windows. The interval (module docstring): the vehicle bootstrap's 2.5-97.5th percentiles
-    of the mean over seeds (each replicate draws the test vehicles with replacement, one draw shared
-    by both models and all seeds), widened by the seeds' t interval."""
+    test windows. The interval (module docstring): the clustered bootstrap's 2.5-97.5th
+    percentiles of the mean over seeds (``cluster``, default :func:`cluster_rule` of the test
+    set; one draw shared by both models and all seeds), widened by the seeds' t interval."""
     if len(a) != len(b) or not a:
         raise ValueError("paired difference needs the same number (>= 1) of seeds for both models")
     for x, y in zip(a, b):
         if not (np.array_equal(x.vehicle, y.vehicle) and np.array_equal(x.frame, y.frame)):
             raise ValueError("paired difference needs both models scored on the same test windows")
-    order = np.unique(a[0].vehicle)
+    cluster = cluster or cluster_rule(a[0].vehicle)
+    if cluster not in CLUSTERS:
+        raise ValueError(f"unknown bootstrap scheme {cluster!r}; choose one of {', '.join(CLUSTERS)}")
+    units = units_of(a[0], cluster)
+    order = np.unique(units)
     rng = np.random.default_rng([seed, 2718])
     V, K = len(order), len(a)
     w_all = np.ones((1, V))
-    w = rng.multinomial(V, np.full(V, 1.0 / V), size=n_boot).astype(np.float64) if V else np.zeros((n_boot, 0))
+    w = unit_weights(order, cluster, n_boot, rng)
     point, boot = [], []
     for x, y in zip(a, b):
-        sa, ca = x.per_vehicle(order)
-        sb, cb = y.per_vehicle(order)
+        sa, ca = x.per_vehicle(order, units)
+        sb, cb = y.per_vehicle(order, units)
         point.append(_rmse_rows(sa, ca, w_all, x.dt_s)[0] - _rmse_rows(sb, cb, w_all, y.dt_s)[0])
         boot.append(_rmse_rows(sa, ca, w, x.dt_s) - _rmse_rows(sb, cb, w, y.dt_s))  # (B, 7)
     reps = np.stack(boot).mean(axis=0)  # (B, 7): vehicles resampled, every seed kept
@@ -138,8 +209,9 @@ def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int 
     lo = mean - np.hypot(mean - lo_v, seed_half)
     hi = mean + np.hypot(hi_v - mean, seed_half)
     return PairedDifference({r: float(v) for r, v in zip(ROWS, mean)}, {r: float(v) for r, v in zip(ROWS, lo)},
-                            {r: float(v) for r, v in zip(ROWS, hi)}, K, V, int(len(a[0].vehicle)), n_boot,
-                            [float(p[-1]) for p in point])
+                            {r: float(v) for r, v in zip(ROWS, hi)}, K, int(len(np.unique(a[0].vehicle))),
+                            int(len(a[0].vehicle)), n_boot, [float(p[-1]) for p in point], cluster,
+                            int(len(np.unique(_run_of(a[0].vehicle)))), V)
 
 
 def paired_by_seed(a: dict, b: dict) -> PairedDifference | None:

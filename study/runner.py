@@ -30,11 +30,13 @@ from gen.output import write_text_atomic
 from gen.scenes import Scenes, WindowConfig, extract_scenes, load_scenes
 from model import registry
 from model.checkpoint import load_checkpoint
-from model.evaluate import domain_accuracy, ego_errors
+from model.evaluate import domain_accuracy, domain_auc, ego_errors
 from model.precision import pick_device, resolve
 from model.train import TrainConfig, config_dict, train
 from model.metrics import TrajectoryMetrics
+from study.curves import write_curve
 from study.paired import WindowErrors
+from study.probe import domain_probe
 from study.splits import (DomainSplit, duplicate_share, labelled_vehicles, leak_share, mask_unlabelled, seen_positions,
                           seen_vehicle_frames, time_blocks, vehicle_keys)
 
@@ -60,8 +62,9 @@ STUDIES: dict[str, tuple[Domain, Domain]] = {
 TEST_FRACTION = {"source": 1 / 3, "target": 1 / 2}
 """Share of each real domain's time held out for testing (the paper's shares)."""
 
-SIM_SEEDS = {"source": (0, 1, 2), "target": (10, 11, 12)}
-"""Simulation seeds of the (train, validation, test) runs of a simulated domain."""
+SIM_SEEDS = {"source": (0, 1, (2, 3, 4)), "target": (10, 11, (12, 13, 14))}
+"""Simulation seeds of the (train, validation, test) runs of a simulated domain: the test set is
+three independent runs, so the intervals' bootstrap can resample runs (:mod:`study.paired`)."""
 
 SIMULATED = "sumo (simulated)"
 """The provenance of a simulated domain (a real one names its NGSIM source)."""
@@ -69,9 +72,20 @@ SIMULATED = "sumo (simulated)"
 AUGMENT_SEED = 100
 """First simulation seed of the augmentation runs (one per congestion level, training only)."""
 
-PROTOCOL_VERSION = 2
+PROTOCOL_VERSION = 3
 """Part of every cell key and data cache key: raise it when a change to the splits, windows,
-training or scoring code changes results under unchanged configs, so no stale cell is reused."""
+training or scoring code changes results under unchanged configs, so no stale cell is reused.
+3: the adapted model's classifier built from its own generator (the paired cells start from the
+same weights), Ganin's reversal schedule over the whole run, the classifier clipped apart, one
+selection rule and a class-balanced domain loss in every study (:data:`SELECTION`)."""
+
+SELECTION = "target validation where labelled, else source"
+"""The one selection rule of every study, whatever the target's provenance: a cell with labelled
+target windows picks its epoch (and stops) on the target's labelled validation windows alone (the
+question is the target's error, and the source's windows would otherwise outnumber them); a cell
+without (source-only, labelled share 0) on the source's. The adapted model's domain loss is
+class-balanced in every study (:attr:`model.train.TrainConfig.domain_balance`), so its floor is
+ln 2 whatever the target's share."""
 
 
 @dataclass(frozen=True)
@@ -113,21 +127,40 @@ class Preset:
     machine (bf16 where it runs fast) before it enters the cell key."""
     augment_minutes: float = 15.0
     """Simulated minutes per congestion level for --augment-source."""
+    grl_max: float = 1.0
+    """The adapted model's maximum reversal weight (:attr:`model.train.TrainConfig.grl_max`), a
+    recipe parameter ``study sweep`` chooses on validation (its ``grl=`` trials)."""
+    domain_weight: float = 1.0
+    """The adapted model's domain-loss weight (:attr:`model.train.TrainConfig.domain_weight`),
+    chosen by ``study sweep`` on validation (its ``dw=`` trials)."""
+    stop: str = "patience"
+    """Stopping rule (:attr:`model.train.TrainConfig.stop`): ``patience`` or ``plateau`` (train to
+    convergence; ``epochs`` x ``steps_per_epoch`` is then only a safety cap)."""
+    min_epochs: int = 0
+    """No stopping before this many evaluations (:attr:`model.train.TrainConfig.min_epochs`)."""
 
 
 def preset_train_config(preset: Preset, teacher_forcing: bool, precision: str, model: str | None = None) -> TrainConfig:
     """The training settings of a preset's cells of ``model`` (the seed is the cell's; without a
-    model, the preset's common rate)."""
+    model, the preset's common rate); the domain loss class-balanced (:data:`SELECTION`)."""
     lr = dict(preset.model_lr).get(model, preset.lr)
     return TrainConfig(epochs=preset.epochs, lr=lr, schedule=preset.schedule, warmup_steps=preset.warmup_steps,
                        clip_grad_norm=preset.clip_grad_norm,
-                       steps_per_epoch=preset.steps_per_epoch, teacher_forcing=teacher_forcing, precision=precision)
+                       steps_per_epoch=preset.steps_per_epoch, teacher_forcing=teacher_forcing, precision=precision,
+                       grl_max=preset.grl_max, domain_weight=preset.domain_weight, stop=preset.stop,
+                       min_epochs=preset.min_epochs, domain_balance=True)
 
 
 PRESETS = {
     "full": Preset(),
     "standard": Preset(minutes=15.0, warmup_s=300.0, stride_s=2.0, epochs=8, steps_per_epoch=50, lr=1e-3, schedule="cosine",
                          warmup_steps=40, clip_grad_norm=1.0, val_windows=2000, test_windows=20000, sizes="standard", precision="fp32"),
+    # train to convergence: the standard data and sizes, a constant rate after the warm-up, an
+    # evaluation every 100 steps until the validation Average has not improved by 1 % over the last
+    # 20 % of evaluations (at least 10 of them); 6000 steps only a safety cap
+    "converged": Preset(minutes=15.0, warmup_s=300.0, stride_s=2.0, epochs=60, steps_per_epoch=100, lr=1e-3,
+                        schedule="constant", warmup_steps=40, clip_grad_norm=1.0, val_windows=2000, test_windows=20000,
+                        sizes="standard", precision="fp32", stop="plateau", min_epochs=10),
     "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, steps_per_epoch=12, lr=1e-3, sizes="tiny", precision="fp32",
                     augment_minutes=0.5),
 }
@@ -174,9 +207,10 @@ class StudyConfig:
     """Data volume, model sizes and training length: full (15-minute domains, paper sizes, up to 100
     epochs), standard (15-minute domains, the sizes and recipe of the measured sweep, 400 steps) or
     quick (1-minute domains, tiny models, seconds of training)."""
-    labelled: list[float] = field(default_factory=lambda: [1.0])
-    """Labelled shares of the target vehicles, each in [0, 1], comma-separated (e.g. 0,0.1,1); the
-    others' futures are masked everywhere."""
+    labelled: list[float] = field(default_factory=lambda: [0.0, 0.1, 1.0])
+    """Labelled shares of the target vehicles, each in [0, 1], comma-separated; the others' futures
+    are masked everywhere. The default is the paper's regime, a target "with limited data": none,
+    a tenth and all of its vehicles labelled."""
     teacher_forcing: bool = False
     """Ablation: train every model with teacher forcing (default: every model free-running)."""
     volume: list[float] = field(default_factory=list)
@@ -315,9 +349,11 @@ def preset_text(domain: Domain) -> str:
 
 def _sim_split(role: str, domain: Domain, preset: Preset, cache: Path) -> DomainSplit:
     a, b, c = SIM_SEEDS[role]
-    rule = (f"simulated: independent SUMO runs, seed {a} for training, {b} for validation, {c} for testing, "
-            f"of the period's preset ({preset_text(domain)})")
-    return DomainSplit(role, domain.label, SIMULATED, rule, *(_simulated(domain, preset, s, cache) for s in (a, b, c)))
+    rule = (f"simulated: independent SUMO runs, seed {a} for training, {b} for validation, "
+            f"{', '.join(map(str, c))} for testing, of the period's preset ({preset_text(domain)})")
+    test = Scenes.concat([_simulated(domain, preset, s, cache) for s in c])
+    return DomainSplit(role, domain.label, SIMULATED, rule, _simulated(domain, preset, a, cache),
+                       _simulated(domain, preset, b, cache), test)
 
 
 def _even_index(n: int, most: int) -> np.ndarray:
@@ -450,17 +486,6 @@ class CellData:
     info: dict
 
 
-def real_target(cfg: StudyConfig) -> bool:
-    """Whether the study's target domain is real (NGSIM files): sim-to-real, or a study given
-    ``--ngsim``. There the question is the real target's error alone, so (1) a cell with target
-    labels picks its epoch on the target's validation windows only (the simulated source's would
-    otherwise outnumber them several times over), and (2) the adapted model's domain loss is
-    class-balanced (:attr:`model.train.TrainConfig.domain_balance`: a real target is a few per
-    cent of the training windows). With both domains simulated, the epoch is picked on both
-    domains' validation windows and every window's domain loss weighs the same."""
-    return cfg.study == "sim-to-real" or bool(cfg.ngsim)
-
-
 def cell_data(cell: Cell, data: StudyData) -> CellData:
     """The training and validation scenes of ``cell`` (labels per target vehicle, see
     :func:`study.splits.mask_unlabelled`)."""
@@ -502,10 +527,9 @@ def cell_data(cell: Cell, data: StudyData) -> CellData:
     dom.append(np.ones(len(t_tr)))
     lab.append(lab_tr)
     t_val = t_va.subset(np.flatnonzero(lab_va))
-    # a real target with labels: its validation windows alone pick the epoch (see real_target)
-    only_target = data.target.provenance != SIMULATED and len(t_val) > 0
-    val = t_val if only_target else Scenes.concat([src.val, t_val])
-    info["selection"] = "target validation" if only_target else "source and target validation"
+    only_target = len(t_val) > 0  # the one selection rule (SELECTION)
+    val = t_val if only_target else src.val
+    info["selection"] = "target validation" if only_target else "source validation"
     return CellData(Scenes.concat(parts), val, np.concatenate(dom), np.concatenate(lab), info)
 
 
@@ -520,8 +544,8 @@ def cell_key(cfg: StudyConfig, cell: Cell, digests: dict, mcfg, tc: TrainConfig)
     return ({"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset_key(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
             "seed": cell.seed, "labelled": cell.labelled, "model_config": asdict(mcfg), "train_config": config_dict(tc),
             "data": {k: v for k, v in digests.items()
-                     if k != "augment" or cell.setting == "source+sim+target" or volume_of(cell.setting) is not None}}
-            | ({"selection": "target validation"} if real_target(cfg) else {})
+                     if k != "augment" or cell.setting == "source+sim+target" or volume_of(cell.setting) is not None},
+            "selection": SELECTION}
             # K = 0 trains on the target alone: one domain, so the trainer leaves the domain loss off
             | ({"domain_loss": "off: one domain"} if volume_of(cell.setting) == 0 and getattr(mcfg, "adversarial", False) else {}))
 
@@ -571,7 +595,12 @@ def run_cell(cfg: StudyConfig, cell: Cell, data: StudyData, d: Path, key: dict, 
         both = Scenes.concat([data.source.test, data.target.test])
         dom = np.r_[np.zeros(len(data.source.test)), np.ones(len(data.target.test))]
         out["domain_accuracy_test"] = domain_accuracy(model, both, dom, norm)
+        out["domain_auc_test"] = domain_auc(model, both, dom, norm)
+    probe = domain_probe(model, (data.source.val, data.target.val), (data.source.test, data.target.test), norm)
+    if probe is not None:
+        out["domain_probe"] = asdict(probe)
     out["eval_wall_s"] = time.perf_counter() - t2
+    write_curve(d, res.history)
     write_text_atomic(d / "result.json", json.dumps(out, indent=2, sort_keys=True))
     return out
 
@@ -622,8 +651,7 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
     results, jobs = [], []
     for i, cell in enumerate(todo):
         mcfg = registry.make_config(cell.model, registry.SIZES[preset.sizes][cell.model])
-        tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed,
-                     domain_balance=real_target(cfg))
+        tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed)
         tc = replace(tc, source_batch=volume_source_batch(cell, tc.batch_size))
         key = cell_key(cfg, cell, digests, mcfg, tc)
         d = cell_dir(cfg.out, cell, key)
@@ -647,8 +675,8 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
     summary = {"study": cfg.study, "preset": cfg.preset, "preset_settings": asdict(PRESETS[cfg.preset]),
                "labelled": cfg.labelled, "seeds": cfg.seeds, "models": cfg.models, "teacher_forcing": cfg.teacher_forcing,
                "ngsim": [str(p) for p in cfg.ngsim], "augment_levels": cfg.augment_levels, "volume": cfg.volume,
-               "thin_source": cfg.thin_source, "precision": precision, "train_config": config_dict(replace(base_tc, domain_balance=real_target(cfg))),
-               "selection": "target" if real_target(cfg) else "both",
+               "thin_source": cfg.thin_source, "precision": precision, "train_config": config_dict(base_tc),
+               "selection": "target",
                "splits": splits, "leaks": data.leaks, "wall_s": time.perf_counter() - t0}
     render(cfg.out, summary, results)
     return cfg.out

@@ -10,7 +10,8 @@ Two parts, both written under ``<study out>/sweep/``:
 - **trials**: model x size x (learning rate, schedule; for the adapted model also the final
   gradient-reversal weight and the domain-loss weight), each trained like a ``source+target`` cell
   (labelled share 1, the preset's epochs and steps; seed 0 unless ``--seeds`` asks for more) and
-  scored on the validation windows of both domains after every epoch (the learning curve); where a
+  scored on the target's validation windows after every epoch (the learning curve; the studies'
+  selection rule, :data:`study.runner.SELECTION`); where a
   trial ran on several seeds, ``sweep.md`` adds their mean and spread.
 
 Each trial is its own resumable unit (``trials/<model>/<size>-<schedule>-lr<lr>-<key>/``, keyed by
@@ -35,7 +36,7 @@ from gen.output import write_npz
 from model import registry
 from model.train import VAL_METRICS, config_dict
 from study.runner import (PRESETS, PROTOCOL_VERSION, Cell, StudyConfig, _hash, same_key, cell_data, preset_key, load_domains, preset_train_config,
-                          real_target, scenes_digest)
+                          SELECTION, scenes_digest)
 
 
 @dataclass(frozen=True)
@@ -251,10 +252,8 @@ def run_sweep(cfg: SweepConfig) -> Path:
     digests = {"source": [scenes_digest(x) for x in (data.source.train, data.source.val)],
                "target": [scenes_digest(x) for x in (data.target.train, data.target.val)]}
     precision = resolve(preset.precision, pick_device("auto"))
-    real = real_target(scfg)
-    if real:  # the study's rules for a real target: selection on its validation windows, balanced domain loss
-        digests["selection"] = "target validation"
-    tc = replace(preset_train_config(preset, False, precision), domain_balance=real)
+    digests["selection"] = SELECTION  # the studies' one protocol: selection rule and balanced domain loss
+    tc = preset_train_config(preset, False, precision)
     root = cfg.out / "sweep"
     root.mkdir(parents=True, exist_ok=True)
     # cost of every size of every model asked for (one thread, as one of two workers)
@@ -314,7 +313,7 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
     lines = [f"# Sweep: {cfg.study}, preset {cfg.preset}", "",
              f"Trained like `source+target` cells (labelled share 1, seed {', '.join(map(str, cfg.seeds))} unless a trial "
              f"names its own) on {n_train} training windows; scored on "
-             f"{n_val} validation windows of both domains after every epoch (no test window is used). Up to "
+             f"{n_val} validation windows of the target (the studies' selection rule) after every epoch (no test window is used). Up to "
              f"{preset.epochs} epochs of {preset.steps_per_epoch} steps (batch 128), free-running, {precision} forward pass, "
              f"gradient-norm clip {preset.clip_grad_norm:g}; the best epoch by validation `{metric}`. Constant velocity on "
              f"the same validation windows: RMSE average {cv.rmse_average:.3f} m, ADE {cv.ade:.3f} m"

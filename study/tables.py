@@ -15,8 +15,9 @@ import numpy as np
 from gen.output import write_text_atomic
 from model import registry
 from model.metrics import HORIZONS_S
-from study.paired import ROWS as PAIRED_ROWS, WindowErrors, paired_by_seed
-from study.runner import REFERENCE_MODEL, THIN_MODELS, THINNED, volume_of
+from study.curves import plot_curves
+from study.paired import BLOCK_S, ROWS as PAIRED_ROWS, WindowErrors, paired_by_seed
+from study.runner import THIN_MODELS, THINNED, volume_of
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
 ROW_TITLES = {**{f"{h}s": str(h) for h in HORIZONS_S}, "average": "Average", "ade": "ADE", "fde": "FDE"}
@@ -81,23 +82,93 @@ def paired_rows(results: list, labelled: list[float]) -> dict:
     return {f: p for f, p in out.items() if p is not None}
 
 
-def gap_closed(tabs: dict, labelled: float) -> dict | None:
-    """Share of the target gap closed by the adapted model on the target-test Average:
-    (ref - adapted) / (ref - target-only), with ref = source-only and ref = both domains without
-    adaptation."""
-    try:
-        to = tabs[("target-only", labelled, "target_test")][REFERENCE_MODEL]["average"][0]
-        da = tabs[("source+target", labelled, "target_test")]["gcn_transformer_da"]["average"][0]
-        so = tabs[("source-only", None, "target_test")][REFERENCE_MODEL]["average"][0]
-        both = tabs[("source+target", labelled, "target_test")][REFERENCE_MODEL]["average"][0]
-    except KeyError:
-        return None
+def _curve_rows(r: dict) -> list[dict]:
+    """A result's log as :func:`study.curves.read_curve` rows (the step of each evaluation)."""
+    return [{**e, "step": e.get("step", e.get("epoch", 0) * e.get("steps", 0))} for e in r["log"]]
 
-    def share(ref):  # only where there is a gap: the reference is worse than target-only
-        return (ref - da) / (ref - to) if ref - to > 1e-12 else float("nan")
 
-    return {"vs_source_only": share(so), "vs_both_no_da": share(both), "source_only_m": so,
-            "both_no_da_m": both, "target_only_m": to, "adapted_m": da}
+def _mean_sd(v: list[float]) -> str:
+    v = [x for x in v if x == x]
+    if not v:
+        return "-"
+    return f"{np.mean(v):.3f}" + (f" ± {np.std(v, ddof=1):.3f}" if len(v) > 1 else "")
+
+
+def domain_lines(results: list, js: dict) -> list[str]:
+    """The domain signal per (setting, labelled share, model): the probe's AUC and balanced
+    accuracy on the test egos (:mod:`study.probe`, every model with a latent) and, for the adapted
+    model, its own classifier on the test egos and in training (last epoch), its training BCE beside
+    the prior's entropy (the floor without domain signal)."""
+    groups: dict = {}
+    for c, _, r in results:
+        if "domain_probe" in r or "domain_accuracy_test" in r:
+            groups.setdefault((c.setting, c.labelled, c.model), []).append(r)
+    if not groups:
+        return []
+    order = list(registry.REGISTRY)
+    keys = sorted(groups, key=lambda k: (SETTING_ORDER.index(k[0]) if k[0] in SETTING_ORDER else len(SETTING_ORDER),
+                                         -1 if k[1] is None else k[1], order.index(k[2])))
+    md = ["## Domain signal in the latent, test egos of both domains", "",
+          "Probe: a fresh logistic classifier on the frozen ego latent of the trained model, fitted on the validation "
+          "windows of both domains, scored on the test windows (AUC 0.5: the latent tells the domains apart no better "
+          "than chance; 1: it separates them). For the adapted model also its own classifier (balanced accuracy and AUC "
+          "on the test egos; balanced accuracy in training, last epoch) and its last epoch's training BCE beside the "
+          "prior's entropy, the BCE of a classifier that knows only the domains' shares (ln 2 = 0.693 only where the "
+          "loss is class-balanced or the shares are equal). A classifier at chance while the probe separates the "
+          "domains means the adversarial game oscillates, not that the latent is domain-invariant. Mean ± sample std "
+          "over seeds.", "",
+          "| setting | labelled | model | probe AUC | probe bal. acc. | classifier bal. acc. | classifier AUC | "
+          "training bal. acc. | training BCE | prior entropy | seeds |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    js["domain"] = {}
+    for k in keys:
+        rs = groups[k]
+        probe = [r["domain_probe"] for r in rs if "domain_probe" in r]
+        last = [r["log"][-1] for r in rs if r.get("log") and "train_bce" in r["log"][-1]]
+        row = {"probe_auc": [p["auc"] for p in probe], "probe_balanced_accuracy": [p["balanced_accuracy"] for p in probe],
+               "classifier_balanced_accuracy": [r["domain_accuracy_test"] for r in rs if "domain_accuracy_test" in r],
+               "classifier_auc": [r["domain_auc_test"] for r in rs if "domain_auc_test" in r],
+               "train_balanced_accuracy": [e["domain_balanced_acc"] for e in last],
+               "train_bce": [e["train_bce"] for e in last], "prior_entropy": [e["prior_entropy"] for e in last if "prior_entropy" in e]}
+        lab = "-" if k[1] is None else f"{k[1]:g}"
+        md.append(f"| {k[0]} | {lab} | {registry.REGISTRY[k[2]].title} | " + " | ".join(_mean_sd(v) for v in row.values())
+                  + f" | {len(rs)} |")
+        js["domain"][f"{k[0]}/{lab}/{k[2]}"] = row
+    return md + [""]
+
+
+def headline_lines(results: list, js: dict) -> list[str]:
+    """Per setting and labelled share, the model picked on validation (the lowest mean over seeds
+    of each cell's best validation figure; every model of a setting is validated on the same
+    windows) with its target-test Average, and the test-best model named beside it."""
+    acc: dict = {}
+    for c, _, r in results:
+        if not r.get("log"):
+            continue
+        best = min(e.get("val_rmse_average_m", float("nan")) for e in r["log"])
+        acc.setdefault((c.setting, c.labelled), {}).setdefault(c.model, []).append((best, r["target_test"]["rmse_average"]))
+    out, js["headline"] = [], {}
+    for (setting, lab), ms in sorted(acc.items(), key=lambda x: (SETTING_ORDER.index(x[0][0]) if x[0][0] in SETTING_ORDER
+                                                                  else len(SETTING_ORDER), -1 if x[0][1] is None else x[0][1])):
+        if len(ms) < 2:
+            continue
+        val = {m: float(np.nanmean([v for v, _ in xs])) for m, xs in ms.items()}
+        test = {m: float(np.mean([t for _, t in xs])) for m, xs in ms.items()}
+        pick = min(val, key=lambda m: (not np.isfinite(val[m]), val[m]))
+        tbest = min(test, key=test.get)
+        lab_t = "" if lab is None else f", labelled {lab:g}"
+        T = registry.REGISTRY
+        out.append(f"- {setting}{lab_t}: picked on validation: **{T[pick].title}**, target-test Average {test[pick]:.4f} m "
+                   f"(validation {val[pick]:.4f} m); the test-best, {T[tbest].title}, {test[tbest]:.4f} m"
+                   + (" (the same)" if tbest == pick else " (named for reference; chosen by a test figure it is no headline)") + ".")
+        js["headline"][f"{setting}/{'-' if lab is None else f'{lab:g}'}"] = {"validation_pick": pick, "test_best": tbest,
+                                                                             "pick_test_m": test[pick], "best_test_m": test[tbest]}
+    return (["## Headline models, picked on validation", ""] + out + [""]) if out else []
+
+
+def comparisons(js: dict) -> int:
+    """The number of paired differences with intervals a page shows (:func:`render`)."""
+    n = sum(len(PAIRED_ROWS) for _ in js.get("paired_adaptation", {}))
+    return n + sum(len(v) for v in js.get("effects", {}).values())
 
 
 def batches_text(results: list) -> str:
@@ -161,11 +232,40 @@ def _fmt(v: float) -> str:
     return f"{v:+.4f}"
 
 
+def _stop_text(tc: dict) -> str:
+    """The stopping rule of a run's TrainConfig (as a dict), in words."""
+    if tc.get("stop", "patience") == "plateau":
+        return (f"trained until the best of the last {100 * tc.get('plateau_share', 0.2):g} % of the evaluations is not "
+                f"{100 * tc.get('plateau_tol', 0.01):g} % below the best before them, after at least {tc.get('min_epochs', 0)} "
+                f"evaluations; {tc['epochs'] * tc['steps_per_epoch']} steps a safety cap")
+    return f"patience {tc['patience']}"
+
+
+def _reversal_text(tc: dict) -> str:
+    """The reversal schedule of a run's TrainConfig (as a dict), in words."""
+    ramp = tc.get("grl_ramp_steps", 0) or tc["epochs"] * tc["steps_per_epoch"]
+    return (f"whose gradient reversal weighs {tc.get('grl_max', 1.0):g} x (2 / (1 + exp(-{tc.get('grl_gamma', 10.0):g} p)) - 1) "
+            f"with p = step / {ramp} (Ganin and Lempitsky's schedule over the run), the classifier's gradient clipped "
+            "apart from the predictor's")
+
+
 SELECTION_TEXT = {
     "both": "on the validation windows of both domains (the target's labelled ones; source-only cells: the source's)",
-    "target": "on the target's labelled validation windows alone where the cell has them (else the source's)",
+    "target": "on the target's labelled validation windows alone where the cell has them (else the source's: "
+              "source-only cells and labelled share 0)",
 }
-"""Which validation windows pick a cell's epoch (:func:`study.runner.real_target`)."""
+"""Which validation windows pick a cell's epoch (:data:`study.runner.SELECTION`; ``both`` is the
+rule of results made before it)."""
+
+
+def bootstrap_text(p) -> str:
+    """What a paired difference's bootstrap resampled, in words."""
+    what = {"run": (f"a bootstrap clustered by run and then vehicle ({p.runs} independent test run"
+                    f"{'s' if p.runs != 1 else ''}, {p.vehicles} vehicles"
+                    + ("; with one run, run-to-run variability is not in the interval" if p.runs == 1 else "") + ")"),
+            "time": (f"a bootstrap of contiguous {BLOCK_S:g} s time blocks ({p.units} blocks, {p.vehicles} vehicles)"),
+            "vehicle": f"a bootstrap over test vehicles ({p.vehicles} vehicles)"}[getattr(p, "cluster", "vehicle")]
+    return what[:-1] + f"; {p.n_boot} replicates, {p.windows} windows)"
 
 
 def diff_text(p, row: str) -> str:
@@ -238,12 +338,13 @@ def protocol_lines(summary: dict) -> list[str]:
                "error in m^2 (both axes in metres).")
     out.append(f"- **Training**: every model {'with teacher forcing' if tc['teacher_forcing'] else 'free-running (its own predictions fed back, as scored)'}; "
                f"Adam {tc['lr']:g}{_model_lr_text(ps)} ({_schedule_text(tc)}), batch {tc['batch_size']}, up to {tc['epochs']} epochs of "
-               f"{tc['steps_per_epoch']} steps in every setting, the best epoch by the validation "
-               f"{VAL_TEXT[tc.get('val_metric', 'ade')]} (patience {tc['patience']}) {SELECTION_TEXT[summary.get('selection', 'both')]}; "
+               f"{tc['steps_per_epoch']} steps in every setting (an evaluation after each), the best epoch by the validation "
+               f"{VAL_TEXT[tc.get('val_metric', 'ade')]} ({_stop_text(tc)}) {SELECTION_TEXT[summary.get('selection', 'both')]}; "
                "regression loss = MSE in m^2 / constant velocity's MSE on "
                "the same training windows, plus the BCE of the domain classifier for the adapted model"
-               + (" (class-balanced: each domain's windows weigh half in all)" if tc.get("domain_balance") else "") + ", whose reversal weight "
-               f"ramps over the first {min(tc['epochs'], tc['grl_ramp_epochs']) * tc['steps_per_epoch']} steps. Target labels: a share of the "
+               + (" (class-balanced: each domain's windows weigh half in all)" if tc.get("domain_balance") else "")
+               + f" weighted {tc.get('domain_weight', 1.0):g}, " + _reversal_text(tc) + ". The selection rule and the "
+               "domain loss's weighting are the same in every study whatever the target's provenance. Target labels: a share of the "
                "target vehicles is labelled (per vehicle); the futures of the others are masked in every scene."
                + f" Model sizes: {SIZE_TEXT.get(ps['sizes'], ps['sizes'])} (`model.registry.SIZES`)."
                + f" Forward pass in training: {tc['precision']} (losses and metrics in fp32).")
@@ -321,9 +422,8 @@ def render(out: Path, summary: dict, results: list) -> dict:
         first = paired[labs[0]]
         md += ["## The adaptation effect: GCN-Transformer (DA) minus GCN-Transformer, target test", "",
                "Both trained on source + target with the same data, labelled vehicles and seeds; RMSE difference in "
-               "metres (negative: adaptation helps), mean over seeds with a 95 % interval of two parts: a bootstrap over "
-               f"test vehicles ({first.n_boot} replicates; {first.vehicles} test vehicles, {first.windows} windows) and "
-               f"Student's t over the {first.seeds} seeds' differences (docs/studies.md).", "",
+               "metres (negative: adaptation helps), mean over seeds with a 95 % interval of two parts: "
+               + bootstrap_text(first) + f" and Student's t over the {first.seeds} seeds' differences (docs/studies.md).", "",
                "| horizon (s) | " + " | ".join(f"labelled {f:g}" for f in labs) + " |", "|---|" + "---|" * len(labs)]
         for row in PAIRED_ROWS:
             md.append(f"| {ROW_TITLES[row]} | " + " | ".join(
@@ -339,31 +439,17 @@ def render(out: Path, summary: dict, results: list) -> dict:
             lines = effect_lines(results, setting, found)
             md += [f"## {heading}", "", "Paired by seed on the same test windows; RMSE difference in metres "
                    "(negative: the first setting is better), 95 % interval as in the adaptation table.", ""] + lines + [""]
-    gaps = {f: g for f in summary["labelled"] if (g := gap_closed(tabs, f)) is not None}
-    if gaps:
-        js["gap_closed"] = {f"{f:g}": g for f, g in gaps.items()}
-        for f, g in gaps.items():
-            def pct(v):
-                return f"{100 * v:.1f} %" if np.isfinite(v) else "none (no gap: the reference is not worse than target-only)"
-
-            md.append(f"Share of the target gap closed by the adapted model, labelled share {f:g} (target-test Average): "
-                      f"{pct(g['vs_source_only'])} against source-only (the target labels and the adaptation together), "
-                      f"{pct(g['vs_both_no_da'])} against both domains without adaptation (the adaptation alone) "
-                      f"(GCN-Transformer on source only {g['source_only_m']:.4f} m, on both "
-                      f"{g['both_no_da_m']:.4f} m, on the labelled target only {g['target_only_m']:.4f} m; adapted "
-                      f"{g['adapted_m']:.4f} m; share = (reference - adapted) / (reference - target-only); a gap "
-                      f"smaller than the seeds' spread makes the share noise).")
-        md.append("")
-    da = [(c, r) for c, _, r in results if "domain_accuracy_test" in r]
-    if da:
-        md += ["Domain classifier balanced accuracy (mean of the two domains' recalls; 0.5 = cannot tell them apart) on "
-               "the test egos of both domains: "
-               + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['domain_accuracy_test']:.3f}" for c, r in da)
-               + ". In training, last epoch (binary cross-entropy; ln 2 = 0.693 is a classifier at chance): "
-               + ", ".join(f"{c.setting} labelled {c.labelled:g} seed {c.seed}: {r['log'][-1]['train_bce']:.3f}, balanced accuracy "
-                           f"{r['log'][-1]['domain_balanced_acc']:.3f}" for c, r in da if r.get("log") and "train_bce" in r["log"][-1])
-               + ". A classifier at chance in training as well as in test says the encoder's latent carries no domain "
-                 "signal it could find, not that adaptation aligned two separable domains.", ""]
+    md += domain_lines(results, js)
+    md += headline_lines(results, js)
+    n_cmp = comparisons(js)
+    if n_cmp:
+        md += [f"Comparisons: this page gives {n_cmp} paired differences (horizon rows x labelled shares of the "
+               "adaptation table, plus the Average of each setting comparison), each with its own 95 % interval and no "
+               "correction for multiplicity: about one in twenty may exclude 0 by chance.", ""]
+        js["comparisons"] = n_cmp
+    curves = {f"{c.model} {c.setting} lab {c.labelled} s{c.seed}": _curve_rows(r) for c, _, r in results if r.get("log")}
+    if curves:
+        plot_curves(out / "curves.png", curves, f"{summary['study']}: validation Average per cell")
     import torch
 
     # the machine that ran the study (a re-render elsewhere keeps it)

@@ -59,24 +59,25 @@ def test_cross_period_outputs(cross_period):
     assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
     assert "Leak share" in md and "0.0 % of" in md
     assert "not comparable with the paper" in md
-    assert "Domain classifier balanced accuracy" in md
+    assert "## Domain signal in the latent" in md and "prior's entropy" in md
     for c in (out / "cells").glob("source+target/gcn_transformer_da/*/result.json"):
-        assert 0.0 <= json.loads(c.read_text())["domain_accuracy_test"] <= 1.0
+        r = json.loads(c.read_text())
+        assert 0.0 <= r["domain_accuracy_test"] <= 1.0 and 0.0 <= r["domain_auc_test"] <= 1.0
+        assert 0.0 <= r["domain_probe"]["auc"] <= 1.0  # the probe, beside the model's own classifier
+        assert (c.parent / "curve.csv").is_file()
+    assert set(js["domain"]) >= {"source+target/1/gcn_transformer_da", "source+target/1/gcn_transformer"}
+    assert "picked on validation" in md and js["headline"] and js["comparisons"] == 2 * 7 + sum(map(len, js["effects"].values()))
+    assert (out / "curves.png").stat().st_size > 1000
     # the paired adaptation rows, one column per labelled share, with intervals
     pa = js["paired_adaptation"]
     assert set(pa) == {"0", "1"}
     for f, p in pa.items():
         assert p["seeds"] == 2 and p["vehicles"] > 10
+        assert p["cluster"] == "run" and p["runs"] == 3  # three independent simulated test runs
         for row in ("0s", "5s", "average"):
             assert p["low"][row] <= p["mean"][row] <= p["high"][row]
     assert "GCN-Transformer (DA) minus GCN-Transformer" in md and "labelled 0 | labelled 1" in md
-    gap = js["gap_closed"]["1"]
-    for share, ref in (("vs_source_only", "source_only_m"), ("vs_both_no_da", "both_no_da_m")):
-        if gap[ref] > gap["target_only_m"]:
-            assert gap[share] == pytest.approx((gap[ref] - gap["adapted_m"]) / (gap[ref] - gap["target_only_m"]))
-        else:  # no gap to close: no share
-            assert gap[share] != gap[share] and "no gap" in md
-    assert "0" not in js["gap_closed"]  # no target-only reference without labels
+    assert "gap_closed" not in js  # a ratio of point estimates without an interval: dropped
     ck = list((out / "cells").glob("source+target/gcn_transformer_da/lab1-seed0-*/model.pt"))
     assert len(ck) == 1
     from model.checkpoint import load_checkpoint
@@ -253,7 +254,7 @@ def test_sim_to_real_selects_on_the_real_target_and_thins_the_source(tmp_path):
     assert set(results) >= {("thinned-source+target", "gcn_transformer"), ("thinned-source+target", "gcn_transformer_da"),
                             ("source+target", "gcn_transformer")}
     for (setting, model), r in results.items():
-        assert r["key"]["selection"] == "target validation"
+        assert r["key"]["selection"] == "target validation where labelled, else source"
         assert r["key"]["train_config"]["domain_balance"] is True
         ck = torch.load(next((out / "cells" / setting / model).glob("*/model.pt")), weights_only=True)
         assert ck["data"]["val_scenes"] == (js["summary"]["splits"]["source"]["val"]["windows"] if setting == "source-only"
@@ -477,3 +478,69 @@ def test_another_models_rate_leaves_a_cells_key_alone(monkeypatch):
     before = {m: key(m) for m in ("lstm", "grip")}
     monkeypatch.setitem(runner.PRESETS, "standard", replace(p, model_lr=(*p.model_lr, ("lstm", 3e-4))))
     assert key("grip") == before["grip"] and key("lstm") != before["lstm"]
+
+
+@pytest.mark.parametrize("provenance", ["sumo (simulated)", "ngsim (real)"])
+def test_one_protocol_whatever_the_targets_provenance(provenance):
+    """The same selection rule and domain-loss weighting for a simulated or a real target: the
+    target's labelled validation windows where the cell has any, else the source's; the domain
+    loss class-balanced; the adapted model's recipe parameters from the preset."""
+    from dataclasses import replace
+
+    from study import runner
+    from study.splits import DomainSplit
+    from tests.test_models import scenes_fixture
+
+    sc = scenes_fixture()
+    third = len(sc) // 3
+    parts = [sc.subset(slice(k * third, (k + 1) * third)) for k in range(3)]
+    src = DomainSplit("source", "S", "sumo (simulated)", "r", *parts)
+    tgt = DomainSplit("target", "T", provenance, "r", *parts)
+    data = runner.StudyData(src, tgt, None)
+    for lab, want in ((1.0, "target validation"), (0.1, "target validation"), (0.0, "source validation")):
+        cd = runner.cell_data(runner.Cell("source+target", "gcn_transformer_da", 0, lab), data)
+        assert cd.info["selection"] == want
+        if lab == 0.0:
+            assert len(cd.val) == len(src.val)
+        else:  # the labelled target validation windows alone
+            assert len(cd.val) < len(src.val) + len(tgt.val) and np.all(cd.val.fut_mask[:, 0].any(1))
+    p = replace(runner.PRESETS["quick"], grl_max=0.3, domain_weight=0.2)
+    tc = runner.preset_train_config(p, False, "fp32", "gcn_transformer_da")
+    assert (tc.grl_max, tc.domain_weight, tc.domain_balance) == (0.3, 0.2, True)
+    cfg = runner.StudyConfig(study="cross-period", out=None, preset="quick")
+    assert cfg.labelled == [0.0, 0.1, 1.0]  # the paper's regime by default
+    key = runner.cell_key(cfg, runner.Cell("source+target", "lstm", 0, 1.0), {}, registry_config("lstm"), tc)
+    assert key["selection"] == runner.SELECTION and key["protocol"] == runner.PROTOCOL_VERSION >= 3
+
+
+def registry_config(model):
+    from model import registry
+
+    return registry.make_config(model, registry.TINY[model])
+
+
+def test_the_converged_preset_trains_to_a_plateau_on_a_fixed_evaluation_schedule():
+    from study.runner import PRESETS, preset_train_config
+
+    p = PRESETS["converged"]
+    tc = preset_train_config(p, False, "fp32", "gcn_transformer_da")
+    assert (tc.stop, tc.plateau_share, tc.plateau_tol) == ("plateau", 0.2, 0.01)
+    assert tc.steps_per_epoch == 100 and tc.epochs * tc.steps_per_epoch == 6000 and tc.min_epochs == 10
+    assert tc.grl_ramp_steps == 0  # Ganin's p over the whole run (the cap)
+    assert PRESETS["standard"].stop == "patience"  # the standard preset's cells keep their recipe
+
+
+def test_curve_csv_round_trip_and_the_study_png(tmp_path):
+    from study.curves import curve_csv, plot_curves, read_curve, write_curve
+
+    log = [{"epoch": 1, "steps": 5, "step": 5, "train_mse_m2": 1.5, "val_rmse_average_m": 2.25, "val_ade_m": 1.0,
+            "grl_lambda": 0.1},
+           {"epoch": 2, "steps": 5, "step": 10, "train_mse_m2": 1.25, "val_rmse_average_m": 2.0, "val_ade_m": 0.9}]
+    rows = read_curve(curve_csv(log))
+    assert rows[0] == {"step": 5.0, "epoch": 1.0, "train_mse_m2": 1.5, "val_rmse_average_m": 2.25, "val_ade_m": 1.0,
+                       "grl_lambda": 0.1}
+    assert "grl_lambda" not in rows[1]
+    write_curve(tmp_path, log)
+    assert read_curve((tmp_path / "curve.csv").read_text()) == rows
+    plot_curves(tmp_path / "c.png", {"a": rows}, "t")
+    assert (tmp_path / "c.png").stat().st_size > 1000
