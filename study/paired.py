@@ -130,6 +130,66 @@ class WindowErrors:
         return sums, counts
 
 
+@dataclass
+class ErrorSums:
+    """A test set's squared errors summed per (vehicle, time block) at the six horizon frames: all
+    that the tables and every bootstrap scheme need (a vehicle is a set of rows, a time block too),
+    in float32 (sums) and uint32 (counts). The results store keeps this form (a few hundred kB per
+    cell and test set instead of every window's errors), and the tables render from it always, so a
+    page rendered on the machine that trained and one rendered from the store are the same bytes.
+    It stands where :class:`WindowErrors` does in :func:`paired_difference`."""
+
+    sums_m2: np.ndarray
+    """(R, F) float32 summed squared error, m^2, nonzero only at the horizon frames."""
+    counts: np.ndarray
+    """(R, F) uint32 scored positions summed."""
+    vehicle: np.ndarray
+    """(R,) str the rows' vehicle keys."""
+    frame: np.ndarray
+    """(R,) int the first frame of the row's time block (:data:`BLOCK_S` at :data:`FRAME_HZ`)."""
+    n_windows: int
+    """Windows summed."""
+    dt_s: float = 0.2
+
+    @staticmethod
+    def of(err: WindowErrors) -> "ErrorSums":
+        """The sums of ``err`` per (vehicle, block), rows in key order."""
+        F = err.sq_m2.shape[1]
+        keep = np.zeros(F, bool)
+        keep[list(horizon_frames(err.dt_s, F).values())] = True
+        block = (np.asarray(err.frame, np.int64) // int(round(BLOCK_S * FRAME_HZ))) * int(round(BLOCK_S * FRAME_HZ))
+        keys = np.array([f"{v}|{b}" for v, b in zip(err.vehicle.astype(str), block)])
+        order, inv = np.unique(keys, return_inverse=True)
+        sums, counts = np.zeros((len(order), F)), np.zeros((len(order), F), np.int64)
+        np.add.at(sums, inv, np.where(err.scored & keep, err.sq_m2, 0.0))
+        np.add.at(counts, inv, (err.scored & keep).astype(np.int64))
+        veh = np.array([k.rsplit("|", 1)[0] for k in order])
+        frm = np.array([int(k.rsplit("|", 1)[1]) for k in order], np.int64)
+        return ErrorSums(sums.astype(np.float32), counts.astype(np.uint32), veh, frm, int(len(err.vehicle)), err.dt_s)
+
+    def save(self, path: Path) -> None:
+        """Write to ``path`` (.npz) atomically, fixed timestamps (same sums, same bytes)."""
+        write_npz(path, {"sums_m2": self.sums_m2, "counts": self.counts, "vehicle": self.vehicle.astype(str),
+                         "frame": self.frame.astype(np.int64), "n_windows": np.array(self.n_windows),
+                         "dt_s": np.array(self.dt_s)})
+
+    @staticmethod
+    def load(path: Path) -> "ErrorSums":
+        with np.load(path, allow_pickle=False) as z:
+            return ErrorSums(z["sums_m2"], z["counts"], z["vehicle"], z["frame"], int(z["n_windows"]), float(z["dt_s"]))
+
+    def per_vehicle(self, order: np.ndarray, units: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """As :meth:`WindowErrors.per_vehicle`, over the rows."""
+        keys = self.vehicle if units is None else units
+        vi = np.searchsorted(order, keys)
+        if not np.array_equal(order[np.minimum(vi, len(order) - 1)], keys):
+            raise ValueError("error sums hold a vehicle outside the given order")
+        sums, counts = np.zeros((len(order), self.sums_m2.shape[1])), np.zeros((len(order), self.sums_m2.shape[1]))
+        np.add.at(sums, vi, self.sums_m2.astype(np.float64))
+        np.add.at(counts, vi, self.counts.astype(np.float64))
+        return sums, counts
+
+
 def _rmse_rows(sums: np.ndarray, counts: np.ndarray, w: np.ndarray, dt_s: float) -> np.ndarray:
     """(B, 7) RMSE at the six horizons and their mean for vehicle weights ``w`` (B, V)."""
     hz = horizon_frames(dt_s, sums.shape[1])
@@ -210,7 +270,7 @@ def paired_difference(a: list[WindowErrors], b: list[WindowErrors], n_boot: int 
     hi = mean + np.hypot(hi_v - mean, seed_half)
     return PairedDifference({r: float(v) for r, v in zip(ROWS, mean)}, {r: float(v) for r, v in zip(ROWS, lo)},
                             {r: float(v) for r, v in zip(ROWS, hi)}, K, int(len(np.unique(a[0].vehicle))),
-                            int(len(a[0].vehicle)), n_boot, [float(p[-1]) for p in point], cluster,
+                            int(getattr(a[0], "n_windows", len(a[0].vehicle))), n_boot, [float(p[-1]) for p in point], cluster,
                             int(len(np.unique(_run_of(a[0].vehicle)))), V)
 
 

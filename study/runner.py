@@ -35,7 +35,7 @@ from model.precision import pick_device, resolve
 from model.train import TrainConfig, config_dict, train
 from model.metrics import TrajectoryMetrics
 from study.curves import write_curve
-from study.paired import WindowErrors
+from study.paired import ErrorSums, WindowErrors
 from study.probe import domain_probe
 from study.splits import (DomainSplit, duplicate_share, labelled_vehicles, leak_share, mask_unlabelled, seen_positions,
                           seen_vehicle_frames, time_blocks, vehicle_keys)
@@ -222,6 +222,10 @@ class StudyConfig:
     cache: Path | None = None
     """Directory of the simulated runs and real-data windows; results do not depend on it, so
     studies may share one."""
+    store: Path | None = None
+    """A results store (a directory committed in the repository, e.g. ``results/<run>``): finished
+    cells found there under the same key are copied in, not rerun, and every cell this run
+    finishes is written to it (:mod:`study.store`: results, error sums and curves, no checkpoint)."""
     thin_source: bool = False
     """Add the setting thinned-source+target for the GCN-Transformer and its adapted form: the
     simulated source's neighbourhoods thinned to the target training scenes' mean vehicles per
@@ -591,6 +595,7 @@ def run_cell(cfg: StudyConfig, cell: Cell, data: StudyData, d: Path, key: dict, 
     for part, split in (("source_test", data.source), ("target_test", data.target)):
         out[part], err = _evaluate(model, norm, split.test)
         err.save(d / f"{part}_errors.npz")
+        ErrorSums.of(err).save(d / f"{part}_sums.npz")  # the results store's form
     if model.adversarial:
         both = Scenes.concat([data.source.test, data.target.test])
         dom = np.r_[np.zeros(len(data.source.test)), np.ones(len(data.target.test))]
@@ -630,6 +635,7 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
     ``executor`` (a :class:`gen.executor.ExecutorSpec`, default local and serial) runs the missing
     cells; each writes its own directory in place, so the executor never changes a file."""
     from gen.executor import ExecutorSpec, map_units
+    from study.store import restore_cell
     t0 = time.perf_counter()
     preset = PRESETS[cfg.preset]
     data = load_domains(cfg)
@@ -656,7 +662,10 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
         key = cell_key(cfg, cell, digests, mcfg, tc)
         d = cell_dir(cfg.out, cell, key)
         done = d / "result.json"
-        if done.exists() and all((d / f"{part}_errors.npz").exists() for part in ("source_test", "target_test")):
+        if cfg.store is not None:  # a cell another machine finished: its small files, from the store
+            restore_cell(Path(cfg.store), cfg.out, d, key)
+        if done.exists() and all((d / f"{part}_errors.npz").exists() or (d / f"{part}_sums.npz").exists()
+                                 for part in ("source_test", "target_test")):
             r = json.loads(done.read_text())
             if same_key(r.get("key"), key):
                 results.append((cell, d, r))
@@ -670,6 +679,7 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
                      gpu=lambda job: registry.build(job[1].model, job[4], 1).trainable)
     for (k, job), r in zip(jobs, outs):
         results[k] = (job[1], results[k][1], r)
+    from study.store import store_run
     from study.tables import render
 
     summary = {"study": cfg.study, "preset": cfg.preset, "preset_settings": asdict(PRESETS[cfg.preset]),
@@ -679,4 +689,6 @@ def run_study(cfg: StudyConfig, progress: bool = True, executor=None) -> Path:
                "selection": "target",
                "splits": splits, "leaks": data.leaks, "wall_s": time.perf_counter() - t0}
     render(cfg.out, summary, results)
+    if cfg.store is not None:
+        store_run(cfg.out, Path(cfg.store))
     return cfg.out

@@ -16,7 +16,7 @@ from gen.output import write_text_atomic
 from model import registry
 from model.metrics import HORIZONS_S
 from study.curves import plot_curves
-from study.paired import BLOCK_S, ROWS as PAIRED_ROWS, WindowErrors, paired_by_seed
+from study.paired import BLOCK_S, ROWS as PAIRED_ROWS, ErrorSums, WindowErrors, paired_by_seed
 from study.runner import THIN_MODELS, THINNED, volume_of
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
@@ -68,10 +68,18 @@ def tables(results: list) -> dict:
                 for m, rows in ms.items()} for k, ms in acc.items()}
 
 
-def _errors(results: list, setting: str, model: str, labelled, part: str = "target_test") -> dict[int, WindowErrors]:
-    """seed -> the cell's per-window errors."""
-    return {c.seed: WindowErrors.load(d / f"{part}_errors.npz") for c, d, _ in results
+def _errors(results: list, setting: str, model: str, labelled, part: str = "target_test") -> dict[int, ErrorSums]:
+    """seed -> the cell's test errors as :class:`~study.paired.ErrorSums` (the results store's
+    form, read from it or made from the per-window errors: the same numbers either way)."""
+    return {c.seed: cell_sums(Path(d), part) for c, d, _ in results
             if c.setting == setting and c.model == model and c.labelled == labelled}
+
+
+def cell_sums(d: Path, part: str) -> ErrorSums:
+    """A cell's ``part`` errors as :class:`~study.paired.ErrorSums`: its ``<part>_sums.npz``, else
+    made from its ``<part>_errors.npz``."""
+    f = d / f"{part}_sums.npz"
+    return ErrorSums.load(f) if f.is_file() else ErrorSums.of(WindowErrors.load(d / f"{part}_errors.npz"))
 
 
 def paired_rows(results: list, labelled: list[float]) -> dict:

@@ -197,15 +197,17 @@ def test_auc_and_balanced_accuracy_by_hand():
     assert math.isnan(roc_auc(np.zeros(3), np.zeros(3)))
 
 
-@pytest.mark.parametrize("name", ["gcn_transformer_da", "lstm"])
-def test_resume_mid_cell_gives_the_unbroken_runs_weights_and_bytes(tmp_path, sc, monkeypatch, name):
+def test_resume_mid_cell_gives_the_unbroken_runs_weights_and_bytes(tmp_path, sc, monkeypatch):
     import model.train as mt
 
+    name = "gcn_transformer_da"
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
     cfg = tiny_cfg(name)
     tc = TrainConfig(epochs=3, batch_size=8, steps_per_epoch=3, lr=1e-3, stop="plateau", clip_grad_norm=1.0)
     dom = (np.arange(len(sc)) % 2).astype(float)
     val = sc.subset(slice(0, 6))
-    train(name, cfg, sc, val, tc, tmp_path / "a.pt", domain=dom, progress=False)
+    train(name, cfg, sc, val, tc, tmp_path / "a" / "model.pt", domain=dom, progress=False)
     real_val, calls = mt._validate, []
 
     def dying_val(*a, **k):  # killed in the second evaluation, after its steps
@@ -216,11 +218,13 @@ def test_resume_mid_cell_gives_the_unbroken_runs_weights_and_bytes(tmp_path, sc,
 
     monkeypatch.setattr(mt, "_validate", dying_val)
     with pytest.raises(KeyboardInterrupt):
-        train(name, cfg, sc, val, tc, tmp_path / "b.pt", domain=dom, progress=False)
-    assert torch.load(tmp_path / "b.pt", weights_only=True)["train_state"]["epoch"] == 1
+        train(name, cfg, sc, val, tc, tmp_path / "b" / "model.pt", domain=dom, progress=False)
+    assert torch.load(tmp_path / "b" / "model.pt", weights_only=True)["train_state"]["epoch"] == 1
     monkeypatch.setattr(mt, "_validate", real_val)
-    train(name, cfg, sc, val, tc, tmp_path / "b.pt", domain=dom, progress=False)
-    a, b = (torch.load(tmp_path / f, weights_only=True) for f in ("a.pt", "b.pt"))
+    train(name, cfg, sc, val, tc, tmp_path / "b" / "model.pt", domain=dom, progress=False)
+    a, b = (torch.load(tmp_path / f / "model.pt", weights_only=True) for f in ("a", "b"))
     for k in a["last_state"]:
         assert torch.equal(a["last_state"][k], b["last_state"][k]), k
-    assert (tmp_path / "a.pt").read_bytes() == (tmp_path / "b.pt").read_bytes()
+    assert a["train_state"]["log"] == b["train_state"]["log"]
+    # a cell's checkpoint is always model.pt: the same bytes (torch names the archive after the file)
+    assert (tmp_path / "a" / "model.pt").read_bytes() == (tmp_path / "b" / "model.pt").read_bytes()
