@@ -544,3 +544,26 @@ def test_curve_csv_round_trip_and_the_study_png(tmp_path):
     assert read_curve((tmp_path / "curve.csv").read_text()) == rows
     plot_curves(tmp_path / "c.png", {"a": rows}, "t")
     assert (tmp_path / "c.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_a_run_in_the_results_store_renders_the_same_page_and_resumes_without_training(cross_period, tmp_path, monkeypatch):
+    """The store holds a run's small files only; `study results` from it on a "fresh clone" writes
+    the page the run gives, byte for byte, and a study given --store on a new machine trains nothing
+    that the store holds."""
+    from study.store import store_run
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    shutil.copytree(cross_period, a / "results" / "cp")
+    store_run(cross_period, b / "results" / "cp")
+    assert not list((b / "results").rglob("model.pt")) and not list((b / "results").rglob("*_errors.npz"))
+    pages = []
+    for root in (a, b):
+        monkeypatch.chdir(root)
+        assert main(["results", "results/cp", "--out", "docs/results.md"]) == 0
+        pages.append({p.relative_to(root / "docs"): p.read_bytes() for p in (root / "docs").rglob("*") if p.is_file()})
+    assert pages[0] == pages[1]
+    out = tmp_path / "new"
+    assert main(ARGS + ["--out", str(out), "--cache", str(cross_period / "cache"), "--store", str(b / "results" / "cp")]) == 0
+    assert not list(out.rglob("model.pt"))  # every cell came from the store
+    assert (out / "tables.md").read_text().split("\nRun: ")[0] == (cross_period / "tables.md").read_text().split("\nRun: ")[0]
