@@ -13,7 +13,6 @@ in memory a :class:`Checkpoint`. The trainer (:mod:`model.train`) writes it; inf
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -132,23 +131,6 @@ class Checkpoint:
             raise _inconsistent(self.path, e) from None
         device = device if isinstance(device, torch.device) else pick_device(device)
         return model.to(device).eval()
-
-
-def _canonical(obj):
-    """``obj`` with every string interned (containers rebuilt, tensors as they are). The pickler
-    writes a string once per object and refers back to it after, so equal strings held as one
-    object or as several (a log read back from a file beside one built in this process) would give
-    other bytes for the same contents: interned, a checkpoint's bytes depend on its contents only
-    (a resumed cell writes the file an unbroken one does)."""
-    if isinstance(obj, str):
-        return sys.intern(obj)
-    if isinstance(obj, dict):
-        return {_canonical(k): _canonical(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_canonical(v) for v in obj]
-    if isinstance(obj, tuple):
-        return tuple(_canonical(v) for v in obj)
-    return obj
 
 
 def _inconsistent(path: Path | None, e: Exception) -> CheckpointError:
