@@ -36,6 +36,7 @@ import pandas as pd
 from gen.scenes import WINDOW_COLUMNS, Scenes, WindowConfig, scenes_from_columns
 from gen.sumo_run import FRAME_DT_S, IdState, adapt_fcd, adapter_maps, fcd_to_table
 from model.checkpoint import Checkpoint, load_checkpoint
+from model.const_vel import ConstantVelocity
 from model.evaluate import predict
 from model.metrics import MetricsResult
 from study.closed_loop import Driver, closed_loop_report
@@ -83,6 +84,9 @@ class LiveConfig:
 class LiveResult:
     metrics: MetricsResult
     """The streaming figures (ego agents, partial futures)."""
+    cv_metrics: MetricsResult
+    """Constant velocity's streaming figures on the same egos at the same frames: the floor the
+    model's are read against."""
     rtf: float
     """Real-time factor of the recorded part: simulated seconds per wall second."""
     step_latency_ms: list[float]
@@ -179,6 +183,7 @@ class _LiveLoop:
         self.buffer: collections.deque = collections.deque(maxlen=window.history)
         self.all_fcd: list[tuple[float, list[tuple]]] = []
         self.score = StreamingScore(window.future, window.dt_s, window.step)
+        self.cv, self.cv_score = ConstantVelocity(future=window.future), StreamingScore(window.future, window.dt_s, window.step)
         self.driver = Driver(cfg.drive, site, window)
         self.latencies: list[float] = []
         self.counts: list[int] = []
@@ -261,8 +266,10 @@ class _LiveLoop:
         t0 = time.perf_counter()
         now = _adapt(t_sim, rows, self.scenario, self.state, self.maps)
         self.buffer.append(now)
-        self.score.observe(now["vehicle_id"], frame, now["local_x_m"].astype(np.float64), now["local_y_m"].astype(np.float64))
-        self.score.expire(frame)
+        x, y = now["local_x_m"].astype(np.float64), now["local_y_m"].astype(np.float64)
+        for score in (self.score, self.cv_score):
+            score.observe(now["vehicle_id"], frame, x, y)
+            score.expire(frame)
         if frame % self.every:
             return
         scenes, pred = self._predict(frame)
@@ -270,7 +277,7 @@ class _LiveLoop:
         self.counts.append(int(len(now["frame"])))
         if frame * FRAME_DT_S <= self.cfg.overlay_s:
             self.overlay["frames"].append(overlay_frame(frame, now, scenes, pred, set(self.driver.driven.values()),
-                                                        self.score.result()))
+                                                        self.score.result(), self.cv_score.result()))
 
     def _predict(self, frame: int) -> tuple[Scenes, np.ndarray]:
         """The scenes of every vehicle with a complete history in the buffer, and their egos'
@@ -285,6 +292,7 @@ class _LiveLoop:
         pred = predict(self.model, scenes, self.norm, egos_only=True)  # (E, F, 2): each vehicle once, as an ego
         egos = scenes.agent_id[:, 0]
         self.score.add(egos, scenes.frame, pred)
+        self.cv_score.add(egos, scenes.frame, predict(self.cv, scenes, self.norm, egos_only=True))
         if self.driver.wants_paths:
             vids = egos.tolist()
             self.driver.take(vids, [self.state.sids[v - 1] for v in vids], pred, frame)
@@ -303,7 +311,7 @@ class _LiveLoop:
             from gen.table import empty_table
 
             full = empty_table()
-        return LiveResult(self.score.result(), rtf, self.latencies, self.counts, full, self.driver.driven,
+        return LiveResult(self.score.result(), self.cv_score.result(), rtf, self.latencies, self.counts, full, self.driver.driven,
                           self.collisions, self.overlay, self.drawer.most if self.drawer is not None else 0)
 
 

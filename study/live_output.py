@@ -25,21 +25,27 @@ def new_overlay(site, window: WindowConfig) -> dict:
 
 
 def overlay_frame(frame: int, now: dict, scenes: Scenes, pred: np.ndarray, driven_ids: set,
-                  metrics: MetricsResult) -> dict:
-    """One overlay frame: vehicles, each ego's predicted path (1 point per 0.2 s), live figures."""
+                  metrics: MetricsResult, cv: MetricsResult) -> dict:
+    """One overlay frame: vehicles, each ego's predicted path (1 point per 0.2 s), live figures of
+    the model and of constant velocity (``cv``)."""
     veh = [[int(v), round(float(x), 2), round(float(y), 2), round(float(ln), 1), round(float(w), 1), int(v in driven_ids)]
            for v, x, y, ln, w in zip(now["vehicle_id"], now["local_x_m"], now["local_y_m"], now["length_m"], now["width_m"])]
     paths = {str(int(v)): np.round(p, 2).tolist() for v, p in zip(scenes.agent_id[:, 0], pred)} if len(scenes) else {}
     return {"frame": int(frame), "t": round(frame * FRAME_DT_S, 1), "vehicles": veh, "paths": paths,
-            "rmse": {k: (None if not np.isfinite(v) else round(v, 3)) for k, v in metrics.rmse.items()},
-            "ade": None if not np.isfinite(metrics.ade) else round(metrics.ade, 3)}
+            **_figures(metrics), **{"cv_" + k: v for k, v in _figures(cv).items()}}
+
+
+def _figures(m: MetricsResult) -> dict:
+    """A frame's live figures: RMSE per horizon and ADE so far, m (None before any is scored)."""
+    return {"rmse": {k: (None if not np.isfinite(v) else round(v, 3)) for k, v in m.rmse.items()},
+            "ade": None if not np.isfinite(m.ade) else round(m.ade, 3)}
 
 
 def summary(res: "LiveResult", extra: dict) -> dict:
     """``live.json``'s contents: the figures, the real-time factor, step latency and section load,
     and the caller's ``extra``."""
     lat = res.step_latency_ms
-    return {"metrics": res.metrics.to_dict(), "real_time_factor": res.rtf,
+    return {"metrics": res.metrics.to_dict(), "constant_velocity": res.cv_metrics.to_dict(), "real_time_factor": res.rtf,
             "step_latency_ms": {"p50": float(np.percentile(lat, 50)) if lat else None,
                                 "p95": float(np.percentile(lat, 95)) if lat else None},
             "mean_section_vehicles": float(np.mean(res.section_vehicles)) if res.section_vehicles else 0.0,

@@ -52,6 +52,8 @@ def test_streaming_equals_offline(scenario, checkpoints, name, every):
     off = offline_metrics(table, frames, model, norm, scenario.site, WindowConfig(stride_s=0.2))
     assert res.metrics.count == off.count
     assert res.metrics.windows == off.windows > 0  # each ego window counted once, live as offline
+    if name == "const_vel":  # constant velocity's figures beside the model's: the same egos and frames
+        assert res.cv_metrics.to_dict() == res.metrics.to_dict()
     for h, v in off.rmse.items():
         assert res.metrics.rmse[h] == pytest.approx(v, rel=1e-4, abs=1e-5), h
     assert res.metrics.ade == pytest.approx(off.ade, rel=1e-4)
@@ -78,9 +80,66 @@ def test_closed_loop_and_overlay(tmp_path, scenario, checkpoints):
     summary = json.loads((out / "live.json").read_text())
     assert summary["closed_loop"]["vehicles"] == 3
     assert (out / "overlay.gif").stat().st_size > 10_000
+    assert summary["constant_velocity"]["windows"] == summary["metrics"]["windows"] > 0
     html = (out / "overlay.html").read_text()
-    assert "__DATA__" not in html and '"frames"' in html
+    assert "__DATA__" not in html and "__BIN__" not in html
     _check_in_browser(out / "overlay.html", tmp_path)
+
+
+def _synthetic_overlay(frames: int = 40, vehicles: int = 30, future: int = 25) -> dict:
+    """An overlay of ``frames`` frames of ``vehicles`` vehicles driving at 10-30 m/s, each with a
+    predicted path, rounded as :func:`study.live_output.overlay_frame` rounds them."""
+    rng = np.random.default_rng(0)
+    speed = rng.uniform(10, 30, vehicles)
+    out = {"frames": [], "lane_width_m": 3.7, "section_length_m": 500.0, "lanes": 5, "dt_s": 0.2}
+    for f in range(frames):
+        t = 0.2 * f
+        veh = [[int(100 + v), round(1.85 + 3.7 * (v % 5), 2), round(float(speed[v] * t + 10 * v) % 500, 2), 4.5, 1.8,
+                int(v == 3)] for v in range(vehicles) if (v + f) % 7]
+        paths = {str(v[0]): [[round(v[1] + 0.01 * k, 2), round(v[2] + 0.2 * (k + 1) * speed[v[0] - 100], 2)]
+                             for k in range(future)] for v in veh[::2]}
+        figs = {"rmse": {f"{h}s": (None if f < 3 else round(0.1 * h + 0.01 * f, 3)) for h in range(6)},
+                "ade": None if f < 3 else 0.5}
+        out["frames"].append({"frame": 2 * f, "t": round(t, 1), "vehicles": veh, "paths": paths, **figs,
+                              **{"cv_" + k: v for k, v in figs.items()}})
+    return out
+
+
+def test_overlay_page_is_compact_and_lossless(tmp_path):
+    """The page's binary part decodes back to the overlay's vehicles and paths exactly (to their
+    cm), and the page plays in a headless browser."""
+    import base64
+    import gzip
+
+    from study.overlay import write_html
+
+    ov = _synthetic_overlay()
+    summary = {"title": "synthetic", "metrics": {"ade": 0.5}, "constant_velocity": {"ade": 0.7}, "real_time_factor": 3.0}
+    page = tmp_path / "overlay.html"
+    write_html(ov, summary, page)
+    html = page.read_text()
+    head = json.loads(html.split('<script id="data" type="application/json">')[1].split("</script>")[0])["overlay"]
+    blob = html.split('<script id="bin" type="application/octet-stream">')[1].split("</script>")[0]
+    ints = np.frombuffer(gzip.decompress(base64.b64decode(blob)), "<i4")
+    arr = {k: ints[a : a + n] for k, (a, n) in head["arrays"].items()}
+    ids, F = arr["vehicle_ids"], head["path_points"]
+    a = q = 0
+    for f, frame in enumerate(ov["frames"]):
+        n = arr["vehicles_per_frame"][f]
+        v = arr["vehicle"][a : a + n]
+        got = np.c_[ids[v], arr["x_cm"][a : a + n] / 100, arr["y_cm"][a : a + n] / 100, arr["length_dm"][v] / 10,
+                    arr["width_dm"][v] / 10, arr["driven"][a : a + n]]
+        np.testing.assert_allclose(got, np.asarray(frame["vehicles"]), atol=1e-9)
+        a += n
+        for k in range(arr["paths_per_frame"][f]):
+            enc = arr["path_cm"][(q + k) * F * 2 : (q + k + 1) * F * 2].reshape(F, 2)
+            d = np.cumsum(np.r_[np.zeros((1, 2), np.int64), enc[1:]], axis=0)  # first differences
+            pts = enc[0] + np.cumsum(d, axis=0)
+            np.testing.assert_allclose(pts / 100, frame["paths"][str(ids[arr["path_vehicle"][q + k]])], atol=1e-9)
+        q += arr["paths_per_frame"][f]
+    assert head["cv_rmse"][5] == ov["frames"][5]["cv_rmse"]
+    assert len(html) < 0.2 * len(json.dumps(ov))  # far smaller than the frames as JSON text
+    _check_in_browser(page, tmp_path)
 
 
 def _browser():
