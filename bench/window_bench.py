@@ -1,9 +1,11 @@
 """Windowing and NGSIM-reader benchmarks.
 
 1. Scene extraction rows/s from a period's canonical table (target >= 1 M rows/s).
-2. Read-and-window of a full-size raw NGSIM file (~1.2 M rows, made with the ``--ngsim-txt``
-   export of a simulated period, repeated with new vehicle ids until large enough) against
-   ``pandas.read_csv`` of the same file alone. Targets: <= 3 x the bare parse, < 15 s, < 2 GB peak.
+2. Read-and-window, and the whole ``gen-ngsim`` (read, window, write), of a full-size raw NGSIM
+   file (~1.2 M rows, made with the ``--ngsim-txt`` export of a simulated period, repeated with new
+   vehicle ids until large enough) against ``pandas.read_csv`` of the same file alone, with
+   numpy's transparent huge pages on and off (:mod:`gen.memory`) in the same process.
+   Targets: <= 3 x the bare parse, < 15 s, < 2 GB peak.
 
     python bench/window_bench.py RUN_DIR   (a gen-scenes output, e.g. data/sumo/i80-0500-0515-s0)
 """
@@ -29,6 +31,10 @@ def peak_rss_mb() -> float:
 
 
 def ngsim_only(path: Path) -> None:
+    import os
+
+    from gen.memory import ENV, set_huge_pages
+    from gen.ngsim_cli import main as gen_ngsim
     from gen.ngsim_format import RAW_COLUMNS
     from gen.ngsim_read import read_raw
     from gen.scenes import extract_scenes
@@ -38,15 +44,24 @@ def ngsim_only(path: Path) -> None:
         t = time.perf_counter()
         n = len(pd.read_csv(path, sep=r"\s+", header=None, names=RAW_COLUMNS))
         bare = time.perf_counter() - t
-        t = time.perf_counter()
-        tab, _ = read_raw(path)
-        scenes = extract_scenes(tab)
-        ours = time.perf_counter() - t
-        del tab
-        peak = peak_rss_mb()
-        print(f"NGSIM read+window ({label}): {n:,} rows, pandas.read_csv alone {bare:.2f} s; read_raw + "
-              f"windowing {ours:.2f} s = {ours / bare:.2f} x (target <= 3 x, < 15 s); {n / ours / 1e6:.2f} M rows/s; "
-              f"{len(scenes):,} scenes; peak RSS {peak:.0f} MB (process; {base_rss:.0f} MB at start; target < 2048 MB)")
+        for hp in (True, False):  # numpy's transparent huge pages on (its default), off (the console scripts')
+            set_huge_pages(hp)
+            os.environ[ENV] = str(int(hp))  # what gen-ngsim's main leaves in force
+            t = time.perf_counter()
+            tab, _ = read_raw(path)
+            scenes = extract_scenes(tab)
+            ours = time.perf_counter() - t
+            del tab
+            with tempfile.TemporaryDirectory() as td:
+                t = time.perf_counter()
+                assert gen_ngsim([str(path), "--out", str(Path(td) / "run")]) == 0
+                cli = time.perf_counter() - t
+            peak = peak_rss_mb()
+            print(f"NGSIM ({label}, huge pages {'on ' if hp else 'off'}): {n:,} rows, pandas.read_csv alone {bare:.2f} s; "
+                  f"read_raw + windowing {ours:.2f} s = {ours / bare:.2f} x; gen-ngsim (read, window, write) {cli:.2f} s = "
+                  f"{cli / bare:.2f} x (target <= 3 x, < 15 s); {len(scenes):,} scenes; peak RSS {peak:.0f} MB "
+                  f"(process; {base_rss:.0f} MB at start; target < 2048 MB)", flush=True)
+    os.environ.pop(ENV)
 
 
 def main(argv=None) -> int:

@@ -29,6 +29,7 @@ from pathlib import Path
 
 from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, real, seed
 from gen.executor import add_executor_args, executor_from_args, map_units
+from gen.memory import configure_memory
 from gen.output import clean_stale
 from gen.scenes import WindowConfig
 from gen.simulate import RunSpec, preflight, replay_suffix, run_one
@@ -133,6 +134,7 @@ def _main(argv: list[str] | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_memory()
     return guarded("gen-scenes", lambda: _main(argv), (RuntimeError,))
 
 

@@ -22,6 +22,7 @@ from dataclasses import asdict
 from pathlib import Path
 
 from gen.args import Parser, guarded, real
+from gen.memory import configure_memory
 from gen.ngsim_read import NgsimFormatError, read_ngsim
 from gen.output import NoDataError, check_replaceable, check_writable, staged_dir, versions, write_run
 from gen.scenes import WindowConfig, extract_scenes
@@ -137,6 +138,7 @@ def _main(argv: list[str] | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_memory()
     return guarded("gen-ngsim", lambda: _main(argv), (RuntimeError,))
 
 

@@ -87,7 +87,7 @@ def _open_text(path: Path) -> tuple[str, bytes]:
         except (zipfile.BadZipFile, EOFError, OSError) as e:
             raise NgsimFormatError(f"{path}: truncated or corrupt zip file ({e})") from None
         name = f"{path}!{names[0]}"
-    if not data.strip():
+    if not data or data.isspace():  # as ``not data.strip()``, without a copy of the file
         raise NgsimFormatError(f"{name}: empty file")
     if b"\x00" in data[:65536]:
         raise NgsimFormatError(f"{name}: a binary file, not NGSIM text (raw .txt, CSV export or metric subset)")

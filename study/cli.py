@@ -24,6 +24,7 @@ from argparse import ArgumentTypeError
 
 from gen.args import MAX_SIM_S, Opt, Parser, add_config_args, config_from_args, guarded, integer, real, seed, seed_list
 from gen.executor import add_executor_args, executor_from_args
+from gen.memory import configure_memory
 
 from model import registry
 from study.runner import PRESETS, STUDIES, StudyConfig, run_study
@@ -240,6 +241,7 @@ def ship_main(argv: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_memory()
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["ship"]:
         return ship_main(argv[1:])

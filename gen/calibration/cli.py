@@ -66,6 +66,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, real, recorded_periods, seed, seed_list
+from gen.memory import configure_memory
 from gen.calibration import install as installing
 from gen.calibration import stages
 from gen.calibration.optuna_round import BATCH
@@ -294,6 +295,7 @@ def _main(argv: list[str] | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_memory()
     return guarded("calibrate", lambda: _main(argv), (RuntimeError,))
 
 

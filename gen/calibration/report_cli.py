@@ -27,6 +27,7 @@ from pathlib import Path
 import pandas as pd
 
 from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, real, recorded_periods, seed_list
+from gen.memory import configure_memory
 from gen.calibration.report import period_run, render, run_periods, write_text
 from gen.macro import REAL_FILES, macro_files, pairs_headways
 from gen.output import check_writable
@@ -107,6 +108,7 @@ def _main(argv: list[str] | None) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    configure_memory()
     return guarded("calibration-report", lambda: _main(argv), (RuntimeError,))
 
 
