@@ -42,7 +42,11 @@ def adjacency(pos: torch.Tensor, mask: torch.Tensor, radius: float) -> torch.Ten
 
 
 class GraphConv(nn.Module):
-    """One graph convolution: H' = act(Â H W + b), node features (B, T, N, C)."""
+    """One graph convolution: H' = act(Â H W + b), node features (B, T, N, C).
+
+    Â (H W + b) = (Â H) W + (Â 1) b, so the neighbours are summed on whichever side of the
+    projection is narrower: a first layer reading 5 input features sums those (a batched matmul on 5
+    channels, with no gradient to carry back to the inputs) rather than its 64-wide outputs."""
 
     def __init__(self, c_in: int, c_out: int, act: bool = True):
         super().__init__()
@@ -50,14 +54,23 @@ class GraphConv(nn.Module):
         self.act = act
 
     def forward(self, h: torch.Tensor, a_hat: torch.Tensor) -> torch.Tensor:
+        if h.shape[-1] < self.lin.out_features:
+            return self.rows(h, a_hat)
         h = torch.matmul(a_hat, self.lin(h))  # (B, T, N, C)
         return F.relu(h) if self.act else h
 
     def rows(self, h: torch.Tensor, a_rows: torch.Tensor) -> torch.Tensor:
-        """The outputs of some nodes only: ``a_rows`` (B, T, R, N) rows of Â. Â (H W + b) =
-        (Â H) W + (Â 1) b, so the neighbours are summed before the (wide) projection."""
-        y = F.linear(torch.matmul(a_rows, h), self.lin.weight) + a_rows.sum(-1, keepdim=True) * self.lin.bias
-        return F.relu(y) if self.act else y
+        """The outputs of some nodes only: ``a_rows`` (B, T, R, N) rows of Â; neighbours are summed
+        before the projection. One row (an ego's) is summed as a broadcast product: a batched matmul
+        of B x T one-row products, and its backward of outer products, cost more on a CPU."""
+        if a_rows.shape[-2] == 1:
+            s = (a_rows.transpose(-1, -2) * h).sum(-2, keepdim=True)  # (B, T, 1, C)
+        else:
+            s = torch.matmul(a_rows, h)  # (B, T, R, C)
+        deg = a_rows.sum(-1, keepdim=True)  # (B, T, R, 1): Â 1
+        # [Â H, Â 1] [W, b]^T in one GEMM: no full-size product and sum for the bias term
+        y = F.linear(torch.cat([s, deg], -1), torch.cat([self.lin.weight, self.lin.bias[:, None]], 1))
+        return F.relu(y, inplace=True) if self.act else y
 
 
 # ---------------------------------------------------------------- attention
@@ -96,23 +109,51 @@ class Attention(nn.Module):
 
     def forward(self, x: torch.Tensor, mem: torch.Tensor | None = None, causal: bool = False,
                 cache: dict | None = None) -> torch.Tensor:
+        if cache is not None and x.shape[1] == 1:
+            return self._step(x, mem, cache)
         src = x if mem is None else mem
         q = self._split(self.q(x))
-        if cache is not None and mem is not None and "k" in cache:
-            k, v = cache["k"], cache["v"]  # cross-attention: memory projected once
-        else:
-            k, v = self.kv(src).chunk(2, dim=-1)
-            k, v = self._split(k), self._split(v)
-            if cache is not None:
-                if mem is None and "k" in cache:
-                    k = torch.cat([cache["k"], k], dim=2)
-                    v = torch.cat([cache["v"], v], dim=2)
-                cache["k"], cache["v"] = k, v
-        is_causal = causal and cache is None and x.shape[1] > 1
+        k, v = self.kv(src).chunk(2, dim=-1)
+        k, v = self._split(k), self._split(v)
         y = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0,
-                                           is_causal=is_causal)  # (M, h, L, dk)
+                                           is_causal=causal and x.shape[1] > 1)  # (M, h, L, dk)
         M, _, L, _ = y.shape
         return self.o(y.transpose(1, 2).reshape(M, L, self.h * self.dk))
+
+    def _step(self, x: torch.Tensor, mem: torch.Tensor | None, cache: dict) -> torch.Tensor:
+        """One decoding token x (M, 1, d) against the cache: a query of one row is a broadcast
+        product and a sum (on a CPU a batched matmul of M x h one-row products, and its backward,
+        cost several times more), with keys and values kept (M, t, h, dk) so nothing is transposed.
+        Cross-attention (``mem`` given) projects the memory once; self-attention appends the token."""
+        M, d = x.shape[0], self.h * self.dk
+        if "w_q" not in cache:  # once per decoding: the query weights scaled by 1/sqrt(dk), so the
+            # scores need no scaling step; for self-attention joined with the key and value weights
+            s = self.dk ** -0.5
+            w, b = self.q.weight * s, self.q.bias * s
+            if mem is None:
+                w, b = torch.cat([w, self.kv.weight]), torch.cat([b, self.kv.bias])
+            cache["w_q"], cache["b_q"] = w, b
+        if mem is None:  # self-attention: query, key and value of the token in one GEMM
+            q, k, v = F.linear(x, cache["w_q"], cache["b_q"]).split(d, -1)  # (M, 1, d) each
+            k, v = k.view(M, 1, self.h, self.dk), v.view(M, 1, self.h, self.dk)
+            if "k" in cache:
+                k, v = torch.cat([cache["k"], k], 1), torch.cat([cache["v"], v], 1)  # (M, t, h, dk)
+            cache["k"], cache["v"] = k, v
+        else:
+            q = F.linear(x, cache["w_q"], cache["b_q"])
+            if "k" not in cache:  # cross-attention: the memory projected once
+                k, v = self.kv(mem).split(d, -1)
+                cache["k"] = k.reshape(M, mem.shape[1], self.h, self.dk).contiguous()  # (M, L, h, dk)
+                cache["v"] = v.reshape(M, mem.shape[1], self.h, self.dk).contiguous()
+            k, v = cache["k"], cache["v"]
+        q = q.view(M, 1, self.h, self.dk)  # (M, 1, h, dk)
+        w = torch.softmax((q * k).sum(-1), dim=1)  # (M, t, h)
+        if "drop" in cache:  # the decoding's dropout mask of this step (:class:`DecodeDropout`)
+            w = w * cache.pop("drop")
+        elif self.training and self.dropout > 0:
+            w = F.dropout(w, self.dropout)
+        y = (w[..., None] * v).sum(1)  # (M, h, dk)
+        return self.o(y.reshape(M, 1, self.h * self.dk))
 
 
 class FeedForward(nn.Module):
@@ -159,9 +200,32 @@ class DecoderLayer(nn.Module):
     def forward(self, x: torch.Tensor, mem: torch.Tensor, cache: dict | None = None) -> torch.Tensor:
         sc = None if cache is None else cache.setdefault("self", {})
         cc = None if cache is None else cache.setdefault("cross", {})
-        x = self.n1(x + self.drop(self.self_att(x, causal=True, cache=sc)))
-        x = self.n2(x + self.drop(self.cross(x, mem=mem, cache=cc)))
-        return self.n3(x + self.drop(self.ff(x)))
+        masks = None if cache is None else cache.get("dropout")
+        if masks is None:
+            x = self.n1(x + self.drop(self.self_att(x, causal=True, cache=sc)))
+            x = self.n2(x + self.drop(self.cross(x, mem=mem, cache=cc)))
+            return self.n3(x + self.drop(self.ff(x)))
+        t = cache["t"] = cache.get("t", -1) + 1  # the decoding step
+        sc["drop"], cc["drop"] = masks.self_w[t, :, : t + 1], masks.cross_w[t]
+        r = masks.resid[t]  # (3, M, 1, d); x + branch * mask in one kernel
+        x = self.n1(torch.addcmul(x, self.self_att(x, causal=True, cache=sc), r[0]))
+        x = self.n2(torch.addcmul(x, self.cross(x, mem=mem, cache=cc), r[1]))
+        return self.n3(torch.addcmul(x, self.ff(x), r[2]))
+
+
+class DecodeDropout:
+    """A decoding's dropout masks for one decoder layer, drawn at once for all its steps: three
+    draws per layer instead of five per layer and step (the residual branches' and both attentions'
+    weights), each mask already scaled by 1 / (1 - p) as ``F.dropout`` scales. Same distribution as
+    per-step ``F.dropout``; another random stream."""
+
+    def __init__(self, p: float, steps: int, M: int, d: int, mem_len: int, heads: int, device):
+        def draw(*shape):
+            return torch.empty(shape, device=device).bernoulli_(1 - p).div_(1 - p)
+
+        self.resid = draw(steps, 3, M, 1, d)  # (steps, 3, M, 1, d)
+        self.self_w = draw(steps, M, steps, heads)  # step t uses [t, :, : t + 1]: (M, t + 1, h)
+        self.cross_w = draw(steps, M, mem_len, heads)  # (steps, M, L, h)
 
 
 class Seq2SeqTransformer(nn.Module):
@@ -206,6 +270,10 @@ class Seq2SeqTransformer(nn.Module):
     def decode_iterative(self, mem: torch.Tensor, last: torch.Tensor, vel: torch.Tensor, steps: int,
                          ratio: torch.Tensor) -> torch.Tensor:
         caches = [dict() for _ in self.dec]
+        for layer, c in zip(self.dec, caches):
+            if layer.training and layer.drop.p > 0:
+                c["dropout"] = DecodeDropout(layer.drop.p, steps, mem.shape[0], self.d, mem.shape[1],
+                                             layer.self_att.h, mem.device)
         prev, before, outs = last, last - vel, []
         for t in range(steps):
             tok = torch.cat([prev, ((prev - before) / ratio).clamp(-2, 2)], -1)[:, None]  # (M, 1, 4)
@@ -213,7 +281,7 @@ class Seq2SeqTransformer(nn.Module):
             before = prev
             for layer, c in zip(self.dec, caches):
                 x = layer(x, mem, cache=c)
-            prev = prev + vel + self.out(x[:, 0]) * ratio  # (M, 2)
+            prev = torch.addcmul(prev + vel, self.out(x[:, 0]), ratio)  # (M, 2): velocity + correction
             outs.append(prev)
         return torch.stack(outs, dim=1)  # (M, F, 2)
 
