@@ -1,0 +1,21 @@
+"""The console scripts' memory setting (:mod:`gen.memory`): numpy's huge pages off unless the
+environment says otherwise."""
+
+import os
+
+from gen import memory
+
+
+def test_configure_memory_turns_numpy_huge_pages_off(monkeypatch):
+    monkeypatch.delenv(memory.ENV, raising=False)
+    before = memory.set_huge_pages(True)
+    try:
+        memory.configure_memory()
+        assert memory.set_huge_pages(False) is False  # it was off
+        assert os.environ[memory.ENV] == "0"  # worker processes start with the same setting
+        monkeypatch.setenv(memory.ENV, "1")
+        memory.set_huge_pages(True)
+        memory.configure_memory()  # an explicit setting rules
+        assert memory.set_huge_pages(True) is True
+    finally:
+        memory.set_huge_pages(before)
