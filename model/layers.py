@@ -90,8 +90,9 @@ def sinusoid(length: int, d: int, device=None) -> torch.Tensor:
 class Attention(nn.Module):
     """Multi-head attention on (M, L, d) via ``scaled_dot_product_attention``.
 
-    Self-attention may keep a key/value cache (``cache`` dict) so incremental decoding computes
-    each new token once instead of re-running the prefix.
+    Incremental decoding passes one token at a time with a ``cache`` dict (:meth:`_step`):
+    self-attention keeps the keys and values of the tokens so far, cross-attention the projected
+    memory, so each new token is computed once instead of re-running the prefix.
     """
 
     def __init__(self, d: int, heads: int, dropout: float = 0.0):
