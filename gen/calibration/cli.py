@@ -72,7 +72,6 @@ import numpy as np
 
 from gen.args import (MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, metric_subset, real, recorded_periods,
                       seed, seed_list)
-from gen.memory import configure_memory
 from gen.calibration import install as installing
 from gen.calibration import stages
 from gen.calibration.optuna_round import BATCH
@@ -80,6 +79,7 @@ from gen.calibration.objective import DRIVER_PERIODS, behaviour_material, descri
 from gen.calibration.records import entry_rounds, fitted_params, read_results
 from gen.calibration.search import BOX_KEYS, PARAMS, START_KEYS
 from gen.executor import add_executor_args, executor_from_args
+from gen.memory import configure_memory
 from gen.output import check_writable
 from sumo_scenarios.periods import BEHAVIOUR_BOUNDS, action_step, behaviour_params, warmup
 

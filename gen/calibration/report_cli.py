@@ -28,9 +28,9 @@ from pathlib import Path
 
 from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, metric_subset, real, recorded_periods, seed_list
 from gen.calibration.behaviour_report import behaviour_section
-from gen.memory import configure_memory
 from gen.calibration.report import period_run, render, run_periods, write_text
 from gen.macro import REAL_FILES, check_fields, read_pairs
+from gen.memory import configure_memory
 from gen.output import check_writable, owned_outputs
 from sumo_scenarios.replay import CONTROLS
 
