@@ -248,13 +248,14 @@ def test_report_with_replays_waves_and_spacing(tmp_path, capsys):
     for name in ("i80-0400-0415-replay-spacetime.png", "i80-0400-0415-spacing.png"):
         assert (out / name).stat().st_size > 5000
     assert "--replay-control track" in text
-    # another control: its own run folder and diagram, the track replay's left as they were
-    first = (out / "i80-0400-0415-replay-spacetime.png").read_bytes()
+    # another control: its own run folder and diagram; the report's own track diagram, an output of
+    # its earlier settings, goes (the run folder stays)
     assert main(["--macro", str(macro), "--periods", "i80:0400-0415", "--minutes", "1", "--warmup-s", "120",
                  "--runs", str(tmp_path / "runs"), "--out", str(out), "--replay", "--replay-control", "sign"]) == 0
     assert (tmp_path / "runs" / "i80-0400-0415-replay-sign-s0" / "meta.json").exists()
     assert (out / "i80-0400-0415-replay-sign-spacetime.png").stat().st_size > 5000
-    assert (out / "i80-0400-0415-replay-spacetime.png").read_bytes() == first
+    assert not (out / "i80-0400-0415-replay-spacetime.png").exists()
+    assert (tmp_path / "runs" / "i80-0400-0415-replay-s0" / "meta.json").exists()
     assert "--replay-control sign" in (out / "calibration.md").read_text()
 
 

@@ -160,14 +160,8 @@ def test_ray_results_in_unit_order(ray_cluster, tmp_path):
 
 
 def _files(root):
-    """Every file's bytes; netconvert's network less its header comment (its date and input paths
-    differ between any two runs)."""
-    out = {}
-    for p in sorted(root.rglob("*")):
-        if p.is_file():
-            data = p.read_bytes()
-            out[str(p.relative_to(root))] = data[data.index(b"-->"):] if p.name.endswith(".net.xml") else data
-    return out
+    """Every file's bytes (netconvert's dated header is cut from the network when it is built)."""
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
 @pytest.mark.slow

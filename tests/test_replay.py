@@ -174,5 +174,5 @@ def test_gen_scenes_replay_end_to_end(tmp_path, monkeypatch, capsys):
     # a replay written before the controls were named held the sign: refused under the default too
     old = json.loads(before)
     old["key"], old["replay"] = "0" * 16, {k: v for k, v in old["replay"].items() if k not in ("control", "sign_shown")}
-    (sign / "meta.json").write_text(json.dumps(old))
-    assert main(argv + ["--out", str(sign)]) == 2 and "replay_control" in capsys.readouterr().err
+    (sign / "meta.json").write_text(json.dumps(old))  # a meta changed by hand: the run is no longer the tool's
+    assert main(argv + ["--out", str(sign)]) == 2 and "never replaced" in capsys.readouterr().err

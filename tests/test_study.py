@@ -141,6 +141,9 @@ def test_results_page_is_written_from_the_runs(cross_period, tmp_path):
     # --keep: another run's goal lines and section stay as the page has them; the run given is rewritten
     other = md.replace(f"**{cross_period.name}**", "**other-run**").replace(f"## {cross_period.name}", "## other-run")
     page.write_text(other)
+    from gen.output import note
+
+    note([page], "study results")  # as study results wrote it for the other run
     assert main(["results", str(cross_period), "--out", str(page), "--keep"]) == 0
     kept = page.read_text()
     assert "The sections of other-run are kept" in kept and kept.count("## other-run") == 1
@@ -194,7 +197,8 @@ def test_cross_city_simulated(tmp_path):
     assert main(["cross-city", "--quick", "--seeds", "0", "--models", "const_vel,grip", "--augment-source", "sumo:0.3",
                  "--no-progress", "--out", str(out)]) == 0
     t = _tables(out)
-    assert set(t) == {f"{s}_lab1_{p}" for s in ("source+target", "source+sim+target") for p in ("source_test", "target_test")}
+    assert set(t) == {f"{s}_lab{lab}_{p}" for s in ("source+target", "source+sim+target") for lab in ("0", "0.1", "1")
+                      for p in ("source_test", "target_test")}  # the paper's label regime by default
     js = json.loads((out / "tables.json").read_text())
     assert js["summary"]["splits"]["augment"]["windows"] > 0
     assert js["summary"]["leaks"]["target_test"]["windows"] == 0.0
@@ -246,7 +250,7 @@ def test_sim_to_real_selects_on_the_real_target_and_thins_the_source(tmp_path):
     path = need_shared("ngsim", "us101_subset_metric.csv.gz")
     out = tmp_path / "s2r"
     assert main(["sim-to-real", "--quick", "--seeds", "0", "--models", "gcn_transformer,gcn_transformer_da", "--ngsim", str(path),
-                 "--thin-source", "--no-progress", "--out", str(out)]) == 0
+                 "--thin-source", "--labelled-target", "1", "--no-progress", "--out", str(out)]) == 0
     js = json.loads((out / "tables.json").read_text())
     target_val = js["summary"]["splits"]["target"]["val"]["windows"]
     results = {(r["cell"]["setting"], r["cell"]["model"]): r for r in map(lambda p: json.loads(p.read_text()),

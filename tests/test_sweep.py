@@ -16,7 +16,8 @@ def test_sweep_trials_cost_and_resume(tmp_path, capsys):
     js = json.loads((out / "sweep" / "sweep.json").read_text())
     assert sorted((r["trial"]["lr"], r["trial"]["schedule"]) for r in js["trials"]) == [(1e-4, "constant"), (1e-3, "cosine")]
     for r in js["trials"]:
-        assert set(r["key"]["data"]) == {"source", "target"} and all(len(v) == 2 for v in r["key"]["data"].values())  # train, val
+        data = r["key"]["data"]  # the data's keys (train, val) and the selection rule they are scored by
+        assert set(data) == {"source", "target", "selection"} and len(data["source"]) == len(data["target"]) == 2
         assert len(r["log"]) == r["epochs"] and all("val_ade_m" in e and "val_rmse_average_m" in e for e in r["log"])
         assert r["val_metric"] == "rmse_average" and r["best_val_m"] == min(e["val_rmse_average_m"] for e in r["log"])
     assert {(c["model"], c["size"]) for c in js["costs"].values()} == {("lstm", "paper"), ("lstm", "h64"), ("const_vel", "paper")}

@@ -97,6 +97,7 @@ def _main(argv: list[str] | None) -> int:
         spec.validate()
         preflight(spec, "--runs")
     with owned_outputs(a.out, REPORT_FILES, "calibration-report"):  # a user's calibration.md is refused up front
+        a.out.mkdir(parents=True, exist_ok=True)  # an --out the report makes is removed again if nothing is written
         by_period: dict[tuple[str, str], list[str]] = {}
         replays: dict[tuple[str, str], list[str]] = {}
         for j, path in zip(jobs, run_periods(jobs, a.workers)):
