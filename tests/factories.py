@@ -122,3 +122,20 @@ def tiny_field(path: Path) -> Path:
 
     path.write_bytes(gzip.compress(b"1 1\n1 1\n", mtime=0))
     return path
+
+
+def die_in_evaluation(monkeypatch, n: int):
+    """The trainer killed (Ctrl-C) in its ``n``-th validation, after that evaluation's steps: a
+    cell interrupted mid-training, to be resumed. Returns a function that puts the real one back."""
+    import model.train as mt
+
+    real_val, calls = mt._validate, []
+
+    def dying_val(*a, **k):
+        calls.append(1)
+        if len(calls) == n:
+            raise KeyboardInterrupt
+        return real_val(*a, **k)
+
+    monkeypatch.setattr(mt, "_validate", dying_val)
+    return lambda: monkeypatch.setattr(mt, "_validate", real_val)

@@ -16,7 +16,7 @@ from model.losses import domain_bce, prior_entropy
 from model.train import TrainConfig, plateaued, train
 from model.metrics import balanced_accuracy, roc_auc
 from study.probe import domain_probe
-from tests.factories import make_table, straight
+from tests.factories import die_in_evaluation, make_table, straight
 from tests.test_models import scenes_fixture
 
 
@@ -198,8 +198,6 @@ def test_auc_and_balanced_accuracy_by_hand():
 
 
 def test_resume_mid_cell_gives_the_unbroken_runs_weights_and_bytes(tmp_path, sc, monkeypatch):
-    import model.train as mt
-
     name = "gcn_transformer_da"
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
@@ -208,19 +206,11 @@ def test_resume_mid_cell_gives_the_unbroken_runs_weights_and_bytes(tmp_path, sc,
     dom = (np.arange(len(sc)) % 2).astype(float)
     val = sc.subset(slice(0, 6))
     train(name, cfg, sc, val, tc, tmp_path / "a" / "model.pt", domain=dom, progress=False)
-    real_val, calls = mt._validate, []
-
-    def dying_val(*a, **k):  # killed in the second evaluation, after its steps
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real_val(*a, **k)
-
-    monkeypatch.setattr(mt, "_validate", dying_val)
+    revive = die_in_evaluation(monkeypatch, 2)  # killed in the second evaluation, after its steps
     with pytest.raises(KeyboardInterrupt):
         train(name, cfg, sc, val, tc, tmp_path / "b" / "model.pt", domain=dom, progress=False)
     assert torch.load(tmp_path / "b" / "model.pt", weights_only=True)["train_state"]["epoch"] == 1
-    monkeypatch.setattr(mt, "_validate", real_val)
+    revive()
     train(name, cfg, sc, val, tc, tmp_path / "b" / "model.pt", domain=dom, progress=False)
     a, b = (torch.load(tmp_path / f / "model.pt", weights_only=True) for f in ("a", "b"))
     for k in a["last_state"]:

@@ -15,7 +15,7 @@ from model.metrics import MetricsResult, TrajectoryMetrics, horizon_frames
 from model.checkpoint import CheckpointError, load_checkpoint
 from model.evaluate import evaluate, predict
 from model.train import TrainConfig, train
-from tests.factories import make_table, straight
+from tests.factories import die_in_evaluation, make_table, straight
 
 NAMES = list(REGISTRY := registry.REGISTRY)
 
@@ -137,21 +137,11 @@ def test_checkpoint_round_trip_and_resume(tmp_path, name, sc, monkeypatch):
     if name == "gcn_transformer_da":
         assert 0.0 <= r.history[-1]["domain_balanced_acc"] <= 1.0
     # killed during epoch 2, resumed: the same final weights as the uninterrupted run
-    import model.train as mt
-
-    real_val, calls = mt._validate, []
-
-    def dying_val(*a, **k):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real_val(*a, **k)
-
-    monkeypatch.setattr(mt, "_validate", dying_val)
+    revive = die_in_evaluation(monkeypatch, 2)  # killed in the second evaluation, after its steps
     with pytest.raises(KeyboardInterrupt):
         train(name, cfg, src, tgt, tc, tmp_path / "b.pt", domain=dom, labelled=lab, progress=False)
     assert torch.load(tmp_path / "b.pt", weights_only=True)["train_state"]["epoch"] == 1
-    monkeypatch.setattr(mt, "_validate", real_val)
+    revive()
     train(name, cfg, src, tgt, tc, tmp_path / "b.pt", domain=dom, labelled=lab, progress=True)  # progress is display only
     mb, nb, _ = load_checkpoint(tmp_path / "b.pt")
     assert np.allclose(predict(mb, tgt, nb), p1, atol=1e-5)
