@@ -92,6 +92,26 @@ def add_executor_args(parser: argparse.ArgumentParser, local_workers: int, what:
                              f"on Ray as many as the cluster's CPUs hold)")
 
 
+EXECUTOR_FLAGS = ("--executor", "--workers")
+"""The options of :func:`add_executor_args`: where the units run, never what they compute."""
+
+
+def without_executor(command: str) -> str:
+    """``command`` (a command line joined with spaces) less its :data:`EXECUTOR_FLAGS` and their
+    values: what a round's identity compares, so a rerun on other workers resumes it."""
+    toks, out, skip = command.split(" "), [], False
+    for t in toks:
+        if skip:
+            skip = False
+            continue
+        flag = t.split("=", 1)[0]
+        if flag in EXECUTOR_FLAGS:
+            skip = "=" not in t
+            continue
+        out.append(t)
+    return " ".join(out)
+
+
 def executor_from_args(ns: argparse.Namespace, local_workers: int) -> ExecutorSpec:
     """The :class:`ExecutorSpec` of :func:`add_executor_args`'s options."""
     ex: ExecutorSpec = ns.executor

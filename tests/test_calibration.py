@@ -1068,3 +1068,46 @@ def test_a_target_measures_both_sides_alike():
     sm = measured_rows(noisy, BEHAVIOUR_TARGETS[("us101", "0750-0805")])
     inner = sm["frame"].between(10, 480) & (sm["vehicle_id"] == 1)
     assert np.abs(sm.loc[inner, "local_y_m"] - (100.0 + sm.loc[inner, "frame"])).max() < 0.01
+
+
+def test_a_round_on_other_workers_is_the_same_round(tmp_path):
+    """The executor's options (--workers, --executor) say where runs go, not what they compute: a
+    round interrupted on two workers resumes on one, and a recorded round is skipped whatever
+    workers the rerun names; any other change of the command is another round."""
+    from optuna.distributions import FloatDistribution
+
+    from gen.calibration import optuna_round
+    from gen.calibration.stages import _recorded
+    from gen.executor import without_executor
+
+    assert without_executor("calibrate --macro m --workers 2 --executor ray:a:1 --trials 3") == \
+        "calibrate --macro m --trials 3"
+    assert without_executor("calibrate --workers=2 --seed 1") == "calibrate --seed 1"
+    fig = {"speed_kmh": 1.0, "flow_vph": 1.0, "density_vpkm": 1.0}
+
+    def score(cands, on_trial=None):
+        out = [Trial(params=c, seed=0, objective=abs(c["main_vph"] - 7000.0), sim=fig, real=fig, teleports=0,
+                     collisions=0, wall_s=0.0) for c in cands]
+        for i, t in enumerate(out):
+            if on_trial:
+                on_trial(i, t)
+        return out
+
+    base = FIRST_SETTINGS[("i80", "0500-0515")]
+    space = {"main_vph": FloatDistribution(6000.0, 8000.0)}
+    journal = tmp_path / "r.journal"
+
+    def run(command, trials):
+        return optuna_round.run_round(journal=journal, name="i80:0500-0515", identity={"command": command, "seed": 0},
+                                      seed=0, space=space, enqueued=[], base=base, fixed={}, trials=trials, batch=1,
+                                      score=score)
+
+    first = run("calibrate --trials 2 --workers 2", 1)  # as if interrupted after one trial
+    again = run("calibrate --trials 2 --workers 1", 2)
+    assert [t.params for t in again[:1]] == [t.params for t in first]
+    with pytest.raises(ValueError, match="another command"):
+        run("calibrate --trials 2 --seed 5", 2)
+    head = dict(command="calibrate --macro m --workers 2", seed=0, minutes=5.0, search={}, network=1)
+    entry = {"rounds": [Round(trials=[], **head).to_dict()]}
+    assert _recorded(entry, {**head, "command": "calibrate --macro m --workers 1"})
+    assert not _recorded(entry, {**head, "command": "calibrate --macro n --workers 2"})

@@ -27,7 +27,7 @@ from gen.calibration.objective import behaviour_material, scoring
 from gen.calibration.records import Round, Trial, entry_rounds, fitted_params, merge_entry, preset_params, write_results
 from gen.args import UsageError
 from gen.calibration.search import DRIVER_SEARCH, LANE_CHANGE_SEARCH, SEARCH, candidates, driver_candidates, search_box
-from gen.executor import Executor, ExecutorSpec
+from gen.executor import Executor, ExecutorSpec, without_executor
 from gen.macro import AUX_LANES
 from sumo_scenarios.build import NETWORK_VERSION
 
@@ -90,8 +90,11 @@ def score_terms(loc: str, per: str, terms: list[str], pairs: Path | None, subset
 def _recorded(entry: dict | None, head: dict) -> bool:
     """Whether ``entry`` holds a current round made as ``head`` says (the same command and
     settings): a rerun of the command skips that period."""
-    want = Round(trials=[], **head).to_dict()
-    return any({**r, "trials": []} == want for r in (entry or {}).get("rounds", []))
+    def comparable(r: dict) -> dict:  # other workers or another executor make the same round
+        return {**r, "trials": [], "command": without_executor(str(r.get("command", "")))}
+
+    want = comparable(Round(trials=[], **head).to_dict())
+    return any(comparable(r) == want for r in (entry or {}).get("rounds", []))
 
 
 @dataclass(frozen=True)
