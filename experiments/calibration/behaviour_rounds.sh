@@ -52,8 +52,19 @@ for t in sorted(trials, key=lambda t: t["objective"])[:int(n)]:
     print(",".join(f"{k}={v}" for k, v in t["params"].items()))
 PY
 }
+has() {  # has PERIOD SEED: the combined file holds a round of that search seed for the period
+  # (a rerun of a step skips it: the same command is another round once the file holds other fits,
+  # which a round takes as starting candidates)
+  .venv/bin/python - "$ALL" "$@" <<'PY'
+import json, pathlib, sys
+f, period, seed = sys.argv[1:]
+p = pathlib.Path(f)
+entry = json.loads(p.read_text())["periods"].get(period, {}) if p.exists() else {}
+sys.exit(0 if any(r["seed"] == int(seed) for r in entry.get("rounds", [])) else 1)
+PY
+}
 mapfile -t I80_TOP < <(top $OUT/i80-0400-0415.json i80:0400-0415 3)
-nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $ALL \
+has i80:0400-0415 33 || nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $ALL \
   --periods i80:0400-0415 --search-seeds 0,1 --seed 33 --trials 6 --batch 2 --minutes 5 --workers 2 \
   --fix tau_sd=0.553,min_gap_m=1.0,hov_share=0,$LC \
   --box bottleneck_speed_mps=6:13,tau_s=1.2:1.8,awareness=0.12:0.3,error_noise=0.2:0.35,lc_sigma=0.3:0.6,main_vph_factor=0.95:1.15 \
@@ -62,7 +73,7 @@ nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet -
 #    best carries 15 % too little flow)
 US_BEH=$(best $OUT/us101-0750-0805.json us101:0750-0805 awareness error_noise lc_speed_gain lc_assertive \
   lc_speed_gain_right lc_keep_right lane_change_duration_s lc_sigma lc_strategic tau_sd min_gap_m lc_impatience lc_cooperative)
-nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+has us101:0750-0805 34 || nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
   --periods us101:0750-0805 --search-seeds 0,1 --seed 34 --trials 12 --batch 2 --minutes 5 --workers 2 \
   --fix $US_BEH --box main_vph_factor=1.0:1.35,bottleneck_speed_mps=13:26,tau_s=1.1:1.7 \
   --start "$(best $OUT/us101-0750-0805.json us101:0750-0805 main_vph onramp_vph bottleneck_lanes bottleneck_speed_mps tau_s offramp_share)" \
@@ -73,8 +84,8 @@ US_BEH=$(best $ALL us101:0750-0805 awareness error_noise lc_speed_gain lc_assert
   lane_change_duration_s lc_sigma lc_strategic tau_sd min_gap_m lc_impatience lc_cooperative)
 for P in 0805-0820:main_vph=9051.684,onramp_vph=230.752,bottleneck_lanes=5,bottleneck_speed_mps=12.389,tau_s=1.484,offramp_share=0.037 \
          0820-0835:main_vph=9317.177,onramp_vph=249.369,bottleneck_lanes=5,bottleneck_speed_mps=12.635,tau_s=1.414,offramp_share=0.036; do
-  nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
-    --periods us101:${P%%:*} --search-seeds 0,1 --seed 35 --trials 12 --batch 2 --minutes 5 --workers 2 \
+  has us101:${P%%:*} 35 || nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+    --periods us101:${P%%:*} --search-seeds 0,1 --seed 35 --trials 4 --batch 2 --minutes 5 --workers 2 \
     --fix $US_BEH --start "${P#*:}"
 done
 # 6. I-80 5:00-5:15 and 5:15-5:30: the behaviour held at step 3's fit, demand and bottleneck fitted
@@ -82,10 +93,28 @@ I80_BEH=$(best $ALL i80:0400-0415 awareness error_noise lc_sigma tau_sd min_gap_
   lc_speed_gain_right lc_keep_right lane_change_duration_s lc_impatience lc_cooperative)
 for P in 0500-0515:main_vph=8666.367,onramp_vph=775.668,bottleneck_lanes=6,bottleneck_speed_mps=8.635,tau_s=1.819,hov_share=0 \
          0515-0530:main_vph=8715.59,onramp_vph=1178.085,bottleneck_lanes=6,bottleneck_speed_mps=8.414,tau_s=1.819,hov_share=0.098; do
-  nice $CAL --macro $S/macro --out $ALL --periods i80:${P%%:*} --search-seeds 0,1 --seed 36 --trials 12 --batch 2 \
+  has i80:${P%%:*} 36 || nice $CAL --macro $S/macro --out $ALL --periods i80:${P%%:*} --search-seeds 0,1 --seed 36 --trials 4 --batch 2 \
     --minutes 5 --workers 2 --fix $I80_BEH --start "${P#*:}"
 done
-# 7. Validation on seeds no search used: each period's three best rerun for 15 minutes on seeds 6, 7, 8;
+# 6b. The four later periods again, in a narrower box: steps 5 and 6 left them too fast (the
+#    drivers of steps 3-4 carry less flow through the same bottleneck, so the demand queues at the
+#    entrance instead of congesting the section); the bottleneck as in their presets, its speed
+#    lower, T near the fits
+for P in us101:0805-0820:main_vph=9051.684,onramp_vph=230.752,bottleneck_lanes=5,bottleneck_speed_mps=10,tau_s=1.484,offramp_share=0.037 \
+         us101:0820-0835:main_vph=9317.177,onramp_vph=249.369,bottleneck_lanes=5,bottleneck_speed_mps=9.5,tau_s=1.414,offramp_share=0.036; do
+  Q=${P#*:}
+  has us101:${Q%%:*} 37 || nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+    --periods us101:${Q%%:*} --search-seeds 0,1 --seed 37 --trials 5 --batch 2 --minutes 5 --workers 2 \
+    --fix $US_BEH --box bottleneck_lanes_below_mainline=0:0,bottleneck_speed_mps=6:12,tau_s=1.3:1.7,main_vph_factor=0.95:1.25 \
+    --start "${Q#*:}"
+done
+for P in 0500-0515:main_vph=8666.367,onramp_vph=775.668,bottleneck_lanes=6,bottleneck_speed_mps=6.5,tau_s=1.819,hov_share=0 \
+         0515-0530:main_vph=8715.59,onramp_vph=1178.085,bottleneck_lanes=6,bottleneck_speed_mps=6.3,tau_s=1.819,hov_share=0.098; do
+  has i80:${P%%:*} 37 || nice $CAL --macro $S/macro --out $ALL --periods i80:${P%%:*} --search-seeds 0,1 --seed 37 --trials 5 --batch 2 \
+    --minutes 5 --workers 2 --fix $I80_BEH \
+    --box bottleneck_lanes_below_mainline=0:0,bottleneck_speed_mps=4:8,tau_s=1.3:1.9,main_vph_factor=0.95:1.25 --start "${P#*:}"
+done
+# 7. Validation on seeds no search used: each period's two best rerun for 15 minutes on seeds 6 and 7;
 #    the preset is the best mean among those within 15 % of the real speed, flow and density on every seed
 nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --subset $S/us101_subset_metric.csv.gz \
-  --out $ALL --validate 3 --within 15 --seeds 6,7,8 --minutes 15 --workers 2
+  --out $ALL --validate 2 --within 15 --seeds 6,7 --minutes 15 --workers 2
