@@ -164,17 +164,19 @@ def guarded(prog: str, body: Callable[[], int], errors: tuple[type[BaseException
 
 
 def field_docs(cls) -> dict[str, str]:
-    """The docstring under each field of a dataclass (read from its source), whitespace folded."""
+    """The docstring under each field of a dataclass and of the dataclasses it extends (read from
+    their source), whitespace folded; a subclass's docstring of a field wins."""
     import ast
     import inspect
     import textwrap
 
-    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
     out = {}
-    for a, b in zip(body, body[1:]):
-        if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
-                and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
-            out[a.target.id] = " ".join(b.value.value.replace("``", "").split())
+    for c in reversed([c for c in cls.__mro__ if dataclasses.is_dataclass(c)]):
+        body = ast.parse(textwrap.dedent(inspect.getsource(c))).body[0].body
+        for a, b in zip(body, body[1:]):
+            if (isinstance(a, ast.AnnAssign) and isinstance(a.target, ast.Name) and isinstance(b, ast.Expr)
+                    and isinstance(b.value, ast.Constant) and isinstance(b.value.value, str)):
+                out[a.target.id] = " ".join(b.value.value.replace("``", "").split())
     return out
 
 
@@ -196,6 +198,8 @@ class Opt:
     """The default as written in the help, where the value itself would read badly."""
     default: object = _UNSET
     """A default for the option where the field has none (the caller fills it in)."""
+    group: str | None = None
+    """Options of the same group name are mutually exclusive (at most one given)."""
 
 
 def add_config_args(parser: argparse.ArgumentParser, cls, opts: dict[str, Opt] | None = None,
@@ -206,10 +210,14 @@ def add_config_args(parser: argparse.ArgumentParser, cls, opts: dict[str, Opt] |
     the parser or adds keywords for some fields; ``skip`` leaves fields out."""
     opts = opts or {}
     docs = field_docs(cls)
+    groups: dict[str, argparse._MutuallyExclusiveGroup] = {}
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
         o = opts.get(f.name, Opt())
+        if o.group is not None and o.group not in groups:
+            groups[o.group] = parser.add_mutually_exclusive_group()
+        parser_ = groups[o.group] if o.group is not None else parser
         doc = docs.get(f.name, "").rstrip(".")
         if o.default is not _UNSET:
             default, required = o.default, False
@@ -220,19 +228,21 @@ def add_config_args(parser: argparse.ArgumentParser, cls, opts: dict[str, Opt] |
         else:
             default, required = None, True
         shown = o.show_default if o.show_default is not None else (
-            ",".join(map(str, default)) if isinstance(default, (list, tuple)) else default)
+            ",".join(map(str, default)) if isinstance(default, (list, tuple)) else
+            f"{default:g}" if isinstance(default, float) else default)
         if f.type in (bool, "bool"):
             flag = o.flag or ("--no-" if default else "--") + f.name.replace("_", "-")
             help_ = f"do not: {doc[:1].lower()}{doc[1:]}" if default else doc
-            parser.add_argument(flag, dest=f.name, action="store_false" if default else "store_true", help=help_)
+            parser_.add_argument(flag, dest=f.name, action="store_false" if default else "store_true",
+                                 help=help_.replace("%", "%%"))
             continue
         name = o.flag if o.flag is not None else "--" + f.name.replace("_", "-")
         help_ = doc + ("" if required else f" (default {shown})")
-        kw = dict(type=o.type, help=help_, **o.extra)
+        kw = dict(type=o.type, help=help_.replace("%", "%%"), **o.extra)
         if name == "":
-            parser.add_argument(f.name, **kw)
+            parser_.add_argument(f.name, **kw)
         else:
-            parser.add_argument(name, dest=f.name, default=default, required=required, **kw)
+            parser_.add_argument(name, dest=f.name, default=default, required=required, **kw)
 
 
 def config_from_args(cls, ns: argparse.Namespace, **given):

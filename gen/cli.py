@@ -26,95 +26,133 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
 
-from gen.args import MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, real, seed
-from gen.executor import add_executor_args, executor_from_args, map_units
+from gen.args import (MAX_SIM_S, SEED_MAX, Opt, Parser, UsageError, add_config_args, config_from_args, guarded, integer,
+                      real, seed)
+from gen.executor import map_units
+from gen.executor_args import add_executor_args, executor_from_args
 from gen.memory import configure_memory
 from gen.output import clean_stale
 from gen.scenes import WindowConfig
 from gen.simulate import MAX_REPLICATIONS, RunSpec, preflight, replay_suffix, run_one
 from sumo_scenarios.periods import congestion_settings, resolve_period
 from sumo_scenarios.replay import CONTROLS
-from sumo_scenarios.sites import SITES, get_site
+from sumo_scenarios.sites import get_site
+
+
+@dataclass(frozen=True)
+class ScenesConfig:
+    """The options of ``gen-scenes`` (besides ``--executor`` and ``--workers``)."""
+
+    location: str = "i80"
+    """Site: i80 or us101."""
+    period: str | None = None
+    """NGSIM period (e.g. 0500-0515) or alias congested/uncongested."""
+    congestion: float | None = None
+    """Congestion level in [0, 1] (0 free flow, 1 jam) instead of a recorded period."""
+    minutes: float = 15.0
+    """Recorded minutes after warm-up, > 0 and at most 1440 (24 h); at least one scene window (8 s
+    at the defaults)."""
+    warmup_s: float | None = None
+    """Simulated seconds before recording, 0 to 86400."""
+    seed: int = 0
+    """First SUMO seed, 0 to 2147483647."""
+    replications: int = 1
+    """Independent runs with seeds seed..seed+R-1, 1 to 10000 (gen.simulate.MAX_REPLICATIONS)."""
+    ngsim_txt: bool = False
+    """Also write trajectories.txt in NGSIM's raw 18-column format, feet."""
+    stride_s: float = WindowConfig.stride_s
+    """Seconds between scene current frames, > 0."""
+    out: Path | None = None
+    """Output directory; with replications, one sub-directory per seed."""
+    overwrite: bool = False
+    """Replace an existing run directory of other settings, or a gen-ngsim run (default: refused); a
+    directory holding files the tools did not write is never replaced."""
+    no_progress: bool = False
+    """Do not show progress bars (display only; shown by default with one worker)."""
+    replay: bool = False
+    """Replay the recorded period: entries per minute upstream and at the ramps, the speed at the
+    section's end every 5 s, read from the real fields in --macro (default: stationary demand)."""
+    macro: Path | None = None
+    """Folder of the real NGSIM_*_Data.txt.gz fields that --replay reads."""
+    replay_control: str | None = None
+    """How --replay imposes the speed at the section's end: track (a sign on the stretch downstream
+    that follows the replayed speed by what the vehicles there drive), sign (a sign showing the
+    replayed speed, which plain sumo also runs), vehicles (each vehicle there set to it)."""
+
+
+OPTIONS = {
+    "period": Opt(group="period", show_default="congested"),
+    "congestion": Opt(type=real(), group="period", extra={"metavar": "LEVEL"}, show_default="none"),
+    "minutes": Opt(type=real(0, MAX_SIM_S / 60, above=True)),
+    "warmup_s": Opt(type=real(0, MAX_SIM_S), extra={"metavar": "SECONDS"}, show_default="the period's, 300"),
+    "seed": Opt(type=seed),
+    "replications": Opt(type=integer(1, MAX_REPLICATIONS), extra={"metavar": "R"}),
+    "stride_s": Opt(type=real(0, above=True), extra={"metavar": "SECONDS"}),
+    "out": Opt(type=Path, extra={"metavar": "DIR"}, show_default="data/sumo/<location>-<period>-s<seed>"),
+    "macro": Opt(type=Path, extra={"metavar": "DIR"}, show_default="none"),
+    "replay_control": Opt(extra={"choices": CONTROLS}, show_default=CONTROLS[0]),
+}
+"""How :class:`ScenesConfig`'s fields are parsed; names, defaults and help come from it."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="gen-scenes", description=__doc__.split("\n\n")[0])
-    p.add_argument("--location", default="i80", help=f"site: {', '.join(sorted(SITES))} (default %(default)s)")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--period", default=None,
-                   help="NGSIM period (e.g. 0500-0515) or alias congested/uncongested (default congested)")
-    g.add_argument("--congestion", type=real(), default=None, metavar="LEVEL",
-                   help="congestion level in [0, 1] (0 free flow, 1 jam) instead of a recorded period (default: none)")
-    p.add_argument("--minutes", type=real(0, MAX_SIM_S / 60, above=True), default=15.0,
-                   help="recorded minutes after warm-up, > 0 and at most 1440 (24 h); at least one scene window "
-                        "(8 s at the defaults) (default %(default)g)")
-    p.add_argument("--warmup-s", type=real(0, MAX_SIM_S), default=None, metavar="SECONDS",
-                   help="simulated seconds before recording, 0 to 86400 (default: the period's, 300)")
-    p.add_argument("--seed", type=seed, default=0, help=f"first SUMO seed, 0 to {SEED_MAX} (default %(default)s)")
-    p.add_argument("--replications", type=integer(1, MAX_REPLICATIONS), default=1, metavar="R",
-                   help=f"independent runs with seeds seed..seed+R-1, 1 to {MAX_REPLICATIONS} (default %(default)s)")
+    add_config_args(p, ScenesConfig, OPTIONS)
     add_executor_args(p, 1, "replications")
-    p.add_argument("--ngsim-txt", action="store_true",
-                   help="also write trajectories.txt in NGSIM's raw 18-column format, feet (default: off)")
-    p.add_argument("--stride-s", type=real(0, above=True), default=WindowConfig.stride_s, metavar="SECONDS",
-                   help="seconds between scene current frames, > 0 (default %(default)g)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output directory (default data/sumo/<location>-<period>-s<seed>); with replications, "
-                        "one sub-directory per seed")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing run directory of other settings, or a gen-ngsim run (default: off, "
-                        "refused); a directory holding files the tools did not write is never replaced")
-    p.add_argument("--no-progress", action="store_true", help="do not show progress bars (default: shown with one worker)")
-    p.add_argument("--replay", action="store_true",
-                   help="replay the recorded period: entries per minute upstream and at the ramps, the speed at the "
-                        "section's end every 5 s, read from the real fields in --macro (default: off, stationary demand)")
-    p.add_argument("--macro", type=Path, default=None, metavar="DIR",
-                   help="folder of the real NGSIM_*_Data.txt.gz fields that --replay reads (default: none)")
-    p.add_argument("--replay-control", choices=CONTROLS, default=None,
-                   help="how --replay imposes the speed at the section's end: track (a sign on the stretch "
-                        "downstream that follows the replayed speed by what the vehicles there drive), sign (a "
-                        "sign showing the replayed speed, which plain sumo also runs), vehicles (each vehicle "
-                        f"there set to it) (default {CONTROLS[0]})")
     return p
+
+
+def _check(c: ScenesConfig) -> None:
+    """The options that only go together, and the seeds in SUMO's range."""
+    get_site(c.location)
+    if c.replay and c.congestion is not None:
+        raise UsageError("argument --replay: replays a recorded period (--period), not a --congestion level")
+    if c.replay and c.macro is None:
+        raise UsageError("argument --replay: needs --macro DIR, the folder of the real NGSIM_*_Data.txt.gz fields")
+    if c.macro is not None and not c.replay:
+        raise UsageError("argument --macro: is read only with --replay")
+    if c.replay_control is not None and not c.replay:
+        raise UsageError("argument --replay-control: is read only with --replay")
+
+
+def run_specs(c: ScenesConfig, progress: bool) -> tuple[list[RunSpec], list[Path]]:
+    """One :class:`RunSpec` per replication and its output directory."""
+    if c.congestion is not None:
+        settings = congestion_settings(c.location, c.congestion)
+    else:
+        settings = resolve_period(c.location, c.period or "congested")
+    if c.seed + c.replications - 1 > SEED_MAX:
+        raise UsageError(f"argument --replications: seeds {c.seed}..{c.seed + c.replications - 1} "
+                         f"pass SUMO's largest seed {SEED_MAX}")
+    window = WindowConfig(stride_s=c.stride_s)
+    seeds = list(range(c.seed, c.seed + c.replications))
+    name = f"{c.location}-{settings.period}" + (replay_suffix(c.replay_control) if c.replay else "")
+    if c.out is None:
+        outs = [Path("data/sumo") / f"{name}-s{s}" for s in seeds]
+    elif len(seeds) == 1:
+        outs = [c.out]
+    else:
+        outs = [c.out / f"{name}-s{s}" for s in seeds]
+    specs = [
+        RunSpec(c.location, None if c.congestion is not None else (c.period or "congested"),
+                c.congestion, c.minutes, s, o, c.ngsim_txt, window,
+                progress=progress, warmup_s=c.warmup_s, overwrite=c.overwrite,
+                replay=c.macro if c.replay else None, replay_control=c.replay_control)
+        for s, o in zip(seeds, outs)
+    ]
+    return specs, outs
 
 
 def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
-    get_site(args.location)
-    if args.replay and args.congestion is not None:
-        raise UsageError("argument --replay: replays a recorded period (--period), not a --congestion level")
-    if args.replay and args.macro is None:
-        raise UsageError("argument --replay: needs --macro DIR, the folder of the real NGSIM_*_Data.txt.gz fields")
-    if args.macro is not None and not args.replay:
-        raise UsageError("argument --macro: is read only with --replay")
-    if args.replay_control is not None and not args.replay:
-        raise UsageError("argument --replay-control: is read only with --replay")
-    if args.congestion is not None:
-        settings = congestion_settings(args.location, args.congestion)
-    else:
-        settings = resolve_period(args.location, args.period or "congested")
-    if args.seed + args.replications - 1 > SEED_MAX:
-        raise UsageError(f"argument --replications: seeds {args.seed}..{args.seed + args.replications - 1} "
-                         f"pass SUMO's largest seed {SEED_MAX}")
-    window = WindowConfig(stride_s=args.stride_s)
+    c = config_from_args(ScenesConfig, args)
+    _check(c)
     executor = executor_from_args(args, 1)
-    bars = not args.no_progress and executor.kind == "local" and executor.workers == 1
-    seeds = list(range(args.seed, args.seed + args.replications))
-    name = f"{args.location}-{settings.period}" + (replay_suffix(args.replay_control) if args.replay else "")
-    if args.out is None:
-        outs = [Path("data/sumo") / f"{name}-s{s}" for s in seeds]
-    elif len(seeds) == 1:
-        outs = [args.out]
-    else:
-        outs = [args.out / f"{name}-s{s}" for s in seeds]
-    specs = [
-        RunSpec(args.location, None if args.congestion is not None else (args.period or "congested"),
-                args.congestion, args.minutes, s, o, args.ngsim_txt, window,
-                progress=bars, warmup_s=args.warmup_s, overwrite=args.overwrite,
-                replay=args.macro if args.replay else None, replay_control=args.replay_control)
-        for s, o in zip(seeds, outs)
-    ]
+    bars = not c.no_progress and executor.kind == "local" and executor.workers == 1
+    specs, outs = run_specs(c, bars)
     for spec in specs:  # every run checked before the first starts
         spec.validate()
         preflight(spec)

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from gen.args import Parser, guarded, real
+from gen.args import Opt, Parser, add_config_args, guarded, real
 from gen.memory import configure_memory
 from gen.ngsim_read import NgsimFormatError, read_ngsim
 from gen.output import NoDataError, check_replaceable, check_writable, staged_dir, versions, write_run
@@ -33,23 +33,41 @@ MAX_SMOOTH_S = 60.0
 """Widest moving-average window ``--smooth`` accepts, s (far wider than any use: 0.5-2 s)."""
 
 
+@dataclass(frozen=True)
+class NgsimOptions:
+    """The options of ``gen-ngsim``."""
+
+    inputs: list[Path]
+    """NGSIM files (raw .txt/.gz/.zip, CSV export, metric subset) of one location."""
+    location: str | None = None
+    """Location: keeps only its rows of an export CSV, labels raw files."""
+    period: str | None = None
+    """Keep only this NGSIM period (e.g. 0400-0415, or an alias congested/uncongested)."""
+    out: Path | None = None
+    """Output directory."""
+    smooth: float = 0.0
+    """Moving-average window for positions, 0 to 60 s (MAX_SMOOTH_S); 0: none."""
+    stride_s: float = WindowConfig.stride_s
+    """Seconds between scene current frames, > 0."""
+    overwrite: bool = False
+    """Replace an existing run directory of other inputs or settings, or a gen-scenes run (default:
+    refused); a directory holding files the tools did not write is never replaced."""
+
+
+OPTIONS = {
+    "inputs": Opt(flag="", type=Path, extra={"nargs": "+", "metavar": "INPUT"}),
+    "location": Opt(extra={"choices": ["i80", "us101"]}, show_default="from file names or the Location column"),
+    "period": Opt(show_default="all"),
+    "out": Opt(type=Path, extra={"metavar": "DIR"}, show_default="data/ngsim/<location>"),
+    "smooth": Opt(type=real(0, MAX_SMOOTH_S), extra={"metavar": "SECONDS"}),
+    "stride_s": Opt(type=real(0, above=True), extra={"metavar": "SECONDS"}),
+}
+"""How :class:`NgsimOptions`'s fields are parsed; names, defaults and help come from it."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="gen-ngsim", description=__doc__.split("\n\n")[0])
-    p.add_argument("inputs", nargs="+", type=Path, metavar="INPUT",
-                   help="NGSIM files (raw .txt/.gz/.zip, CSV export, metric subset) of one location")
-    p.add_argument("--location", choices=["i80", "us101"], default=None,
-                   help="location: keeps only its rows of an export CSV, labels raw files "
-                        "(default: from file names or the Location column)")
-    p.add_argument("--period", default=None,
-                   help="keep only this NGSIM period (e.g. 0400-0415, or an alias congested/uncongested) (default: all)")
-    p.add_argument("--out", type=Path, default=None, metavar="DIR", help="output directory (default data/ngsim/<location>)")
-    p.add_argument("--smooth", type=real(0, MAX_SMOOTH_S), default=0.0, metavar="SECONDS",
-                   help=f"moving-average window for positions, 0 to {MAX_SMOOTH_S:g} s (default 0: none)")
-    p.add_argument("--stride-s", type=real(0, above=True), default=WindowConfig.stride_s, metavar="SECONDS",
-                   help="seconds between scene current frames, > 0 (default %(default)g)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace an existing run directory of other inputs or settings, or a gen-scenes run "
-                        "(default: off, refused); a directory holding files the tools did not write is never replaced")
+    add_config_args(p, NgsimOptions, OPTIONS)
     return p
 
 

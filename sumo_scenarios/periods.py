@@ -9,7 +9,7 @@ macroscopic fields, the per-driver IDM fit of the real I-80 car-following pairs,
 the I-80 sample); ``PERIODS``, the presets, are those with each period's
 fitted parameters applied (:func:`with_params`), read from the plain file :data:`PRESETS_FILE`
 (``presets.json`` beside this file). The parameters are fitted to the real macroscopic fields by
-``calibrate`` (:mod:`gen.calibration`), whose ``calibrate --install FILE`` alone writes that file.
+``calibrate`` (:mod:`gen.calibration`), whose ``calibrate install FILE`` alone writes that file.
 """
 
 from __future__ import annotations

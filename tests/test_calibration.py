@@ -2,6 +2,7 @@
 congestion knob's ends, the calibration records (typed trials and rounds, merging), the search's
 draws, and the shipped calibration: its round log, and the presets installed from it."""
 
+import dataclasses
 import gzip
 import json
 from pathlib import Path
@@ -11,7 +12,7 @@ import pytest
 
 from gen.macro import Fields, edie, fields, profile_kmh, speed_percentiles
 from gen.calibration.install import ROUNDS_FILE
-from gen.calibration.records import Round, Trial, fitted_params, preset_params
+from gen.calibration.records import DriverStage, Round, Trial, fitted_params, preset_params
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
 from gen.calibration.runs import ScoreTerms
 from tests.factories import SerialPool, make_table, need_shared, tiny_field
@@ -123,6 +124,84 @@ def test_trials_and_rounds_read_and_write_the_shipped_json():
         Trial.from_dict(dict(entry["best"], speed=1))
     with pytest.raises(ValueError, match="lacks"):
         Round.from_dict({"command": "c", "trials": []})
+
+
+def test_validations_and_driver_stages_read_and_write_the_committed_json():
+    """Every validation (current and superseded) and driver stage of the committed results files
+    reads and writes back exactly (``from_dict(d).to_dict() == d``)."""
+    from gen.calibration.records import Validation
+
+    files = [ROUNDS_FILE, *sorted((Path(__file__).parents[1] / "experiments" / "calibration").glob("*.json"))]
+    seen = {"validation": 0, "superseded_validation": 0, "drivers": 0}
+    for f in files:
+        for entry in json.loads(f.read_text())["periods"].values():
+            for key in ("validation", "superseded_validation"):
+                if key in entry:
+                    seen[key] += 1
+                    assert Validation.from_dict(entry[key]).to_dict() == entry[key]
+            if "drivers" in entry:
+                seen["drivers"] += 1
+                assert DriverStage.from_dict(entry["drivers"]).to_dict() == entry["drivers"]
+    assert seen == {"validation": 6, "superseded_validation": 6, "drivers": 1}
+    with pytest.raises(ValueError, match="lacks"):
+        Validation.from_dict({"seeds": [0]})
+
+
+def _verb_form(command: str) -> str:
+    """A flag-form ``calibrate`` command as the verb form writes it (the mode flag to its verb)."""
+    argv = command.split(" ")[1:]
+    if "--validate" in argv:
+        i = argv.index("--validate")
+        argv = ["validate", "--best", argv[i + 1]] + argv[:i] + argv[i + 2:]
+    elif "--drivers" in argv:
+        argv = ["drivers"] + [a for a in argv if a != "--drivers"]
+    elif "--install" in argv:
+        argv = ["install"] + [a for a in argv if a != "--install"]
+    else:
+        argv = ["search"] + argv
+    return " ".join(["calibrate"] + argv)
+
+
+def test_a_committed_round_is_found_by_its_verb_form():
+    """A round's identity is its parsed settings, never its command's text: the verb form of the
+    command that made a committed round is that round (a rerun says it is already there and skips
+    it), in any option order and on any workers; another setting is another round. Every command
+    the committed results files record (rounds, validations, driver stages) has the identity of its
+    verb form. No SUMO run."""
+    from gen.calibration.settings import command_identity
+    from gen.calibration.stages import _recorded
+
+    f = Path(__file__).parents[1] / "experiments" / "calibration" / "us101-0750-0805.json"
+    entry = json.loads(f.read_text())["periods"]["us101:0750-0805"]
+    rnd = entry["rounds"][-1]
+    head = {k: v for k, v in rnd.items() if k != "trials"}
+    old = rnd["command"]
+    assert old.startswith("calibrate --macro ../shared/ngsim/macro --subset ") and " --behaviour " in old
+    verb = _verb_form(old)
+    assert verb.startswith("calibrate search --macro ")
+    reordered = verb.replace(" --behaviour", "").replace("--workers 2", "--workers 1 --executor local") + " --behaviour"
+    for command in (old, verb, reordered):
+        assert _recorded(entry, {**head, "command": command}), command
+    for other in (verb.replace("--seed 32", "--seed 33"), verb.replace("--trials 22", "--trials 23"),
+                  verb.replace(" --behaviour", ""), verb.replace("calibrate search", "calibrate drivers")):
+        assert not _recorded(entry, {**head, "command": other}), other
+    assert isinstance(command_identity(verb), dict) and command_identity(verb)["trials"] == 22
+
+    def commands(x):
+        if isinstance(x, dict):
+            for k, v in x.items():
+                yield from ([v] if k == "command" and isinstance(v, str) else commands(v))
+        elif isinstance(x, list):
+            for v in x:
+                yield from commands(v)
+
+    files = [ROUNDS_FILE, *sorted(f.parent.glob("*.json"))]
+    recorded = {c for g in files for c in commands(json.loads(g.read_text()))}
+    assert len(recorded) > 20
+    for c in recorded:
+        ident = command_identity(c)
+        assert isinstance(ident, dict), c  # every recorded command parses
+        assert command_identity(_verb_form(c)) == ident, c
 
 
 def _trial(objective: float) -> Trial:
@@ -264,7 +343,9 @@ def test_driver_fit_applies_only_on_its_own_macroscopic_fit(tmp_path):
     from sumo_scenarios.periods import apply_presets, read_presets
 
     fit = {"main_vph": 8000.0, "onramp_vph": 700.0, "bottleneck_lanes": 5, "bottleneck_speed_mps": 15.0, "tau_s": 1.2}
-    drivers = {"base_params": fit, "best": {"params": dict(fit, tau_s=1.1, tau_sd=0.3, min_gap_m=2.2)}}
+    best = dataclasses.replace(_trial(0.1), params=dict(fit, tau_s=1.1, tau_sd=0.3, min_gap_m=2.2))
+    drivers = DriverStage(base_params=fit, best=best, trials=[best], minutes=5.0, seed=0, search={}, command="c",
+                          objective="o").to_dict()
     f = tmp_path / "presets.json"
     for base, applied in ((fit, True), (dict(fit, main_vph=9000.0), False)):
         result = {"periods": {"i80:0400-0415": {"best": {"params": base}, "drivers": drivers}}}
@@ -1078,7 +1159,7 @@ def test_a_round_on_other_workers_is_the_same_round(tmp_path):
 
     from gen.calibration import optuna_round
     from gen.calibration.stages import _recorded
-    from gen.executor import without_executor
+    from gen.executor_args import without_executor
 
     assert without_executor("calibrate --macro m --workers 2 --executor ray:a:1 --trials 3") == \
         "calibrate --macro m --trials 3"
@@ -1103,7 +1184,7 @@ def test_a_round_on_other_workers_is_the_same_round(tmp_path):
                                       score=score)
 
     first = run("calibrate --trials 2 --workers 2", 1)  # as if interrupted after one trial
-    again = run("calibrate --trials 2 --workers 1", 2)
+    again = run("calibrate search --workers 1 --trials 2", 2)  # the verb form resumes the flag form's journal
     assert [t.params for t in again[:1]] == [t.params for t in first]
     with pytest.raises(ValueError, match="another command"):
         run("calibrate --trials 2 --seed 5", 2)

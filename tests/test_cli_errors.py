@@ -388,7 +388,48 @@ def test_calibrate_bad_arguments(work, macro, capsys, case):
     assert (PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()) == shipped
 
 
-def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, monkeypatch, capsys):
+def _calibrate_verb_cases():
+    """The verb form: each verb takes its own options only."""
+    return [
+        (lambda w, m: ["search", "--validate", "2"], "unrecognized arguments: --validate 2"),
+        (lambda w, m: ["search", "--drivers"], "--drivers"),
+        (lambda w, m: ["search", "--refine", "2"], "--refine: perturbs the best of a random search"),
+        (lambda w, m: ["search", "--search", "random", "--batch", "2"], "--batch: the trials Optuna asks at once"),
+        (lambda w, m: ["search", "--spacing"], "--spacing scores a search round against the pairs"),
+        (lambda w, m: ["search", "--out", None], "--out FILE is required"),
+        (lambda w, m: ["search", "--macro", None], "--macro DIR is required"),
+        (lambda w, m: ["search", "--fix", "bottleneck_lanes=0"], "--fix"),
+        (lambda w, m: ["validate", "--best", "0"], "argument --best: must be >= 1"),
+        (lambda w, m: ["validate", "--seeds", "0,0"], "--seeds"),
+        (lambda w, m: ["validate", "--spacing"], "unrecognized arguments: --spacing"),
+        (lambda w, m: ["validate", "--trials", "3"], "unrecognized arguments: --trials 3"),
+        (lambda w, m: ["validate"], "calibrate validate: "),
+        (lambda w, m: ["validate", "--periods", "i80:0400-0415",
+                       "--out", str(_write(w / "c.json", b'{"periods": {}}'))], "i80:0400-0415 has no rounds"),
+        (lambda w, m: ["drivers"], "calibrate drivers needs --pairs FILE"),
+        (lambda w, m: ["drivers", "--refine", "2"], "unrecognized arguments: --refine 2"),
+        (lambda w, m: ["drivers", "--pairs", str(w / "none.parquet")], "--pairs"),
+        (lambda w, m: ["install", str(w / "none.json")], "calibrate install"),
+        (lambda w, m: ["install", str(w / "c.json"), "--macro", str(m)], "unrecognized arguments: --macro"),
+        (lambda w, m: ["install"], "the following arguments are required: FILE"),
+    ]
+
+
+@pytest.mark.parametrize("case", range(len(_calibrate_verb_cases())))
+def test_calibrate_verbs_bad_arguments(work, macro, capsys, case):
+    make, needle = _calibrate_verb_cases()[case]
+    verb, *extra = make(work, macro)
+    argv = [verb] + (extra if verb == "install" else
+                     compose({"--macro": str(macro), "--out": str(work / "results" / "c.json")}, extra))
+    before = snapshot(work.parent)
+    refused(calibrate_main, argv, capsys, needle)
+    assert snapshot(work.parent) == before
+
+
+@pytest.mark.parametrize("verbs", [True, False], ids=["verbs", "flag-form"])
+def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, monkeypatch, capsys, verbs):
+    """``calibrate search`` writes its --out alone; ``calibrate install`` alone writes the presets.
+    The deprecated flag form does the same and says once that it is deprecated."""
 
     import gen.calibration.cli as cal
     import gen.calibration.install
@@ -408,8 +449,12 @@ def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, m
     shipped = PRESETS_FILE.read_bytes(), ROUNDS_FILE.read_bytes()
     before = snapshot(work.parent)
     out = work / "runs" / "calibration" / "calibrated.json"
-    round_ = ["--macro", str(macro), "--periods", "i80:0400-0415", "--trials", "2", "--workers", "1"]
+    round_ = (["search"] if verbs else []) + ["--macro", str(macro), "--periods", "i80:0400-0415", "--trials", "2",
+                                              "--workers", "1"]
+    install = ["install"] if verbs else ["--install"]
+    capsys.readouterr()
     assert cal.main(round_ + ["--out", str(out)]) == 0
+    assert (cal.DEPRECATED in capsys.readouterr().err) != verbs
     after = snapshot(work.parent)
     assert set(after) - set(before) == {"work/runs", "work/runs/calibration", "work/runs/calibration/calibrated.json"}
     assert all(after[k] == v for k, v in before.items())
@@ -422,11 +467,11 @@ def test_calibrate_writes_only_where_told_and_installs_separately(work, macro, m
     rounds.write_bytes(shipped[1])
     monkeypatch.setattr(gen.calibration.install, "PRESETS_FILE", presets)
     monkeypatch.setattr(gen.calibration.install, "ROUNDS_FILE", rounds)
-    refused(cal.main, ["--install", str(out)], capsys, "lacks fits of")
+    refused(cal.main, install + [str(out)], capsys, "lacks fits of")
     assert (presets.read_bytes(), rounds.read_bytes()) == shipped
     full = work / "full.json"
     assert cal.main(round_ + ["--out", str(full), "--from-presets"]) == 0
-    assert cal.main(["--install", str(full)]) == 0
+    assert cal.main(install + [str(full)]) == 0
     # the round log is the installed file; the presets are its fitted parameters alone
     assert json.loads(rounds.read_text()) == json.loads(full.read_text())
     assert len(json.loads(rounds.read_text())["periods"]) == 6

@@ -9,7 +9,8 @@ import sys
 
 import pytest
 
-from gen.executor import Executor, ExecutorSpec, executor_arg, map_units
+from gen.executor import Executor, ExecutorSpec, map_units
+from gen.executor_args import executor_arg
 
 RAY_EXTRA = "pip install 'trajadapt[ray]'"
 

@@ -14,9 +14,11 @@ parameters of each period and nothing else). One job per module:
 - :mod:`~gen.calibration.records`: the results file: typed :class:`Trial` and :class:`Round`,
   merging a round into a period's entry, the parameters an entry makes the preset;
 - :mod:`~gen.calibration.stages`: the three stages on an executor (:mod:`gen.executor`; search,
-  ``--validate``, ``--drivers``), each writing the results file after every period;
+  ``validate``, ``drivers``), each writing the results file after every period;
 - :mod:`~gen.calibration.install`: checking a results file and installing it as the presets
   (beside its round log, ``gen/calibration/rounds.json``);
+- :mod:`~gen.calibration.settings`: the config of each ``calibrate`` verb, its parser, and a
+  round's identity read from its recorded command;
 - :mod:`~gen.calibration.cli`: the ``calibrate`` command (parse, validate, call);
 - :mod:`~gen.calibration.report` and :mod:`~gen.calibration.report_cli`: ``calibration-report``,
   simulated against real traffic per period.

@@ -1,162 +1,88 @@
 """``calibrate``: fit each recorded period's settings to the real macroscopic fields, rerunnably.
 
-    calibrate --macro DIR --out FILE [--periods i80:0400-0415,...] [--trials 12] [--batch 4] [--minutes 5]
-              [--workers 2] [--executor local|ray[:ADDRESS]] [--from-presets]
-    calibrate ... --search random [--trials 12] [--refine 6]        (the random draws and refinement)
-    calibrate --macro DIR --out FILE --drivers --pairs FILE [--trials 10] ...    (the driver stage)
-    calibrate --macro DIR --out FILE --validate 3 [--seeds 0,1,2] [--pairs FILE]  (the validation stage)
-    calibrate --install FILE                                        (FILE checked, then made the presets)
-    calibrate --macro DIR --periods i80:0400-0415 --fix bottleneck_lanes=6 ...  (a constrained round)
-    calibrate --macro DIR --search-seeds 0,1 --pairs FILE ...        (each candidate on two seeds,
-                                                                      the pairs' headways in the objective)
-    calibrate --macro DIR --periods i80:0500-0515 --drivers-from i80:0400-0415 ...  (drivers carried over)
-    calibrate --macro DIR --box tau_s=1.2:1.9 --start main_vph=8800,onramp_vph=250,... (a narrowed box,
-                                                                      a starting candidate given by hand)
-    calibrate --macro DIR --periods i80:0400-0415 --lane-change ...  (LC2013 eagerness drawn on I-80 too)
+    calibrate search --macro DIR --out FILE [--periods i80:0400-0415,...] [--trials 12] [--batch 4]
+                     [--minutes 5] [--seed 0] [--workers 2] [--executor local|ray[:ADDRESS]] [--from-presets]
+    calibrate search ... --search random [--trials 12] [--refine 6]    (the random draws and refinement)
+    calibrate search ... --fix bottleneck_lanes=6 --box tau_s=1.2:1.9 --start main_vph=8800,...
+    calibrate search ... --search-seeds 0,1 --pairs FILE [--spacing] [--blocks] [--behaviour --subset FILE]
+    calibrate search ... --periods i80:0500-0515 --drivers-from i80:0400-0415 [--lane-change]
+    calibrate validate --macro DIR --out FILE [--best 3] [--seeds 0,1,2] [--within PCT] [--pairs FILE]
+    calibrate drivers --macro DIR --out FILE --pairs FILE [--trials 12] [--seed 0]
+    calibrate install FILE
 
-For each period an Optuna search (:mod:`gen.calibration.optuna_round`: TPE seeded by ``--seed``,
-``--trials`` trials asked ``--batch`` at a time and each batch run in parallel, the ``--start``
-candidates and the fits of the site's other periods enqueued as its first trials; an interrupted
-round resumes from its journal beside ``--out``) over demand, on-ramp demand, the downstream
-bottleneck (lanes open, speed limit), the drivers' median time headway, on I-80 the share of
-high-occupancy vehicles (lane 1 is an HOV lane), on US-101 the off-ramp share and the autos'
-lane-change eagerness (LC2013 speed gain, keep right, strategic) (the box:
-:mod:`gen.calibration.search`); ``--search random`` draws the trials at random instead, then
-perturbs the best ``--refine`` times (the search that made the shipped rounds). It scores each
-candidate by :func:`gen.calibration.objective.objective`
-(for US-101 plus ``aux_error``) against the real fields in ``DIR`` (``shared/ngsim/macro``). With
-``--search-seeds`` each candidate runs on every seed given and scores the mean (near capacity one
-run is a noisy estimate). With ``--pairs`` the period with real car-following pairs (I-80
-4:00-4:15) also scores ``headway_error`` and the search draws the drivers' time-headway spread and
-jam distance as well: the drivers are fitted jointly with demand and bottleneck. ``--drivers-from``
-holds a period's drivers at another period's fit (the site's drivers fitted where pairs exist,
-carried to its other periods). Every trial and the winner are written to the results file
-``--out FILE`` (required; a rerun reads and extends it; ``--from-presets`` starts it from a copy of
-the installed presets' round log, :data:`gen.calibration.install.ROUNDS_FILE`; a rerun of the
-same command skips the periods it already recorded). The runs go to local processes
+``search``: for each period an Optuna search (:mod:`gen.calibration.optuna_round`: TPE seeded by
+``--seed``, ``--trials`` trials asked ``--batch`` at a time and each batch run in parallel, the
+``--start`` candidates and the fits of the site's other periods enqueued as its first trials; an
+interrupted round resumes from its journal beside ``--out``) over demand, on-ramp demand, the
+downstream bottleneck (lanes open, speed limit), the drivers' median time headway, on I-80 the
+share of high-occupancy vehicles (lane 1 is an HOV lane), on US-101 the off-ramp share and the
+autos' lane-change eagerness (the box: :mod:`gen.calibration.search`); ``--search random`` draws
+the trials at random instead, then perturbs the best ``--refine`` times (the search that made the
+shipped rounds). Each candidate is scored by :func:`gen.calibration.objective.objective` (for
+US-101 plus ``aux_error``) against the real fields in ``DIR`` (``shared/ngsim/macro``); with
+``--search-seeds`` on every seed given, the mean scored. With ``--pairs`` the period of the real
+car-following pairs (I-80 4:00-4:15) also scores ``headway_error`` and draws the drivers'
+time-headway spread and jam distance; ``--spacing`` adds the spacing-speed relation and draws the
+IDM exponent; ``--blocks`` scores the upstream half's speed per 3 minutes; ``--behaviour`` (with
+``--pairs`` and/or ``--subset``) scores the behaviour figures and draws the drivers' behaviour
+(:data:`gen.calibration.search.BEHAVIOUR_SEARCH`). ``--drivers-from`` holds a period's drivers at
+another period's fit.
+
+``validate``: near capacity one run is a noisy estimate, so each period's ``--best K`` trials are
+rerun on every ``--seeds`` seed and the best mean is the preset (``--within PCT``: the best mean
+among those within PCT % of the real speed, flow and density on every seed).
+
+``drivers`` (I-80 4:00-4:15, the period of the pairs): the period's fitted demand and bottleneck
+kept, the drivers' time-headway median and log-spread and median jam distance searched against the
+pairs (Optuna's TPE after the fit as it is, resumable; ``--search random``: seeded draws); kept
+beside the macroscopic fit and applied on top of it while that fit stays the best.
+
+Every stage writes the results file ``--out FILE`` (required; a rerun reads and extends it;
+``--from-presets`` starts it from a copy of the installed presets' round log,
+:data:`gen.calibration.install.ROUNDS_FILE`). A rerun of the same settings skips the periods whose
+round the file holds: a round is told by its parsed settings (:mod:`gen.calibration.settings`),
+never by the executor options or the command's text. The runs go to local processes
 (``--workers``) or Ray tasks (``--executor ray[:ADDRESS]``, :mod:`gen.executor`). The presets
-(:data:`sumo_scenarios.periods.PRESETS_FILE`, each period's fitted parameters) change only by the
-separate step ``calibrate --install FILE``, which first checks that every entry of FILE makes a
-preset and that FILE fits every period the presets fit, then writes the presets and FILE as their
-round log.
-
-Objectives are compared only within one scoring (network version, objective terms, seeds and
-minutes, :func:`gen.calibration.objective.scoring`): a round scored another way moves the earlier
+(:data:`sumo_scenarios.periods.PRESETS_FILE`) change only by ``calibrate install FILE``, which
+first checks that every entry of FILE makes a preset and that FILE fits every period the presets
+fit, then writes the presets and FILE as their round log. Objectives are compared only within one
+scoring (:func:`gen.calibration.objective.scoring`): a round scored another way moves the earlier
 rounds to ``superseded`` (:func:`gen.calibration.records.merge_entry`).
 
-The driver stage (``--drivers --pairs FILE``, I-80 4:00-4:15, the period the real car-following
-pairs come from) keeps that period's fitted demand and bottleneck and searches the drivers'
-time-headway distribution (median and log-spread) and median jam distance (Optuna's TPE after
-the fit as it is, resumable from its journal; ``--search random``: seeded draws), scoring the
-objective plus ``headway_error`` against the pairs; its result is kept beside the macroscopic fit
-and applied on top of it while that fit stays the best.
-
-``--spacing`` (with ``--pairs``) adds the spacing-speed relation to a search round's scoring on
-the period of the pairs (``spacing_error``: median spacing and its 10th/90th percentiles per
-speed bin against the pairs') and draws the autos' IDM exponent ``idm_delta``.
-
-``--behaviour`` (with ``--pairs`` and/or ``--subset``) adds the behaviour figures to a search
-round's scoring where the period has real trajectories (``behaviour_error``: I-80 4:00-4:15 lanes
-1-3 against the pairs, the US-101 periods lanes 1-5 against the subset smoothed over 1 s) and draws
-the drivers' behaviour (:data:`gen.calibration.search.BEHAVIOUR_SEARCH`).
+The flag form of the earlier release (``calibrate --macro ...`` for a search, ``--validate K``,
+``--drivers``, ``--install FILE``) still runs, with its messages, and says once that it is
+deprecated; it goes in the next release.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from gen.args import (MAX_SIM_S, SEED_MAX, Parser, UsageError, guarded, integer, metric_subset, real, recorded_periods,
-                      seed, seed_list)
+from gen.args import UsageError, guarded
 from gen.calibration import install as installing
-from gen.calibration import stages
-from gen.calibration.optuna_round import BATCH
+from gen.calibration import settings, stages
+from gen.calibration.settings import BATCH
 from gen.calibration.objective import DRIVER_PERIODS, behaviour_material, describe
 from gen.calibration.records import entry_rounds, fitted_params, read_results
 from gen.calibration.search import BOX_KEYS, PARAMS, START_KEYS
-from gen.executor import add_executor_args, executor_from_args
+from gen.executor_args import executor_from_args
 from gen.memory import configure_memory
 from gen.output import check_writable
 from sumo_scenarios.periods import BEHAVIOUR_BOUNDS, action_step, behaviour_params, warmup
 
+DEPRECATED = ("calibrate: note: the flag form (--validate K, --drivers, --install FILE, no verb) is deprecated and "
+              "goes in the next release; give the verb: calibrate search|validate|drivers|install")
+"""Said once on stderr when a flag-form command has passed its checks and starts."""
 
-def build_parser() -> argparse.ArgumentParser:
-    p = Parser(prog="calibrate", description=__doc__.split("\n\n")[0])
-    p.add_argument("--out", type=Path, default=None, metavar="FILE",
-                   help="the results file (required unless --install): created, or read and extended where it exists; "
-                        "never the shipped presets or their round log (see --install)")
-    p.add_argument("--install", type=Path, default=None, metavar="FILE",
-                   help="instead: check a results file and make it the presets (sumo_scenarios/presets.json, "
-                        "FILE kept as their round log gen/calibration/rounds.json); it must hold a fit of every "
-                        "period the presets fit")
-    p.add_argument("--from-presets", action="store_true",
-                   help="start a new --out FILE from a copy of the installed presets' round log, so a round, "
-                        "--validate or --drivers builds on the shipped fits (default: start empty)")
-    p.add_argument("--macro", type=Path, default=None, metavar="DIR",
-                   help="folder of the NGSIM_*_Data.txt.gz fields (required unless --install)")
-    p.add_argument("--periods", type=recorded_periods, default=None, metavar="LOC:PERIOD,...",
-                   help="comma-separated recorded periods, e.g. i80:0400-0415 (default: all six; "
-                        "--drivers: i80:0400-0415; --validate: every period in --out)")
-    p.add_argument("--trials", type=integer(0), default=12,
-                   help="trials per period beside the starts and other fits, >= 0: asked of the sampler, or with "
-                        "--search random drawn at random; --drivers: the driver stage's draws (default %(default)s)")
-    p.add_argument("--search", choices=stages.SEARCHES, default="optuna",
-                   help="optuna: TPE seeded by --seed, resumable from its journal; random: random draws, then "
-                        "--refine perturbations of the best (default %(default)s)")
-    p.add_argument("--batch", type=integer(1), default=None,
-                   help=f"--search optuna: trials asked at once and run in parallel; part of the round (the same batch "
-                        f"draws the same trials whatever --workers or --executor) (default {BATCH})")
-    p.add_argument("--refine", type=integer(0), default=None,
-                   help="--search random: perturbations of the best draw per period, >= 0 (default 6)")
-    p.add_argument("--minutes", type=real(0, MAX_SIM_S / 60, above=True), default=5.0,
-                   help="simulated minutes per run, > 0 and at most 1440 (default %(default)g)")
-    p.add_argument("--seed", type=seed, default=0, help=f"search and SUMO seed, 0 to {SEED_MAX} (default %(default)s)")
-    add_executor_args(p, 2, "simulations")
-    p.add_argument("--drivers", action="store_true", help="instead: run the driver stage (needs --pairs) (default: off)")
-    p.add_argument("--validate", type=integer(0), default=0, metavar="K",
-                   help="instead: rerun each period's K best trials with every --seeds seed; the best mean is the preset "
-                        "(default 0: off)")
-    p.add_argument("--seeds", type=seed_list, default="0,1,2", metavar="S,...",
-                   help="seeds of --validate, comma-separated (default %(default)s)")
-    p.add_argument("--within", type=real(0, 100, above=True), default=None, metavar="PCT",
-                   help="--validate: the preset is the best mean among the candidates whose section speed, flow and "
-                        "density are within PCT %% of the real on every seed, where one is (default: the best mean)")
-    p.add_argument("--fix", default="", metavar="K=V,...",
-                   help="hold parameters at these values in the search, e.g. bottleneck_lanes=6 (default: none)")
-    p.add_argument("--drivers-from", default=None, metavar="LOC:PERIOD",
-                   help="hold the drivers (tau_s, tau_sd, min_gap_m, idm_delta) at that period's preset in --out (default: drawn)")
-    p.add_argument("--search-seeds", type=seed_list, default=None, metavar="S,...",
-                   help="run each candidate on these seeds and score the mean (default: --seed alone)")
-    p.add_argument("--lane-change", action="store_true",
-                   help="draw the LC2013 eagerness (speed gain, keep right, strategic) on every site, not only where "
-                        "lane use is scored (default: off)")
-    p.add_argument("--box", default="", metavar="K=LO:HI,...",
-                   help="replace these ranges of the search box, keys of the round's recorded 'search' (default: none)")
-    p.add_argument("--start", action="append", default=[], metavar="K=V,...",
-                   help="a starting candidate, enqueued as one of the round's first trials (repeatable); it must set "
-                        "main_vph, onramp_vph, bottleneck_lanes, bottleneck_speed_mps and tau_s (default: none)")
-    p.add_argument("--spacing", action="store_true",
-                   help="with --pairs: score the spacing-speed relation against the pairs (spacing_error) and draw the "
-                        "autos' IDM exponent idm_delta, on the period the pairs come from (default: off)")
-    p.add_argument("--blocks", action="store_true",
-                   help="score how the section moves through the quarter-hour: the upstream half's mean speed per "
-                        "3 minutes against the real (block_error; scoring term blocks) (default: off)")
-    p.add_argument("--behaviour", action="store_true",
-                   help="score the behaviour figures (constant-velocity error, speed changes, lane changes: "
-                        "gen.behaviour) against the real trajectories of the periods that have them (I-80 4:00-4:15: "
-                        "--pairs; US-101: --subset) and draw the drivers' behaviour (driver-state awareness, lane-change "
-                        "eagerness, assertiveness, impatience, lateral imperfection); scoring term behaviour (default: off)")
-    p.add_argument("--subset", type=metric_subset, default=None, metavar="FILE",
-                   help="the real US-101 metric subset (us101_subset_metric.csv.gz): the US-101 periods' behaviour "
-                        "is scored against it with --behaviour (default: none)")
-    p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
-                   help="the real I-80 car-following pairs parquet (the driver stage; in a search: fit drivers jointly) "
-                        "(default: none)")
-    return p
+
+def build_parser():
+    """The deprecated flag form's parser (every option of every verb; :mod:`gen.calibration.settings`)."""
+    return settings.build_legacy_parser()
 
 
 def key_values(text: str, flag: str) -> dict:
@@ -195,13 +121,13 @@ def _check_paths(a) -> None:
 
     if a.out is None:
         raise UsageError("--out FILE is required: the results file to write (e.g. runs/calibration/calibrated.json); "
-                         "calibrate never writes the presets itself: make a result the presets with --install FILE")
+                         "calibrate never writes the presets itself: make a result the presets with calibrate install FILE")
     if a.out.resolve() == installing.PRESETS_FILE.resolve():
         raise UsageError(f"--out {a.out}: is the presets file; write the results elsewhere and install them with "
-                         f"calibrate --install FILE")
+                         f"calibrate install FILE")
     if a.out.resolve() == installing.ROUNDS_FILE.resolve():
         raise UsageError(f"--out {a.out}: is the presets' round log; write the results elsewhere and install them "
-                         f"with calibrate --install FILE")
+                         f"with calibrate install FILE")
     check_writable(a.out, file=True)
     if a.from_presets and a.out.exists():
         raise UsageError(f"--from-presets: --out {a.out} exists; it starts a new results file only")
@@ -219,93 +145,137 @@ def _check_macro(macro: Path, periods) -> None:
     check_fields(macro, periods)  # every field present and readable, before a journal or run
 
 
-def _main(argv: list[str] | None) -> int:
-    a = build_parser().parse_args(argv)
-    if a.install is not None:
-        if a.out is not None or a.macro is not None or a.from_presets:
-            raise UsageError("--install FILE takes no --out, --macro or --from-presets: it only installs FILE")
-        return installing.install(a.install)
-    _check_paths(a)
-    if a.out.exists():
-        result = read_results(a.out)
-    elif a.from_presets:
-        result = read_results(installing.ROUNDS_FILE, "presets")
-    else:
-        result = {"periods": {}}
-    command = "calibrate " + " ".join(argv if argv is not None else sys.argv[1:])
-    executor = executor_from_args(a, 2)
-    if executor.kind == "ray":  # the tasks read the real fields (and pairs) themselves, on any node
-        a.macro, a.pairs, a.subset = a.macro.absolute(), a.pairs and a.pairs.absolute(), a.subset and a.subset.absolute()
-    if a.search == "optuna" and a.refine is not None:
+def _check_options(verb: str, a) -> None:
+    """The options that go only with others: ``a`` is a verb's config, or the flag form's parsed
+    options (where every option is on every mode, hence the messages naming the modes)."""
+    drivers, validate = verb == "drivers", verb == "validate"
+    search, pairs = getattr(a, "search", None), a.pairs
+    spacing, blocks, behaviour = (getattr(a, k, False) for k in ("spacing", "blocks", "behaviour"))
+    if search == "optuna" and getattr(a, "refine", None) is not None:
         raise UsageError("--refine: perturbs the best of a random search; give it with --search random")
-    if a.search == "random" and a.batch is not None:
+    if search == "random" and getattr(a, "batch", None) is not None:
         raise UsageError("--batch: the trials Optuna asks at once; --search random draws them all up front")
-    if a.spacing and (a.pairs is None or a.drivers or a.validate):
+    if spacing and (pairs is None or drivers or validate):
         raise UsageError("--spacing scores a search round against the pairs: give it with --pairs FILE, without "
                          "--drivers or --validate (a validation scores as its period's rounds did)")
-    if a.blocks and (a.drivers or a.validate):
+    if blocks and (drivers or validate):
         raise UsageError("--blocks scores a search round: give it without --drivers or --validate (a validation "
                          "scores as its period's rounds did)")
-    if a.behaviour and (a.drivers or a.validate):
+    if behaviour and (drivers or validate):
         raise UsageError("--behaviour scores a search round: give it without --drivers or --validate (a validation "
                          "scores as its period's rounds did)")
-    if a.behaviour and a.pairs is None and a.subset is None:
+    if behaviour and pairs is None and getattr(a, "subset", None) is None:
         raise UsageError("--behaviour needs the real trajectories: --pairs FILE (I-80 4:00-4:15) and/or --subset FILE (US-101)")
-    if a.within is not None and not a.validate:
+    if getattr(a, "within", None) is not None and not validate:
         raise UsageError("--within chooses among the candidates of --validate K: give it with --validate")
-    if a.drivers:
-        if a.pairs is None:
-            raise UsageError("--drivers needs --pairs FILE")
-        todo = list(DRIVER_PERIODS) if a.periods is None else a.periods
-        for loc, per in todo:
-            if f"{loc}:{per}" not in result["periods"]:
-                raise UsageError(f"--drivers: {loc}:{per} has no macroscopic fit in {a.out} to start from")
-        _check_macro(a.macro, todo)
-        stages.fit_drivers(result, todo, trials=a.trials, seed=a.seed, minutes=a.minutes, macro=a.macro, pairs=a.pairs,
-                           executor=executor, command=command, out=a.out, search=a.search, batch=a.batch or BATCH)
-        return 0
-    if a.validate:
-        todo = list(result["periods"]) if a.periods is None else [f"{loc}:{per}" for loc, per in a.periods]
-        if not todo:
-            raise UsageError(f"--validate: {a.out} holds no fitted period")
-        for key in todo:
-            entry = result["periods"].get(key)
-            if entry is None or not entry.get("rounds"):
-                raise UsageError(f"--validate: {key} has no rounds in {a.out}")
-            terms = entry_rounds(entry)[-1].effective_scoring()["terms"] or []
-            if "headways" in terms and a.pairs is None:
-                raise UsageError(f"--validate: {key}'s rounds scored headways: --validate needs --pairs FILE")
-            if "behaviour" in terms and behaviour_material(*key.split(":"), a.pairs, a.subset) is None:
-                what = "--pairs FILE" if key.startswith("i80") else "--subset FILE"
-                raise UsageError(f"--validate: {key}'s rounds scored behaviour: --validate needs {what}")
-        _check_macro(a.macro, [tuple(k.split(":")) for k in todo])
-        stages.validate(result, todo, k=a.validate, seeds=a.seeds, minutes=a.minutes, macro=a.macro, pairs=a.pairs,
-                        executor=executor, command=command, out=a.out, within=a.within, subset=a.subset)
-        return 0
+
+
+def _results(a) -> dict:
+    """The results file the stage extends: ``--out`` where it exists, else a copy of the presets'
+    round log (``--from-presets``), else empty."""
+    if a.out.exists():
+        return read_results(a.out)
+    if a.from_presets:
+        return read_results(installing.ROUNDS_FILE, "presets")
+    return {"periods": {}}
+
+
+def _drivers(c: settings.DriversConfig, result: dict, executor, command: str, name: str):
+    """The driver stage, checked; returns the call that runs it."""
+    if c.pairs is None:
+        raise UsageError(f"{name} needs --pairs FILE")
+    todo = list(DRIVER_PERIODS) if c.periods is None else c.periods
+    for loc, per in todo:
+        if f"{loc}:{per}" not in result["periods"]:
+            raise UsageError(f"{name}: {loc}:{per} has no macroscopic fit in {c.out} to start from")
+    _check_macro(c.macro, todo)
+    return lambda: stages.fit_drivers(result, todo, trials=c.trials, seed=c.seed, minutes=c.minutes, macro=c.macro,
+                                      pairs=c.pairs, executor=executor, command=command, out=c.out, search=c.search,
+                                      batch=c.batch or BATCH)
+
+
+def _validate(c: settings.ValidateConfig, result: dict, executor, command: str, name: str):
+    """The validation, checked (each period's rounds scored as it will score); returns the call
+    that runs it."""
+    todo = list(result["periods"]) if c.periods is None else [f"{loc}:{per}" for loc, per in c.periods]
+    if not todo:
+        raise UsageError(f"{name}: {c.out} holds no fitted period")
+    for key in todo:
+        entry = result["periods"].get(key)
+        if entry is None or not entry.get("rounds"):
+            raise UsageError(f"{name}: {key} has no rounds in {c.out}")
+        terms = entry_rounds(entry)[-1].effective_scoring()["terms"] or []
+        if "headways" in terms and c.pairs is None:
+            raise UsageError(f"{name}: {key}'s rounds scored headways: {name} needs --pairs FILE")
+        if "behaviour" in terms and behaviour_material(*key.split(":"), c.pairs, c.subset) is None:
+            what = "--pairs FILE" if key.startswith("i80") else "--subset FILE"
+            raise UsageError(f"{name}: {key}'s rounds scored behaviour: {name} needs {what}")
+    _check_macro(c.macro, [tuple(k.split(":")) for k in todo])
+    return lambda: stages.validate(result, todo, k=c.best, seeds=c.seeds, minutes=c.minutes, macro=c.macro,
+                                   pairs=c.pairs, executor=executor, command=command, out=c.out, within=c.within,
+                                   subset=c.subset)
+
+
+def _search(c: settings.SearchConfig, result: dict, executor, command: str, name: str):
+    """A search round per period, checked; returns the call that runs it."""
     from gen.macro import REAL_FILES
 
-    todo = list(REAL_FILES) if a.periods is None else a.periods
-    fixed = key_values(a.fix, "--fix")
-    box = key_values(a.box, "--box")
-    starts = [key_values(x, "--start") for x in a.start]
+    todo = list(REAL_FILES) if c.periods is None else c.periods
+    fixed = key_values(c.fix, "--fix")
+    box = key_values(c.box, "--box")
+    starts = [key_values(x, "--start") for x in c.start]
     for st in starts:
         if missing := [k for k in START_KEYS if k not in st and k not in fixed]:
             raise UsageError(f"--start {','.join(f'{k}={v}' for k, v in st.items())}: missing {', '.join(missing)}")
-    if a.drivers_from:
-        entry = result["periods"].get(a.drivers_from)
+    if c.drivers_from:
+        entry = result["periods"].get(c.drivers_from)
         if entry is None:
-            raise UsageError(f"--drivers-from {a.drivers_from}: no fit of that period in {a.out}")
+            raise UsageError(f"--drivers-from {c.drivers_from}: no fit of that period in {c.out}")
         fitted = fitted_params(entry)
         fixed.update({k: fitted[k] for k in ("tau_s", "tau_sd", "min_gap_m", "idm_delta") if k in fitted})
-    _check_macro(a.macro, todo)
-    result["objective"] = describe()
-    result["command"] = command
-    opt = stages.SearchRound(macro=a.macro, seed=a.seed, seeds=a.search_seeds or [a.seed], trials=a.trials,
-                             search=a.search, batch=a.batch or BATCH, refine=6 if a.refine is None else a.refine,
-                             minutes=a.minutes, executor=executor, pairs=a.pairs, fixed=fixed, box=box, starts=starts,
-                             lane_change=a.lane_change, spacing=a.spacing, blocks=a.blocks, behaviour=a.behaviour,
-                             subset=a.subset)
-    stages.search_rounds(result, todo, opt, command=command, out=a.out)
+    _check_macro(c.macro, todo)
+    opt = stages.SearchRound(macro=c.macro, seed=c.seed, seeds=c.search_seeds or [c.seed], trials=c.trials,
+                             search=c.search, batch=c.batch or BATCH, refine=6 if c.refine is None else c.refine,
+                             minutes=c.minutes, executor=executor, pairs=c.pairs, fixed=fixed, box=box, starts=starts,
+                             lane_change=c.lane_change, spacing=c.spacing, blocks=c.blocks, behaviour=c.behaviour,
+                             subset=c.subset)
+    stages.check_box(todo, opt)
+
+    def run() -> None:
+        result["objective"] = describe()
+        result["command"] = command
+        stages.search_rounds(result, todo, opt, command=command, out=c.out)
+
+    return run
+
+
+STAGES = {"search": _search, "validate": _validate, "drivers": _drivers}
+"""Each verb's check, returning the call that runs its stage."""
+
+
+def _main(argv: list[str] | None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    verb, c, ns, legacy = settings.parse(argv)
+    if verb == "install":
+        if legacy and (ns.out is not None or ns.macro is not None or ns.from_presets):
+            raise UsageError("--install FILE takes no --out, --macro or --from-presets: it only installs FILE")
+        rc = installing.install(c.file, name="--install" if legacy else "calibrate install")
+        if legacy:
+            print(DEPRECATED, file=sys.stderr)
+        return rc
+    _check_paths(c)
+    result = _results(c)
+    command = "calibrate " + " ".join(argv)
+    executor = executor_from_args(ns, settings.LOCAL_WORKERS)
+    if executor.kind == "ray":  # the tasks read the real fields (and pairs) themselves, on any node
+        paths = {k: getattr(c, k) and getattr(c, k).absolute() for k in ("macro", "pairs", "subset") if hasattr(c, k)}
+        c = dataclasses.replace(c, **paths)
+    _check_options(verb, ns if legacy else c)
+    name = f"--{verb}" if legacy else f"calibrate {verb}"
+    run = STAGES[verb](c, result, executor, command, name)
+    if legacy:
+        print(DEPRECATED, file=sys.stderr)
+    run()
     return 0
 
 

@@ -16,7 +16,7 @@ from gen.calibration.search import PARAMS
 from sumo_scenarios.periods import FIRST_SETTINGS, PRESETS_FILE, with_params
 
 ROUNDS_FILE = Path(__file__).with_name("rounds.json")
-"""The round log of the installed presets: the results file ``calibrate --install`` installed."""
+"""The round log of the installed presets: the results file ``calibrate install`` installed."""
 
 
 def check_results(result: dict, path: Path) -> None:
@@ -53,14 +53,14 @@ def presets_of(result: dict) -> dict[str, dict]:
     return {key: fitted_params(entry) for key, entry in sorted(result["periods"].items())}
 
 
-def install(path: Path, presets: Path | None = None, rounds: Path | None = None) -> int:
+def install(path: Path, presets: Path | None = None, rounds: Path | None = None, name: str = "calibrate install") -> int:
     """Check a results file (:func:`check_results`) and install it: its presets over ``presets``
     (default :data:`sumo_scenarios.periods.PRESETS_FILE`) and the file itself over ``rounds``
     (default :data:`ROUNDS_FILE`), each whole or not at all. A file lacking a period the presets
-    fit is refused."""
+    fit is refused; ``name`` is how the errors name the command."""
     presets = PRESETS_FILE if presets is None else presets
     rounds = ROUNDS_FILE if rounds is None else rounds
-    result = read_results(path, "--install")
+    result = read_results(path, name)
     check_results(result, path)
     if presets.exists():
         try:
@@ -69,7 +69,7 @@ def install(path: Path, presets: Path | None = None, rounds: Path | None = None)
             raise ValueError(f"presets {presets}: not readable ({e})") from None
         missing = sorted(set(installed) - set(result["periods"]))
         if missing:
-            raise ValueError(f"--install {path}: lacks fits of {', '.join(missing)} that the presets have; "
+            raise ValueError(f"{name} {path}: lacks fits of {', '.join(missing)} that the presets have; "
                              f"start a calibration from the presets with --from-presets")
     texts = {rounds: dumps(result), presets: dumps(presets_of(result))}
     tmps = {p: p.with_name(p.name + ".tmp") for p in texts}

@@ -30,9 +30,7 @@ from typing import Callable
 import numpy as np
 
 from gen.calibration.records import Trial
-
-BATCH = 4
-"""Trials asked at once (``--batch``): a property of the round, not of the executor."""
+from gen.calibration.settings import BATCH, comparable
 
 _ORDER = ("main_vph", "onramp_vph", "bottleneck_lanes", "bottleneck_speed_mps", "tau_s")
 
@@ -92,14 +90,6 @@ def _sampler(seed: int, name: str, number: int, startup: int):
                                           constant_liar=True)
 
 
-def _comparable(identity: dict) -> dict:
-    """A round's identity as rounds are told apart: its command without the executor options
-    (:func:`gen.executor.without_executor`: other workers run the same round)."""
-    from gen.executor import without_executor
-
-    return {**identity, "command": without_executor(str(identity.get("command", "")))}
-
-
 def run_round(*, journal: Path, name: str, identity: dict, seed: int, space: dict, enqueued: list[dict], base,
               fixed: dict, trials: int, batch: int, score: Callable[..., list[Trial]]) -> list[Trial]:
     """The round's trials in trial-number order: the ``enqueued`` candidates, then ``trials``
@@ -120,7 +110,7 @@ def run_round(*, journal: Path, name: str, identity: dict, seed: int, space: dic
     held = study.user_attrs.get("round")
     if held is None:
         study.set_user_attr("round", identity)
-    elif _comparable(held) != _comparable(identity):
+    elif comparable(held) != comparable(identity):  # its command read as settings
         raise ValueError(f"{journal}: holds an interrupted round of another command ({held.get('command')}); "
                          f"rerun that command to finish it, or remove the file to start this one")
     asked = study.get_trials(deepcopy=False)

@@ -5,8 +5,9 @@ A results file is a JSON object ``{"command", "objective", "periods": {"LOC:PERI
 An entry holds ``rounds`` (each a :class:`Round`: its command, seed, search box, scoring and
 trials), ``best`` (the best :class:`Trial` of the rounds), ``superseded`` (rounds of another
 scoring), and where run ``validation`` (the best trials rerun on several seeds) and ``drivers``
-(the driver stage). :class:`Trial` and :class:`Round` read and write exactly that JSON
-(``from_dict(d).to_dict() == d``); the entry's other parts stay plain JSON objects.
+(the driver stage). :class:`Trial`, :class:`Round`, :class:`Validation` (its
+:class:`Candidate` s) and :class:`DriverStage` read and write exactly that JSON
+(``from_dict(d).to_dict() == d``); the entry itself stays a plain JSON object.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ def _from_dict(cls, d: dict, what: str, nested: dict | None = None):
     kw = dict(d)
     for k, sub in (nested or {}).items():
         if kw.get(k) is not None:
-            kw[k] = [sub.from_dict(x) for x in kw[k]]
+            kw[k] = [sub.from_dict(x) for x in kw[k]] if isinstance(kw[k], list) else sub.from_dict(kw[k])
     return cls(**kw)
 
 
@@ -42,7 +43,9 @@ def _to_dict(obj, nested: tuple[str, ...] = ()) -> dict:
         v = getattr(obj, f.name)
         if v is None and f.default is None:
             continue
-        out[f.name] = [x.to_dict() for x in v] if f.name in nested else v
+        if f.name in nested:
+            v = [x.to_dict() for x in v] if isinstance(v, list) else v.to_dict()
+        out[f.name] = v
     return out
 
 
@@ -145,6 +148,96 @@ class Round:
                                 "seeds": [self.seed], "minutes": self.minutes}
 
 
+@dataclass
+class Candidate:
+    """One candidate of a validation: a trial's parameters rerun on every seed of the validation."""
+
+    params: dict
+    """The parameters (those of one of the rounds' best trials)."""
+    runs: list[Trial]
+    """Its run on each seed, in the validation's seed order."""
+    objective_by_seed: dict
+    """Each seed's objective (keys are the seeds as strings)."""
+    mean_objective: float
+    """The mean over the seeds, lower is better."""
+    within: bool | None = None
+    """With ``--within``: whether every run's section speed, flow and density held within the share."""
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Candidate:
+        return _from_dict(cls, d, "validation candidate", {"runs": Trial})
+
+    def to_dict(self) -> dict:
+        return _to_dict(self, ("runs",))
+
+
+@dataclass
+class Validation:
+    """A period's validation (``calibrate validate``): the rounds' best trials rerun on several seeds,
+    the best mean the preset while no round is added (``trials_of_rounds``)."""
+
+    seeds: list[int]
+    """The seeds every candidate ran on."""
+    minutes: float
+    """Simulated minutes per run."""
+    command: str
+    """The ``calibrate`` command line that ran it."""
+    trials_of_rounds: int
+    """How many rounds the entry held when it ran: a round added since makes it stale."""
+    candidates: list[Candidate]
+    """Every candidate, best trial first."""
+    best: Candidate
+    """The preset: the best mean (with ``within_pct``: among the candidates within it, where one is)."""
+    network: int | None = None
+    """:data:`sumo_scenarios.build.NETWORK_VERSION` it ran on."""
+    scored_with: dict | None = None
+    """The terms and the digests of the real files its runs were scored against (older
+    validations: absent)."""
+    within_pct: float | None = None
+    """``--within``: the share of the real section figures a candidate had to hold, %."""
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Validation:
+        return _from_dict(cls, d, "validation", {"candidates": Candidate, "best": Candidate})
+
+    def to_dict(self) -> dict:
+        return _to_dict(self, ("candidates", "best"))
+
+
+@dataclass
+class DriverStage:
+    """A period's driver stage (``calibrate drivers``): the drivers searched on the macroscopic fit
+    ``base_params``, applied on top of it while that fit is the preset."""
+
+    base_params: dict
+    """The macroscopic fit the stage kept (:func:`preset_params` when it ran)."""
+    best: Trial
+    """The best trial: its drivers are the period's."""
+    trials: list[Trial]
+    """Every trial, the fit as it is first."""
+    minutes: float
+    """Simulated minutes per run."""
+    seed: int
+    """The search and SUMO seed."""
+    search: dict
+    """The drivers' ranges (:data:`gen.calibration.search.DRIVER_SEARCH`)."""
+    command: str
+    """The ``calibrate`` command line that ran it."""
+    objective: str
+    """What its objective is, in words."""
+    network: int | None = None
+    """:data:`sumo_scenarios.build.NETWORK_VERSION` it ran on."""
+    sampler: dict | None = None
+    """An Optuna stage's TPE settings; absent: the seeded random draws."""
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DriverStage:
+        return _from_dict(cls, d, "driver stage", {"best": Trial, "trials": Trial})
+
+    def to_dict(self) -> dict:
+        return _to_dict(self, ("best", "trials"))
+
+
 def entry_rounds(entry: dict) -> list[Round]:
     """A period entry's current rounds."""
     return [Round.from_dict(r) for r in entry.get("rounds", [])]
@@ -178,11 +271,11 @@ def merge_entry(old: dict | None, new: Round) -> dict:
 
 def preset_params(entry: dict) -> dict:
     """The macroscopic parameters a period's entry makes the preset: the candidate with the best
-    mean objective over several seeds where ``calibrate --validate`` has run on the current
+    mean objective over several seeds where ``calibrate validate`` has run on the current
     rounds, else the best single trial."""
     val = entry.get("validation")
-    if val and val.get("trials_of_rounds") == len(entry.get("rounds", [])):
-        return val["best"]["params"]
+    if val and Validation.from_dict(val).trials_of_rounds == len(entry.get("rounds", [])):
+        return Validation.from_dict(val).best.params
     return entry["best"]["params"]
 
 
@@ -190,9 +283,9 @@ def fitted_params(entry: dict) -> dict:
     """Every fitted parameter of a period's entry: :func:`preset_params`, and the driver stage's
     drivers on top where that stage was run on this same macroscopic fit."""
     params = dict(preset_params(entry))
-    drv = entry.get("drivers")
-    if drv and drv.get("base_params") == params:
-        params.update(drv["best"]["params"])
+    drv = DriverStage.from_dict(entry["drivers"]) if entry.get("drivers") else None
+    if drv and drv.base_params == params:
+        params.update(drv.best.params)
     return params
 
 

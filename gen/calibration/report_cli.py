@@ -23,10 +23,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, field
 from pathlib import Path
 
-
-from gen.args import MAX_SIM_S, Parser, UsageError, guarded, integer, metric_subset, real, recorded_periods, seed_list
+from gen.args import (MAX_SIM_S, Opt, Parser, UsageError, add_config_args, config_from_args, guarded, integer,
+                      metric_subset, real, recorded_periods, seed_list)
 from gen.calibration.behaviour_report import behaviour_section
 from gen.calibration.report import period_run, render, run_periods, write_text
 from gen.macro import REAL_FILES, check_fields, read_pairs
@@ -40,41 +41,63 @@ REPORT_FILES = ("calibration.md", "*.png")
 (:func:`gen.output.owned_outputs`)."""
 
 
+@dataclass(frozen=True)
+class ReportConfig:
+    """The options of ``calibration-report``."""
+
+    macro: Path
+    """Folder of the real NGSIM_*_Data.txt.gz fields (required)."""
+    pairs: Path | None = None
+    """I-80 car-following pairs parquet: adds the headway rows."""
+    subset: Path | None = None
+    """The real US-101 metric subset (us101_subset_metric.csv.gz): adds the US-101 periods' behaviour
+    rows (with --pairs, I-80 4:00-4:15's too)."""
+    runs: Path = Path("data/sumo")
+    """Where the gen-scenes runs are read or made."""
+    minutes: float = 15.0
+    """Recorded minutes per run, > 0 and at most 1440."""
+    warmup_s: float | None = None
+    """Simulation warm-up, 0 to 86400 s."""
+    periods: list | None = None
+    """Comma-separated recorded periods, e.g. i80:0400-0415."""
+    seeds: list[int] = field(default_factory=lambda: [0])
+    """Comma-separated seeds: figures are their mean, range beside."""
+    workers: int = 1
+    """Runs in parallel."""
+    out: Path = Path("docs/calibration")
+    """Folder for calibration.md and the PNGs."""
+    overwrite: bool = False
+    """Replace a run directory in --runs made with other settings (default: refused)."""
+    replay: bool = False
+    """Also replay each period with its recorded boundaries read from --macro and report the replays."""
+    replay_control: str | None = None
+    """How the replays impose the speed at the section's end, as gen-scenes --replay-control."""
+
+
+OPTIONS = {
+    "macro": Opt(type=Path, extra={"metavar": "DIR"}),
+    "pairs": Opt(type=Path, extra={"metavar": "FILE"}, show_default="none"),
+    "subset": Opt(type=metric_subset, extra={"metavar": "FILE"}, show_default="none"),
+    "runs": Opt(type=Path, extra={"metavar": "DIR"}),
+    "minutes": Opt(type=real(0, MAX_SIM_S / 60, above=True)),
+    "warmup_s": Opt(type=real(0, MAX_SIM_S), extra={"metavar": "SECONDS"}, show_default="the period's, 300"),
+    "periods": Opt(type=recorded_periods, extra={"metavar": "LOC:PERIOD,..."}, show_default="all six"),
+    "seeds": Opt(type=seed_list, extra={"metavar": "S,..."}),
+    "workers": Opt(type=integer(1)),
+    "out": Opt(type=Path, extra={"metavar": "DIR"}),
+    "replay_control": Opt(extra={"choices": CONTROLS}, show_default=CONTROLS[0]),
+}
+"""How :class:`ReportConfig`'s fields are parsed; names, defaults and help come from it."""
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="calibration-report", description=__doc__.split("\n\n")[0])
-    p.add_argument("--macro", type=Path, required=True, metavar="DIR",
-                   help="folder of the real NGSIM_*_Data.txt.gz fields (required)")
-    p.add_argument("--pairs", type=Path, default=None, metavar="FILE",
-                   help="I-80 car-following pairs parquet: adds the headway rows (default: none)")
-    p.add_argument("--subset", type=metric_subset, default=None, metavar="FILE",
-                   help="the real US-101 metric subset (us101_subset_metric.csv.gz): adds the US-101 periods' "
-                        "behaviour rows (with --pairs, I-80 4:00-4:15's too) (default: none)")
-    p.add_argument("--runs", type=Path, default=Path("data/sumo"), metavar="DIR",
-                   help="where the gen-scenes runs are read or made (default %(default)s)")
-    p.add_argument("--minutes", type=real(0, MAX_SIM_S / 60, above=True), default=15.0,
-                   help="recorded minutes per run, > 0 and at most 1440 (default %(default)g)")
-    p.add_argument("--warmup-s", type=real(0, MAX_SIM_S), default=None, metavar="SECONDS",
-                   help="simulation warm-up, 0 to 86400 s (default: the period's, 300)")
-    p.add_argument("--periods", type=recorded_periods, default=None, metavar="LOC:PERIOD,...",
-                   help="comma-separated recorded periods, e.g. i80:0400-0415 (default: all six)")
-    p.add_argument("--seeds", type=seed_list, default="0", metavar="S,...",
-                   help="comma-separated seeds: figures are their mean, range beside (default %(default)s)")
-    p.add_argument("--workers", type=integer(1), default=1, help="runs in parallel (default %(default)s)")
-    p.add_argument("--out", type=Path, default=Path("docs/calibration"), metavar="DIR",
-                   help="folder for calibration.md and the PNGs (default %(default)s)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace a run directory in --runs made with other settings (default: off, refused)")
-    p.add_argument("--replay", action="store_true",
-                   help="also replay each period with its recorded boundaries read from --macro and report the "
-                        "replays (default: off)")
-    p.add_argument("--replay-control", choices=CONTROLS, default=None,
-                   help=f"how the replays impose the speed at the section's end, as gen-scenes --replay-control "
-                        f"(default {CONTROLS[0]})")
+    add_config_args(p, ReportConfig, OPTIONS)
     return p
 
 
 def _main(argv: list[str] | None) -> int:
-    a = build_parser().parse_args(argv)
+    a = config_from_args(ReportConfig, build_parser().parse_args(argv))
     if a.replay_control is not None and not a.replay:
         raise UsageError("argument --replay-control: is read only with --replay")
     if not a.macro.is_dir():

@@ -24,20 +24,19 @@ import numpy as np
 
 from gen.calibration import optuna_round, runs
 from gen.calibration.objective import behaviour_material, scoring
-from gen.calibration.records import Round, Trial, entry_rounds, fitted_params, merge_entry, preset_params, write_results
+from gen.calibration.records import (Candidate, DriverStage, Round, Trial, Validation, entry_rounds, fitted_params,
+                                     merge_entry, preset_params, write_results)
 from gen.args import UsageError
 from gen.calibration.search import DRIVER_SEARCH, LANE_CHANGE_SEARCH, SEARCH, candidates, driver_candidates, search_box
-from gen.executor import Executor, ExecutorSpec, without_executor
+from gen.calibration.settings import comparable
+from gen.executor import Executor, ExecutorSpec
 from gen.macro import AUX_LANES
 from sumo_scenarios.build import NETWORK_VERSION
-
-SEARCHES = ("optuna", "random")
-"""How a round chooses its trials (``--search``)."""
 
 
 @dataclass(frozen=True)
 class SearchRound:
-    """What a search round draws and how it scores (``calibrate`` without ``--validate`` or ``--drivers``)."""
+    """What a search round draws and how it scores (``calibrate search``)."""
 
     macro: Path
     """Folder of the real fields."""
@@ -88,13 +87,11 @@ def score_terms(loc: str, per: str, terms: list[str], pairs: Path | None, subset
 
 
 def _recorded(entry: dict | None, head: dict) -> bool:
-    """Whether ``entry`` holds a current round made as ``head`` says (the same command and
-    settings): a rerun of the command skips that period."""
-    def comparable(r: dict) -> dict:  # other workers or another executor make the same round
-        return {**r, "trials": [], "command": without_executor(str(r.get("command", "")))}
-
+    """Whether ``entry`` holds a current round made as ``head`` says (the same settings, its
+    command read as settings: :func:`gen.calibration.settings.command_identity`): a rerun of the
+    command skips that period."""
     want = comparable(Round(trials=[], **head).to_dict())
-    return any(comparable(r) == want for r in (entry or {}).get("rounds", []))
+    return any(comparable({**r, "trials": []}) == want for r in (entry or {}).get("rounds", []))
 
 
 @dataclass(frozen=True)
@@ -151,6 +148,23 @@ def check_box(todo: list[tuple[str, str]], opt: SearchRound) -> None:
                 raise UsageError(f"--box {k}: not drawn in the {loc} {per} round ({why})")
 
 
+def _given(result: dict, loc: str, per: str, opt: SearchRound) -> list[dict]:
+    """A round's enqueued candidates: the hand-given starts, then the fits of the site's other
+    periods on the current network (traffic of neighbouring quarter-hours is alike, and a sparse
+    random search can miss the narrow band between them), the fixed parameters over each."""
+    given = [dict(st) for st in opt.starts] + [
+        fitted_params(e) for k, e in sorted(result["periods"].items())
+        if k.startswith(f"{loc}:") and k != f"{loc}:{per}" and entry_rounds(e)[-1].network == NETWORK_VERSION]
+    return [c | opt.fixed for c in given]
+
+
+def _say_best(loc: str, per: str, best: dict) -> None:
+    print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
+          f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
+          f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "
+          f"density {best['sim']['density_vpkm']:.0f} vs {best['real']['density_vpkm']:.0f} veh/km)", file=sys.stderr)
+
+
 def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *, command: str, out: Path) -> None:
     """One round per period of ``todo`` (Optuna's, or the random draws and refinement), the
     starts and the site's other fits among its trials; merged into ``result``
@@ -168,12 +182,7 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
             how, box, joint, hov, ramps, lanes = rb.how, rb.box, rb.joint, rb.hov, rb.ramps, rb.lanes
             terms = score_terms(loc, per, how["terms"], opt.pairs, opt.subset)
             spacing = terms.spacing
-            # the fits of the site's other periods are starting points too (traffic of neighbouring
-            # quarter-hours is alike, and a sparse random search can miss the narrow band between them)
-            given = [dict(st) for st in opt.starts] + [
-                fitted_params(e) for k, e in sorted(result["periods"].items())
-                if k.startswith(f"{loc}:") and k != f"{loc}:{per}" and entry_rounds(e)[-1].network == NETWORK_VERSION]
-            given = [c | fixed for c in given]
+            given = _given(result, loc, per, opt)
             sampler = optuna_round.sampler_record(opt.trials, opt.batch, len(given)) if opt.search == "optuna" else None
             head = dict(command=command, seed=opt.seed, minutes=opt.minutes, seeds=opt.seeds,
                         search={k: list(v) for k, v in box.items()}, starts=opt.starts, network=NETWORK_VERSION,
@@ -204,11 +213,7 @@ def search_rounds(result: dict, todo: list[tuple[str, str]], opt: SearchRound, *
                                                                box=opt.box)])
             new = Round(trials=trials, **head)
             result["periods"][f"{loc}:{per}"] = merge_entry(result["periods"].get(f"{loc}:{per}"), new)
-            best = result["periods"][f"{loc}:{per}"]["best"]
-            print(f"{loc} {per}: objective {best['objective']:.3f} with {best['params']} "
-                  f"(speed {best['sim']['speed_kmh']:.1f} vs {best['real']['speed_kmh']:.1f} km/h, "
-                  f"flow {best['sim']['flow_vph']:.0f} vs {best['real']['flow_vph']:.0f} veh/h, "
-                  f"density {best['sim']['density_vpkm']:.0f} vs {best['real']['density_vpkm']:.0f} veh/km)", file=sys.stderr)
+            _say_best(loc, per, result["periods"][f"{loc}:{per}"]["best"])
             write_results(result, out)
             if journal is not None:  # the round is in the results file now
                 journal.unlink(missing_ok=True)
@@ -250,12 +255,67 @@ def _earlier_runs(entry: dict, n_rounds: int, minutes: float, scored: dict) -> d
     """The runs of the entry's current validation (one of these same rounds, run length and
     network, scored the same way against the same files: ``scored``), by (candidate parameters,
     seed): the same run made again would give the same figures."""
-    val = entry.get("validation")
-    if not val or val.get("trials_of_rounds") != n_rounds or val.get("minutes") != minutes \
-            or val.get("network") != NETWORK_VERSION or val.get("scored_with") != scored:
+    val = Validation.from_dict(entry["validation"]) if entry.get("validation") else None
+    if not val or val.trials_of_rounds != n_rounds or val.minutes != minutes \
+            or val.network != NETWORK_VERSION or val.scored_with != scored:
         return {}
-    return {(json.dumps(c["params"], sort_keys=True), int(sd)): Trial.from_dict(r)
-            for c in val["candidates"] for sd, r in zip(val["seeds"], c["runs"])}
+    return {(json.dumps(c.params, sort_keys=True), int(sd)): r
+            for c in val.candidates for sd, r in zip(val.seeds, c.runs)}
+
+
+def _top(rounds: list[Round], k: int) -> list[tuple[Trial, Round]]:
+    """The ``k`` best trials of the rounds (distinct parameters), each with its round."""
+    seen, top = set(), []
+    for t, rnd in sorted(((t, r) for r in rounds for t in r.trials), key=lambda tr: tr[0].objective):
+        p = json.dumps(t.params, sort_keys=True)
+        if p not in seen and len(top) < k:
+            seen.add(p)
+            top.append((t, rnd))
+    return top
+
+
+def _made_runs(t: Trial, rnd: Round, seeds: list[int], minutes: float,
+               earlier: dict[tuple[str, int], Trial]) -> dict[int, Trial]:
+    """The runs of candidate ``t`` on ``seeds`` made already: in its round's search (where it ran
+    as long, on the current network), or in the validation this one replaces."""
+    same = rnd.minutes == minutes and rnd.effective_scoring()["network"] == NETWORK_VERSION
+    done = runs.runs_by_seed(t, rnd) if same else {}
+    p = json.dumps(t.params, sort_keys=True)
+    return {sd: done[sd] if sd in done else earlier[(p, sd)] for sd in seeds if sd in done or (p, sd) in earlier}
+
+
+def _candidate(params: dict, by_seed: dict[int, Trial], seeds: list[int], within: float | None) -> Candidate:
+    """A candidate from its run on every seed (with ``within``: whether it held the section figures)."""
+    by = {str(sd): by_seed[sd].objective for sd in seeds}
+    c = Candidate(params=params, runs=[by_seed[sd] for sd in seeds], objective_by_seed=by,
+                  mean_objective=float(np.mean(list(by.values()))))
+    if within is not None:
+        c.within = holds_within([r.to_dict() for r in c.runs], within)
+    return c
+
+
+def validate_period(pool: Executor, key: str, entry: dict, *, k: int, seeds: list[int], minutes: float, macro: Path,
+                    pairs: Path | None, command: str, within: float | None = None,
+                    subset: Path | None = None) -> Validation:
+    """One period's :class:`Validation` (:func:`validate`), the runs not made yet run on ``pool``."""
+    loc, per = key.split(":")
+    rounds = entry_rounds(entry)
+    terms = rounds[-1].effective_scoring()["terms"] or []
+    scored_pairs = str(pairs) if "headways" in terms else None
+    st = score_terms(loc, per, terms, pairs, subset)
+    top = _top(rounds, k)
+    scored = _scored_with(loc, per, terms, macro, scored_pairs, st.behaviour)
+    earlier = _earlier_runs(entry, len(rounds), minutes, scored)
+    made = [_made_runs(t, rnd, seeds, minutes, earlier) for t, rnd in top]
+    jobs = [(i, sd) for i, by_seed in enumerate(made) for sd in seeds if sd not in by_seed]
+    units = [runs.ScoreJob(loc, per, top[i][0].params, sd, minutes, str(macro), st) for i, sd in jobs]
+    for (i, sd), res in zip(jobs, pool.map(runs.score, units)):
+        made[i][sd] = res
+    cands = [_candidate(t.params, by_seed, seeds, within) for (t, _), by_seed in zip(top, made)]
+    held = ([c for c in cands if c.within] or cands) if within is not None else cands
+    return Validation(seeds=seeds, minutes=minutes, command=command, trials_of_rounds=len(rounds), candidates=cands,
+                      best=min(held, key=lambda c: c.mean_objective), network=NETWORK_VERSION, scored_with=scored,
+                      within_pct=within)
 
 
 def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes: float, macro: Path,
@@ -271,57 +331,17 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
     as are a search's own runs on a validation seed (same minutes and network)."""
     with Executor(executor) as pool:
         for key in todo:
-            loc, per = key.split(":")
             entry = result["periods"][key]
-            rounds = entry_rounds(entry)
-            terms = rounds[-1].effective_scoring()["terms"] or []
-            scored_pairs = str(pairs) if "headways" in terms else None
-            st = score_terms(loc, per, terms, pairs, subset)
-            seen, top = set(), []
-            for t, rnd in sorted(((t, r) for r in rounds for t in r.trials), key=lambda tr: tr[0].objective):
-                p = json.dumps(t.params, sort_keys=True)
-                if p not in seen and len(top) < k:
-                    seen.add(p)
-                    top.append((t, rnd))
-            jobs, cands = [], []
-            scored = _scored_with(loc, per, terms, macro, scored_pairs, st.behaviour)
-            earlier = _earlier_runs(entry, len(rounds), minutes, scored)
-            for t, rnd in top:
-                by_seed: dict[int, Trial] = {}
-                # a search run counts where it ran as long, on the current network
-                same = rnd.minutes == minutes and rnd.effective_scoring()["network"] == NETWORK_VERSION
-                done = runs.runs_by_seed(t, rnd) if same else {}
-                p = json.dumps(t.params, sort_keys=True)
-                for sd in seeds:
-                    if sd in done:
-                        by_seed[sd] = done[sd]  # this seed's run was made in the search
-                    elif (p, sd) in earlier:
-                        by_seed[sd] = earlier[(p, sd)]  # ... or in the validation this one replaces
-                    else:
-                        jobs.append((len(cands), sd, runs.ScoreJob(loc, per, t.params, sd, minutes, str(macro), st)))
-                cands.append({"params": t.params, "runs": by_seed})
-            for (i, sd, _), res in zip(jobs, pool.map(runs.score, [j[2] for j in jobs])):
-                cands[i]["runs"][sd] = res
-            for c in cands:
-                c["objective_by_seed"] = {str(sd): c["runs"][sd].objective for sd in seeds}
-                c["mean_objective"] = float(np.mean(list(c["objective_by_seed"].values())))
-                c["runs"] = [c["runs"][sd].to_dict() for sd in seeds]
-            held = cands
+            val = validate_period(pool, key, entry, k=k, seeds=seeds, minutes=minutes, macro=macro, pairs=pairs,
+                                  command=command, within=within, subset=subset)
+            entry["validation"] = val.to_dict()
+            best, note = val.best, ""
             if within is not None:
-                for c in cands:
-                    c["within"] = holds_within(c["runs"], within)
-                held = [c for c in cands if c["within"]] or cands
-            best = min(held, key=lambda c: c["mean_objective"])
-            entry["validation"] = dict(seeds=seeds, minutes=minutes, command=command, network=NETWORK_VERSION,
-                                       trials_of_rounds=len(rounds), candidates=cands, best=best, scored_with=scored,
-                                       **({"within_pct": within} if within is not None else {}))
-            note = ""
-            if within is not None:
-                n = sum(c["within"] for c in cands)
-                note = (f"; {n} of {len(cands)} candidates within {within:g} % on every seed" if n else
-                        f"; none of {len(cands)} candidates within {within:g} % on every seed: the best mean of all")
-            print(f"{loc} {per}: preset {best['params']} mean objective {best['mean_objective']:.3f} over seeds "
-                  f"{seeds} ({', '.join(f'{v:.3f}' for v in best['objective_by_seed'].values())}){note}", file=sys.stderr)
+                n = sum(c.within for c in val.candidates)
+                note = (f"; {n} of {len(val.candidates)} candidates within {within:g} % on every seed" if n else
+                        f"; none of {len(val.candidates)} candidates within {within:g} % on every seed: the best mean of all")
+            print(f"{key.replace(':', ' ')}: preset {best.params} mean objective {best.mean_objective:.3f} over seeds "
+                  f"{seeds} ({', '.join(f'{v:.3f}' for v in best.objective_by_seed.values())}){note}", file=sys.stderr)
             write_results(result, out)
 
 
@@ -335,54 +355,66 @@ def driver_space(fitted: dict) -> dict:
             "tau_sd": FloatDistribution(*DRIVER_SEARCH["tau_sd"]), "min_gap_m": FloatDistribution(*DRIVER_SEARCH["min_gap_m"])}
 
 
+def _drivers_optuna(pool: Executor, loc: str, per: str, fitted: dict, *, trials: int, seed: int, minutes: float,
+                    macro: Path, pairs: Path, command: str, out: Path, batch: int) -> tuple[list[Trial], dict, Path]:
+    """The driver stage's trials on Optuna (the fit as it is enqueued first), its sampler record
+    and its journal."""
+    from sumo_scenarios.periods import resolve_period
+
+    space = driver_space(fitted)
+    identity = dict(stage="drivers", command=command, seed=seed, minutes=minutes, base_params=fitted,
+                    network=NETWORK_VERSION, sampler=optuna_round.sampler_record(trials, batch, 1))
+    journal = optuna_round.journal_path(out, loc, f"{per}-drivers")
+
+    def score(cands: list[dict], on_trial=None) -> list[Trial]:
+        return runs.score_candidates(pool, loc, per, cands, [seed], minutes, str(macro),
+                                     runs.ScoreTerms(pairs=str(pairs)), on_trial=on_trial)
+
+    scored = optuna_round.run_round(
+        journal=journal, name=f"drivers:{loc}:{per}", identity=identity, seed=seed, space=space,
+        enqueued=[dict(fitted)], base=resolve_period(loc, per, calibrated=False),
+        fixed={k: v for k, v in fitted.items() if k not in space}, trials=trials, batch=batch, score=score)
+    return scored, identity["sampler"], journal
+
+
+def _say_drivers(loc: str, per: str, stage: DriverStage) -> None:
+    best, hs, hr = stage.best, stage.best.sim_headways, stage.best.real_headways
+    print(f"{loc} {per} drivers: objective {best.objective:.3f} (fit as it is: {stage.trials[0].objective:.3f}) "
+          f"with T {best.params['tau_s']} s, spread {best.params.get('tau_sd')}, s0 {best.params.get('min_gap_m')}; "
+          f"time headway p10/50/90 {hs['th_p10']:.2f}/{hs['th_p50']:.2f}/{hs['th_p90']:.2f} vs "
+          f"{hr['th_p10']:.2f}/{hr['th_p50']:.2f}/{hr['th_p90']:.2f} s", file=sys.stderr)
+
+
 def fit_drivers(result: dict, todo: list[tuple[str, str]], *, trials: int, seed: int, minutes: float, macro: Path,
                 pairs: Path, executor: ExecutorSpec, command: str, out: Path, search: str = "optuna",
                 batch: int = optuna_round.BATCH) -> None:
     """The driver stage: keep each period's fitted demand and bottleneck and search the drivers'
     time-headway distribution (median and log-spread) and median jam distance, scored with the
-    headways against the real ``pairs``; kept beside the macroscopic fit in the entry's ``drivers``.
-    The fit as it is comes first; then ``trials`` asked of Optuna's TPE, ``batch`` at a time
-    (resumable from its journal, as a search round), or with ``search="random"`` seeded uniform
-    draws (:func:`gen.calibration.search.driver_candidates`)."""
+    headways against the real ``pairs``; kept beside the macroscopic fit in the entry's ``drivers``
+    (a :class:`~gen.calibration.records.DriverStage`). The fit as it is comes first; then
+    ``trials`` asked of Optuna's TPE, ``batch`` at a time (resumable from its journal, as a search
+    round), or with ``search="random"`` seeded uniform draws
+    (:func:`gen.calibration.search.driver_candidates`)."""
     with Executor(executor) as pool:
         for loc, per in todo:
             entry = result["periods"][f"{loc}:{per}"]
             fitted = preset_params(entry)
             if search == "optuna":
-                from sumo_scenarios.periods import resolve_period
-
-                space = driver_space(fitted)
-                identity = dict(stage="drivers", command=command, seed=seed, minutes=minutes, base_params=fitted,
-                                network=NETWORK_VERSION, sampler=optuna_round.sampler_record(trials, batch, 1))
-                journal = optuna_round.journal_path(out, loc, f"{per}-drivers")
-
-                def score(cands: list[dict], on_trial=None) -> list[Trial]:
-                    return runs.score_candidates(pool, loc, per, cands, [seed], minutes, str(macro),
-                                                 runs.ScoreTerms(pairs=str(pairs)), on_trial=on_trial)
-
-                scored = optuna_round.run_round(
-                    journal=journal, name=f"drivers:{loc}:{per}", identity=identity, seed=seed, space=space,
-                    enqueued=[dict(fitted)], base=resolve_period(loc, per, calibrated=False),
-                    fixed={k: v for k, v in fitted.items() if k not in space}, trials=trials, batch=batch, score=score)
-                sampler = identity["sampler"]
+                scored, sampler, journal = _drivers_optuna(pool, loc, per, fitted, trials=trials, seed=seed,
+                                                           minutes=minutes, macro=macro, pairs=pairs, command=command,
+                                                           out=out, batch=batch)
             else:
                 rng = np.random.default_rng([seed, zlib.crc32(f"drivers:{loc}:{per}".encode())])
                 cands = [dict(fitted)] + driver_candidates(fitted, rng, trials)  # the fit as it is, first
                 scored = pool.map(runs.score, [runs.ScoreJob(loc, per, c, seed, minutes, str(macro),
                                                              runs.ScoreTerms(pairs=str(pairs))) for c in cands])
                 journal, sampler = None, None
-            best = min(scored, key=lambda t: t.objective)
-            entry["drivers"] = dict(base_params=fitted, best=best.to_dict(), trials=[t.to_dict() for t in scored],
-                                    minutes=minutes, seed=seed, search=DRIVER_SEARCH, command=command,
-                                    network=NETWORK_VERSION,
-                                    objective="objective() of the macroscopic fit + headway_error() against the pairs")
-            if sampler is not None:
-                entry["drivers"]["sampler"] = sampler
-            hs, hr = best.sim_headways, best.real_headways
-            print(f"{loc} {per} drivers: objective {best.objective:.3f} (fit as it is: {scored[0].objective:.3f}) "
-                  f"with T {best.params['tau_s']} s, spread {best.params.get('tau_sd')}, s0 {best.params.get('min_gap_m')}; "
-                  f"time headway p10/50/90 {hs['th_p10']:.2f}/{hs['th_p50']:.2f}/{hs['th_p90']:.2f} vs "
-                  f"{hr['th_p10']:.2f}/{hr['th_p50']:.2f}/{hr['th_p90']:.2f} s", file=sys.stderr)
+            stage = DriverStage(base_params=fitted, best=min(scored, key=lambda t: t.objective), trials=scored,
+                                minutes=minutes, seed=seed, search=DRIVER_SEARCH, command=command,
+                                objective="objective() of the macroscopic fit + headway_error() against the pairs",
+                                network=NETWORK_VERSION, sampler=sampler)
+            entry["drivers"] = stage.to_dict()
+            _say_drivers(loc, per, stage)
             write_results(result, out)
             if journal is not None:  # the stage's trials are in the results file now
                 journal.unlink(missing_ok=True)
