@@ -154,6 +154,68 @@ def _duration(x: np.ndarray, frame: np.ndarray, lo: int, hi: int, switch: int, c
     return float(frame[lo + s + after[0]] - frame[lo + before[-1]]) * FRAME_DT_S
 
 
+def _window_rows(frame: np.ndarray, inl: np.ndarray, first: np.ndarray, last: np.ndarray, cfg: WindowConfig) -> np.ndarray:
+    """The windows' current rows: current frames on the grid, in the lanes, rows c-(H-1)*step ..
+    c+Fu*step all of one run."""
+    step = cfg.step
+    back, ahead = (cfg.history - 1) * step, cfg.future * step
+    i = np.arange(len(frame))
+    return i[(frame % (step * cfg.stride) == 0) & inl & (i - back >= first) & (i + ahead <= last)]
+
+
+def _cv_errors(x: np.ndarray, y: np.ndarray, v: np.ndarray, cur: np.ndarray, step: int) -> tuple[list, list, list, list]:
+    """Constant-velocity RMSE (m) at each horizon, longitudinal and lateral, and the 5 s
+    longitudinal one per speed bin with its windows."""
+    dt = step * FRAME_DT_S
+    vx, vy = (x[cur] - x[cur - step]) / dt, (y[cur] - y[cur - step]) / dt
+    lon, lat = [], []
+    for h in HORIZONS_S:
+        k = int(round(h / FRAME_DT_S))
+        lon.append(_rmse(y[cur + k] - (y[cur] + vy * h)))
+        lat.append(_rmse(x[cur + k] - (x[cur] + vx * h)))
+    k5 = int(round(5 / FRAME_DT_S))
+    e5 = y[cur + k5] - (y[cur] + vy * 5)
+    by_speed, n_speed = [], []
+    for lo, hi in SPEED_BINS_MPS:
+        m = (v[cur] >= lo) & (v[cur] < hi)
+        by_speed.append(_rmse(e5[m]))
+        n_speed.append(int(m.sum()))
+    return lon, lat, by_speed, n_speed
+
+
+def _lane_changes(lane: np.ndarray, key: np.ndarray, x: np.ndarray, frame: np.ndarray, centre: np.ndarray,
+                  lanes) -> tuple[int, np.ndarray]:
+    """Lane changes (runs of one lane held LANE_HELD_S, consecutive held runs of a vehicle, both in
+    ``lanes``) and each one's duration, s."""
+    held = int(round(LANE_HELD_S / FRAME_DT_S))
+    rs, re, rl = _held_runs(lane, key, held)
+    same = key[rs[1:]] == key[rs[:-1]]
+    change = same & (rl[1:] != rl[:-1])
+    if lanes is not None:
+        change &= np.isin(rl[1:], list(lanes)) & np.isin(rl[:-1], list(lanes))
+    durations = []
+    for j in np.flatnonzero(change):
+        lo_row, hi_row = rs[j], re[j + 1]
+        # the first row of the new lane after the old run: where the lane id switched
+        switch = re[j] + 1 + int(np.argmax(lane[re[j] + 1:rs[j + 1] + 1] == rl[j + 1]))
+        # the two lanes' centres where the vehicle crossed: the old lane's last row, the new one's first
+        durations.append(_duration(x, frame, lo_row, hi_row, switch, centre[switch - 1], centre[switch]))
+    return int(change.sum()), np.asarray(durations)
+
+
+def _lateral_dev(lane: np.ndarray, key: np.ndarray, x: np.ndarray, centre: np.ndarray, inl: np.ndarray) -> np.ndarray:
+    """Lateral deviation from the lane centre (m) of the rows in the lanes away from any change of
+    lane id."""
+    n = len(lane)
+    guard = int(round(LANE_CHANGE_GUARD_S / FRAME_DT_S))
+    sw = np.flatnonzero((lane[1:] != lane[:-1]) & (key[1:] == key[:-1])) + 1
+    near = np.zeros(n + 1, np.int64)
+    np.add.at(near, np.clip(sw - guard, 0, n), 1)  # rows sw - guard .. sw + guard - 1 ...
+    np.add.at(near, np.clip(sw + guard, 0, n), -1)  # ... from the old lane's last row on: 4 s each side
+    away = (np.cumsum(near)[:n] == 0) & inl
+    return x[away] - centre[away]
+
+
 def behaviour(table: pd.DataFrame, lanes=None, cfg: WindowConfig = BEHAVIOUR_WINDOWS) -> Behaviour:
     """The behaviour figures of ``table`` (one location and period, or several: vehicles are
     told apart by location, period and id) on the rows in ``lanes`` (NGSIM lane numbers; None:
@@ -169,63 +231,18 @@ def behaviour(table: pd.DataFrame, lanes=None, cfg: WindowConfig = BEHAVIOUR_WIN
     a = t["accel_mps2"].to_numpy(np.float64)
     inl = np.ones(len(t), bool) if lanes is None else np.isin(lane, list(lanes))
     first, last = _segments(key, frame)
-
-    # windows: current frames on the grid, rows c-(H-1)*step .. c+Fu*step all of one run
-    step = cfg.step
-    back, ahead = (cfg.history - 1) * step, cfg.future * step
-    i = np.arange(len(t))
-    cur = i[(frame % (step * cfg.stride) == 0) & inl & (i - back >= first) & (i + ahead <= last)]
-    dt = step * FRAME_DT_S
-    vx, vy = (x[cur] - x[cur - step]) / dt, (y[cur] - y[cur - step]) / dt
-    lon, lat = [], []
-    for h in HORIZONS_S:
-        k = int(round(h / FRAME_DT_S))
-        lon.append(_rmse(y[cur + k] - (y[cur] + vy * h)))
-        lat.append(_rmse(x[cur + k] - (x[cur] + vx * h)))
-    k5 = int(round(5 / FRAME_DT_S))
-    e5 = y[cur + k5] - (y[cur] + vy * 5)
-    by_speed, n_speed = [], []
-    for lo, hi in SPEED_BINS_MPS:
-        m = (v[cur] >= lo) & (v[cur] < hi)
-        by_speed.append(_rmse(e5[m]))
-        n_speed.append(int(m.sum()))
-    k1 = int(round(1 / FRAME_DT_S))
-
+    cur = _window_rows(frame, inl, first, last, cfg)
+    lon, lat, by_speed, n_speed = _cv_errors(x, y, v, cur, cfg.step)
+    k1, k5 = int(round(1 / FRAME_DT_S)), int(round(5 / FRAME_DT_S))
     # acceleration and jerk: rows in the lanes; jerk between consecutive frames of one run
-    nxt = np.flatnonzero((i < last) & inl)
+    nxt = np.flatnonzero((np.arange(len(t)) < last) & inl)
     jerk = (a[nxt + 1] - a[nxt]) / FRAME_DT_S
-
-    # lane changes: runs of one lane held LANE_HELD_S, consecutive held runs of a vehicle
-    held = int(round(LANE_HELD_S / FRAME_DT_S))
-    rs, re, rl = _held_runs(lane, key, held)
-    same = key[rs[1:]] == key[rs[:-1]]
-    change = same & (rl[1:] != rl[:-1])
-    if lanes is not None:
-        change &= np.isin(rl[1:], list(lanes)) & np.isin(rl[:-1], list(lanes))
     centre = lane_centres(lane, x, y)  # (rows,) the centre of each row's own lane, m
-    durations = []
-    for j in np.flatnonzero(change):
-        lo_row, hi_row = rs[j], re[j + 1]
-        # the first row of the new lane after the old run: where the lane id switched
-        switch = re[j] + 1 + int(np.argmax(lane[re[j] + 1:rs[j + 1] + 1] == rl[j + 1]))
-        # the two lanes' centres where the vehicle crossed: the old lane's last row, the new one's first
-        durations.append(_duration(x, frame, lo_row, hi_row, switch, centre[switch - 1], centre[switch]))
-    durations = np.asarray(durations)
-    n_changes = int(change.sum())
-
+    n_changes, durations = _lane_changes(lane, key, x, frame, centre, lanes)
     # distance driven in the lanes, between consecutive frames of one run
     dist_m = float(np.sum(np.clip(y[nxt + 1] - y[nxt], 0.0, None)))
     n_veh = int(len(np.unique(key[inl])))
-
-    # lateral deviation away from any change of lane id
-    guard = int(round(LANE_CHANGE_GUARD_S / FRAME_DT_S))
-    sw = np.flatnonzero((lane[1:] != lane[:-1]) & (key[1:] == key[:-1])) + 1
-    near = np.zeros(len(t) + 1, np.int64)
-    np.add.at(near, np.clip(sw - guard, 0, len(t)), 1)  # rows sw - guard .. sw + guard - 1 ...
-    np.add.at(near, np.clip(sw + guard, 0, len(t)), -1)  # ... from the old lane's last row on: 4 s each side
-    away = (np.cumsum(near)[:len(t)] == 0) & inl
-    dev = x[away] - centre[away]
-
+    dev = _lateral_dev(lane, key, x, centre, inl)
     return Behaviour(
         vehicles=n_veh, windows=int(len(cur)),
         cv_lon_rmse_m=tuple(lon), cv_lat_rmse_m=tuple(lat),

@@ -115,22 +115,28 @@ def run_binary(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Run
             "--no-warnings", "false", "--error-log", str(log), "--collision-output", str(collisions)]
         if progress:
             cmd += ["--no-step-log", "false", "--step-log.period", "10"]  # piped output comes in 4 KB: ~70 sim s a chunk
-        with open(td / "stderr.txt", "wb") as err:
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if progress else subprocess.DEVNULL, stderr=err)
-            try:
-                if progress:
-                    _follow_step_log(proc, scenario)
-                rc = proc.wait()
-            finally:
-                if proc.poll() is None:  # interrupted: the run is not left behind
-                    proc.kill()
-                    proc.wait()
+        rc = _run_process(cmd, td / "stderr.txt", scenario if progress else None)
         if rc != 0:
             tail = (td / "stderr.txt").read_text(errors="replace").strip().splitlines()[-3:]
             raise RuntimeError(f"sumo exited with {rc}: {' / '.join(tail)}")
         _read_incidents(log, collisions, stats)
         _read_statistics(stats_file, stats)
     return stats
+
+
+def _run_process(cmd: list[str], stderr: Path, progress: Scenario | None) -> int:
+    """``cmd``'s exit code, its stderr written to ``stderr``; with ``progress`` (the scenario it
+    runs) a bar follows its step log. An interrupt kills it: the run is not left behind."""
+    with open(stderr, "wb") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE if progress is not None else subprocess.DEVNULL, stderr=err)
+        try:
+            if progress is not None:
+                _follow_step_log(proc, progress)
+            return proc.wait()
+        finally:
+            if proc.poll() is None:  # interrupted: the run is not left behind
+                proc.kill()
+                proc.wait()
 
 
 def _follow_step_log(proc: subprocess.Popen, scenario: Scenario) -> None:
@@ -174,23 +180,7 @@ def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Ru
                 from tqdm import tqdm
 
                 bar = tqdm(total=int(scenario.end_s), unit="sim s", desc=f"{scenario.site.name} {scenario.settings.period} s{scenario.seed}", leave=False)
-            steps = int(round(scenario.end_s / 0.1))
-            sim = libsumo.simulation
-            control = end_control(scenario)
-            if control is not None:
-                control.apply(0.0)  # the first step before the first second
-            for k in range(steps):
-                sim.step()
-                if control is not None and k % CONTROL_EVERY == CONTROL_EVERY - 1:
-                    control.apply((k + 1) * 0.1)
-                tp = sim.getStartingTeleportIDList()
-                if tp:
-                    stats.teleported.update(tp)
-                co = sim.getCollidingVehiclesIDList()
-                if co:
-                    stats.collided.update(co)
-                if bar is not None and k % 100 == 99:
-                    bar.update(10)
+            control = _step_to_end(scenario, stats, bar)
         finally:
             if bar is not None:
                 bar.close()  # cleared before an error or interrupt message is printed
@@ -203,6 +193,31 @@ def run_libsumo(scenario: Scenario, fcd_file: Path, progress: bool = True) -> Ru
 
 CONTROL_EVERY = 10
 """Steps between two updates of a replay's end-speed control (1 s at 0.1 s steps)."""
+
+
+def _step_to_end(scenario: Scenario, stats: RunStats, bar) -> "EndSpeedControl | EndSpeedTracker | None":
+    """Step the started libsumo run to the scenario's end (its end-speed control applied every
+    second), the teleported and collided vehicles into ``stats``; returns the control."""
+    import libsumo
+
+    steps = int(round(scenario.end_s / 0.1))
+    sim = libsumo.simulation
+    control = end_control(scenario)
+    if control is not None:
+        control.apply(0.0)  # the first step before the first second
+    for k in range(steps):
+        sim.step()
+        if control is not None and k % CONTROL_EVERY == CONTROL_EVERY - 1:
+            control.apply((k + 1) * 0.1)
+        tp = sim.getStartingTeleportIDList()
+        if tp:
+            stats.teleported.update(tp)
+        co = sim.getCollidingVehiclesIDList()
+        if co:
+            stats.collided.update(co)
+        if bar is not None and k % 100 == 99:
+            bar.update(10)
+    return control
 
 
 def steps_a_control(scenario: Scenario) -> bool:
@@ -294,18 +309,25 @@ class EndSpeedTracker:
         self.shown: list[tuple[float, float]] = []
         """(simulation time s, speed shown m/s) of every step of the sign."""
 
+    def _sample(self) -> None:
+        """Add this step's speeds on the stretch (near its upstream end where ``measure_m`` says)."""
+        import libsumo
+
+        if self.measure_m > 0:  # the vehicles near the stretch's upstream end only
+            near = [vid for vid in libsumo.edge.getLastStepVehicleIDs(self.edge)
+                    if libsumo.vehicle.getLanePosition(vid) <= self.measure_m]
+            for vid in near:
+                self.v_sum += libsumo.vehicle.getSpeed(vid)
+                self.n += 1
+        elif n := libsumo.edge.getLastStepVehicleNumber(self.edge):
+            self.v_sum += n * libsumo.edge.getLastStepMeanSpeed(self.edge)
+            self.n += n
+
     def apply(self, t_s: float) -> None:
         """Sample the stretch's speed and bring the sign up to simulation time ``t_s``."""
         import libsumo
 
-        if self.measure_m > 0:  # the vehicles near the stretch's upstream end only
-            for vid in libsumo.edge.getLastStepVehicleIDs(self.edge):
-                if libsumo.vehicle.getLanePosition(vid) <= self.measure_m:
-                    self.v_sum += libsumo.vehicle.getSpeed(vid)
-                    self.n += 1
-        elif n := libsumo.edge.getLastStepVehicleNumber(self.edge):
-            self.v_sum += n * libsumo.edge.getLastStepMeanSpeed(self.edge)
-            self.n += n
+        self._sample()
         lo, hi = self.ratio_range
         while self.next < len(self.steps) and self.steps[self.next][0] <= t_s + 1e-9:
             if self.target is not None and self.n:

@@ -14,6 +14,7 @@ their speed field with the real one, and their space-time diagrams beside the re
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -188,25 +189,16 @@ def headway_rows(a: dict, b: dict) -> list[str]:
     return rows
 
 
-def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], macro: Path, minutes: float,
-           seeds: list[int], pairs: pd.DataFrame | None, out: Path,
-           replays: dict[tuple[str, str], list[str]] | None = None, replay_control: str | None = None) -> str:
-    """The report's Markdown over the periods ``todo`` (``paths``: each period's trajectories
-    files, one per seed; ``replays``: its replay runs' files alike, made under ``replay_control``,
-    which names their diagrams as ``gen-scenes`` names their folders), its figures written into ``out``."""
+def _headers(control: str) -> tuple[list[str], list[str], list[str], list[str]]:
+    """The report's tables before their rows: section figures, waves, blocks, replays."""
     md = ["| period | speed km/h SUMO / real | flow veh/h SUMO / real | density veh/km SUMO / real | "
           "cell speed p10 / p50 / p90 km/h SUMO | real |", "|---|---|---|---|---|---|"]
-    extra = []
     waves = ["", "Waves (speed series of the bands at 15-25 % and 75-85 % of the section, trends slower than "
              "60 s removed, cross-correlated over lags of 0-120 s): wave speed, peak correlation.", "",
              "| period | SUMO (median wave speed and mean peak correlation of the seeds; each seed) | real |",
              "|---|---|---|"]
     blocks = ["", f"Through the quarter-hour: the mean cell speed of the section's upstream half per "
               f"{BLOCK_S / 60:g} minutes, km/h, SUMO (mean of the seeds) / real.", ""]
-    from gen.simulate import replay_suffix
-    from sumo_scenarios.replay import CONTROLS
-
-    control = replay_control or CONTROLS[0]
     rep = ["", f"Replays (`gen-scenes --replay --replay-control {control}`: the recorded entries and the speed at the "
            "section's end): macroscopic "
            "figures, waves, the cell-by-cell correlation of the 20 ft x 5 s speed field with the real one, the same "
@@ -217,81 +209,134 @@ def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]],
            "| period | speed km/h replay / real | flow veh/h replay / real | density veh/km replay / real | "
            "waves replay | waves real | field correlation | rows' means removed | waves' correlation, downstream tenth / "
            "upstream half | upstream tenth km/h replay / real | downstream tenth |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    return md, waves, blocks, rep
+
+
+@dataclass
+class _SeedRuns:
+    """What a period's runs (one per seed) give the report."""
+
+    figs: list = field(default_factory=list)
+    heads: list = field(default_factory=list)
+    shares: list = field(default_factory=list)
+    waves: list = field(default_factory=list)
+    curves: list = field(default_factory=list)
+    blocks: list = field(default_factory=list)
+
+
+def _seed_runs(loc: str, per: str, paths: list[str], real_f, length: float, dur: float, macro: Path,
+               pairs: pd.DataFrame | None, out: Path) -> _SeedRuns:
+    """Each seed's run read once: its figures, waves and blocks (headways and the spacing curve on
+    I-80 4:00-4:15 with pairs, lane shares on US-101); the first seed's diagrams written."""
+    got = _SeedRuns()
+    for i, path in enumerate(paths):
+        sim = pd.read_parquet(path)
+        got.figs.append(table_figures(sim, length, dur))
+        sim_f = fields(sim, length, dur)
+        got.waves.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
+        got.blocks.append(block_speed_kmh(sim_f))
+        if i == 0:
+            plot_period(loc, per, sim_f, real_f, out)
+        if loc == "i80" and per == "0400-0415" and pairs is not None:
+            got.heads.append(table_headways(sim))
+            got.curves.append(table_curve(sim))
+        if loc == "us101":
+            got.shares.append(lane_shares(sim, macro, loc, per))
+        del sim
+    return got
+
+
+def _figures_row(name: str, figs: list[dict], r: dict) -> str:
+    """The section figures' row: the seeds' mean against the real, [min-max] over the seeds."""
+    s = {k: float(np.mean([f[k] for f in figs])) for k in figs[0]}
+
+    def rel(k, fmt="{:.1f}"):
+        rng = f" [{fmt.format(min(f[k] for f in figs))}-{fmt.format(max(f[k] for f in figs))}]" if len(figs) > 1 else ""
+        return f"{fmt.format(s[k])} / {fmt.format(r[k])} ({100 * (s[k] - r[k]) / r[k]:+.0f} %){rng}"
+
+    return (f"| {name} | {rel('speed_kmh')} | {rel('flow_vph', '{:.0f}')} | {rel('density_vpkm')} | "
+            f"{s['p10_kmh']:.0f} / {s['p50_kmh']:.0f} / {s['p90_kmh']:.0f} | "
+            f"{r['p10_kmh']:.0f} / {r['p50_kmh']:.0f} / {r['p90_kmh']:.0f} |")
+
+
+def _pairs_lines(per: str, got: _SeedRuns, paths: list[str], pairs: pd.DataFrame, out: Path) -> list[str]:
+    """The headway rows and the spacing-speed curve against the real pairs (its figure written)."""
+    lines = headway_rows({k: float(np.mean([h[k] for h in got.heads])) for k in got.heads[0]}, pairs_headways(pairs))
+    real_c = pairs_curve(pairs)
+    pooled = pd.concat([pd.read_parquet(p) for p in paths]) if len(got.curves) > 1 else None
+    sim_c = table_curve(pooled) if pooled is not None else got.curves[0]  # the seeds' rows pooled
+    del pooled
+    lines += ["", f"Spacing against speed, I-80 {per}, lanes 1-3, car following as in the real pairs "
+              "(one leader for at least 30 s, time headway below 5 s), the seeds' rows pooled:", ""]
+    lines += curve_rows(sim_c, real_c)
+    plot_spacing(sim_c, real_c, out)
+    return lines
+
+
+def _replay_row(loc: str, per: str, paths: list[str], real_f, r: dict, real_w, length: float, dur: float,
+                control: str, out: Path) -> str:
+    """A period's replays' row (the first seed's diagram written)."""
+    from gen.simulate import replay_suffix
+
+    rf, rw, rc = [], [], []
+    for i, path in enumerate(paths):
+        sim = pd.read_parquet(path)
+        rf.append(table_figures(sim, length, dur))
+        sim_f = fields(sim, length, dur)
+        rw.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
+        rc.append(field_match(sim_f.speed_mps, real_f.speed_mps, cell_s=real_f.cell_s))
+        if i == 0:
+            plot_period(loc, per, sim_f, real_f, out, stem=f"{loc}-{per}{replay_suffix(control)}", profile=False)
+        del sim
+    m = {k: float(np.mean([f[k] for f in rf])) for k in rf[0]}
+
+    def cell(k, fmt="{:.1f}"):
+        return f"{fmt.format(m[k])} / {fmt.format(r[k])} ({100 * (m[k] - r[k]) / r[k]:+.0f} %)"
+
+    return (f"| {loc} {per} | {cell('speed_kmh')} | {cell('flow_vph', '{:.0f}')} | {cell('density_vpkm')} | "
+            f"{seeds_wave_cell(rw)} | {wave_cell(real_w)} | {np.mean([c.field_corr for c in rc]):.2f} | "
+            f"{np.mean([c.anomaly_corr for c in rc]):.2f} | "
+            f"{np.mean([c.wave_corr[-1] for c in rc]):.2f} / "
+            f"{np.mean([c.halves('wave_corr')[0] for c in rc]):.2f} | "
+            f"{np.mean([c.sim_kmh[0] for c in rc]):.0f} / {rc[0].real_kmh[0]:.0f} | "
+            f"{np.mean([c.sim_kmh[-1] for c in rc]):.0f} / {rc[0].real_kmh[-1]:.0f} |")
+
+
+def render(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], macro: Path, minutes: float,
+           seeds: list[int], pairs: pd.DataFrame | None, out: Path,
+           replays: dict[tuple[str, str], list[str]] | None = None, replay_control: str | None = None) -> str:
+    """The report's Markdown over the periods ``todo`` (``paths``: each period's trajectories
+    files, one per seed; ``replays``: its replay runs' files alike, made under ``replay_control``,
+    which names their diagrams as ``gen-scenes`` names their folders), its figures written into ``out``."""
+    from sumo_scenarios.replay import CONTROLS
+
+    control = replay_control or CONTROLS[0]
+    md, waves, blocks, rep = _headers(control)
+    extra = []
     for loc, per in todo:
         real_f = read_real_fields(macro, loc, per)
         length = real_f.speed_mps.shape[0] * CELL_M
         dur = minutes * 60.0
         r = field_figures(real_f)
         real_w = wave_measure(real_f.speed_mps, real_f.cell_m, real_f.cell_s)
-        figs, heads, shares, sim_w, curves, sim_b = [], [], [], [], [], []
-        for i, path in enumerate(paths[(loc, per)]):
-            sim = pd.read_parquet(path)
-            figs.append(table_figures(sim, length, dur))
-            sim_f = fields(sim, length, dur)
-            sim_w.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
-            sim_b.append(block_speed_kmh(sim_f))
-            if i == 0:
-                plot_period(loc, per, sim_f, real_f, out)
-            if loc == "i80" and per == "0400-0415" and pairs is not None:
-                heads.append(table_headways(sim))
-                curves.append(table_curve(sim))
-            if loc == "us101":
-                shares.append(lane_shares(sim, macro, loc, per))
-            del sim
-        s = {k: float(np.mean([f[k] for f in figs])) for k in figs[0]}
-
-        def rel(k, fmt="{:.1f}"):
-            rng = f" [{fmt.format(min(f[k] for f in figs))}-{fmt.format(max(f[k] for f in figs))}]" if len(figs) > 1 else ""
-            return f"{fmt.format(s[k])} / {fmt.format(r[k])} ({100 * (s[k] - r[k]) / r[k]:+.0f} %){rng}"
-
-        md.append(f"| {loc} {per} | {rel('speed_kmh')} | {rel('flow_vph', '{:.0f}')} | {rel('density_vpkm')} | "
-                  f"{s['p10_kmh']:.0f} / {s['p50_kmh']:.0f} / {s['p90_kmh']:.0f} | "
-                  f"{r['p10_kmh']:.0f} / {r['p50_kmh']:.0f} / {r['p90_kmh']:.0f} |")
-        waves.append(f"| {loc} {per} | {seeds_wave_cell(sim_w)} | {wave_cell(real_w)} |")
-        sim_mb, real_b = np.mean(sim_b, axis=0), block_speed_kmh(real_f)
+        got = _seed_runs(loc, per, paths[(loc, per)], real_f, length, dur, macro, pairs, out)
+        md.append(_figures_row(f"{loc} {per}", got.figs, r))
+        waves.append(f"| {loc} {per} | {seeds_wave_cell(got.waves)} | {wave_cell(real_w)} |")
+        sim_mb, real_b = np.mean(got.blocks, axis=0), block_speed_kmh(real_f)
         n_b = min(len(sim_mb), len(real_b))  # the recorded minutes' blocks
         if len(blocks) == 3:
             blocks += ["| period | " + " | ".join(f"{i * BLOCK_S / 60:g}-{min(dur, (i + 1) * BLOCK_S) / 60:g} min"
                                                  for i in range(n_b)) + " |", "|---|" + "---|" * n_b]
         blocks.append(block_row(f"{loc} {per}", sim_mb[:n_b], real_b[:n_b]))
-        if heads:
-            extra += headway_rows({k: float(np.mean([h[k] for h in heads])) for k in heads[0]}, pairs_headways(pairs))
-            real_c = pairs_curve(pairs)
-            pooled = pd.concat([pd.read_parquet(p) for p in paths[(loc, per)]]) if len(curves) > 1 else None
-            sim_c = table_curve(pooled) if pooled is not None else curves[0]  # the seeds' rows pooled
-            del pooled
-            extra += ["", f"Spacing against speed, I-80 {per}, lanes 1-3, car following as in the real pairs "
-                      "(one leader for at least 30 s, time headway below 5 s), the seeds' rows pooled:", ""]
-            extra += curve_rows(sim_c, real_c)
-            plot_spacing(sim_c, real_c, out)
+        if got.heads:
+            extra += _pairs_lines(per, got, paths[(loc, per)], pairs, out)
         if replays and (loc, per) in replays:
-            rf, rw, rc = [], [], []
-            for i, path in enumerate(replays[(loc, per)]):
-                sim = pd.read_parquet(path)
-                rf.append(table_figures(sim, length, dur))
-                sim_f = fields(sim, length, dur)
-                rw.append(wave_measure(sim_f.speed_mps, sim_f.cell_m, sim_f.cell_s))
-                rc.append(field_match(sim_f.speed_mps, real_f.speed_mps, cell_s=real_f.cell_s))
-                if i == 0:
-                    plot_period(loc, per, sim_f, real_f, out, stem=f"{loc}-{per}{replay_suffix(control)}", profile=False)
-                del sim
-            m = {k: float(np.mean([f[k] for f in rf])) for k in rf[0]}
-
-            def cell(k, fmt="{:.1f}"):
-                return f"{fmt.format(m[k])} / {fmt.format(r[k])} ({100 * (m[k] - r[k]) / r[k]:+.0f} %)"
-
-            rep.append(f"| {loc} {per} | {cell('speed_kmh')} | {cell('flow_vph', '{:.0f}')} | {cell('density_vpkm')} | "
-                       f"{seeds_wave_cell(rw)} | {wave_cell(real_w)} | {np.mean([c.field_corr for c in rc]):.2f} | "
-                       f"{np.mean([c.anomaly_corr for c in rc]):.2f} | "
-                       f"{np.mean([c.wave_corr[-1] for c in rc]):.2f} / "
-                       f"{np.mean([c.halves('wave_corr')[0] for c in rc]):.2f} | "
-                       f"{np.mean([c.sim_kmh[0] for c in rc]):.0f} / {rc[0].real_kmh[0]:.0f} | "
-                       f"{np.mean([c.sim_kmh[-1] for c in rc]):.0f} / {rc[0].real_kmh[-1]:.0f} |")
-        if shares:
-            sim_l = np.mean([x[0] for x in shares], axis=0)
+            rep.append(_replay_row(loc, per, replays[(loc, per)], real_f, r, real_w, length, dur, control, out))
+        if got.shares:
+            sim_l = np.mean([x[0] for x in got.shares], axis=0)
             extra.append(f"\nUS-101 {per}: share of time spent in lanes 1 / 2 / 3 / 4 / 5 / 6-8 (auxiliary and ramps): "
                          f"SUMO {' / '.join(f'{100 * v:.1f}' for v in sim_l)} %, "
-                         f"real {' / '.join(f'{100 * v:.1f}' for v in shares[0][1])} %")
+                         f"real {' / '.join(f'{100 * v:.1f}' for v in got.shares[0][1])} %")
     head = (f"Seeds {', '.join(map(str, seeds))}: figures are their mean, [min-max] over the seeds; "
             f"diagrams from seed {seeds[0]}.\n\n" if len(seeds) > 1 else "")
     tail = rep if replays else []

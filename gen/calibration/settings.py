@@ -211,6 +211,16 @@ def build_parser(verb: str, strict: bool = True) -> argparse.ArgumentParser:
     return p
 
 
+def build_top_parser() -> argparse.ArgumentParser:
+    """``calibrate --help``: the verbs, each with its own ``--help``."""
+    p = Parser(prog="calibrate", description="fit each recorded period's settings to the real macroscopic fields, "
+                                             "rerunnably; calibrate VERB --help for a verb's options")
+    p.add_argument("verb", choices=VERBS, help="search: a search round per period; validate: the best trials rerun on "
+                   "several seeds; drivers: the driver stage against the car-following pairs; install: a results file "
+                   "checked and made the presets")
+    return p
+
+
 def build_legacy_parser(strict: bool = True) -> argparse.ArgumentParser:
     """The parser of the deprecated flag form (``calibrate [--validate K | --drivers | --install
     FILE] ...``): every verb's options on one command, the verb chosen by the "instead" flags."""
@@ -242,6 +252,8 @@ def legacy_config(verb: str, ns: argparse.Namespace):
 def parse(argv: list[str], strict: bool = True) -> tuple[str, object, argparse.Namespace, bool]:
     """``(verb, config, namespace, legacy)`` of a command's arguments (without the program name):
     ``VERB OPTIONS...``, or the deprecated flag form (``legacy``)."""
+    if argv[:1] in (["-h"], ["--help"]):
+        build_top_parser().parse_args(argv)  # prints the verbs and exits 0
     if argv[:1] and argv[0] in VERBS:
         verb = argv[0]
         ns = build_parser(verb, strict).parse_args(argv[1:])
