@@ -12,7 +12,7 @@ CAL=".venv/bin/calibrate"
 #    behaviour together, two seeds per candidate, the preset and two screened behaviours first
 US_FIX=lc_strategic=2.875,tau_sd=0.553,min_gap_m=1.0,lc_impatience=1,lc_cooperative=0.3
 US_PRESET=main_vph=8144.737,onramp_vph=184.203,bottleneck_lanes=5,bottleneck_speed_mps=14.936,tau_s=1.498,offramp_share=0.022
-nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $OUT/us101-0750-0805.json \
+nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $OUT/us101-0750-0805.json \
   --periods us101:0750-0805 --search-seeds 0,1 --seed 32 --trials 22 --batch 2 --minutes 5 --workers 2 \
   --fix $US_FIX \
   --start $US_PRESET,awareness=0.3,error_noise=0.2,lc_speed_gain=5,lc_assertive=3,lc_keep_right=0,lc_speed_gain_right=0.5,lane_change_duration_s=5 \
@@ -28,12 +28,12 @@ keys = ("lc_speed_gain", "lc_assertive", "lc_speed_gain_right", "lc_keep_right",
 print(",".join(f"{k}={best[k]}" for k in keys))
 PY
 )
-nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $OUT/i80-0400-0415.json \
+nice $CAL search --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $OUT/i80-0400-0415.json \
   --periods i80:0400-0415 --search-seeds 0,1 --seed 32 --trials 20 --batch 2 --minutes 5 --workers 2 \
   --fix tau_sd=0.553,min_gap_m=1.0,hov_share=0,$LC \
   --start $I80_PRESET,awareness=0.1,error_noise=0.3 --start $I80_PRESET,awareness=0.15,error_noise=0.2
-# 3. The fits that become the presets, in one results file (behaviour.json) so that --validate and
-#    --install see all six periods. I-80 4:00-4:15: step 2's three best as starts, then a narrow search.
+# 3. The fits that become the presets, in one results file (behaviour.json) so that validate and
+#    install see all six periods. I-80 4:00-4:15: step 2's three best as starts, then a narrow search.
 ALL=$OUT/behaviour.json
 best() {  # best [K] of a period in a results file: "k=v,..." (the keys given, or all)
   .venv/bin/python - "$@" <<'PY'
@@ -53,7 +53,7 @@ for t in sorted(trials, key=lambda t: t["objective"])[:int(n)]:
 PY
 }
 mapfile -t I80_TOP < <(top $OUT/i80-0400-0415.json i80:0400-0415 3)
-nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $ALL \
+nice $CAL search --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $ALL \
   --periods i80:0400-0415 --search-seeds 0,1 --seed 33 --trials 6 --batch 2 --minutes 5 --workers 2 \
   --fix tau_sd=0.553,min_gap_m=1.0,hov_share=0,$LC \
   --box bottleneck_speed_mps=6:13,tau_s=1.2:1.8,awareness=0.12:0.3,error_noise=0.2:0.35,lc_sigma=0.3:0.6,main_vph_factor=0.95:1.15 \
@@ -62,7 +62,7 @@ nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet -
 #    best carries 15 % too little flow)
 US_BEH=$(best $OUT/us101-0750-0805.json us101:0750-0805 awareness error_noise lc_speed_gain lc_assertive \
   lc_speed_gain_right lc_keep_right lane_change_duration_s lc_sigma lc_strategic tau_sd min_gap_m lc_impatience lc_cooperative)
-nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
   --periods us101:0750-0805 --search-seeds 0,1 --seed 34 --trials 12 --batch 2 --minutes 5 --workers 2 \
   --fix $US_BEH --box main_vph_factor=1.0:1.35,bottleneck_speed_mps=13:26,tau_s=1.1:1.7 \
   --start "$(best $OUT/us101-0750-0805.json us101:0750-0805 main_vph onramp_vph bottleneck_lanes bottleneck_speed_mps tau_s offramp_share)" \
@@ -73,7 +73,7 @@ US_BEH=$(best $ALL us101:0750-0805 awareness error_noise lc_speed_gain lc_assert
   lane_change_duration_s lc_sigma lc_strategic tau_sd min_gap_m lc_impatience lc_cooperative)
 for P in 0805-0820:main_vph=9051.684,onramp_vph=230.752,bottleneck_lanes=5,bottleneck_speed_mps=12.389,tau_s=1.484,offramp_share=0.037 \
          0820-0835:main_vph=9317.177,onramp_vph=249.369,bottleneck_lanes=5,bottleneck_speed_mps=12.635,tau_s=1.414,offramp_share=0.036; do
-  nice $CAL --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+  nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
     --periods us101:${P%%:*} --search-seeds 0,1 --seed 35 --trials 12 --batch 2 --minutes 5 --workers 2 \
     --fix $US_BEH --start "${P#*:}"
 done
@@ -82,10 +82,10 @@ I80_BEH=$(best $ALL i80:0400-0415 awareness error_noise lc_sigma tau_sd min_gap_
   lc_speed_gain_right lc_keep_right lane_change_duration_s lc_impatience lc_cooperative)
 for P in 0500-0515:main_vph=8666.367,onramp_vph=775.668,bottleneck_lanes=6,bottleneck_speed_mps=8.635,tau_s=1.819,hov_share=0 \
          0515-0530:main_vph=8715.59,onramp_vph=1178.085,bottleneck_lanes=6,bottleneck_speed_mps=8.414,tau_s=1.819,hov_share=0.098; do
-  nice $CAL --macro $S/macro --out $ALL --periods i80:${P%%:*} --search-seeds 0,1 --seed 36 --trials 12 --batch 2 \
+  nice $CAL search --macro $S/macro --out $ALL --periods i80:${P%%:*} --search-seeds 0,1 --seed 36 --trials 12 --batch 2 \
     --minutes 5 --workers 2 --fix $I80_BEH --start "${P#*:}"
 done
 # 7. Validation on seeds no search used: each period's three best rerun for 15 minutes on seeds 6, 7, 8;
 #    the preset is the best mean among those within 15 % of the real speed, flow and density on every seed
-nice $CAL --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --subset $S/us101_subset_metric.csv.gz \
-  --out $ALL --validate 3 --within 15 --seeds 6,7,8 --minutes 15 --workers 2
+nice $CAL validate --best 3 --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet \
+  --subset $S/us101_subset_metric.csv.gz --out $ALL --within 15 --seeds 6,7,8 --minutes 15 --workers 2
