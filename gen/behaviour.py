@@ -154,7 +154,8 @@ def _duration(x: np.ndarray, frame: np.ndarray, lo: int, hi: int, switch: int, c
     return float(frame[lo + s + after[0]] - frame[lo + before[-1]]) * FRAME_DT_S
 
 
-def _window_rows(frame: np.ndarray, inl: np.ndarray, first: np.ndarray, last: np.ndarray, cfg: WindowConfig) -> np.ndarray:
+def _window_rows(frame: np.ndarray, inl: np.ndarray, first: np.ndarray, last: np.ndarray,
+                 cfg: WindowConfig) -> np.ndarray:
     """The windows' current rows: current frames on the grid, in the lanes, rows c-(H-1)*step ..
     c+Fu*step all of one run."""
     step = cfg.step
@@ -163,7 +164,8 @@ def _window_rows(frame: np.ndarray, inl: np.ndarray, first: np.ndarray, last: np
     return i[(frame % (step * cfg.stride) == 0) & inl & (i - back >= first) & (i + ahead <= last)]
 
 
-def _cv_errors(x: np.ndarray, y: np.ndarray, v: np.ndarray, cur: np.ndarray, step: int) -> tuple[list, list, list, list]:
+def _cv_errors(x: np.ndarray, y: np.ndarray, v: np.ndarray, cur: np.ndarray,
+               step: int) -> tuple[list, list, list, list]:
     """Constant-velocity RMSE (m) at each horizon, longitudinal and lateral, and the 5 s
     longitudinal one per speed bin with its windows."""
     dt = step * FRAME_DT_S

@@ -58,3 +58,28 @@ def test_short_run_outputs_resume_and_replications(tmp_path):
     b = pd.read_parquet(reps / dirs[1] / "trajectories.parquet")
     assert not (len(a) == len(b) and np.array_equal(a["local_y_m"], b["local_y_m"]))
     assert set(a["lane_id"].unique()) >= {1, 2, 3, 4, 5}
+
+
+def test_every_command_option_comes_from_its_config():
+    """Each console script's options are its config dataclass's fields (and the executor's
+    options where its units run on one), each with the field's docstring as its help."""
+    import dataclasses
+
+    from gen.args import field_docs
+    from gen.calibration import report_cli, settings
+    from gen.cli import ScenesConfig, build_parser as scenes_parser
+    from gen.ngsim_cli import NgsimOptions, build_parser as ngsim_parser
+
+    parsers = [(scenes_parser(), ScenesConfig, True), (ngsim_parser(), NgsimOptions, False),
+               (report_cli.build_parser(), report_cli.ReportConfig, False)]
+    parsers += [(settings.build_parser(v), settings.CONFIGS[v], v != "install") for v in settings.VERBS]
+    for p, cls, executor in parsers:
+        dests = {a.dest for a in p._actions} - {"help"}
+        fields = {f.name for f in dataclasses.fields(cls)}
+        assert dests == fields | ({"executor", "workers"} if executor else set()), (p.prog, dests ^ fields)
+        docs = field_docs(cls)
+        assert fields <= docs.keys(), (cls.__name__, fields - docs.keys())
+        for a in p._actions:
+            if a.dest in fields:
+                assert docs[a.dest].rstrip(".")[:30].lower() in a.help.lower().replace("%%", "%"), (p.prog, a.dest)
+        p.format_help()  # every help string formats

@@ -80,11 +80,6 @@ DEPRECATED = ("calibrate: note: the flag form (--validate K, --drivers, --instal
 """Said once on stderr when a flag-form command has passed its checks and starts."""
 
 
-def build_parser():
-    """The deprecated flag form's parser (every option of every verb; :mod:`gen.calibration.settings`)."""
-    return settings.build_legacy_parser()
-
-
 def key_values(text: str, flag: str) -> dict:
     """``K=V,...`` of ``flag``: parameters of :data:`~gen.calibration.search.PARAMS` (``--fix``,
     ``--start``) or, for ``--box``, ranges ``K=LO:HI`` of :data:`~gen.calibration.search.BOX_KEYS`;

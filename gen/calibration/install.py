@@ -53,7 +53,8 @@ def presets_of(result: dict) -> dict[str, dict]:
     return {key: fitted_params(entry) for key, entry in sorted(result["periods"].items())}
 
 
-def install(path: Path, presets: Path | None = None, rounds: Path | None = None, name: str = "calibrate install") -> int:
+def install(path: Path, presets: Path | None = None, rounds: Path | None = None,
+            name: str = "calibrate install") -> int:
     """Check a results file (:func:`check_results`) and install it: its presets over ``presets``
     (default :data:`sumo_scenarios.periods.PRESETS_FILE`) and the file itself over ``rounds``
     (default :data:`ROUNDS_FILE`), each whole or not at all. A file lacking a period the presets

@@ -230,7 +230,8 @@ def build_legacy_parser(strict: bool = True) -> argparse.ArgumentParser:
                                                                         "--validate: every period in --out")
     add_config_args(p, LegacyModes, opts)
     add_config_args(p, SearchConfig, opts)
-    add_config_args(p, ValidateConfig, opts, skip=tuple(f.name for f in dataclasses.fields(StageConfig)) + ("best", "subset"))
+    shared = tuple(f.name for f in dataclasses.fields(StageConfig))
+    add_config_args(p, ValidateConfig, opts, skip=shared + ("best", "subset"))
     add_executor_args(p, LOCAL_WORKERS, "simulations")
     return p
 

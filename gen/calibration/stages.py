@@ -338,8 +338,9 @@ def validate(result: dict, todo: list[str], *, k: int, seeds: list[int], minutes
             best, note = val.best, ""
             if within is not None:
                 n = sum(c.within for c in val.candidates)
-                note = (f"; {n} of {len(val.candidates)} candidates within {within:g} % on every seed" if n else
-                        f"; none of {len(val.candidates)} candidates within {within:g} % on every seed: the best mean of all")
+                m = len(val.candidates)
+                note = (f"; {n} of {m} candidates within {within:g} % on every seed" if n else
+                        f"; none of {m} candidates within {within:g} % on every seed: the best mean of all")
             print(f"{key.replace(':', ' ')}: preset {best.params} mean objective {best.mean_objective:.3f} over seeds "
                   f"{seeds} ({', '.join(f'{v:.3f}' for v in best.objective_by_seed.values())}){note}", file=sys.stderr)
             write_results(result, out)
