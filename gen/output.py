@@ -11,7 +11,6 @@ is complete when every recorded file is present with its hash (:func:`is_complet
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -26,6 +25,8 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
+
+from sumo_scenarios.keys import files_key
 
 if TYPE_CHECKING:  # annotations only: gen.scenes itself writes through atomic_path
     import pandas as pd
@@ -111,11 +112,7 @@ def read_meta(directory: Path) -> dict | None:
 
 def content_hash(path: Path) -> str:
     """The sha256 of a file's bytes (hex)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    return files_key([path], digits=64)
 
 
 def _files_under(directory: Path) -> list[str]:

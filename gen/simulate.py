@@ -13,7 +13,6 @@ is built, whether ``out`` may be written.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import math
 import numbers
@@ -26,6 +25,7 @@ from gen.args import MAX_SIM_S, SEED_MAX
 from gen.output import (NoDataError, OutputError, check_replaceable, check_writable, is_complete, read_meta, staged_dir,
                         versions, write_run)
 from gen.scenes import WindowConfig, extract_scenes
+from sumo_scenarios.keys import content_key
 from sumo_scenarios.periods import congestion_settings, resolve_period
 from sumo_scenarios.sites import get_site
 
@@ -104,8 +104,7 @@ class RunSpec:
                 "window": asdict(self.window), "ngsim_txt": self.ngsim_txt, "versions": versions()}
         if self.replay is not None:  # the series replayed, not the folder they were read from
             what["replay"] = self.replayed().digest()
-        blob = json.dumps(what, sort_keys=True, default=str)
-        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+        return content_key(what)
 
     def validate(self) -> None:
         """``ValueError`` naming the argument where the run cannot be made: unknown site or

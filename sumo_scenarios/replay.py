@@ -28,9 +28,9 @@ real NGSIM fields by :func:`gen.replay.read_replay`; this module needs no data f
 
 from __future__ import annotations
 
-import hashlib
-import json
 from dataclasses import asdict, dataclass
+
+from sumo_scenarios.keys import content_key
 
 
 CONTROLS = ("track", "sign", "vehicles")
@@ -105,7 +105,7 @@ class Replay:
 
     def digest(self) -> str:
         """Hash of every value (what a run's key holds: the series, not where they were read)."""
-        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+        return content_key(self.to_dict())
 
 
 def replay_settings(settings, site):

@@ -228,16 +228,11 @@ def _scored_with(location: str, period: str, terms: list[str], macro: Path, pair
     """What a period's validation runs are scored against: the objective's terms and the contents
     of its real fields files and of the pairs file (their digests), so that runs scored against
     other files are not reused."""
-    import hashlib
-
     from gen.macro import macro_files
+    from sumo_scenarios.keys import files_key
 
     def digest(files: list[Path]) -> str:
-        h = hashlib.sha256()
-        for f in files:
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-        return h.hexdigest()[:16]
+        return files_key(files, names=True)
 
     out = {"terms": list(terms), "macro_sha256": digest([Path(macro) / f for f in macro_files(location, period)]),
            "pairs_sha256": digest([Path(pairs)]) if pairs else None}
