@@ -13,7 +13,6 @@ is built, whether ``out`` may be written.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import numbers
 import sys
