@@ -12,22 +12,20 @@ silently), and nothing is written. An existing ``--out`` is
 replaced only when it holds a ``gen-ngsim`` run of the same inputs and settings (or with
 ``--overwrite``, any run directory of the tools); a directory holding files the tools did not
 write is never replaced.
+
+This module parses and calls: the run is :func:`gen.ngsim_run.write_run_dir`, whose
+:func:`~gen.ngsim_run.read_run` the studies' real domains also read through.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
-from dataclasses import asdict
 from pathlib import Path
 
 from gen.args import Parser, guarded, real
 from gen.memory import configure_memory
-from gen.ngsim_read import NgsimFormatError, read_ngsim
-from gen.output import NoDataError, check_replaceable, check_writable, staged_dir, versions, write_run
-from gen.scenes import WindowConfig, extract_scenes
-from gen.smooth import smooth_positions
-from sumo_scenarios.periods import ALIASES, period_names
+from gen.ngsim_run import NgsimRequest, report, write_run_dir
+from gen.scenes import WindowConfig
 
 MAX_SMOOTH_S = 60.0
 """Widest moving-average window ``--smooth`` accepts, s (far wider than any use: 0.5-2 s)."""
@@ -53,87 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _period_names(period: str, locations) -> set[str]:
-    """The NGSIM period names ``period`` (a name or an alias) stands for at ``locations``."""
-    return {ALIASES[period][loc] if period in ALIASES else period for loc in locations}
-
-
 def _main(argv: list[str] | None) -> int:
     args = build_parser().parse_args(argv)
-    for p in args.inputs:  # every input looked at before any is read
-        if not p.exists():
-            raise NgsimFormatError(f"{p}: no such file")
-        if p.is_dir():
-            raise NgsimFormatError(f"{p}: is a directory, not an NGSIM file (give the files in it)")
-        if not p.is_file():
-            raise NgsimFormatError(f"{p}: not a regular file")
-    if args.period is not None:
-        locs = [args.location] if args.location else ["i80", "us101"]
-        known = {p for loc in locs for p in period_names(loc)}
-        if not _period_names(args.period, locs) & known:
-            raise NgsimFormatError(f"argument --period: {args.period!r} is not an NGSIM period of {'/'.join(locs)} "
-                                   f"(choose from {', '.join(sorted(known | set(ALIASES)))})")
-    window = WindowConfig(stride_s=args.stride_s)
-    request = {"inputs": [str(p.resolve()) for p in args.inputs], "location": args.location, "period": args.period,
-               "smooth_s": args.smooth, "window": asdict(window)}
-
-    def check(out: Path) -> None:
-        check_writable(out)
-        check_replaceable(out, "ngsim", request, lambda meta: meta.get("request"), args.overwrite)
-
-    if args.out is not None:
-        check(args.out)
-    table, summary = read_ngsim(args.inputs, args.location)
-    locations = sorted(table["location"].astype(str).unique())
-    if len(locations) > 1:
-        rows = table["location"].astype(str).value_counts()
-        raise NgsimFormatError(f"the inputs hold {len(locations)} locations ({', '.join(f'{k}: {rows[k]} rows' for k in locations)}); "
-                               f"one run is one location: give one location's files, or --location to keep one")
-    if args.period:
-        want = _period_names(args.period, locations)
-        known = {p for loc in locations for p in period_names(loc)}
-        if not want <= known:
-            raise NgsimFormatError(f"argument --period: {args.period!r} is not a period of {locations} ({sorted(known)})")
-        keep = table["period"].astype(str).isin(want).to_numpy()
-        if not keep.any():
-            raise NgsimFormatError(f"argument --period: {args.period!r}: the inputs hold no rows of it "
-                                   f"(they hold {sorted(summary.periods)})")
-        # the summary counts what is kept: the other periods' rows are skipped, like other locations'
-        summary.other_periods_skipped = int((~keep).sum())
-        table = table[keep].reset_index(drop=True)
-        summary.periods = {k: v for k, v in summary.periods.items() if k in want}
-        summary.rows_kept = len(table)
-        summary.vehicles = int(table.groupby(["location", "period"], observed=True)["vehicle_id"].nunique().sum())
-    out = args.out or Path("data/ngsim") / "-".join(locations)
-    if args.out is None:
-        check(out)
-    if args.smooth > 0:
-        table, summary.smoothing = smooth_positions(table, args.smooth)
-    scenes = extract_scenes(table, window, source="ngsim")
-    if len(scenes) == 0:
-        raise NoDataError(f"{out}: {summary.vehicles} vehicles but no complete "
-                          f"{window.history_s + window.future_s:g} s scene window; nothing written")
-    meta = {
-        "source": "ngsim",
-        "simulated": False,
-        "locations": locations,
-        "periods": sorted(table["period"].astype(str).unique()),
-        "inputs": [str(p) for p in args.inputs],
-        "request": request,
-        "smoothing": summary.smoothing,
-        "window": asdict(window),
-        "versions": versions(),
-        "summary": summary.to_dict(),
-        "counts": {"rows": int(len(table)), "scenes": int(len(scenes)),
-                   "vehicles": summary.vehicles},
-    }
-    with staged_dir(out, guard=lambda: check(out)) as tmp:
-        write_run(tmp, table, scenes, meta)
-    s = summary
-    skipped = f"; {s.other_periods_skipped} rows of other periods skipped" if s.other_periods_skipped else ""
-    print(f"{out}: read {s.rows_read} rows from {len(s.files)} file(s); kept {len(table)} rows of {s.vehicles} vehicles "
-          f"in periods {dict(sorted(s.periods.items()))}{skipped}; {s.duplicates_dropped} duplicates dropped; "
-          f"{len(scenes)} scenes", file=sys.stderr)
+    req = NgsimRequest(tuple(args.inputs), args.location, args.period, args.smooth, WindowConfig(stride_s=args.stride_s))
+    report(*write_run_dir(req, args.out, args.overwrite))
     return 0
 
 
