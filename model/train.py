@@ -191,6 +191,149 @@ def constant_velocity_mse_m2(scenes: Scenes, labelled: np.ndarray) -> float:
     return float(max(((pred - ego[:, H:]) ** 2).sum(-1)[m].mean(), 1e-6))
 
 
+def _check(cfg: TrainConfig) -> None:
+    """``ValueError`` before any work for an unknown schedule, stopping rule or validation metric."""
+    lr_at(cfg, 0, 1)  # an unknown schedule fails before any work
+    if cfg.stop not in ("patience", "plateau"):
+        raise ValueError(f"unknown stopping rule {cfg.stop!r}; choose patience or plateau")
+    if cfg.val_metric not in VAL_METRICS:
+        raise ValueError(f"unknown validation metric {cfg.val_metric!r}; choose one of {', '.join(VAL_METRICS)}")
+
+
+@dataclass
+class _TrainData:
+    """The training set's per-scene domains and labels and what the losses make of them."""
+
+    dom: np.ndarray
+    """(S,) 0 source / 1 target."""
+    lab: np.ndarray
+    """(S,) whether the ego's future enters the regression loss."""
+    norm: Normalizer
+    reg_scale: float
+    """Constant velocity's MSE on the labelled egos, m^2: the regression loss's scale."""
+    both_domains: bool
+    mixed: bool
+    """Each batch: ``batch_size`` target plus ``source_batch`` source windows."""
+    dom_w: tuple[float, float]
+    """Per-domain weights of the BCE (source, target)."""
+    prior_bce: float
+    """The domain BCE's floor without domain signal."""
+
+
+def _train_data(train_set: Scenes, domain, labelled, cfg: TrainConfig) -> _TrainData:
+    dom_tr = np.zeros(len(train_set), np.float32) if domain is None else np.asarray(domain, np.float32)
+    lab_tr = np.ones(len(train_set), bool) if labelled is None else np.asarray(labelled, bool)
+    if len(dom_tr) != len(train_set) or len(lab_tr) != len(train_set):
+        raise ValueError("domain and labelled need one value per training scene")
+    norm = Normalizer.fit(train_set)
+    reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
+    both_domains = 0 < dom_tr.sum() < len(dom_tr)
+    mixed = cfg.source_batch > 0 and both_domains  # each batch: batch_size target + source_batch source windows
+    # per-domain weights of the BCE (source, target), from the target's share of what a batch holds
+    share_t = cfg.batch_size / (cfg.batch_size + cfg.source_batch) if mixed else float(dom_tr.mean())
+    dom_w = (0.5 / (1 - share_t), 0.5 / share_t) if cfg.domain_balance and both_domains else (1.0, 1.0)
+    return _TrainData(dom_tr, lab_tr, norm, reg_scale, both_domains, mixed, dom_w, prior_entropy(share_t, dom_w))
+
+
+@dataclass
+class _Loop:
+    """What every epoch of one training run shares."""
+
+    model: object
+    opt: torch.optim.Optimizer
+    cfg: TrainConfig
+    train_set: Scenes
+    td: _TrainData
+    device: torch.device
+    precision: str
+    n_batches: int
+    ramp_steps: int
+    pred_params: list
+    dom_params: list
+
+    def batches(self, rng: np.random.Generator):
+        """One epoch's batches of training-scene indices."""
+        cfg, dom = self.cfg, self.td.dom
+        if self.td.mixed:
+            t_idx, s_idx = np.flatnonzero(dom == 1), np.flatnonzero(dom == 0)
+            return (np.concatenate([t_idx[a], s_idx[b]]) for a, b in zip(
+                _epoch_batches(len(t_idx), cfg.batch_size, self.n_batches, rng),
+                _epoch_batches(len(s_idx), cfg.source_batch, self.n_batches, rng)))
+        return _epoch_batches(len(self.train_set), cfg.batch_size, self.n_batches, rng)
+
+    def step(self, ep: int, k: int, idx: np.ndarray, sums: dict, acc: DomainAccuracy) -> float:
+        """One optimiser step on the batch ``idx``; adds to ``sums`` and ``acc``; returns the
+        reversal weight it used."""
+        cfg, td, model, opt = self.cfg, self.td, self.model, self.opt
+        batch = make_batch(self.train_set.subset(idx), td.norm, td.dom[idx], td.lab[idx]).to(self.device)
+        lam = grl_schedule((ep * self.n_batches + k) / self.ramp_steps, cfg.grl_gamma, cfg.grl_max)
+        with autocast(self.precision, self.device):
+            out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2), F future frames
+        mse = ego_mse_m(out.pred, batch)  # m^2, fp32
+        loss = mse / td.reg_scale
+        if out.domain_logit is not None and td.both_domains:
+            bce = domain_bce(out.domain_logit, batch, td.dom_w, out.domain_mask)
+            loss = loss + cfg.domain_weight * bce
+            sums["bce"] += float(bce.detach())
+            acc.update(out.trajectory_logit().detach().float().cpu().numpy(), batch.domain.cpu().numpy())
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if cfg.clip_grad_norm > 0:  # the predictor and the domain classifier apart
+            torch.nn.utils.clip_grad_norm_(self.pred_params, cfg.clip_grad_norm)
+            if self.dom_params:
+                torch.nn.utils.clip_grad_norm_(self.dom_params, cfg.clip_grad_norm)
+        for group in opt.param_groups:
+            group["lr"] = lr_at(cfg, ep * self.n_batches + k, cfg.epochs * self.n_batches)
+        opt.step()
+        sums["mse"] += float(mse.detach())
+        sums["n"] += 1
+        return lam
+
+    def epoch(self, ep: int, name: str, progress: bool) -> tuple[dict, DomainAccuracy, float]:
+        """Train epoch ``ep`` (seeded by the seed and the epoch, so a resumed run repeats it);
+        returns the loss sums, the domain accuracy and the last reversal weight."""
+        rng = np.random.default_rng([self.cfg.seed, ep])
+        torch.manual_seed(self.cfg.seed * 100_003 + ep)
+        self.model.train()
+        sums = {"mse": 0.0, "bce": 0.0, "n": 0}
+        acc = DomainAccuracy()
+        lam = 0.0
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=self.n_batches, desc=f"{name} epoch {ep + 1}", leave=False, file=sys.stderr)
+        for k, idx in enumerate(self.batches(rng)):
+            lam = self.step(ep, k, idx, sums, acc)
+            if bar is not None:
+                bar.set_postfix(mse_m2=f"{sums['mse'] / sums['n']:.4g}")
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        return sums, acc, lam
+
+    def entry(self, ep: int, scores: dict, sums: dict, acc: DomainAccuracy, lam: float) -> dict:
+        """Epoch ``ep``'s log entry: training loss, validation figures, steps, domain figures."""
+        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]),
+                 **{VAL_METRICS[k]: v for k, v in scores.items()}, "steps": self.n_batches,
+                 "step": (ep + 1) * self.n_batches}
+        if self.model.adversarial and self.td.both_domains:
+            entry["train_bce"] = sums["bce"] / max(1, sums["n"])
+            entry["domain_balanced_acc"] = acc.compute()
+            entry["grl_lambda"] = lam
+            entry["prior_entropy"] = self.td.prior_bce
+        return entry
+
+
+def _loop(model, opt, cfg: TrainConfig, train_set: Scenes, td: _TrainData, device, precision: str) -> _Loop:
+    n_batches = cfg.steps_per_epoch or math.ceil((int((td.dom == 1).sum()) if td.mixed else len(train_set)) / cfg.batch_size)
+    ramp_steps = max(1, cfg.grl_ramp_steps or cfg.epochs * n_batches)
+    dom_params = model.domain_parameters()
+    ids = {id(p) for p in dom_params}
+    pred_params = [p for p in model.parameters() if id(p) not in ids]
+    return _Loop(model, opt, cfg, train_set, td, device, precision, n_batches, ramp_steps, pred_params, dom_params)
+
+
 def train(
     model_name: str,
     model_config,
@@ -217,31 +360,15 @@ def train(
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
     device = pick_device(cfg.device)
     precision = resolve(cfg.precision, device)
-    lr_at(cfg, 0, 1)  # an unknown schedule fails before any work
-    if cfg.stop not in ("patience", "plateau"):
-        raise ValueError(f"unknown stopping rule {cfg.stop!r}; choose patience or plateau")
-    if cfg.val_metric not in VAL_METRICS:
-        raise ValueError(f"unknown validation metric {cfg.val_metric!r}; choose one of {', '.join(VAL_METRICS)}")
+    _check(cfg)
     torch.manual_seed(cfg.seed)
     model = registry.build(model_name, model_config, train_set.future).to(device)
-    dom_tr = np.zeros(len(train_set), np.float32) if domain is None else np.asarray(domain, np.float32)
-    lab_tr = np.ones(len(train_set), bool) if labelled is None else np.asarray(labelled, bool)
-    if len(dom_tr) != len(train_set) or len(lab_tr) != len(train_set):
-        raise ValueError("domain and labelled need one value per training scene")
-    norm = Normalizer.fit(train_set)
-    reg_scale = constant_velocity_mse_m2(train_set, lab_tr)
-    both_domains = 0 < dom_tr.sum() < len(dom_tr)
-    mixed = cfg.source_batch > 0 and both_domains  # each batch: batch_size target + source_batch source windows
-    # per-domain weights of the BCE (source, target), from the target's share of what a batch holds
-    share_t = cfg.batch_size / (cfg.batch_size + cfg.source_batch) if mixed else float(dom_tr.mean())
-    dom_w = (0.5 / (1 - share_t), 0.5 / share_t) if cfg.domain_balance and both_domains else (1.0, 1.0)
-    prior_bce = prior_entropy(share_t, dom_w)  # the domain BCE's floor without domain signal
-
+    td = _train_data(train_set, domain, labelled, cfg)
     meta = Checkpoint(
         model=model_name, config=asdict(model.cfg), future=train_set.future, history=train_set.history,
-        dt_s=train_set.dt_s, norm=norm, state_dict={}, reg_scale_m2=reg_scale, train_config=config_dict(cfg),
+        dt_s=train_set.dt_s, norm=td.norm, state_dict={}, reg_scale_m2=td.reg_scale, train_config=config_dict(cfg),
         data={**(data or {}), "train_scenes": int(len(train_set)), "val_scenes": int(len(val_set)),
-              "train_target_scenes": int(dom_tr.sum()), "train_labelled_scenes": int(lab_tr.sum())},
+              "train_target_scenes": int(td.dom.sum()), "train_labelled_scenes": int(td.lab.sum())},
     )
     state = {"epoch": 0, "best_val": math.inf, "bad_epochs": 0, "log": [], "done": False}
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr) if model.trainable else None
@@ -264,72 +391,17 @@ def train(
                             done=done).save(checkpoint)
 
     if not model.trainable:
-        state.update(done=True, best_val=_validate(model, val_set, norm, cfg)[cfg.val_metric])
+        state.update(done=True, best_val=_validate(model, val_set, td.norm, cfg)[cfg.val_metric])
         save(model.state_dict(), True)
         return TrainResult(checkpoint, 0, state["best_val"], [], time.perf_counter() - t0)
 
-    t_idx, s_idx = np.flatnonzero(dom_tr == 1), np.flatnonzero(dom_tr == 0)
-    n_batches = cfg.steps_per_epoch or math.ceil((len(t_idx) if mixed else len(train_set)) / cfg.batch_size)
-    ramp_steps = max(1, cfg.grl_ramp_steps or cfg.epochs * n_batches)
-    dom_params = model.domain_parameters()
-    ids = {id(p) for p in dom_params}
-    pred_params = [p for p in model.parameters() if id(p) not in ids]
+    loop = _loop(model, opt, cfg, train_set, td, device, precision)
     while not should_stop(cfg, state):
         ep = state["epoch"]
-        rng = np.random.default_rng([cfg.seed, ep])
-        torch.manual_seed(cfg.seed * 100_003 + ep)
-        model.train()
-        sums = {"mse": 0.0, "bce": 0.0, "n": 0}
-        acc = DomainAccuracy()
-        lam = 0.0
-        bar = None
-        if progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=n_batches, desc=f"{model_name} epoch {ep + 1}", leave=False, file=sys.stderr)
-        if mixed:
-            batches = (np.concatenate([t_idx[a], s_idx[b]]) for a, b in zip(
-                _epoch_batches(len(t_idx), cfg.batch_size, n_batches, rng),
-                _epoch_batches(len(s_idx), cfg.source_batch, n_batches, rng)))
-        else:
-            batches = _epoch_batches(len(train_set), cfg.batch_size, n_batches, rng)
-        for k, idx in enumerate(batches):
-            batch = make_batch(train_set.subset(idx), norm, dom_tr[idx], lab_tr[idx]).to(device)
-            lam = grl_schedule((ep * n_batches + k) / ramp_steps, cfg.grl_gamma, cfg.grl_max)
-            with autocast(precision, device):
-                out = model.egos(batch, teacher_forcing=cfg.teacher_forcing, grl_lambda=lam)  # pred (B, F, 2), F future frames
-            mse = ego_mse_m(out.pred, batch)  # m^2, fp32
-            loss = mse / reg_scale
-            if out.domain_logit is not None and both_domains:
-                bce = domain_bce(out.domain_logit, batch, dom_w, out.domain_mask)
-                loss = loss + cfg.domain_weight * bce
-                sums["bce"] += float(bce.detach())
-                acc.update(out.trajectory_logit().detach().float().cpu().numpy(), batch.domain.cpu().numpy())
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            if cfg.clip_grad_norm > 0:  # the predictor and the domain classifier apart
-                torch.nn.utils.clip_grad_norm_(pred_params, cfg.clip_grad_norm)
-                if dom_params:
-                    torch.nn.utils.clip_grad_norm_(dom_params, cfg.clip_grad_norm)
-            for group in opt.param_groups:
-                group["lr"] = lr_at(cfg, ep * n_batches + k, cfg.epochs * n_batches)
-            opt.step()
-            sums["mse"] += float(mse.detach())
-            sums["n"] += 1
-            if bar is not None:
-                bar.set_postfix(mse_m2=f"{sums['mse'] / sums['n']:.4g}")
-                bar.update(1)
-        if bar is not None:
-            bar.close()
-        scores = _validate(model, val_set, norm, cfg)
+        sums, acc, lam = loop.epoch(ep, model_name, progress)
+        scores = _validate(model, val_set, td.norm, cfg)
         val = scores[cfg.val_metric]
-        entry = {"epoch": ep + 1, "train_mse_m2": sums["mse"] / max(1, sums["n"]),
-                 **{VAL_METRICS[k]: v for k, v in scores.items()}, "steps": n_batches, "step": (ep + 1) * n_batches}
-        if model.adversarial and both_domains:
-            entry["train_bce"] = sums["bce"] / max(1, sums["n"])
-            entry["domain_balanced_acc"] = acc.compute()
-            entry["grl_lambda"] = lam
-            entry["prior_entropy"] = prior_bce
+        entry = loop.entry(ep, scores, sums, acc, lam)
         state["log"].append(entry)
         if progress:
             print(f"{model_name} epoch {ep + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in entry.items() if k != "epoch"), file=sys.stderr)
