@@ -26,11 +26,11 @@ def cell_jobs(cfg, data, preset):
     """The study's cells as the runner's executor units (as :func:`study.runner.run_study` makes them)."""
     from model import registry
     from model.precision import pick_device, resolve
-    from study.runner import cell_dir, cell_key, cells, preset_train_config, scenes_digest
+    from study.catalogue import preset_train_config
+    from study.cells import CellJob, cell_dir, cell_key, cells
+    from study.data import data_digests
 
-    digests = {"source": [scenes_digest(x) for x in (data.source.train, data.source.val, data.source.test)],
-               "target": [scenes_digest(x) for x in (data.target.train, data.target.val, data.target.test)],
-               "augment": scenes_digest(data.augment)}
+    digests = data_digests(data)
     precision = resolve(preset.precision, pick_device("auto"))
     todo = cells(cfg)
     jobs = []
@@ -38,7 +38,7 @@ def cell_jobs(cfg, data, preset):
         mcfg = registry.make_config(cell.model, registry.SIZES[preset.sizes][cell.model])
         tc = replace(preset_train_config(preset, cfg.teacher_forcing, precision, cell.model), seed=cell.seed)
         key = cell_key(cfg, cell, digests, mcfg, tc)
-        jobs.append((cfg, cell, cell_dir(cfg.out, cell, key).absolute(), key, mcfg, tc, False, f"[{i + 1}/{len(todo)}]"))
+        jobs.append(CellJob(cfg, cell, cell_dir(cfg.out, cell, key).absolute(), key, mcfg, tc, False, f"[{i + 1}/{len(todo)}]"))
     return jobs
 
 
@@ -52,7 +52,9 @@ def main(argv=None) -> int:
     import ray
 
     from gen.executor import ExecutorSpec, _noop, cores, map_units
-    from study.runner import PRESETS, StudyConfig, load_domains, run_cell_unit
+    from study.catalogue import PRESETS, StudyConfig
+    from study.data import load_domains
+    from study.runner import run_cell_unit
 
     preset = replace(PRESETS["quick"], steps_per_epoch=a.steps_per_epoch)
 

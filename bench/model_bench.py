@@ -161,7 +161,7 @@ def main(argv=None) -> int:
     from model import registry
     from model.batch import Normalizer, make_batch
     from model.precision import cpu_has_fast_bf16, resolve
-    from study.runner import PRESETS
+    from study.catalogue import PRESETS
 
     run = Path(a.run)
     if not (run / "scenes.npz").exists():

@@ -27,7 +27,8 @@ from gen.executor import add_executor_args, executor_from_args
 from gen.memory import configure_memory
 
 from model import registry
-from study.runner import PRESETS, STUDIES, StudyConfig, run_study
+from study.catalogue import PRESETS, STUDIES, StudyConfig
+from study.runner import run_study
 
 
 def _augment(text: str) -> list[float]:
@@ -133,7 +134,7 @@ STUDY_OPTIONS = {
     "volume": Opt(type=_volume, show_default="none"),
     "cache": Opt(type=Path, show_default="OUT/cache"),
 }
-"""How :class:`study.runner.StudyConfig`'s fields are parsed; names, defaults and help come from it."""
+"""How :class:`study.catalogue.StudyConfig`'s fields are parsed; names, defaults and help come from it."""
 
 
 def live_main(argv: list[str]) -> int:

@@ -29,11 +29,12 @@ from gen.output import claim, forget_stale, note, write_text_atomic
 from model import registry
 from model.train import VAL_METRICS
 from study.paired import PairedDifference, paired_by_seed
-from study.runner import Cell, volume_of
+from study.catalogue import volume_of
+from study.cells import CellResult
 from study.tables import _errors, diff_text, effect_name, render
 
 
-def _load(run: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
+def _load(run: Path) -> tuple[dict, list[CellResult]]:
     f = run / "tables.json"
     if not f.is_file():
         raise ValueError(f"{run}: no tables.json (not a finished study run)")
@@ -47,13 +48,13 @@ def _load(run: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
         d = run / rel
         r = read_json(d / "result.json", "a study cell's result.json", ("cell",))
         try:
-            cells.append((Cell(**r["cell"]), d, r))
+            cells.append(CellResult.from_dict(r, d))
         except TypeError as e:
             raise InputError(f"{d / 'result.json'}: not a study cell's result ({e})") from None
     return js, cells
 
 
-def rendered(run: Path, into: Path) -> tuple[dict, list[tuple[Cell, Path, dict]]]:
+def rendered(run: Path, into: Path) -> tuple[dict, list[CellResult]]:
     """``run``'s tables rendered afresh from its cells into ``into`` (the run's own files are
     left as they are): its ``tables.json`` content and cells."""
     js, cells = _load(run)
@@ -91,11 +92,12 @@ def _val_figures(cells, setting: str, labelled: float) -> dict[str, float]:
     """Each trained model's validation figure in ``setting``: the kept (best) epoch's validation
     figure, the one that picked it, averaged over seeds."""
     out: dict[str, list[float]] = {}
-    for c, _, r in cells:
-        if c.setting == setting and c.labelled == labelled and r.get("log"):
-            metric = r.get("key", {}).get("train_config", {}).get("val_metric", "rmse_average")
+    for r in cells:
+        c = r.cell
+        if c.setting == setting and c.labelled == labelled and r.log:
+            metric = (r.key or {}).get("train_config", {}).get("val_metric", "rmse_average")
             col = VAL_METRICS[metric]
-            out.setdefault(c.model, []).append(float(np.nanmin([e[col] for e in r["log"]])))
+            out.setdefault(c.model, []).append(float(np.nanmin([e[col] for e in r.log])))
     return {m: sum(v) / len(v) for m, v in out.items()}
 
 
@@ -140,10 +142,10 @@ def goal_lines(name: str, js: dict, cells) -> list[str]:
             out.append(f"- **{name}**: {registry.REGISTRY[m].title} with the simulated source-site runs added "
                        f"(source+sim+target minus source+target), target test: 5 s {_pd_text(p, '5s')}, Average "
                        f"{_pd_text(p, 'average')} ({p.seeds} seeds).")
-    ks = sorted({k for c, _, _ in cells if (k := volume_of(c.setting)) is not None})
+    ks = sorted({k for r in cells if (k := volume_of(r.cell.setting)) is not None})
     if len(ks) > 1:
-        for m in sorted({c.model for c, _, _ in cells if volume_of(c.setting) is not None}):
-            for f in sorted({c.labelled for c, _, _ in cells if volume_of(c.setting) is not None}):
+        for m in sorted({r.cell.model for r in cells if volume_of(r.cell.setting) is not None}):
+            for f in sorted({r.cell.labelled for r in cells if volume_of(r.cell.setting) is not None}):
                 hi = _errors(cells, f"target+{ks[-1]:g}x-sim", m, f)
                 lo = _errors(cells, f"target+{ks[0]:g}x-sim", m, f)
                 p = paired_by_seed(hi, lo)

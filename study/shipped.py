@@ -56,7 +56,8 @@ def real_test_figures(ckpt: Path, ngsim: Path) -> dict:
     US-101 7:50-8:05, the last half of its time) with the standard preset's windows."""
     from model.checkpoint import load_checkpoint
     from model.evaluate import evaluate
-    from study.runner import PRESETS, STUDIES, _real, _real_split
+    from study.catalogue import PRESETS, STUDIES
+    from study.data import real_scenes, real_split
 
     model, norm, _ = load_checkpoint(ckpt)
     preset = PRESETS["standard"]
@@ -64,7 +65,7 @@ def real_test_figures(ckpt: Path, ngsim: Path) -> dict:
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        split = _real_split("target", dom, _real(dom, [ngsim], preset, Path(tmp)), preset)
+        split = real_split("target", dom, real_scenes(dom, [ngsim], preset, Path(tmp)), preset)
     return evaluate(model, split.test, norm).to_dict()
 
 

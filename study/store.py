@@ -8,7 +8,7 @@ per vehicle and minute at the horizon frames, :class:`study.paired.ErrorSums`: w
 intervals read). From it ``study results <store run> --out docs/results.md`` renders the page on a
 fresh clone, the same bytes as from the run (the tables always read the sums), and a study given
 ``--store`` on a new machine copies its finished cells in instead of rerunning them. A cell is
-found again only under the same key (:func:`study.runner.same_key`): a cell trained under another
+found again only under the same key (:func:`study.cells.same_key`): a cell trained under another
 recipe, protocol version or data has another key, so it is never reused.
 """
 
@@ -19,6 +19,7 @@ import shutil
 from pathlib import Path
 
 from gen.output import write_text_atomic
+from study.cells import same_key
 
 STORED = ("result.json", "curve.csv", "source_test_sums.npz", "target_test_sums.npz")
 """The files of a stored cell (never its checkpoint or per-window errors)."""
@@ -48,8 +49,6 @@ def store_run(run: Path, store: Path) -> Path:
 def restore_cell(store: Path, out: Path, d: Path, key: dict) -> bool:
     """Copy the stored cell of ``d`` (the same path under ``store`` as under ``out``) into ``d``
     where ``d`` has no result and the stored one holds ``key``; returns whether it did."""
-    from study.runner import same_key
-
     if (d / "result.json").is_file():
         return False
     src = store / Path(d).resolve().relative_to(Path(out).resolve())

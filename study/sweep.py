@@ -11,7 +11,7 @@ Two parts, both written under ``<study out>/sweep/``:
   gradient-reversal weight and the domain-loss weight), each trained like a ``source+target`` cell
   (labelled share 1, the preset's epochs and steps; seed 0 unless ``--seeds`` asks for more) and
   scored on the target's validation windows after every epoch (the learning curve; the studies'
-  selection rule, :data:`study.runner.SELECTION`); where a
+  selection rule, :data:`study.catalogue.SELECTION`); where a
   trial ran on several seeds, ``sweep.md`` adds their mean and spread.
 
 Each trial is its own resumable unit (``trials/<model>/<size>-<schedule>-lr<lr>-<key>/``, keyed by
@@ -35,8 +35,10 @@ from gen.executor import ExecutorSpec, cores, map_units, set_torch_threads
 from gen.output import write_npz
 from model import registry
 from model.train import VAL_METRICS, config_dict
-from study.runner import (PRESETS, PROTOCOL_VERSION, Cell, StudyConfig, _hash, same_key, cell_data, preset_key, load_domains, preset_train_config,
-                          SELECTION, scenes_digest)
+from study.catalogue import PRESETS, PROTOCOL_VERSION, SELECTION, StudyConfig, preset_key, preset_train_config
+from study.cells import Cell, cell_data, same_key
+from study.data import load_domains, scenes_digest
+from sumo_scenarios.keys import content_key
 
 
 @dataclass(frozen=True)
@@ -264,7 +266,7 @@ def run_sweep(cfg: SweepConfig) -> Path:
     current = []  # the sizes as the registry has them now (cost.json may hold older configs too)
     for m in models:
         for size in registry.LADDER[m]:
-            k = f"{m}:{size}:{_hash(asdict(registry.make_config(m, registry.LADDER[m][size])))}"
+            k = f"{m}:{size}:{content_key(asdict(registry.make_config(m, registry.LADDER[m][size])))}"
             current.append(k)
             if k not in costs:
                 costs[k] = {"model": m, "size": size, **cost(m, size, data.source.train)}
@@ -274,7 +276,7 @@ def run_sweep(cfg: SweepConfig) -> Path:
                 print(f"sweep cost: {m} {size}: {costs[k]}", file=sys.stderr, flush=True)
     # what every trial trains on, written once for the workers (named by its content)
     cd = cell_data(Cell("source+target", "lstm", 0, 1.0), data)
-    data_dir = root / "data" / _hash(digests)
+    data_dir = root / "data" / content_key(digests)
     if not (data_dir / "labels.npz").exists():
         data_dir.mkdir(parents=True, exist_ok=True)
         cd.train.save(data_dir / "train.npz")
@@ -283,7 +285,7 @@ def run_sweep(cfg: SweepConfig) -> Path:
     jobs = []
     for t in expand_seeds(cfg.trials, cfg.seeds):
         key = _trial_key(cfg, t, digests, tc)  # the preset's config: the trial's own options are in t.key()
-        d = root / "trials" / t.model / f"{t.size}-{t.schedule}-lr{t.lr:g}-{_hash(key)}"
+        d = root / "trials" / t.model / f"{t.size}-{t.schedule}-lr{t.lr:g}-{content_key(key)}"
         jobs.append((t, d, key, trial_train_config(tc, t), data_dir))
     # each worker gets cores // workers torch threads (gen.executor)
     results = map_units(ExecutorSpec(workers=cfg.workers), _run_trial, jobs, torch=True)

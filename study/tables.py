@@ -17,7 +17,8 @@ from model import registry
 from model.metrics import HORIZONS_S
 from study.curves import plot_curves
 from study.paired import BLOCK_S, ROWS as PAIRED_ROWS, ErrorSums, WindowErrors, paired_by_seed
-from study.runner import THIN_MODELS, THINNED, volume_of
+from study.catalogue import THIN_MODELS, THINNED, volume_of
+from study.cells import CellResult
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
 ROW_TITLES = {**{f"{h}s": str(h) for h in HORIZONS_S}, "average": "Average", "ade": "ADE", "fde": "FDE"}
@@ -46,8 +47,8 @@ def _schedule_text(tc: dict) -> str:
             + (f", gradient norm clipped at {clip:g}" if clip else ""))
 
 
-def _values(res: dict, part: str) -> dict[str, float]:
-    r = res[part]
+def _values(r: dict) -> dict[str, float]:
+    """A test set's metrics as the tables' rows."""
     return {**r["rmse"], "average": r["rmse_average"], "ade": r["ade"], "fde": r["fde"]}
 
 
@@ -56,23 +57,24 @@ def table_name(setting: str, labelled: float | None, part: str) -> str:
     return f"{setting}{lab}_{part}"
 
 
-def tables(results: list) -> dict:
-    """{(setting, labelled, part): {model: {row: (mean, std, seeds)}}} from (cell, dir, result)."""
+def tables(results: list[CellResult]) -> dict:
+    """{(setting, labelled, part): {model: {row: (mean, std, seeds)}}} from the cells' results."""
     acc: dict = {}
-    for cell, _, r in results:
+    for r in results:
+        cell = r.cell
         for part in PARTS:
             rows = acc.setdefault((cell.setting, cell.labelled, part), {}).setdefault(cell.model, {})
-            for row, v in _values(r, part).items():
+            for row, v in _values(r.part(part)).items():
                 rows.setdefault(row, []).append(v)
     return {k: {m: {row: (float(np.mean(v)), float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, len(v)) for row, v in rows.items()}
                 for m, rows in ms.items()} for k, ms in acc.items()}
 
 
-def _errors(results: list, setting: str, model: str, labelled, part: str = "target_test") -> dict[int, ErrorSums]:
+def _errors(results: list[CellResult], setting: str, model: str, labelled, part: str = "target_test") -> dict[int, ErrorSums]:
     """seed -> the cell's test errors as :class:`~study.paired.ErrorSums` (the results store's
     form, read from it or made from the per-window errors: the same numbers either way)."""
-    return {c.seed: cell_sums(Path(d), part) for c, d, _ in results
-            if c.setting == setting and c.model == model and c.labelled == labelled}
+    return {r.cell.seed: cell_sums(Path(r.dir), part) for r in results
+            if r.cell.setting == setting and r.cell.model == model and r.cell.labelled == labelled}
 
 
 def cell_sums(d: Path, part: str) -> ErrorSums:
@@ -82,7 +84,7 @@ def cell_sums(d: Path, part: str) -> ErrorSums:
     return ErrorSums.load(f) if f.is_file() else ErrorSums.of(WindowErrors.load(d / f"{part}_errors.npz"))
 
 
-def paired_rows(results: list, labelled: list[float]) -> dict:
+def paired_rows(results: list[CellResult], labelled: list[float]) -> dict:
     """labelled share -> :class:`~study.paired.PairedDifference` of the target-test RMSE of
     GCN-Transformer (DA) minus GCN-Transformer, both trained on source + target."""
     out = {f: paired_by_seed(_errors(results, "source+target", "gcn_transformer_da", f),
@@ -90,9 +92,9 @@ def paired_rows(results: list, labelled: list[float]) -> dict:
     return {f: p for f, p in out.items() if p is not None}
 
 
-def _curve_rows(r: dict) -> list[dict]:
+def _curve_rows(r: CellResult) -> list[dict]:
     """A result's log as :func:`study.curves.read_curve` rows (the step of each evaluation)."""
-    return [{**e, "step": e.get("step", e.get("epoch", 0) * e.get("steps", 0))} for e in r["log"]]
+    return [{**e, "step": e.get("step", e.get("epoch", 0) * e.get("steps", 0))} for e in r.log]
 
 
 def _mean_sd(v: list[float]) -> str:
@@ -102,14 +104,15 @@ def _mean_sd(v: list[float]) -> str:
     return f"{np.mean(v):.3f}" + (f" ± {np.std(v, ddof=1):.3f}" if len(v) > 1 else "")
 
 
-def domain_lines(results: list, js: dict) -> list[str]:
+def domain_lines(results: list[CellResult], js: dict) -> list[str]:
     """The domain signal per (setting, labelled share, model): the probe's AUC and balanced
     accuracy on the test egos (:mod:`study.probe`, every model with a latent) and, for the adapted
     model, its own classifier on the test egos and in training (last epoch), its training BCE beside
     the prior's entropy (the floor without domain signal)."""
     groups: dict = {}
-    for c, _, r in results:
-        if "domain_probe" in r or "domain_accuracy_test" in r:
+    for r in results:
+        c = r.cell
+        if r.domain_probe is not None or r.domain_accuracy_test is not None:
             groups.setdefault((c.setting, c.labelled, c.model), []).append(r)
     if not groups:
         return []
@@ -130,11 +133,11 @@ def domain_lines(results: list, js: dict) -> list[str]:
     js["domain"] = {}
     for k in keys:
         rs = groups[k]
-        probe = [r["domain_probe"] for r in rs if "domain_probe" in r]
-        last = [r["log"][-1] for r in rs if r.get("log") and "train_bce" in r["log"][-1]]
+        probe = [r.domain_probe for r in rs if r.domain_probe is not None]
+        last = [r.log[-1] for r in rs if r.log and "train_bce" in r.log[-1]]
         row = {"probe_auc": [p["auc"] for p in probe], "probe_balanced_accuracy": [p["balanced_accuracy"] for p in probe],
-               "classifier_balanced_accuracy": [r["domain_accuracy_test"] for r in rs if "domain_accuracy_test" in r],
-               "classifier_auc": [r["domain_auc_test"] for r in rs if "domain_auc_test" in r],
+               "classifier_balanced_accuracy": [r.domain_accuracy_test for r in rs if r.domain_accuracy_test is not None],
+               "classifier_auc": [r.domain_auc_test for r in rs if r.domain_auc_test is not None],
                "train_balanced_accuracy": [e["domain_balanced_acc"] for e in last],
                "train_bce": [e["train_bce"] for e in last], "prior_entropy": [e["prior_entropy"] for e in last if "prior_entropy" in e]}
         lab = "-" if k[1] is None else f"{k[1]:g}"
@@ -144,16 +147,17 @@ def domain_lines(results: list, js: dict) -> list[str]:
     return md + [""]
 
 
-def headline_lines(results: list, js: dict) -> list[str]:
+def headline_lines(results: list[CellResult], js: dict) -> list[str]:
     """Per setting and labelled share, the model picked on validation (the lowest mean over seeds
     of each cell's best validation figure; every model of a setting is validated on the same
     windows) with its target-test Average, and the test-best model named beside it."""
     acc: dict = {}
-    for c, _, r in results:
-        if not r.get("log"):
+    for r in results:
+        c = r.cell
+        if not r.log:
             continue
-        best = min(e.get("val_rmse_average_m", float("nan")) for e in r["log"])
-        acc.setdefault((c.setting, c.labelled), {}).setdefault(c.model, []).append((best, r["target_test"]["rmse_average"]))
+        best = min(e.get("val_rmse_average_m", float("nan")) for e in r.log)
+        acc.setdefault((c.setting, c.labelled), {}).setdefault(c.model, []).append((best, r.target_test["rmse_average"]))
     out, js["headline"] = [], {}
     for (setting, lab), ms in sorted(acc.items(), key=lambda x: (SETTING_ORDER.index(x[0][0]) if x[0][0] in SETTING_ORDER
                                                                   else len(SETTING_ORDER), -1 if x[0][1] is None else x[0][1])):
@@ -179,9 +183,9 @@ def comparisons(js: dict) -> int:
     return n + sum(len(v) for v in js.get("effects", {}).values())
 
 
-def batches_text(results: list) -> str:
+def batches_text(results: list[CellResult]) -> str:
     """How the data-volume cells with simulated windows made their batches."""
-    sb = {r["key"]["train_config"].get("source_batch", 0) for c, _, r in results if (volume_of(c.setting) or 0) > 0}
+    sb = {r.key["train_config"].get("source_batch", 0) for r in results if (volume_of(r.cell.setting) or 0) > 0}
     if sb and 0 not in sb:
         return ("Every step of a K > 0 cell trains on a batch of labelled target windows, as a K = 0 step does, plus "
                 f"{'/'.join(map(str, sorted(sb)))} simulated windows: each K presents the target's windows equally "
@@ -190,7 +194,7 @@ def batches_text(results: list) -> str:
             "steps at every K: the target's windows are presented less often as K grows.")
 
 
-def volume_lines(out: Path, summary: dict, results: list, tabs: dict, js: dict) -> list[str]:
+def volume_lines(out: Path, summary: dict, results: list[CellResult], tabs: dict, js: dict) -> list[str]:
     """The data-volume curve: target-test RMSE at 5 s and Average against the simulated windows
     added to the labelled target windows (a table and ``volume.png``), where the run has it."""
     import matplotlib.pyplot as plt
@@ -201,8 +205,8 @@ def volume_lines(out: Path, summary: dict, results: list, tabs: dict, js: dict) 
         if k is None or part != "target_test":
             continue
         for m, rows in ms.items():
-            mult = [r["train_data"].get("sim_multiple", k) for c, _, r in results if c.setting == setting and c.model == m
-                    and c.labelled == lab]
+            mult = [r.train_data.get("sim_multiple", k) for r in results if r.cell.setting == setting and r.cell.model == m
+                    and r.cell.labelled == lab]
             pts.setdefault((lab, m), []).append((k, float(np.mean(mult)), *rows["5s"][:2], *rows["average"][:2], rows["average"][2]))
     if not pts:
         return []
@@ -262,7 +266,7 @@ SELECTION_TEXT = {
     "target": "on the target's labelled validation windows alone where the cell has them (else the source's: "
               "source-only cells and labelled share 0)",
 }
-"""Which validation windows pick a cell's epoch (:data:`study.runner.SELECTION`; ``both`` is the
+"""Which validation windows pick a cell's epoch (:data:`study.catalogue.SELECTION`; ``both`` is the
 rule of results made before it)."""
 
 
@@ -281,7 +285,7 @@ def diff_text(p, row: str) -> str:
     return f"{_fmt(p.mean[row])} m [{_fmt(p.low[row])}, {_fmt(p.high[row])}]"
 
 
-def effects(results: list, labelled: list[float], setting: str, reference: str, models=None) -> dict:
+def effects(results: list[CellResult], labelled: list[float], setting: str, reference: str, models=None) -> dict:
     """(labelled share, model) -> :class:`~study.paired.PairedDifference` of training in
     ``setting`` instead of ``reference``, ``setting`` minus ``reference`` on the target test (same
     seeds, same test windows), per model trained in both (``models``, default all)."""
@@ -291,12 +295,12 @@ def effects(results: list, labelled: list[float], setting: str, reference: str, 
     return {k: p for k, p in out.items() if p is not None}
 
 
-def effect_lines(results: list, setting: str, found: dict) -> list[str]:
+def effect_lines(results: list[CellResult], setting: str, found: dict) -> list[str]:
     """The lines of :func:`effects`' ``found`` differences of ``setting`` (with the thinned
     source's density where ``setting`` is the thinned one)."""
     out = []
     for (f, m), p in found.items():
-        info = next((r.get("train_data", {}) for c, _, r in results if c.setting == setting and c.labelled == f), None)
+        info = next((r.train_data or {} for r in results if r.cell.setting == setting and r.cell.labelled == f), None)
         dens = (f"; the source kept {100 * info['thin_keep']:.1f} % of its vehicles as neighbours: "
                 f"{info['source_agents_per_scene']:.2f} vehicles per training scene against the target's "
                 f"{info['target_agents_per_scene']:.2f}" if setting == THINNED and info and "thin_keep" in info else "")
@@ -367,113 +371,158 @@ def protocol_lines(summary: dict) -> list[str]:
     return out + [""]
 
 
-def render(out: Path, summary: dict, results: list) -> dict:
-    """Write tables.md, tables.json and a CSV and PNG per table into ``out`` from ``results``
-    ((cell, directory, result) of the run's own cells); returns what tables.json holds."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    tabs = tables(results)
-    order = [m for m in registry.REGISTRY if any(m in t for t in tabs.values())]
-    md = [f"# study {summary['study']} ({summary['preset']} preset)", ""] + protocol_lines(summary)
+def test_set_lines(results: list[CellResult]) -> list[str]:
+    """Each test set's vehicles, windows and scored positions per horizon (the same in every cell)."""
+    md = []
     for part in PARTS:
-        r0 = next((r[part] for _, _, r in results), None)
+        r0 = next((r.part(part) for r in results), None)
         if r0 is not None:
             md.append(f"{part.replace('_', ' ').capitalize()}: {r0['vehicles']} vehicles, {r0['windows']} windows; "
                       "scored positions per horizon: " + ", ".join(f"{h} {n}" for h, n in r0["count"].items()) + ".")
+    return md + [""]
+
+
+def _table_order(k: tuple) -> tuple:
+    """The order of the tables: the settings' order, then the data-volume K, labelled share and part."""
+    v = volume_of(k[0])
+    return (len(SETTING_ORDER) if v is not None else SETTING_ORDER.index(k[0]), v or 0.0,
+            -1 if k[1] is None else k[1], PARTS.index(k[2]))
+
+
+def _table_png(path: Path, title: str, ms: dict, cols: list[str]) -> None:
+    """RMSE against horizon of each model of one table."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for m in cols:
+        ax.plot(list(HORIZONS_S), [ms[m][f"{h}s"][0] for h in HORIZONS_S], marker="o", label=registry.REGISTRY[m].title)
+    ax.set_xlabel("prediction horizon (s)")
+    ax.set_ylabel("RMSE (m)")
+    ax.set_title(title, fontsize=8)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def setting_table(out: Path, summary: dict, key: tuple, ms: dict, order: list[str], js: dict) -> list[str]:
+    """One table (a setting, labelled share and test set: a column per model, a row per horizon):
+    its Markdown lines; its CSV and PNG written into ``out``, its numbers into ``js``."""
+    setting, lab, part = key
+    name = table_name(setting, lab, part)
+    cols = [m for m in order if m in ms]
+    dom = summary["splits"]["source" if part == "source_test" else "target"]
+    title = (f"{setting}" + ("" if lab is None else f", labelled target share {lab:g}") + f", {part.replace('_', ' ')}"
+             f" ({dom['label']}, {dom['provenance']})")
+    md = [f"## {title}", "", "| horizon (s) | " + " | ".join(registry.REGISTRY[m].title for m in cols) + " |",
+          "|---|" + "---|" * len(cols)]
+    csv = ["horizon," + ",".join(registry.REGISTRY[m].title for m in cols)]
+    for row in ROWS:
+        vals = [ms[m][row] for m in cols]
+        best = int(np.nanargmin([v[0] for v in vals])) if row == "average" and vals else -1
+        cells_ = [(f"**{v[0]:.4f}**" if i == best else f"{v[0]:.4f}") + (f" ± {v[1]:.4f}" if v[2] > 1 else "")
+                  for i, v in enumerate(vals)]
+        md.append(f"| {ROW_TITLES[row]} | " + " | ".join(cells_) + " |")
+        csv.append(ROW_TITLES[row] + "," + ",".join(f"{v[0]:.6f}" for v in vals))
     md.append("")
-    js = {"summary": summary, "tables": {}}
-    def order_key(k):
-        v = volume_of(k[0])
-        return (len(SETTING_ORDER) if v is not None else SETTING_ORDER.index(k[0]), v or 0.0,
-                -1 if k[1] is None else k[1], PARTS.index(k[2]))
+    (out / f"{name}.csv").write_text("\n".join(csv) + "\n")
+    js["tables"][name] = {m: {row: {"mean": ms[m][row][0], "std": ms[m][row][1], "seeds": ms[m][row][2]} for row in ROWS}
+                          for m in cols}
+    _table_png(out / f"{name}.png", f"{summary['study']}: {title}", ms, cols)
+    return md
 
-    keys = sorted(tabs, key=order_key)
-    for setting, lab, part in keys:
-        ms = tabs[(setting, lab, part)]
-        name = table_name(setting, lab, part)
-        cols = [m for m in order if m in ms]
-        dom = summary["splits"]["source" if part == "source_test" else "target"]
-        title = (f"{setting}" + ("" if lab is None else f", labelled target share {lab:g}") + f", {part.replace('_', ' ')}"
-                 f" ({dom['label']}, {dom['provenance']})")
-        md += [f"## {title}", "", "| horizon (s) | " + " | ".join(registry.REGISTRY[m].title for m in cols) + " |",
-               "|---|" + "---|" * len(cols)]
-        csv = ["horizon," + ",".join(registry.REGISTRY[m].title for m in cols)]
-        for row in ROWS:
-            vals = [ms[m][row] for m in cols]
-            best = int(np.nanargmin([v[0] for v in vals])) if row == "average" and vals else -1
-            cells_ = [(f"**{v[0]:.4f}**" if i == best else f"{v[0]:.4f}") + (f" ± {v[1]:.4f}" if v[2] > 1 else "")
-                      for i, v in enumerate(vals)]
-            md.append(f"| {ROW_TITLES[row]} | " + " | ".join(cells_) + " |")
-            csv.append(ROW_TITLES[row] + "," + ",".join(f"{v[0]:.6f}" for v in vals))
-        md.append("")
-        (out / f"{name}.csv").write_text("\n".join(csv) + "\n")
-        js["tables"][name] = {m: {row: {"mean": ms[m][row][0], "std": ms[m][row][1], "seeds": ms[m][row][2]} for row in ROWS}
-                              for m in cols}
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for m in cols:
-            ax.plot(list(HORIZONS_S), [ms[m][f"{h}s"][0] for h in HORIZONS_S], marker="o", label=registry.REGISTRY[m].title)
-        ax.set_xlabel("prediction horizon (s)")
-        ax.set_ylabel("RMSE (m)")
-        ax.set_title(f"{summary['study']}: {title}", fontsize=8)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / f"{name}.png", dpi=100)
-        plt.close(fig)
 
-    md += volume_lines(out, summary, results, tabs, js)
-    paired = paired_rows(results, summary["labelled"])
-    if paired:
-        labs = sorted(paired)
-        first = paired[labs[0]]
-        md += ["## The adaptation effect: GCN-Transformer (DA) minus GCN-Transformer, target test", "",
-               "Both trained on source + target with the same data, labelled vehicles and seeds; RMSE difference in "
-               "metres (negative: adaptation helps), mean over seeds with a 95 % interval of two parts: "
-               + bootstrap_text(first) + f" and Student's t over the {first.seeds} seeds' differences (docs/studies.md).", "",
-               "| horizon (s) | " + " | ".join(f"labelled {f:g}" for f in labs) + " |", "|---|" + "---|" * len(labs)]
-        for row in PAIRED_ROWS:
-            md.append(f"| {ROW_TITLES[row]} | " + " | ".join(
-                f"{_fmt(paired[f].mean[row])} [{_fmt(paired[f].low[row])}, {_fmt(paired[f].high[row])}]" for f in labs) + " |")
-        md.append("| Average, per seed | " + " | ".join(", ".join(_fmt(v) for v in paired[f].per_seed_average) for f in labs) + " |")
-        md += ["", "On the Average: " + "; ".join(f"labelled {f:g}: adaptation's error {paired[f].verdict()}" for f in labs) + ".", ""]
-        js["paired_adaptation"] = {f"{f:g}": asdict(p) for f, p in paired.items()}
+def adaptation_lines(results: list[CellResult], labelled: list[float], js: dict) -> list[str]:
+    """The paired adaptation table (:func:`paired_rows`), one column per labelled share."""
+    paired = paired_rows(results, labelled)
+    if not paired:
+        return []
+    labs = sorted(paired)
+    first = paired[labs[0]]
+    md = ["## The adaptation effect: GCN-Transformer (DA) minus GCN-Transformer, target test", "",
+          "Both trained on source + target with the same data, labelled vehicles and seeds; RMSE difference in "
+          "metres (negative: adaptation helps), mean over seeds with a 95 % interval of two parts: "
+          + bootstrap_text(first) + f" and Student's t over the {first.seeds} seeds' differences (docs/studies.md).", "",
+          "| horizon (s) | " + " | ".join(f"labelled {f:g}" for f in labs) + " |", "|---|" + "---|" * len(labs)]
+    for row in PAIRED_ROWS:
+        md.append(f"| {ROW_TITLES[row]} | " + " | ".join(
+            f"{_fmt(paired[f].mean[row])} [{_fmt(paired[f].low[row])}, {_fmt(paired[f].high[row])}]" for f in labs) + " |")
+    md.append("| Average, per seed | " + " | ".join(", ".join(_fmt(v) for v in paired[f].per_seed_average) for f in labs) + " |")
+    md += ["", "On the Average: " + "; ".join(f"labelled {f:g}: adaptation's error {paired[f].verdict()}" for f in labs) + ".", ""]
+    js["paired_adaptation"] = {f"{f:g}": asdict(p) for f, p in paired.items()}
+    return md
+
+
+def setting_effect_lines(results: list[CellResult], labelled: list[float], js: dict) -> list[str]:
+    """The paired setting comparisons of :data:`EFFECTS` the run trained both settings of."""
+    md = []
     js["effects"] = {}
     for setting, reference, models, heading in EFFECTS:
-        found = effects(results, summary["labelled"], setting, reference, models)
+        found = effects(results, labelled, setting, reference, models)
         if found:
             js["effects"][effect_name(setting, reference)] = {f"{f:g}/{m}": asdict(p) for (f, m), p in found.items()}
             lines = effect_lines(results, setting, found)
             md += [f"## {heading}", "", "Paired by seed on the same test windows; RMSE difference in metres "
                    "(negative: the first setting is better), 95 % interval as in the adaptation table.", ""] + lines + [""]
-    md += domain_lines(results, js)
-    md += headline_lines(results, js)
+    return md
+
+
+def comparison_lines(js: dict) -> list[str]:
+    """How many paired differences the page gives, and the multiplicity warning."""
     n_cmp = comparisons(js)
-    if n_cmp:
-        md += [f"Comparisons: this page gives {n_cmp} paired differences (horizon rows x labelled shares of the "
-               "adaptation table, plus the Average of each setting comparison), each with its own 95 % interval and no "
-               "correction for multiplicity: about one in twenty may exclude 0 by chance.", ""]
-        js["comparisons"] = n_cmp
-    curves = {f"{c.model} {c.setting} lab {c.labelled} s{c.seed}": _curve_rows(r) for c, _, r in results if r.get("log")}
-    if curves:
-        plot_curves(out / "curves.png", curves, f"{summary['study']}: validation Average per cell")
+    if not n_cmp:
+        return []
+    js["comparisons"] = n_cmp
+    return [f"Comparisons: this page gives {n_cmp} paired differences (horizon rows x labelled shares of the "
+            "adaptation table, plus the Average of each setting comparison), each with its own 95 % interval and no "
+            "correction for multiplicity: about one in twenty may exclude 0 by chance.", ""]
+
+
+def run_lines(summary: dict, results: list[CellResult]) -> tuple[dict, list[str]]:
+    """The run's summary with its hardware, cell count and summed walls, and the line saying them."""
     import torch
 
     # the machine that ran the study (a re-render elsewhere keeps it)
     hardware = summary.get("hardware") or {"machine": platform.machine(), "cpus": os.cpu_count(),
                                            "cuda": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None}
     summary = {**summary, "hardware": hardware, "cells": len(results)}
-    train_s = sum(r.get("train_wall_s", 0.0) for _, _, r in results)
-    timed = [r["eval_wall_s"] for _, _, r in results if "eval_wall_s" in r]
+    train_s = sum(r.train_wall_s if r.train_wall_s is not None else 0.0 for r in results)
+    timed = [r.eval_wall_s for r in results if r.eval_wall_s is not None]
     summary["cells_train_wall_s"] = train_s
     summary["cells_eval_wall_s"] = float(sum(timed))
     ev = (f", {sum(timed):.0f} s of test evaluation summed over {len(timed)} of them" if timed else "")
-    md += [f"Run: {summary['cells']} cells, {train_s:.0f} s of training summed over the cells (over every "
-           f"invocation that trained them){ev}, this invocation {summary.get('wall_s', 0):.0f} s wall; "
-           f"{summary['hardware']['cpus']} CPUs, CUDA: {summary['hardware']['cuda']}."]
+    return summary, [f"Run: {summary['cells']} cells, {train_s:.0f} s of training summed over the cells (over every "
+                     f"invocation that trained them){ev}, this invocation {summary.get('wall_s', 0):.0f} s wall; "
+                     f"{summary['hardware']['cpus']} CPUs, CUDA: {summary['hardware']['cuda']}."]
+
+
+def render(out: Path, summary: dict, results: list[CellResult]) -> dict:
+    """Write tables.md, tables.json and a CSV and PNG per table into ``out`` from ``results`` (the
+    run's own cells); returns what tables.json holds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+
+    tabs = tables(results)
+    order = [m for m in registry.REGISTRY if any(m in t for t in tabs.values())]
+    md = [f"# study {summary['study']} ({summary['preset']} preset)", ""] + protocol_lines(summary)
+    md += test_set_lines(results)
+    js = {"summary": summary, "tables": {}}
+    for key in sorted(tabs, key=_table_order):
+        md += setting_table(out, summary, key, tabs[key], order, js)
+    md += volume_lines(out, summary, results, tabs, js)
+    md += adaptation_lines(results, summary["labelled"], js)
+    md += setting_effect_lines(results, summary["labelled"], js)
+    md += domain_lines(results, js)
+    md += headline_lines(results, js)
+    md += comparison_lines(js)
+    curves = {f"{r.cell.model} {r.cell.setting} lab {r.cell.labelled} s{r.cell.seed}": _curve_rows(r) for r in results if r.log}
+    if curves:
+        plot_curves(out / "curves.png", curves, f"{summary['study']}: validation Average per cell")
+    summary, run = run_lines(summary, results)
+    md += run
     write_text_atomic(out / "tables.md", "\n".join(md) + "\n")
     js["summary"] = summary
-    js["cells"] = [str(Path(d).relative_to(out)) if Path(d).is_relative_to(out) else str(d) for _, d, _ in results]
+    js["cells"] = [str(Path(r.dir).relative_to(out)) if Path(r.dir).is_relative_to(out) else str(r.dir) for r in results]
     write_text_atomic(out / "tables.json", json.dumps(js, indent=2, sort_keys=True) + "\n")
     return js

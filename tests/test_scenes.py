@@ -148,9 +148,9 @@ def test_tiny_run_windows(tiny_run):
 def test_concat_pads_and_the_normaliser_fits_the_same_in_chunks(monkeypatch):
     """Scenes.concat fills one array per field (zero padding to the widest part) and equals
     padding each part then concatenating; Normalizer.fit's chunked maxima equal one pass's;
-    study.runner.evenly_of equals evenly on the concatenation."""
+    study.data.evenly_of equals evenly on the concatenation."""
     from model import batch
-    from study.runner import evenly, evenly_of
+    from study.data import evenly, evenly_of
 
     frames = range(0, 300)
     wide = extract_scenes(make_table(straight([(i + 1, 2 + i % 3, 10.0 + 7 * i, 10.0) for i in range(12)], frames)), CFG)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from study.paired import ErrorSums, WindowErrors, paired_difference
-from study.runner import Cell
+from study.cells import Cell, CellResult
 from study.store import STORED, restore_cell, store_run
 
 
@@ -39,7 +39,7 @@ def _run(d, rng):
             (cd / "result.json").write_text(json.dumps(r))
             (cd / "model.pt").write_bytes(b"a checkpoint")
             (cd / "curve.csv").write_text("step\n5\n")
-            results.append((c, cd, r))
+            results.append(CellResult.from_dict(r, cd))
     part = {"windows": 60, "vehicles": 20, "agents_per_scene": 3.5}
     split = {"label": "L", "provenance": "sumo (simulated)", "rule": "R", "train": part, "val": part, "test": part}
     summary = {"study": "cross-period", "preset": "quick", "labelled": [1.0], "seeds": [0, 1], "models": ["const_vel"],

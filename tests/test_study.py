@@ -368,7 +368,7 @@ def test_clis_are_built_from_the_config_dataclasses(capsys):
 
     from gen.args import field_docs
     from study.live import LiveConfig
-    from study.runner import StudyConfig
+    from study.catalogue import StudyConfig
 
     for argv, cls in ((["--help"], StudyConfig), (["live", "--help"], LiveConfig)):
         with pytest.raises(SystemExit):
@@ -441,7 +441,7 @@ def test_a_shipped_cell_reloads_and_reproduces_its_card(cross_period, tmp_path):
 def test_a_finished_cell_is_found_again_when_its_key_holds_tuples():
     """Keys are stored as JSON (tuples become lists): the per-model rates of a preset, a tuple of
     pairs, must not make a finished cell look missing after a restart."""
-    from study.runner import same_key
+    from study.cells import same_key
 
     key = {"preset": {"model_lr": (("grip", 3e-3), ("cnn_lstm", 3e-3)), "none": ()}, "seed": 0}
     stored = json.loads(json.dumps(key))
@@ -451,7 +451,7 @@ def test_a_finished_cell_is_found_again_when_its_key_holds_tuples():
 
 def test_the_standard_preset_trains_each_model_at_its_measured_rate():
     from model import registry
-    from study.runner import PRESETS, preset_train_config
+    from study.catalogue import PRESETS, preset_train_config
 
     p = PRESETS["standard"]
     lr = {m: preset_train_config(p, False, "fp32", m).lr for m in registry.REGISTRY}
@@ -469,18 +469,19 @@ def test_another_models_rate_leaves_a_cells_key_alone(monkeypatch):
     from dataclasses import replace
 
     from model import registry
-    from study import runner
+    from study import catalogue, cells
+    from study.data import StudyData
 
-    cfg = runner.StudyConfig(study="cross-period", out=None, preset="standard")
-    p = runner.PRESETS["standard"]
+    cfg = catalogue.StudyConfig(study="cross-period", out=None, preset="standard")
+    p = catalogue.PRESETS["standard"]
 
     def key(model):
-        cell = runner.Cell("source+target", model, 0, 1.0)
-        tc = runner.preset_train_config(runner.PRESETS["standard"], False, "fp32", model)
-        return runner.cell_key(cfg, cell, {"source": ["a"], "target": ["b"]}, registry.make_config(model), tc)
+        cell = cells.Cell("source+target", model, 0, 1.0)
+        tc = catalogue.preset_train_config(catalogue.PRESETS["standard"], False, "fp32", model)
+        return cells.cell_key(cfg, cell, {"source": ["a"], "target": ["b"]}, registry.make_config(model), tc)
 
     before = {m: key(m) for m in ("lstm", "grip")}
-    monkeypatch.setitem(runner.PRESETS, "standard", replace(p, model_lr=(*p.model_lr, ("lstm", 3e-4))))
+    monkeypatch.setitem(catalogue.PRESETS, "standard", replace(p, model_lr=(*p.model_lr, ("lstm", 3e-4))))
     assert key("grip") == before["grip"] and key("lstm") != before["lstm"]
 
 
@@ -491,7 +492,8 @@ def test_one_protocol_whatever_the_targets_provenance(provenance):
     loss class-balanced; the adapted model's recipe parameters from the preset."""
     from dataclasses import replace
 
-    from study import runner
+    from study import catalogue, cells
+    from study.data import StudyData
     from study.splits import DomainSplit
     from tests.test_models import scenes_fixture
 
@@ -500,21 +502,21 @@ def test_one_protocol_whatever_the_targets_provenance(provenance):
     parts = [sc.subset(slice(k * third, (k + 1) * third)) for k in range(3)]
     src = DomainSplit("source", "S", "sumo (simulated)", "r", *parts)
     tgt = DomainSplit("target", "T", provenance, "r", *parts)
-    data = runner.StudyData(src, tgt, None)
+    data = StudyData(src, tgt, None)
     for lab, want in ((1.0, "target validation"), (0.1, "target validation"), (0.0, "source validation")):
-        cd = runner.cell_data(runner.Cell("source+target", "gcn_transformer_da", 0, lab), data)
+        cd = cells.cell_data(cells.Cell("source+target", "gcn_transformer_da", 0, lab), data)
         assert cd.info["selection"] == want
         if lab == 0.0:
             assert len(cd.val) == len(src.val)
         else:  # the labelled target validation windows alone
             assert len(cd.val) < len(src.val) + len(tgt.val) and np.all(cd.val.fut_mask[:, 0].any(1))
-    p = replace(runner.PRESETS["quick"], grl_max=0.3, domain_weight=0.2)
-    tc = runner.preset_train_config(p, False, "fp32", "gcn_transformer_da")
+    p = replace(catalogue.PRESETS["quick"], grl_max=0.3, domain_weight=0.2)
+    tc = catalogue.preset_train_config(p, False, "fp32", "gcn_transformer_da")
     assert (tc.grl_max, tc.domain_weight, tc.domain_balance) == (0.3, 0.2, True)
-    cfg = runner.StudyConfig(study="cross-period", out=None, preset="quick")
+    cfg = catalogue.StudyConfig(study="cross-period", out=None, preset="quick")
     assert cfg.labelled == [0.0, 0.1, 1.0]  # the paper's regime by default
-    key = runner.cell_key(cfg, runner.Cell("source+target", "lstm", 0, 1.0), {}, registry_config("lstm"), tc)
-    assert key["selection"] == runner.SELECTION and key["protocol"] == runner.PROTOCOL_VERSION >= 3
+    key = cells.cell_key(cfg, cells.Cell("source+target", "lstm", 0, 1.0), {}, registry_config("lstm"), tc)
+    assert key["selection"] == catalogue.SELECTION and key["protocol"] == catalogue.PROTOCOL_VERSION >= 3
 
 
 def registry_config(model):
@@ -524,7 +526,7 @@ def registry_config(model):
 
 
 def test_the_converged_preset_trains_to_a_plateau_on_a_fixed_evaluation_schedule():
-    from study.runner import PRESETS, preset_train_config
+    from study.catalogue import PRESETS, preset_train_config
 
     p = PRESETS["converged"]
     tc = preset_train_config(p, False, "fp32", "gcn_transformer_da")

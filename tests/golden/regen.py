@@ -114,7 +114,7 @@ def table_figures(directory: Path) -> dict:
     """tables.md rendered from hand-made cells (no training), minus its timing line."""
     from model.train import TrainConfig
     from study.paired import WindowErrors
-    from study.runner import Cell
+    from study.cells import Cell, CellResult
     from study.tables import render
 
     rng = np.random.default_rng(0)
@@ -135,7 +135,8 @@ def table_figures(directory: Path) -> dict:
                 r[part]["rmse_average"] = float(np.mean(list(r[part]["rmse"].values())))
             if model == "gcn_transformer_da":
                 r["domain_accuracy_test"] = 0.5 + 0.01 * seed
-            results.append((Cell("source+target", model, seed, 1.0), d, r))
+            cell = Cell("source+target", model, seed, 1.0)
+            results.append(CellResult.from_dict({**r, "cell": dataclasses.asdict(cell)}, d))
     part = {"windows": 30, "vehicles": 10, "agents_per_scene": 3.5}
     split = {"label": "L", "provenance": "sumo (simulated)", "rule": "R", "train": part, "val": part, "test": part}
     summary = {"study": "cross-period", "preset": "quick", "labelled": [1.0], "seeds": [0, 1], "models": ["const_vel"],
