@@ -35,7 +35,6 @@ from model.metrics import DomainAccuracy
 from model.precision import autocast, pick_device, resolve
 
 
-
 @dataclass(frozen=True)
 class TrainConfig:
     """Training settings (paper: Adam 1e-4 without annealing, batch 128)."""

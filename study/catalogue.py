@@ -18,6 +18,7 @@ from pathlib import Path
 from model import registry
 from model.train import TrainConfig
 
+
 @dataclass(frozen=True)
 class Domain:
     """One traffic domain: a site and period, real or simulated."""

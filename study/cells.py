@@ -24,6 +24,7 @@ from study.data import StudyData, evenly_of
 from study.splits import labelled_vehicles, mask_unlabelled, vehicle_keys
 from sumo_scenarios.keys import content_key
 
+
 @dataclass(frozen=True)
 class Cell:
     """One trained model: a setting, a labelled share (None where no target label is used), a

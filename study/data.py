@@ -23,6 +23,7 @@ from study.splits import (DomainSplit, duplicate_share, leak_share, seen_positio
                           vehicle_keys)
 from sumo_scenarios.keys import bytes_key, content_key, files_key
 
+
 @dataclass
 class StudyData:
     """The study's split domains and where they came from."""

@@ -97,3 +97,25 @@ def test_a_stored_cell_is_found_again_only_under_its_key(tmp_path):
     assert restore_cell(store, out, d, {"protocol": 3, "lr": (1, 2)})
     assert (d / "target_test_sums.npz").read_bytes() == b"sums" and not (d / "model.pt").exists()
     assert not restore_cell(store, out, d, {"protocol": 3, "lr": (1, 2)})  # already there: left alone
+
+
+def test_a_cell_result_reads_and_writes_back_the_same_bytes(tmp_path):
+    """:class:`study.cells.CellResult` is the result file: read and written back, the same bytes;
+    fields absent from the file stay absent."""
+    from study.cells import CellResult
+
+    part = {"rmse": {"0s": 0.1}, "rmse_average": 0.1, "ade": 0.2, "fde": 0.3, "count": {"0s": 5}, "windows": 5, "vehicles": 2}
+    full = {"key": {"model": "gcn_transformer_da", "preset": {"model_lr": [["grip", 0.003]]}}, "train_data": {"target_windows": 5},
+            "cell": {"setting": "source+target", "model": "gcn_transformer_da", "seed": 0, "labelled": 1.0}, "epochs": 2,
+            "log": [{"epoch": 1, "val_rmse_average_m": 0.5}], "train_wall_s": 1.5, "source_test": part, "target_test": part,
+            "domain_accuracy_test": 0.5, "domain_auc_test": 0.6, "domain_probe": {"auc": 0.7}, "eval_wall_s": 0.25}
+    short = {k: full[k] for k in ("cell", "source_test", "target_test", "train_wall_s")}
+    for i, rec in enumerate((full, short)):
+        d = tmp_path / str(i)
+        d.mkdir()
+        text = json.dumps(rec, indent=2, sort_keys=True)
+        (d / "result.json").write_text(text)
+        r = CellResult.read(d)
+        assert r.cell == Cell(**rec["cell"]) and r.dir == d
+        r.write()
+        assert (d / "result.json").read_text() == text
