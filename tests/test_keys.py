@@ -7,14 +7,13 @@ from pathlib import Path
 
 import pytest
 
+from gen.output import content_hash
 from gen.scenes import WindowConfig, extract_scenes
 from sumo_scenarios.keys import bytes_key, content_key, files_key
 from tests.factories import make_table
 
 
 def test_content_key_values():
-    from study.data import file_digest  # noqa: F401  (the study's names of the same keys)
-
     assert content_key({"minutes": 1.0, "warmup_s": 60.0, "stride_s": 2.0}) == "0318dd4688df56ee"
     # paths and tuples as the old keys held them (str() and JSON lists)
     assert content_key({"p": Path("/a/b"), "t": (1, 2.5), "n": None}) == "dd818da1afd24637"
@@ -33,6 +32,7 @@ def test_file_and_scenes_keys(tmp_path):
 
     a, b = _files(tmp_path)
     assert file_digest(b) == files_key([b]) == "7d471e4af16db5a3"
+    assert content_hash(b) == "7d471e4af16db5a30ce10aebbc29f5178b2edbad6c7dc2e8ff8ee6e4848a726f"
     tracks = {v: [(f, 1.83 + 3.66 * (v % 3), 5 + 7 * v + 0.3 * f, 1 + v % 3) for f in range(1, 200)] for v in range(1, 5)}
     sc = extract_scenes(make_table(tracks), WindowConfig(stride_s=2.0), source="ngsim")
     assert scenes_digest(sc) == "8348f5bdecbe779a"
