@@ -377,16 +377,3 @@ def map_units(spec: ExecutorSpec, fn: Callable, units: Iterable, *, on_result: C
         if outputs is not None:
             ex.check_shared(outputs)
         return ex.map(fn, units, on_result=on_result, gpu=gpu)
-
-
-
-
-
-def __getattr__(name: str):
-    # transitional: study/cli.py (outside this change) still imports the option helpers from here;
-    # they live in gen.executor_args, and this goes once that import names it
-    if name in ("add_executor_args", "executor_from_args"):
-        import gen.executor_args
-
-        return getattr(gen.executor_args, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
