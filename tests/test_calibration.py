@@ -142,7 +142,9 @@ def test_validations_and_driver_stages_read_and_write_the_committed_json():
             if "drivers" in entry:
                 seen["drivers"] += 1
                 assert DriverStage.from_dict(entry["drivers"]).to_dict() == entry["drivers"]
-    assert seen == {"validation": 6, "superseded_validation": 6, "drivers": 1}
+    # the shipped round log's six validations, six superseded ones and its driver stage at least
+    # (the experiments' results files add their own)
+    assert seen["validation"] >= 6 and seen["superseded_validation"] >= 6 and seen["drivers"] >= 1, seen
     with pytest.raises(ValueError, match="lacks"):
         Validation.from_dict({"seeds": [0]})
 
