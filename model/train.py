@@ -333,6 +333,33 @@ def _loop(model, opt, cfg: TrainConfig, train_set: Scenes, td: _TrainData, devic
     return _Loop(model, opt, cfg, train_set, td, device, precision, n_batches, ramp_steps, pred_params, dom_params)
 
 
+def _resume(checkpoint: Path, meta: Checkpoint, model, opt) -> Checkpoint | None:
+    """The checkpoint at ``checkpoint`` where one exists, refused unless it is of ``meta``'s model,
+    config and training settings; an unfinished one's last weights and optimiser state are loaded
+    into ``model`` and ``opt``."""
+    if not checkpoint.exists():
+        return None
+    ck = Checkpoint.load(checkpoint)
+    if ck.model != meta.model or ck.config != meta.config or ck.train_config != meta.train_config:
+        raise ValueError(f"{checkpoint}: exists with other model or settings; remove it or choose another path")
+    if not ck.done:
+        model.load_state_dict(ck.last_state)
+        if opt is not None and ck.optimizer:
+            opt.load_state_dict(ck.optimizer)
+    return ck
+
+
+def _keep_best(state: dict, val: float, no_validation: bool, model, best_state: dict) -> dict:
+    """After an epoch scored ``val``: the weights to keep (this epoch's where it is a new best, or
+    where there is no validation data: the latest), with ``state``'s best and patience count updated."""
+    if no_validation or val < state["best_val"] - 1e-6:
+        # (a diverged epoch's nan never compares below the best, so it is never kept)
+        state["best_val"], state["bad_epochs"] = val, 0
+        return {k: v.detach().clone() for k, v in model.state_dict().items()}
+    state["bad_epochs"] += 1
+    return best_state
+
+
 def train(
     model_name: str,
     model_config,
@@ -372,17 +399,10 @@ def train(
     state = {"epoch": 0, "best_val": math.inf, "bad_epochs": 0, "log": [], "done": False}
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr) if model.trainable else None
     best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-    if checkpoint.exists():
-        ck = Checkpoint.load(checkpoint)
-        if ck.model != model_name or ck.config != meta.config or ck.train_config != meta.train_config:
-            raise ValueError(f"{checkpoint}: exists with other model or settings; remove it or choose another path")
+    if (ck := _resume(checkpoint, meta, model, opt)) is not None:
         if ck.done:
             return TrainResult(checkpoint, ck.train_state["epoch"], ck.train_state["best_val"], ck.train_state["log"], 0.0)
-        model.load_state_dict(ck.last_state)
-        best_state = ck.state_dict
-        if opt is not None and ck.optimizer:
-            opt.load_state_dict(ck.optimizer)
-        state = ck.train_state
+        best_state, state = ck.state_dict, ck.train_state
 
     def save(best: dict, done: bool) -> None:
         last, opt_state = (model.state_dict(), opt.state_dict()) if opt is not None else (None, None)
@@ -404,12 +424,7 @@ def train(
         state["log"].append(entry)
         if progress:
             print(f"{model_name} epoch {ep + 1}: " + ", ".join(f"{k}={v:.4g}" for k, v in entry.items() if k != "epoch"), file=sys.stderr)
-        if len(val_set) == 0 or val < state["best_val"] - 1e-6:  # no validation data: keep the latest
-            # (a diverged epoch's nan never compares below the best, so it is never kept)
-            state["best_val"], state["bad_epochs"] = val, 0
-            best_state = {k: v.detach().clone() for k, v in model.state_dict().items()}
-        else:
-            state["bad_epochs"] += 1
+        best_state = _keep_best(state, val, len(val_set) == 0, model, best_state)
         state["epoch"] = ep + 1
         state["done"] = should_stop(cfg, state)
         save(best_state, state["done"])

@@ -152,6 +152,8 @@ def test_validations_and_driver_stages_read_and_write_the_committed_json():
 def _verb_form(command: str) -> str:
     """A flag-form ``calibrate`` command as the verb form writes it (the mode flag to its verb)."""
     argv = command.split(" ")[1:]
+    if argv and argv[0] in ("search", "validate", "drivers", "install"):
+        return command  # already the verb form
     if "--validate" in argv:
         i = argv.index("--validate")
         argv = ["validate", "--best", argv[i + 1]] + argv[:i] + argv[i + 2:]
