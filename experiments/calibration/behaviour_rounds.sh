@@ -52,17 +52,7 @@ for t in sorted(trials, key=lambda t: t["objective"])[:int(n)]:
     print(",".join(f"{k}={v}" for k, v in t["params"].items()))
 PY
 }
-has() {  # has PERIOD SEED: the combined file holds a round of that search seed for the period
-  # (a rerun of a step skips it: the same command is another round once the file holds other fits,
-  # which a round takes as starting candidates)
-  .venv/bin/python - "$ALL" "$@" <<'PY'
-import json, pathlib, sys
-f, period, seed = sys.argv[1:]
-p = pathlib.Path(f)
-entry = json.loads(p.read_text())["periods"].get(period, {}) if p.exists() else {}
-sys.exit(0 if any(r["seed"] == int(seed) for r in entry.get("rounds", [])) else 1)
-PY
-}
+. experiments/calibration/lib.sh  # has PERIOD SEED
 mapfile -t I80_TOP < <(top $OUT/i80-0400-0415.json i80:0400-0415 3)
 has i80:0400-0415 33 || nice $CAL search --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $ALL \
   --periods i80:0400-0415 --search-seeds 0,1 --seed 33 --trials 6 --batch 2 --minutes 5 --workers 2 \

@@ -15,15 +15,7 @@ S=../shared/ngsim
 OUT=experiments/calibration
 CAL=".venv/bin/calibrate"
 ALL=$OUT/behaviour-15min.json
-has() {  # has PERIOD SEED: the results file holds a round of that search seed for the period
-  .venv/bin/python - "$ALL" "$@" <<'PY'
-import json, pathlib, sys
-f, period, seed = sys.argv[1:]
-p = pathlib.Path(f)
-entry = json.loads(p.read_text())["periods"].get(period, {}) if p.exists() else {}
-sys.exit(0 if any(r["seed"] == int(seed) for r in entry.get("rounds", [])) else 1)
-PY
-}
+. experiments/calibration/lib.sh  # has PERIOD SEED
 validated() {  # validated FILE PERIOD [K...]: a period's validated preset, "k=v,..." (the keys given, or all)
   .venv/bin/python - "$@" <<'PY'
 import json, sys

@@ -1,0 +1,12 @@
+# Helpers of the behaviour-round scripts (sourced; $ALL is the script's results file).
+has() {  # has PERIOD SEED: $ALL holds a round of that search seed for the period (a rerun of a
+  # step skips it: the same command is another round once the file holds the site's other fits,
+  # which a round takes as starting candidates)
+  .venv/bin/python - "$ALL" "$@" <<'PY'
+import json, pathlib, sys
+f, period, seed = sys.argv[1:]
+p = pathlib.Path(f)
+entry = json.loads(p.read_text())["periods"].get(period, {}) if p.exists() else {}
+sys.exit(0 if any(r["seed"] == int(seed) for r in entry.get("rounds", [])) else 1)
+PY
+}
