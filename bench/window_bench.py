@@ -34,9 +34,9 @@ def ngsim_only(path: Path) -> None:
     import os
 
     from gen.memory import ENV, set_huge_pages
-    from gen.ngsim_cli import main as gen_ngsim
-    from gen.ngsim_format import RAW_COLUMNS
-    from gen.ngsim_read import read_raw
+    from gen.ngsim.cli import main as gen_ngsim
+    from gen.ngsim.fileformat import RAW_COLUMNS
+    from gen.ngsim.read import read_raw
     from gen.scenes import extract_scenes
 
     base_rss = peak_rss_mb()
@@ -70,7 +70,7 @@ def main(argv=None) -> int:
         ngsim_only(Path(argv[1]))
         return 0
     run = Path(argv[0] if argv else "data/sumo/i80-0500-0515-s0")
-    from gen.ngsim_write import write_raw
+    from gen.ngsim.write import write_raw
     from gen.scenes import extract_scenes
     from gen.table import conform
 

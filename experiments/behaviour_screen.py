@@ -1,5 +1,5 @@
 """Screen SUMO's driver mechanisms for behaviour: each variant's behaviour figures
-(:mod:`gen.behaviour`) and section figures against the real, on the shipped presets.
+(:mod:`gen.traffic.behaviour`) and section figures against the real, on the shipped presets.
 
 An experiment, not product: it runs each (variant, period, seed) once in SUMO, appends one JSON
 line per run to ``--out`` (resumable: a line already there is not run again) and prints the
@@ -50,7 +50,7 @@ def real_behaviour():
 def run_one(variant: str, loc: str, per: str, seed: int, minutes: float) -> dict:
     from gen.calibration.objective import BEHAVIOUR_TARGETS, measure
     from gen.calibration.runs import simulate
-    from gen.macro import CELL_M, field_figures, read_real_fields, table_figures
+    from gen.traffic.macro import CELL_M, field_figures, read_real_fields, table_figures
     from sumo_scenarios.periods import resolve_period, with_params
 
     settings = with_params(resolve_period(loc, per), VARIANTS[variant])
@@ -92,7 +92,7 @@ def main(argv=None) -> int:
 
 
 def report(path: Path) -> None:
-    from gen.behaviour import FIGURES, Behaviour, figure
+    from gen.traffic.behaviour import FIGURES, Behaviour, figure
 
     real = real_behaviour()
     rows = [json.loads(line) for line in path.read_text().splitlines()]

@@ -1,6 +1,6 @@
 """Car-following models against the real road: one run per model (or driver variant) of a period,
 replayed or synthetic, each scored on the spacing-speed relation (per bin; beside it, as a
-diagnosis, the relation read at the real followers' speeds, :func:`gen.spacing.matched_spacing`), the waves, the field correlation
+diagnosis, the relation read at the real followers' speeds, :func:`gen.traffic.spacing.matched_spacing`), the waves, the field correlation
 and the section figures; printed as one Markdown table.
 
     python -m experiments.cf_models --macro DIR --pairs FILE [--location i80] [--period 0400-0415]
@@ -63,11 +63,11 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
 
     from gen.calibration.objective import spacing_error
     from experiments.measures import density_by_speed, response_delay
-    from gen.macro import CELL_M, Fields, field_figures, fields, read_real_fields, table_figures
+    from gen.traffic.macro import CELL_M, Fields, field_figures, fields, read_real_fields, table_figures
     from gen.replay import END_BAND, END_LEAD_S, read_replay
-    from gen.spacing import pairs_curve, table_curve
+    from gen.traffic.spacing import pairs_curve, table_curve
     from gen.sumo_run import record
-    from gen.waves import band_series, field_correlation, field_match, wave_measure
+    from gen.traffic.waves import band_series, field_correlation, field_match, wave_measure
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import FITTED_PARAMS, resolve_period, with_params
     from sumo_scenarios.replay import replay_settings
@@ -120,7 +120,7 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
 
 
 def row(r: dict) -> str:
-    from gen.spacing import matched_cell, matched_spacing
+    from gen.traffic.spacing import matched_cell, matched_spacing
 
     rel = lambda k: f"{100 * (r['macro'][k][0] - r['macro'][k][1]) / r['macro'][k][1]:+.0f}"  # noqa: E731
     ws, wr = r["wave"]

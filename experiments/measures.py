@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from gen.macro import Fields
-from gen.spacing import SPEED_BINS_MPS
-from gen.waves import DETREND_S, detrend, lagged_corr, peak_lag
+from gen.traffic.macro import Fields
+from gen.traffic.spacing import SPEED_BINS_MPS
+from gen.traffic.waves import DETREND_S, detrend, lagged_corr, peak_lag
 
 
 def density_by_speed(f: Fields, bins: tuple[tuple[float, float], ...] = SPEED_BINS_MPS) -> tuple[float, ...]:
     """Median density, veh/km (all lanes), of the cells whose speed lies in each speed bin
-    (m/s, ``lo < v <= hi``; default :data:`gen.spacing.SPEED_BINS_MPS`): the field's density
+    (m/s, ``lo < v <= hi``; default :data:`gen.traffic.spacing.SPEED_BINS_MPS`): the field's density
     against speed, to set beside the car-following spacing at that speed. NaN for an empty bin."""
     v, k = f.speed_mps, f.density_vpm
     ok = np.isfinite(v) & np.isfinite(k)
@@ -27,7 +27,7 @@ def response_delay(inp: np.ndarray, out: np.ndarray, cell_s: float, max_lag_s: f
                    detrend_s: float = DETREND_S) -> float:
     """The lag, s, at which ``out`` follows ``inp`` best: the peak of the Pearson correlation of
     ``inp[t]`` with ``out[t + lag]`` over lags of 0-``max_lag_s``, both series detrended as
-    :func:`gen.waves.wave_measure` detrends them, refined by a parabola; NaN where no lag
+    :func:`gen.traffic.waves.wave_measure` detrends them, refined by a parabola; NaN where no lag
     correlates. A series that leads instead (a negative lag) shows as 0."""
     window = int(round(detrend_s / cell_s))
     n = min(len(inp), len(out))

@@ -15,7 +15,7 @@ wave speed (median; the runs within 30 % of the real), the peak correlation as a
 real (mean; the runs at >= 0.6) and the field correlation (mean ± sd; the runs at >= 0.5); with
 ``--pairs`` (the real I-80 car-following pairs) the rows of the period they come from (I-80
 4:00-4:15) add the median spacing per speed bin against the real (each seed's). A second table
-says where the field correlation is lost (:func:`gen.waves.field_match`): the field correlation
+says where the field correlation is lost (:func:`gen.traffic.waves.field_match`): the field correlation
 with each row's own mean removed, the band correlations over time of the upstream and downstream
 halves, the same with trends slower than a minute removed (the end tenth, the tenth at 70-80 %
 and the upstream half), the mean speed of the upstream and the end tenth, the lag of the end band behind the end

@@ -92,7 +92,7 @@ def seed_list(text: str) -> list[int]:
 def recorded_periods(text: str) -> list[tuple[str, str]]:
     """An argparse type: comma-separated ``location:period`` of the recorded NGSIM periods
     (``i80:0400-0415,us101:0750-0805``), each once."""
-    from gen.macro import REAL_FILES
+    from gen.traffic.macro import REAL_FILES
 
     out = []
     for item in text.split(","):
@@ -108,7 +108,7 @@ def recorded_periods(text: str) -> list[tuple[str, str]]:
 
 def metric_subset(text: str) -> Path:
     """A real NGSIM metric subset file (``--subset``), read once to check it."""
-    from gen.ngsim_read import read_metric_subset
+    from gen.ngsim.read import read_metric_subset
 
     path = Path(text)
     if not path.is_file():

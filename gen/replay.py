@@ -1,6 +1,6 @@
 """The recorded boundaries of a period, read from the real NGSIM 20 ft x 5 s fields.
 
-:func:`read_replay` turns a period's published fields (:func:`gen.macro.read_real_fields`; the
+:func:`read_replay` turns a period's published fields (:func:`gen.traffic.macro.read_real_fields`; the
 folder is the one ``calibrate`` and ``calibration-report`` take as ``--macro``) into the
 :class:`sumo_scenarios.replay.Replay` that ``gen-scenes --replay`` runs:
 
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.macro import macro_files, read_real_fields
-from gen.waves import band_series
+from gen.traffic.macro import macro_files, read_real_fields
+from gen.traffic.waves import band_series
 from sumo_scenarios.replay import Replay
 from sumo_scenarios.sites import get_site
 

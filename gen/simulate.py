@@ -147,7 +147,7 @@ class RunSpec:
                              f"record at most --minutes {math.floor(most):g} per run (use --replications for more)")
 
     def _validate_replay(self) -> None:
-        from gen.macro import macro_files
+        from gen.traffic.macro import macro_files
 
         from sumo_scenarios.replay import CONTROLS
 
@@ -225,7 +225,7 @@ def run_one(spec: RunSpec) -> dict:
     """Simulate, record, window and write one run; returns its meta. A finished run of the same
     key in ``spec.out`` is returned as it is; :class:`NoDataError` where the run records no
     vehicle or no complete window (nothing is written)."""
-    from gen.ngsim_write import write_raw
+    from gen.ngsim.write import write_raw
     from gen.sumo_run import record
     from sumo_scenarios.build import build_scenario
 

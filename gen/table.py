@@ -1,7 +1,7 @@
 """The canonical trajectory table: one row per vehicle and 10 Hz frame, SI units, NGSIM coordinates.
 
 Every source is an adapter onto this table (the SUMO recorder in :mod:`gen.sumo_run`, the NGSIM
-readers in :mod:`gen.ngsim_read`); everything downstream (windowing, reports, studies) sees only it.
+readers in :mod:`gen.ngsim.read`); everything downstream (windowing, reports, studies) sees only it.
 Unit conversion happens inside the adapters, never after.
 
 Coordinates: ``local_y_m`` is the distance along the section from its upstream edge (front of the

@@ -93,7 +93,7 @@ def _check_out_dir(out: Path, flag: str = "--out") -> None:
 def _check_ngsim(files: list[Path]) -> None:
     """Every ``--ngsim`` file present and opening as an NGSIM file (decompressed, its format told
     from its first line), before any simulation or training."""
-    from gen.ngsim_read import NgsimFormatError, detect_format
+    from gen.ngsim.read import NgsimFormatError, detect_format
 
     for f in files:
         if not f.exists():

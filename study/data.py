@@ -1,5 +1,5 @@
 """The study's data: its source and target domains loaded (simulated runs of ``gen-scenes``, or the
-user's NGSIM files through :func:`gen.ngsim_run.read_run`), split leak-free (:mod:`study.splits`),
+user's NGSIM files through :func:`gen.ngsim.run.read_run`), split leak-free (:mod:`study.splits`),
 capped by the preset, the augmentation runs, the leak check, and the content digests that key the
 cells (:mod:`study.cells`). Simulated runs and real-data windows are cached under names keyed by
 their settings and inputs (:func:`sumo_scenarios.keys.content_key`).
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gen.ngsim_run import NgsimRequest, NoPeriodRowsError, read_run
+from gen.ngsim.run import NgsimRequest, NoPeriodRowsError, read_run
 from gen.scenes import Scenes, WindowConfig, load_scenes
 from study.catalogue import (AUGMENT_SEED, PRESETS, PROTOCOL_VERSION, SIM_SEEDS, SIMULATED, STUDIES, TEST_FRACTION, Domain,
                              Preset, StudyConfig)

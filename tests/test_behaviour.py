@@ -1,4 +1,4 @@
-"""The behaviour figures (gen.behaviour) on hand-made tables with known answers, the real files'
+"""The behaviour figures (gen.traffic.behaviour) on hand-made tables with known answers, the real files'
 figures, and the behaviour settings reaching the vTypes SUMO runs."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gen.behaviour import Behaviour, behaviour, comparison_rows
+from gen.traffic.behaviour import Behaviour, behaviour, comparison_rows
 from gen.table import conform
 from tests.factories import need_shared, tiny_settings
 
@@ -164,9 +164,9 @@ def test_record_round_trip_and_rows():
 def test_real_files_give_the_published_figures():
     """The real I-80 pairs (smoothed) and US-101 7:50 subset (smoothed over 1 s): the figures the
     behaviour issue measured."""
-    from gen.ngsim_pairs import pairs_table
-    from gen.ngsim_read import read_metric_subset
-    from gen.smooth import smooth_positions
+    from gen.ngsim.pairs import pairs_table
+    from gen.ngsim.read import read_metric_subset
+    from gen.ngsim.smooth import smooth_positions
 
     pairs = pairs_table(pd.read_parquet(need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")))
     b = behaviour(pairs, lanes=(1, 2, 3))

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gen.macro import Fields, edie, fields, profile_kmh, speed_percentiles
+from gen.traffic.macro import Fields, edie, fields, profile_kmh, speed_percentiles
 from gen.calibration.install import ROUNDS_FILE
 from gen.calibration.records import DriverStage, Round, Trial, fitted_params, preset_params
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
@@ -273,7 +273,7 @@ def test_the_report_gives_the_seeds_median_wave_speed_and_each_seed():
     """A seed whose peak lies at or near lag 0 (no speed, or hundreds of km/h) does not set the
     seeds' wave speed: the median over the seeds with one is shown, and every seed beside it."""
     from gen.calibration.report import seeds_wave_cell
-    from gen.waves import Wave
+    from gen.traffic.waves import Wave
 
     ws = [Wave(-17.0, 0.2, 60.0, 280.0), Wave(-612.0, 0.3, 1.7, 280.0), Wave(-19.0, 0.1, 53.0, 280.0)]
     assert seeds_wave_cell(ws) == "-19.0 km/h, 0.20 (seeds: -17.0 / -612.0 / -19.0 km/h; 0.20 / 0.30 / 0.10)"
@@ -378,7 +378,7 @@ def test_calibrate_refuses_bad_arguments(tmp_path, capsys):
 def test_lane_shares():
     macro = need_shared("ngsim", "macro")
     from gen.calibration.objective import aux_error
-    from gen.macro import lane_shares
+    from gen.traffic.macro import lane_shares
 
     # vehicle time: lane 1 40 rows, lane 3 20, lane 6 20, lanes 7 and 8 10 each (lane 6-8 together)
     lanes = {1: (1, 40), 2: (3, 20), 3: (6, 20), 4: (7, 10), 5: (8, 10)}
@@ -407,7 +407,7 @@ def test_validation_within_picks_the_best_candidate_holding_the_section_figures_
     import gen.calibration.cli as cal
     import gen.calibration.runs
     from gen.calibration.records import preset_params
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     # candidate main_vph=1 scores best but runs 30 % fast on seed 4; main_vph=2 holds within 10 %
     speed = {(1, 3): 1.05, (1, 4): 1.30, (2, 3): 0.95, (2, 4): 1.10, (3, 3): 1.40, (3, 4): 1.40,
@@ -461,7 +461,7 @@ def test_validation_takes_a_search_run_only_from_the_current_network(tmp_path, m
     long on the current network; a round of an older network's runs are made again."""
     import gen.calibration.cli as cal
     import gen.calibration.runs
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
     from sumo_scenarios.build import NETWORK_VERSION
 
     calls = []
@@ -666,7 +666,7 @@ def test_search_records_its_box_and_starts(tmp_path, monkeypatch):
         return Trial(params=params, seed=seed, objective=obj, sim=fig, real=fig, teleports=0, collisions=0, wall_s=0.0)
 
     monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     for name in macro_files("us101", "0805-0820") + macro_files("i80", "0400-0415"):
         tiny_field(tmp_path / name)  # the fields are looked for up front; the fake score reads none
@@ -708,7 +708,7 @@ def test_one_fixed_driver_leaves_the_other_drawn(tmp_path, monkeypatch):
                      wall_s=0.0)
 
     monkeypatch.setattr(gen.calibration.runs, "score", fake_score)
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     for name in macro_files("i80", "0400-0415"):
         tiny_field(tmp_path / name)
@@ -725,7 +725,7 @@ def test_one_fixed_driver_leaves_the_other_drawn(tmp_path, monkeypatch):
 
 def test_spacing_curve_selects_car_following_as_the_real_pairs():
     from gen.calibration.objective import spacing_error
-    from gen.spacing import SpacingCurve, following_rows, spacing_curve, table_curve
+    from gen.traffic.spacing import SpacingCurve, following_rows, spacing_curve, table_curve
     from gen.table import derive_leaders
     from tests.factories import straight
 
@@ -752,7 +752,7 @@ def test_spacing_curve_selects_car_following_as_the_real_pairs():
 
 
 def test_matched_spacing_reads_the_relation_at_the_real_speeds():
-    from gen.spacing import FINE_BINS_MPS, SpacingCurve, matched_cell, matched_spacing, spacing_curve
+    from gen.traffic.spacing import FINE_BINS_MPS, SpacingCurve, matched_cell, matched_spacing, spacing_curve
 
     rng = np.random.default_rng(0)
     rel = lambda v: 3 + 1.8 * v  # noqa: E731  (the real relation)
@@ -794,7 +794,7 @@ def test_matched_spacing_reads_the_relation_at_the_real_speeds():
 
 
 def test_real_spacing_curve():
-    from gen.spacing import pairs_curve
+    from gen.traffic.spacing import pairs_curve
     import pandas as pd
 
     pairs = pd.read_parquet(need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet"))
@@ -833,7 +833,7 @@ def test_optuna_round_is_reproducible_and_resumes(tmp_path, monkeypatch, capsys)
     import gen.calibration.cli as cal
     import gen.calibration.runs
     from gen.calibration.optuna_round import journal_path
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     for name in macro_files("i80", "0500-0515"):
         tiny_field(tmp_path / name)  # looked for up front; the tiny score reads none
@@ -905,7 +905,7 @@ def test_a_spacing_round_scores_the_spacing_speed_relation_and_draws_the_idm_exp
     import gen.calibration.cli as cal
     import gen.calibration.runs
     from gen.calibration.search import SPACING_SEARCH
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
     asked = []
@@ -944,7 +944,7 @@ def test_the_driver_stage_on_optuna_starts_from_the_fit_keeps_its_demand_and_res
     import gen.calibration.runs
     from gen.calibration.optuna_round import journal_path
     from gen.calibration.search import DRIVER_SEARCH
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
     calls = []
@@ -1004,7 +1004,7 @@ def test_the_driver_stage_on_optuna_starts_from_the_fit_keeps_its_demand_and_res
 
 def test_block_speeds_follow_a_queue_through_the_quarter_hour():
     """``block_speed_kmh``: the mean cell speed of a band of rows per time block, hand-made field."""
-    from gen.macro import block_speed_kmh
+    from gen.traffic.macro import block_speed_kmh
 
     v = np.full((10, 12), 20.0)  # 10 space rows, 12 columns of 5 s
     v[:5, :6] = 10.0  # the upstream half slow in the first 30 s
@@ -1033,7 +1033,7 @@ def test_a_blocks_round_scores_the_time_course_and_its_validation_too(tmp_path, 
     flag is refused (a validation scores as the rounds did)."""
     import gen.calibration.cli as cal
     import gen.calibration.runs
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     asked = []
     monkeypatch.setattr(gen.calibration.runs, "score", recording_score(asked, lambda params: params["main_vph"] / 1e4))
@@ -1072,7 +1072,7 @@ def test_a_behaviour_round_scores_behaviour_where_real_trajectories_exist(tmp_pa
     import gen.calibration.cli as cal
     import gen.calibration.runs
     from gen.calibration.search import BEHAVIOUR_SEARCH
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
 
     subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
     asked = []
@@ -1109,7 +1109,7 @@ def test_a_behaviour_round_scores_behaviour_where_real_trajectories_exist(tmp_pa
 
 
 def test_behaviour_error_and_the_real_targets():
-    from gen.behaviour import figure
+    from gen.traffic.behaviour import figure
     from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_error, real_behaviour
 
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")

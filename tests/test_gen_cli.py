@@ -68,7 +68,7 @@ def test_every_command_option_comes_from_its_config():
     from gen.args import field_docs
     from gen.calibration import report_cli, settings
     from gen.cli import ScenesConfig, build_parser as scenes_parser
-    from gen.ngsim_cli import NgsimOptions, build_parser as ngsim_parser
+    from gen.ngsim.cli import NgsimOptions, build_parser as ngsim_parser
 
     parsers = [(scenes_parser(), ScenesConfig, True), (ngsim_parser(), NgsimOptions, False),
                (report_cli.build_parser(), report_cli.ReportConfig, False)]

@@ -40,11 +40,11 @@ def test_file_and_scenes_keys(tmp_path):
 
 
 def test_calibration_scored_with_key(tmp_path, monkeypatch):
-    import gen.macro
+    import gen.traffic.macro
     from gen.calibration import stages
 
     a, b = _files(tmp_path)
-    monkeypatch.setattr(gen.macro, "macro_files", lambda loc, per: ["a.csv", "b.csv"])
+    monkeypatch.setattr(gen.traffic.macro, "macro_files", lambda loc, per: ["a.csv", "b.csv"])
     got = stages._scored_with("i80", "0400-0415", ["macro", "pairs"], tmp_path, str(b), str(a))
     assert got == {"terms": ["macro", "pairs"], "macro_sha256": "a6ed98f6561aa200", "pairs_sha256": "340becaac8310fac",
                    "behaviour_sha256": "47f8181510d2f69f"}

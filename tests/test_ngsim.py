@@ -7,11 +7,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gen.ngsim_cli import main as ngsim_main
-from gen.ngsim_format import EXPORT_EXTRA, RAW_COLUMNS
-from gen.ngsim_read import NgsimFormatError, lanes_from_local_x, read_export, read_metric_subset, read_ngsim, read_raw
-from gen.ngsim_write import write_raw
-from gen.smooth import smooth_positions
+from gen.ngsim.cli import main as ngsim_main
+from gen.ngsim.fileformat import EXPORT_EXTRA, RAW_COLUMNS
+from gen.ngsim.read import NgsimFormatError, lanes_from_local_x, read_export, read_metric_subset, read_ngsim, read_raw
+from gen.ngsim.write import write_raw
+from gen.ngsim.smooth import smooth_positions
 from gen.table import conform
 from tests.factories import make_table, need_shared
 

@@ -48,7 +48,7 @@ def test_time_blocks_leak_nothing_where_the_old_rule_leaks():
 
 
 def test_real_subset_splits_do_not_leak():
-    from gen.ngsim_read import read_ngsim
+    from gen.ngsim.read import read_ngsim
 
     table, _ = read_ngsim([need_shared("ngsim", "us101_subset_metric.csv.gz")], "us101")
     table = table[table["period"].astype(str) == "0750-0805"]

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 import torch
 
-from gen.ngsim_write import write_raw
+from gen.ngsim.write import write_raw
 from gen.table import conform
 from study.cli import main
 from tests.factories import make_table, need_shared

@@ -3,8 +3,8 @@
 import numpy as np
 import pandas as pd
 
-from gen.ngsim_read import read_raw
-from gen.ngsim_write import write_raw
+from gen.ngsim.read import read_raw
+from gen.ngsim.write import write_raw
 from gen.sumo_run import record
 from gen.table import COLUMNS
 from sumo_scenarios.build import build_scenario

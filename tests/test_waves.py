@@ -1,11 +1,11 @@
-"""The wave measure (gen.waves) on hand-made fields with a known wave speed, on noise, and on the
+"""The wave measure (gen.traffic.waves) on hand-made fields with a known wave speed, on noise, and on the
 real NGSIM fields (the figures the real road gives); the cell-by-cell field correlation."""
 
 import numpy as np
 import pytest
 
-from gen.macro import CELL_M, CELL_S
-from gen.waves import band_rows, band_series, detrend, field_correlation, field_match, wave_measure
+from gen.traffic.macro import CELL_M, CELL_S
+from gen.traffic.waves import band_rows, band_series, detrend, field_correlation, field_match, wave_measure
 from tests.factories import need_shared
 
 
@@ -88,7 +88,7 @@ def test_field_match_tells_the_mean_profile_from_the_waves():
 def test_real_waves_cross_the_section_upstream():
     """The six real periods: waves at -18 to -23 km/h, peak correlation 0.26-0.61."""
     macro = need_shared("ngsim", "macro")
-    from gen.macro import REAL_FILES, read_real_fields
+    from gen.traffic.macro import REAL_FILES, read_real_fields
 
     got = {}
     for loc, per in REAL_FILES:

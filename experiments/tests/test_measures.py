@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from experiments.measures import density_by_speed, response_delay
-from gen.macro import Fields, fields
+from gen.traffic.macro import Fields, fields
 from tests.factories import make_table
 
 

@@ -1,5 +1,5 @@
 """experiments/replay_controls.py end to end on one short replay of a real period: its run line, the
-goals summary and the table that says where the field correlation is lost (gen.waves.field_match,
+goals summary and the table that says where the field correlation is lost (gen.traffic.waves.field_match,
 experiments.measures), and its argument checks."""
 
 import pytest

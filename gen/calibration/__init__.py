@@ -1,6 +1,6 @@
 """Calibration: fitting each recorded period's traffic settings to the real macroscopic fields.
 
-A wing of ``gen`` beside the simulation: it reads the real NGSIM fields (:mod:`gen.macro`), runs
+A wing of ``gen`` beside the simulation: it reads the real NGSIM fields (:mod:`gen.traffic.macro`), runs
 SUMO through :mod:`gen.sumo_run`, and its one product is the presets file that
 :mod:`sumo_scenarios.periods` reads (:data:`sumo_scenarios.periods.PRESETS_FILE`, the fitted
 parameters of each period and nothing else). One job per module:

@@ -2,7 +2,7 @@
 against the real, for every period with real trajectories.
 
 For each period of :data:`gen.calibration.objective.BEHAVIOUR_TARGETS` whose real file is given
-(the I-80 pairs, the US-101 subset), the behaviour figures (:mod:`gen.behaviour`) of the
+(the I-80 pairs, the US-101 subset), the behaviour figures (:mod:`gen.traffic.behaviour`) of the
 simulated runs (mean of the seeds, [min-max] over them) beside the real, on the target's lanes,
 with the ratio; and one PNG per period of the constant-velocity RMSE against horizon, both axes.
 Both sides are selected and smoothed as the period's target says
@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.behaviour import FIGURES, HORIZONS_S, figure
+from gen.traffic.behaviour import FIGURES, HORIZONS_S, figure
 from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measure, real_behaviour
 
 

@@ -112,7 +112,7 @@ def key_values(text: str, flag: str) -> dict:
 
 def _check_paths(a) -> None:
     """``--out``, ``--macro`` and ``--pairs`` usable, before any run."""
-    from gen.macro import read_pairs
+    from gen.traffic.macro import read_pairs
 
     if a.out is None:
         raise UsageError("--out FILE is required: the results file to write (e.g. runs/calibration/calibrated.json); "
@@ -135,7 +135,7 @@ def _check_paths(a) -> None:
 
 
 def _check_macro(macro: Path, periods) -> None:
-    from gen.macro import check_fields
+    from gen.traffic.macro import check_fields
 
     check_fields(macro, periods)  # every field present and readable, before a journal or run
 
@@ -213,7 +213,7 @@ def _validate(c: settings.ValidateConfig, result: dict, executor, command: str, 
 
 def _search(c: settings.SearchConfig, result: dict, executor, command: str, name: str):
     """A search round per period, checked; returns the call that runs it."""
-    from gen.macro import REAL_FILES
+    from gen.traffic.macro import REAL_FILES
 
     todo = list(REAL_FILES) if c.periods is None else c.periods
     fixed = key_values(c.fix, "--fix")

@@ -2,7 +2,7 @@
 
 Every term is a relative error, so the terms add without units. Objectives are compared only
 within one scoring (:func:`scoring`: network version, terms, seeds and minutes).
-:func:`spacing_error` scores the spacing-speed relation (:mod:`gen.spacing`) against the real
+:func:`spacing_error` scores the spacing-speed relation (:mod:`gen.traffic.spacing`) against the real
 car-following pairs; a round adds it with ``--spacing`` (the term ``spacing`` of its scoring).
 """
 
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gen.macro import AUX_LANES
+from gen.traffic.macro import AUX_LANES
 from sumo_scenarios.build import NETWORK_VERSION
 
 
@@ -51,7 +51,7 @@ def spacing_error(sim, real) -> float:
 
 def block_error(sim_blocks, real_blocks) -> float:
     """Half the relative RMS error of the upstream half's mean speed per 3-minute block
-    (:func:`gen.macro.block_speed_kmh`) against the real, over the blocks both sample: how the
+    (:func:`gen.traffic.macro.block_speed_kmh`) against the real, over the blocks both sample: how the
     section moves through the quarter-hour, which the means and the along-section profile do not
     see (a queue that reaches upstream only late). No block sampled on both sides counts 0.5."""
     a, b = np.asarray(sim_blocks, np.float64), np.asarray(real_blocks, np.float64)
@@ -75,15 +75,15 @@ class BehaviourTarget:
     lanes: tuple[int, ...]
     """The lanes measured on both sides."""
     figures: tuple[str, ...]
-    """The :data:`gen.behaviour.FIGURES` scored."""
+    """The :data:`gen.traffic.behaviour.FIGURES` scored."""
     real_periods: tuple[str, ...]
     """The real file's periods measured (pooled where one period holds too few vehicles)."""
     following: bool = False
-    """Measure only car following as the pairs hold it (:func:`gen.spacing.following_rows`: one
+    """Measure only car following as the pairs hold it (:func:`gen.traffic.spacing.following_rows`: one
     leader in one lane for at least 30 s, time headway below 5 s), on both sides."""
     smooth_s: float | None = None
     """Positions smoothed over this window on both sides before measuring
-    (:func:`gen.smooth.smooth_positions`: the subset's tracking noise is not behaviour), s."""
+    (:func:`gen.ngsim.smooth.smooth_positions`: the subset's tracking noise is not behaviour), s."""
 
 
 SUBSET_SMOOTH_S = 1.0
@@ -116,29 +116,29 @@ def measured_rows(table, target: BehaviourTarget):
     from gen.table import conform
 
     if target.following:
-        from gen.spacing import following_rows
+        from gen.traffic.spacing import following_rows
 
         table = conform(table.loc[following_rows(table, lanes=target.lanes).index])
     if target.smooth_s is not None:
-        from gen.smooth import smooth_positions
+        from gen.ngsim.smooth import smooth_positions
 
         table, _ = smooth_positions(table, target.smooth_s)
     return table
 
 
 def measure(table, target: BehaviourTarget):
-    """The :class:`gen.behaviour.Behaviour` of ``table`` as ``target`` measures it."""
-    from gen.behaviour import behaviour
+    """The :class:`gen.traffic.behaviour.Behaviour` of ``table`` as ``target`` measures it."""
+    from gen.traffic.behaviour import behaviour
 
     return behaviour(measured_rows(table, target), lanes=target.lanes)
 
 
 def behaviour_error(sim, real, figures, lost_share: float = 0.0) -> float:
-    """Mean relative error of the behaviour ``figures`` (:func:`gen.behaviour.figure`) of ``sim``
-    against ``real`` (both :class:`gen.behaviour.Behaviour`), a figure the run did not sample
+    """Mean relative error of the behaviour ``figures`` (:func:`gen.traffic.behaviour.figure`) of ``sim``
+    against ``real`` (both :class:`gen.traffic.behaviour.Behaviour`), a figure the run did not sample
     counting as an error of 1; plus ``lost_share``, the share of the run's vehicles that
     teleported or collided (left out of the figures: a run may not shed its hardest drivers)."""
-    from gen.behaviour import figure
+    from gen.traffic.behaviour import figure
 
     errs = []
     for name in figures:
@@ -152,7 +152,7 @@ class RealBehaviour:
     """A period's real behaviour and the target it was measured for."""
 
     behaviour: object
-    """The real :class:`gen.behaviour.Behaviour`."""
+    """The real :class:`gen.traffic.behaviour.Behaviour`."""
     target: BehaviourTarget
 
 
@@ -166,11 +166,11 @@ def real_behaviour(path: str, location: str, period: str) -> RealBehaviour:
     if target is None:
         raise ValueError(f"{location} {period}: no real trajectories to score behaviour against")
     if target.material == "pairs":
-        from gen.ngsim_pairs import pairs_table
+        from gen.ngsim.pairs import pairs_table
 
         table = pairs_table(pd.read_parquet(path), location, period)
     else:
-        from gen.ngsim_read import read_metric_subset
+        from gen.ngsim.read import read_metric_subset
 
         sub, _ = read_metric_subset(path, location)  # every period, told apart by the file
         table = sub[sub["period"].isin(target.real_periods).to_numpy()]

@@ -59,9 +59,9 @@ class Trial:
     objective: float
     """The score, lower is better (:mod:`gen.calibration.objective`; the mean over ``runs``)."""
     sim: dict
-    """Simulated section figures (:func:`gen.macro.table_figures`; km/h, veh/h, veh/km)."""
+    """Simulated section figures (:func:`gen.traffic.macro.table_figures`; km/h, veh/h, veh/km)."""
     real: dict
-    """Real section figures (:func:`gen.macro.field_figures`)."""
+    """Real section figures (:func:`gen.traffic.macro.field_figures`)."""
     teleports: int
     """SUMO teleports (summed over ``runs``)."""
     collisions: int
@@ -77,19 +77,19 @@ class Trial:
     macro_objective: float | None = None
     """Where headways were scored: the objective without :func:`~gen.calibration.objective.headway_error`."""
     sim_headways: dict | None = None
-    """Where headways were scored: simulated :func:`gen.macro.table_headways`."""
+    """Where headways were scored: simulated :func:`gen.traffic.macro.table_headways`."""
     real_headways: dict | None = None
-    """Where headways were scored: the real pairs' :func:`gen.macro.pairs_headways`."""
+    """Where headways were scored: the real pairs' :func:`gen.traffic.macro.pairs_headways`."""
     spacing: dict | None = None
     """Where the spacing-speed relation was scored (``--spacing``): ``{"error", "sim", "real"}``,
-    :func:`~gen.calibration.objective.spacing_error` and both :class:`gen.spacing.SpacingCurve` dicts."""
+    :func:`~gen.calibration.objective.spacing_error` and both :class:`gen.traffic.spacing.SpacingCurve` dicts."""
     blocks: dict | None = None
     """Where the time course was scored (``--blocks``): ``{"error", "sim", "real"}``,
     :func:`~gen.calibration.objective.block_error` and both block speed lists (km/h)."""
     behaviour: dict | None = None
     """Where the behaviour was scored (``--behaviour``): ``{"error", "figures", "sim", "real"}``,
     :func:`~gen.calibration.objective.behaviour_error`, the figures it scored and both
-    :class:`gen.behaviour.Behaviour` dicts."""
+    :class:`gen.traffic.behaviour.Behaviour` dicts."""
     aux_share: dict | None = None
     """US-101: share of time in the auxiliary and ramp lanes, ``{"sim", "real"}``."""
     lane_shares: dict | None = None

@@ -5,8 +5,8 @@ with ``gen-scenes`` (:func:`run_periods`, or read where a run of the same settin
 :func:`render` writes the side-by-side space-time speed diagrams and speed profiles as PNG and
 returns the Markdown table of simulated beside real section figures (Edie's space-mean speed,
 flow and density; the 10/50/90th percentiles of 20 ft x 5 s cell speeds), the waves of each
-period (:mod:`gen.waves`: wave speed and peak correlation), the I-80 time-headway and spacing
-distributions and the spacing-speed relation (:mod:`gen.spacing`) against the real
+period (:mod:`gen.traffic.waves`: wave speed and peak correlation), the I-80 time-headway and spacing
+distributions and the spacing-speed relation (:mod:`gen.traffic.spacing`) against the real
 car-following pairs, and the US-101 share of time spent in each lane. With replay runs
 (``gen-scenes --replay``) it adds, per period, their waves and the cell-by-cell correlation of
 their speed field with the real one, and their space-time diagrams beside the real ones.
@@ -21,10 +21,10 @@ import numpy as np
 import pandas as pd
 
 from gen.args import quiet_worker
-from gen.macro import (BLOCK_S, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, pairs_headways, profile_kmh,
+from gen.traffic.macro import (BLOCK_S, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, pairs_headways, profile_kmh,
                        read_real_fields, table_figures, table_headways)
-from gen.spacing import curve_rows, pairs_curve, table_curve
-from gen.waves import field_match, wave_measure
+from gen.traffic.spacing import curve_rows, pairs_curve, table_curve
+from gen.traffic.waves import field_match, wave_measure
 
 
 def period_run(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None,
@@ -124,10 +124,10 @@ def plot_period(location, period, sim_f, real_f, out: Path, stem: str | None = N
 
 def plot_spacing(sim, real, out: Path) -> None:
     """``i80-0400-0415-spacing.png``: median spacing per speed bin with its 10-90th percentile
-    band, simulated against real (:class:`gen.spacing.SpacingCurve` s), and the medians of the
-    0.5 m/s fine bins holding at least :data:`gen.spacing.MATCHED_MIN_SAMPLES` samples (dotted),
-    the relation :func:`gen.spacing.matched_spacing` reads."""
-    from gen.spacing import FINE_BINS_MPS, MATCHED_MIN_SAMPLES
+    band, simulated against real (:class:`gen.traffic.spacing.SpacingCurve` s), and the medians of the
+    0.5 m/s fine bins holding at least :data:`gen.traffic.spacing.MATCHED_MIN_SAMPLES` samples (dotted),
+    the relation :func:`gen.traffic.spacing.matched_spacing` reads."""
+    from gen.traffic.spacing import FINE_BINS_MPS, MATCHED_MIN_SAMPLES
 
     import matplotlib
 
@@ -155,12 +155,12 @@ def plot_spacing(sim, real, out: Path) -> None:
 
 
 def wave_cell(w) -> str:
-    """A :class:`gen.waves.Wave` as ``speed km/h, peak correlation``."""
+    """A :class:`gen.traffic.waves.Wave` as ``speed km/h, peak correlation``."""
     return f"{w.speed_kmh:.1f} km/h, {w.peak_corr:.2f}"
 
 
 def seeds_wave_cell(ws: list) -> str:
-    """Several seeds' :class:`gen.waves.Wave` s: the median wave speed over the seeds whose peak
+    """Several seeds' :class:`gen.traffic.waves.Wave` s: the median wave speed over the seeds whose peak
     lies off lag 0 (a peak at lag 0 has no speed; one near it, a speed of hundreds of km/h, which a
     mean would carry), the mean peak correlation, then each seed's two figures."""
     if len(ws) == 1:
@@ -181,7 +181,7 @@ def block_row(name: str, sim, real) -> str:
 
 
 def headway_rows(a: dict, b: dict) -> list[str]:
-    """Markdown rows of simulated (``a``) against real (``b``) :func:`gen.macro.headway_figures`."""
+    """Markdown rows of simulated (``a``) against real (``b``) :func:`gen.traffic.macro.headway_figures`."""
     rows = ["", "| I-80 0400-0415, lanes 1-3 | p10 | p50 | p90 |", "|---|---|---|---|"]
     for name, key in (("time headway (s)", "th"), ("spacing (m)", "sp")):
         rows.append(f"| {name}: SUMO / real | " + " | ".join(f"{a[f'{key}_p{q}']:.2f} / {b[f'{key}_p{q}']:.2f}"

@@ -8,8 +8,8 @@ settings), prints a Markdown table of simulated beside real section figures (Edi
 speed, flow and density; the 10/50/90th percentiles of 20 ft x 5 s cell speeds), the I-80
 time-headway and spacing distributions against the real car-following pairs (``--pairs``), and the
 US-101 share of time spent in each lane (auxiliary and ramp lanes together) against the real
-per-lane densities, each period's waves (wave speed and peak correlation, :mod:`gen.waves`) and
-the I-80 spacing-speed relation (:mod:`gen.spacing`), and with ``--pairs``/``--subset`` the
+per-lane densities, each period's waves (wave speed and peak correlation, :mod:`gen.traffic.waves`) and
+the I-80 spacing-speed relation (:mod:`gen.traffic.spacing`), and with ``--pairs``/``--subset`` the
 behaviour figures against the real trajectories (:mod:`gen.calibration.behaviour_report`); writes side-by-side space-time speed diagrams,
 along-section speed profiles and the spacing-speed curves as PNG (:mod:`gen.calibration.report`).
 With ``--replay`` each period is also replayed (``gen-scenes --replay``, the recorded boundaries
@@ -30,7 +30,7 @@ from gen.args import (MAX_SIM_S, Opt, Parser, UsageError, add_config_args, confi
                       metric_subset, real, recorded_periods, seed_list)
 from gen.calibration.behaviour_report import behaviour_section
 from gen.calibration.report import period_run, render, run_periods, write_text
-from gen.macro import REAL_FILES, check_fields, read_pairs
+from gen.traffic.macro import REAL_FILES, check_fields, read_pairs
 from gen.memory import configure_memory
 from gen.output import check_writable, owned_outputs
 from sumo_scenarios.replay import CONTROLS

@@ -19,7 +19,7 @@ import numpy as np
 from gen.calibration.objective import (aux_error, behaviour_error, block_error, headway_error, measure, objective,
                                        real_behaviour, spacing_error)
 from gen.calibration.records import Round, Trial
-from gen.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
+from gen.traffic.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
                        read_real_fields, table_figures)
 from sumo_scenarios.periods import with_params
 
@@ -101,14 +101,14 @@ def score(job: ScoreJob) -> Trial:
         out.lane_shares = {"sim": sim_l.tolist(), "real": real_l.tolist()}
         out.objective = obj = obj + aux_error(sim_l[-1], real_l[-1])
     if terms.pairs is not None:
-        from gen.macro import table_headways
+        from gen.traffic.macro import table_headways
 
         hr, rc = _real_pairs(terms.pairs)
         hs = table_headways(table)
         out.macro_objective, out.objective = obj, obj + headway_error(hs, hr)
         out.sim_headways, out.real_headways = hs, hr
         if terms.spacing:
-            from gen.spacing import table_curve
+            from gen.traffic.spacing import table_curve
 
             sc = table_curve(table)
             err = spacing_error(sc, rc)
@@ -128,12 +128,12 @@ def score(job: ScoreJob) -> Trial:
 
 @functools.lru_cache(maxsize=2)
 def _real_pairs(pairs: str) -> tuple:
-    """(:func:`gen.macro.pairs_headways`, :func:`gen.spacing.pairs_curve`) of the pairs file,
+    """(:func:`gen.traffic.macro.pairs_headways`, :func:`gen.traffic.spacing.pairs_curve`) of the pairs file,
     read once per worker process."""
     import pandas as pd
 
-    from gen.macro import pairs_headways
-    from gen.spacing import pairs_curve
+    from gen.traffic.macro import pairs_headways
+    from gen.traffic.spacing import pairs_curve
 
     df = pd.read_parquet(pairs)
     return pairs_headways(df), pairs_curve(df)

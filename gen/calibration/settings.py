@@ -96,7 +96,7 @@ class SearchConfig(StageConfig):
     minutes against the real (block_error; scoring term blocks)."""
     behaviour: bool = False
     """Score the behaviour figures (constant-velocity error, speed changes, lane changes:
-    gen.behaviour) against the real trajectories of the periods that have them (I-80 4:00-4:15:
+    gen.traffic.behaviour) against the real trajectories of the periods that have them (I-80 4:00-4:15:
     --pairs; US-101: --subset) and draw the drivers' behaviour (driver-state awareness, lane-change
     eagerness, assertiveness, impatience, lateral imperfection); scoring term behaviour."""
     subset: Path | None = None

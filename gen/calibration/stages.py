@@ -30,7 +30,7 @@ from gen.args import UsageError
 from gen.calibration.search import DRIVER_SEARCH, LANE_CHANGE_SEARCH, SEARCH, candidates, driver_candidates, search_box
 from gen.calibration.settings import comparable
 from gen.executor import Executor, ExecutorSpec
-from gen.macro import AUX_LANES
+from gen.traffic.macro import AUX_LANES
 from sumo_scenarios.build import NETWORK_VERSION
 
 
@@ -233,7 +233,7 @@ def _scored_with(location: str, period: str, terms: list[str], macro: Path, pair
     """What a period's validation runs are scored against: the objective's terms and the contents
     of its real fields files and of the pairs file (their digests), so that runs scored against
     other files are not reused."""
-    from gen.macro import macro_files
+    from gen.traffic.macro import macro_files
     from sumo_scenarios.keys import files_key
 
     def digest(files: list[Path]) -> str:

@@ -1,6 +1,6 @@
 """The raw NGSIM writer: the canonical table as NGSIM's 18-column text file (feet), so a simulated
 run can be read by tools made for the real files (``gen-scenes --ngsim-txt``) and read back by
-:func:`gen.ngsim_read.read_raw`."""
+:func:`gen.ngsim.read.read_raw`."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.ngsim_format import NO_HEADWAY, RECORDING_DAY_MS, period_start_ms
+from gen.ngsim.fileformat import NO_HEADWAY, RECORDING_DAY_MS, period_start_ms
 from gen.output import atomic_path
 from gen.table import FT_M
 

@@ -23,7 +23,7 @@ lane, and what explains it:
 The figures are computed on the rows of the lanes asked for (``lanes``; windows by the current
 frame's lane), unflagged rows only. Tracking noise in raw NGSIM inflates the constant-velocity
 error, the speed changes and above all the acceleration and jerk: compare real positions
-smoothed as :func:`gen.smooth.smooth_positions` does (the report says which).
+smoothed as :func:`gen.ngsim.smooth.smooth_positions` does (the report says which).
 """
 
 from __future__ import annotations

@@ -2,8 +2,8 @@
 ``gen-ngsim``) into a run directory with the same files and meta as a simulated run.
 
 :func:`read_run` is the one path from NGSIM files to scenes: ``gen-ngsim``
-(:mod:`gen.ngsim_cli`, through :func:`write_run_dir`) and the studies' real domains
-(:mod:`study.data`) both call it. It reads the files (:func:`gen.ngsim_read.read_ngsim`), keeps
+(:mod:`gen.ngsim.cli`, through :func:`write_run_dir`) and the studies' real domains
+(:mod:`study.data`) both call it. It reads the files (:func:`gen.ngsim.read.read_ngsim`), keeps
 one location and, where asked, one period (a name or an alias), smooths positions where asked and
 cuts the scenes.
 """
@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from gen.ngsim_read import NgsimFormatError, ReadSummary, read_ngsim
+from gen.ngsim.read import NgsimFormatError, ReadSummary, read_ngsim
 from gen.output import NoDataError, check_replaceable, check_writable, staged_dir, versions, write_run
 from gen.scenes import Scenes, WindowConfig, extract_scenes
-from gen.smooth import smooth_positions
+from gen.ngsim.smooth import smooth_positions
 from sumo_scenarios.periods import ALIASES, period_names
 
 
@@ -83,7 +83,7 @@ def resolve_periods(period: str, locations) -> set[str]:
 
 
 def check_request(req: NgsimRequest) -> None:
-    """:class:`~gen.ngsim_read.NgsimFormatError` before anything is read where an input is not a
+    """:class:`~gen.ngsim.read.NgsimFormatError` before anything is read where an input is not a
     file or the period is not one of the location's (or either location's)."""
     for p in req.inputs:  # every input looked at before any is read
         if not p.exists():

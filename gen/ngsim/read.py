@@ -10,7 +10,7 @@ Readers (all return the canonical table of :mod:`gen.table`, SI units, plus a :c
   ``shared/ngsim/us101_subset_metric.csv.gz``.
 
 Periods are told apart by ``Global_Time - 100 * Frame_ID`` (constant within a period), matched to
-the NGSIM period that starts within 5 minutes of it (:func:`gen.ngsim_format.period_from_start`).
+the NGSIM period that starts within 5 minutes of it (:func:`gen.ngsim.fileformat.period_from_start`).
 
 Bad input (a missing or NaN value, text, a truncated line, feet given as metres) raises
 :class:`NgsimFormatError` naming the file, line and column: no row is rejected silently. The one
@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.ngsim_format import EXPORT_EXTRA, LOCATIONS, NO_HEADWAY, RAW_COLUMNS, period_from_start
+from gen.ngsim.fileformat import EXPORT_EXTRA, LOCATIONS, NO_HEADWAY, RAW_COLUMNS, period_from_start
 from gen.table import FRAME_DT_S, FT_M, categorical, conform, derive_leaders
 
 

@@ -13,8 +13,8 @@ replaced only when it holds a ``gen-ngsim`` run of the same inputs and settings 
 ``--overwrite``, any run directory of the tools); a directory holding files the tools did not
 write is never replaced.
 
-This module parses and calls: the run is :func:`gen.ngsim_run.write_run_dir`, whose
-:func:`~gen.ngsim_run.read_run` the studies' real domains also read through.
+This module parses and calls: the run is :func:`gen.ngsim.run.write_run_dir`, whose
+:func:`~gen.ngsim.run.read_run` the studies' real domains also read through.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 
 from gen.args import Opt, Parser, add_config_args, guarded, real
 from gen.memory import configure_memory
-from gen.ngsim_run import NgsimRequest, report, write_run_dir
+from gen.ngsim.run import NgsimRequest, report, write_run_dir
 from gen.scenes import WindowConfig
 
 MAX_SMOOTH_S = 60.0

@@ -1,6 +1,6 @@
 """Stop-and-go waves in a 20 ft x 5 s speed field: how fast they travel and how coherently.
 
-The measure (:func:`wave_measure`), the same for simulated and real fields (:class:`gen.macro.Fields`):
+The measure (:func:`wave_measure`), the same for simulated and real fields (:class:`gen.traffic.macro.Fields`):
 
 1. the speed series of two bands of the section, by default the cells whose centres lie at
    15-25 % and at 75-85 % of its length (mean speed over the band's rows, per 5 s column);
@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from gen.macro import CELL_S, band_rows
+from gen.traffic.macro import CELL_S, band_rows
 
 BANDS: tuple[tuple[float, float], tuple[float, float]] = ((0.15, 0.25), (0.75, 0.85))
 """(upstream band, downstream band) as fractions of the section length from its upstream edge."""

@@ -1,5 +1,5 @@
 """NGSIM's file format: the raw columns, the export's extra columns, the no-headway code and the
-recording clock, shared by the readers (:mod:`gen.ngsim_read`) and the writer (:mod:`gen.ngsim_write`).
+recording clock, shared by the readers (:mod:`gen.ngsim.read`) and the writer (:mod:`gen.ngsim.write`).
 
 The clock: ``Global_Time`` is epoch milliseconds and ``Global_Time - 100 * Frame_ID`` is constant
 within a period (its start); the start, in Pacific daylight time (UTC-7 on both recording days),

@@ -3,7 +3,7 @@
 The pairs file (``i80_0400-0415_carfollowing_pairs.parquet``: the EMD-smoothed I-80 4:00-4:15 pm
 data, metres, 10 Hz, one row per follower and frame with its leader joined) is the real
 material for car following on I-80. :func:`pairs_table` keeps the followers' own rows as canonical
-rows, so the behaviour figures (:mod:`gen.behaviour`) read it as they read any table. A follower
+rows, so the behaviour figures (:mod:`gen.traffic.behaviour`) read it as they read any table. A follower
 that appears under two leaders at one frame keeps its first row (its own position is the same).
 """
 
