@@ -380,7 +380,9 @@ def train(
     whether the scene's ego future enters the regression loss (all if not given; unlabelled
     scenes still train the domain classifier). ``val_set`` must hold labelled scenes only.
     ``data`` (plain values) describes the data in the checkpoint; ``progress`` shows bars;
-    ``on_epoch(entry)`` is called with each epoch's log entry once its checkpoint is written."""
+    ``on_epoch(entry)`` is called with each epoch's log entry once its checkpoint is written, the
+    entry's ``train_s`` added: the seconds of the epoch's training steps (the checkpoint stays
+    free of times, so the same seed writes the same bytes)."""
     t0 = time.perf_counter()
     checkpoint = Path(checkpoint)
     checkpoint.parent.mkdir(parents=True, exist_ok=True)
@@ -417,7 +419,9 @@ def train(
     loop = _loop(model, opt, cfg, train_set, td, device, precision)
     while not should_stop(cfg, state):
         ep = state["epoch"]
+        t_ep = time.perf_counter()
         sums, acc, lam = loop.epoch(ep, model_name, progress)
+        train_s = time.perf_counter() - t_ep  # the epoch's training steps only (not its validation)
         scores = _validate(model, val_set, td.norm, cfg)
         val = scores[cfg.val_metric]
         entry = loop.entry(ep, scores, sums, acc, lam)
@@ -428,8 +432,8 @@ def train(
         state["epoch"] = ep + 1
         state["done"] = should_stop(cfg, state)
         save(best_state, state["done"])
-        if on_epoch is not None:
-            on_epoch(entry)
+        if on_epoch is not None:  # the entry with the epoch's training seconds (kept out of the checkpoint)
+            on_epoch({**entry, "train_s": train_s})
     if not state["done"]:
         state["done"] = True
         save(best_state, True)

@@ -32,7 +32,7 @@ import numpy as np
 
 from gen.args import SEED_MAX
 from gen.executor import ExecutorSpec, cores, map_units, set_torch_threads
-from gen.output import write_npz
+from gen.output import write_npz, write_text_atomic
 from model import registry
 from model.train import VAL_METRICS, config_dict
 from study.catalogue import PRESETS, PROTOCOL_VERSION, SELECTION, StudyConfig, preset_key, preset_train_config
@@ -55,11 +55,17 @@ class Trial:
     """The adapted model's domain-loss weight (:attr:`model.train.TrainConfig.domain_weight`)."""
     seed: int | None = None
     """The training seed (:attr:`model.train.TrainConfig.seed`); None: each of the sweep's seeds."""
+    batch: int = 128
+    """Windows per batch (:attr:`model.train.TrainConfig.batch_size`)."""
+    teacher_forcing: bool = False
+    """Train the decoder on the true previous positions (:attr:`model.train.TrainConfig.teacher_forcing`)."""
+    precision: str = ""
+    """The training forward pass's precision, ``fp32`` or ``bf16``; empty: the preset's."""
 
     def name(self, seed: bool = True) -> str:
         """``model:size:lr:schedule`` with the options that differ from their defaults (the seed
         left out with ``seed`` false: the name of the configuration the seeds share)."""
-        extra = "".join(f":{tag}={getattr(self, f):g}" for tag, f in ADAPTATION_OPTIONS.items()
+        extra = "".join(f":{tag}={_fmt(getattr(self, f))}" for tag, (f, _) in OPTIONS.items()
                         if getattr(self, f) != TRIAL_DEFAULTS[f])
         return f"{self.model}:{self.size}:{self.lr:g}:{self.schedule}{extra}" + (
             f":seed={self.seed}" if seed and self.seed is not None else "")
@@ -76,9 +82,33 @@ class Trial:
 
 
 ADAPTATION_OPTIONS = {"grl": "grl_max", "dw": "domain_weight"}
-"""The optional ``:tag=value`` parts of a trial name and the fields they set."""
+"""The adapted model's ``:tag=value`` parts of a trial name and the fields they set."""
 
-TRIAL_DEFAULTS = {"grl_max": 1.0, "domain_weight": 1.0, "seed": 0}
+RECIPE_OPTIONS = {"b": "batch", "tf": "teacher_forcing", "prec": "precision"}
+"""The training recipe's ``:tag=value`` parts of a trial name and the fields they set."""
+
+
+def _bool01(v: str) -> bool:
+    if v not in ("0", "1"):
+        raise ValueError(v)
+    return v == "1"
+
+
+def _precision(v: str) -> str:
+    if v not in ("fp32", "bf16"):
+        raise ValueError(v)
+    return v
+
+
+OPTIONS = {**{tag: (f, float) for tag, f in ADAPTATION_OPTIONS.items()},
+           "b": ("batch", int), "tf": ("teacher_forcing", _bool01), "prec": ("precision", _precision)}
+"""Every optional ``:tag=value`` part of a trial name (the seed apart): the field and its parser."""
+
+TRIAL_DEFAULTS = {"grl_max": 1.0, "domain_weight": 1.0, "seed": 0, "batch": 128, "teacher_forcing": False, "precision": ""}
+
+
+def _fmt(v) -> str:
+    return str(int(v)) if isinstance(v, bool) else f"{v:g}" if isinstance(v, (int, float)) else str(v)
 
 
 DEFAULT_TRIALS = (
@@ -126,12 +156,13 @@ def parse_trial(text: str) -> Trial:
                 if not 0 <= extra["seed"] <= SEED_MAX:
                     raise ValueError
             else:
-                extra[ADAPTATION_OPTIONS[tag]] = float(v)
+                f, parse = OPTIONS[tag]
+                extra[f] = parse(v)
         t = Trial(model, size, float(lr), schedule, **extra)
     except (ValueError, KeyError):
-        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W][:seed=S] (S in [0, {SEED_MAX}]), "
-                         "e.g. lstm:paper:1e-3:cosine "
-                         "or gcn_transformer_da:standard:1e-3:cosine:grl=0.3:dw=0.1") from None
+        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W][:b=B][:tf=0|1][:prec=fp32|bf16]"
+                         f"[:seed=S] (S in [0, {SEED_MAX}]), e.g. lstm:paper:1e-3:cosine "
+                         "or gcn_transformer_da:d64:2e-3:cosine:b=256:prec=bf16") from None
     if size not in registry.LADDER.get(model, {}):
         raise ValueError(f"trial {text!r}: model {model!r} has no size {size!r}; "
                          f"sizes: {sorted(registry.LADDER.get(model, {}))}")
@@ -142,6 +173,8 @@ def parse_trial(text: str) -> Trial:
         raise ValueError(f"trial {text!r}: grl= and dw= set the adapted model's domain loss; {model!r} has none")
     if not (0 <= t.grl_max <= 10 and 0 <= t.domain_weight <= 10):
         raise ValueError(f"trial {text!r}: grl and dw must lie in [0, 10]")
+    if not 1 <= t.batch <= 8192:
+        raise ValueError(f"trial {text!r}: the batch (b=) must lie in [1, 8192]")
     return t
 
 
@@ -203,9 +236,10 @@ def cost(model: str, size: str, scenes, steps: int = 3) -> dict:
 
 
 def trial_train_config(tc, t: Trial):
-    """The preset's training settings with the trial's rate, schedule and domain-loss options."""
+    """The preset's training settings with the trial's rate, schedule, domain-loss and recipe options."""
     return replace(tc, lr=t.lr, schedule=t.schedule, grl_max=t.grl_max, domain_weight=t.domain_weight,
-                   seed=t.seed or 0)
+                   seed=t.seed or 0, batch_size=t.batch, teacher_forcing=t.teacher_forcing,
+                   precision=t.precision or tc.precision)
 
 
 def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
@@ -232,10 +266,20 @@ def _run_trial(args) -> dict:
         domain, labelled = z["domain"], z["labelled"]
     d.mkdir(parents=True, exist_ok=True)
     mcfg = registry.make_config(t.model, registry.LADDER[t.model][t.size])
+    # each epoch's training seconds, over every invocation that trained the trial (kept beside the
+    # checkpoint, which stays free of times)
+    times_f = d / "epoch_train_s.json"
+    times = json.loads(times_f.read_text()) if times_f.is_file() else []
+
+    def timed(entry: dict) -> None:
+        times[entry["epoch"] - 1:] = [entry["train_s"]]
+        write_text_atomic(times_f, json.dumps(times) + "\n")
+
     t0 = time.perf_counter()
-    res = train(t.model, mcfg, train_set, val_set, tc, d / "model.pt", domain=domain, labelled=labelled, progress=False)
+    res = train(t.model, mcfg, train_set, val_set, tc, d / "model.pt", domain=domain, labelled=labelled, progress=False,
+                on_epoch=timed)
     out = {"key": key, "trial": asdict(t), "best_val_m": res.best_val_m, "val_metric": tc.val_metric, "epochs": res.epochs_run, "log": res.history,
-           "wall_s": time.perf_counter() - t0}
+           "wall_s": time.perf_counter() - t0, "epoch_train_s": times[: len(res.history)]}
     tmp = d / "result.json.tmp"
     tmp.write_text(json.dumps(out, indent=2, sort_keys=True))
     tmp.replace(done)
@@ -316,7 +360,8 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
              f"Trained like `source+target` cells (labelled share 1, seed {', '.join(map(str, cfg.seeds))} unless a trial "
              f"names its own) on {n_train} training windows; scored on "
              f"{n_val} validation windows of the target (the studies' selection rule) after every epoch (no test window is used). Up to "
-             f"{preset.epochs} epochs of {preset.steps_per_epoch} steps (batch 128), free-running, {precision} forward pass, "
+             f"{preset.epochs} epochs of {preset.steps_per_epoch} steps (batch 128, free-running, {precision} forward pass "
+             "unless a trial names b=, tf= or prec=), "
              f"gradient-norm clip {preset.clip_grad_norm:g}; the best epoch by validation `{metric}`. Constant velocity on "
              f"the same validation windows: RMSE average {cv.rmse_average:.3f} m, ADE {cv.ade:.3f} m"
              + (f"; its error at 5 s has median {cv_tail['median_m']:.2f} m and 90th percentile {cv_tail['p90_m']:.2f} m "
@@ -338,7 +383,7 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
         t = r["trial"]
         best = min(r["log"], key=lambda e: e[col]) if r["log"] else {"val_ade_m": float("nan")}
         curve = " ".join(f"{e[col]:.3f}" for e in r["log"])
-        opts = [f"{tag} {t.get(f, TRIAL_DEFAULTS[f]):g}" for tag, f in {**ADAPTATION_OPTIONS, "seed": "seed"}.items()
+        opts = [f"{tag} {_fmt(t.get(f, TRIAL_DEFAULTS[f]))}" for tag, f in {**ADAPTATION_OPTIONS, **RECIPE_OPTIONS, "seed": "seed"}.items()
                 if t.get(f, TRIAL_DEFAULTS[f]) != TRIAL_DEFAULTS[f]]
         last = r["log"][-1] if r["log"] else {}
         if "domain_balanced_acc" in last:
@@ -363,6 +408,7 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
             seeds = ", ".join(str(r["trial"].get("seed", 0)) for r in sorted(g, key=lambda r: r["trial"].get("seed", 0)))
             lines.append(f"| {name} | {seeds} | {v.mean():.3f} | {f'{v.std(ddof=1):.3f}' if len(v) > 1 else '-'} | "
                          f"{v.min():.3f} - {v.max():.3f} | {100 * (v.mean() / cv_score - 1):+.1f} % |")
+    lines += _time_to_reference(results, preset, metric)
     cmd = "study sweep " + cfg.study + f" --preset {cfg.preset}" + "".join(f" --ngsim {p}" for p in cfg.ngsim)
     if cfg.seeds != [0]:
         cmd += " --seeds " + ",".join(map(str, cfg.seeds))
@@ -375,3 +421,45 @@ def render(root: Path, cfg: SweepConfig, preset, precision: str, costs: dict, re
                                "const_vel_val": cv.to_dict(), "const_vel_val_5s_error": cv_tail or {},
                                "costs": costs, "trials": results}, indent=2, sort_keys=True))
     tmp.replace(root / "sweep.json")
+
+
+def _time_to_reference(results: list[dict], preset, metric: str) -> list[str]:
+    """The section that reads recipes by validation error per training second: per trial, the
+    training seconds until its first epoch at or below the best validation figure of its
+    reference (the same model, size and seed trained with the preset's recipe: its rate, schedule,
+    batch 128, free-running, the preset's precision), against the reference's own seconds to that
+    best. Empty where no trial has its reference among the results, or no epoch times were kept."""
+    col = VAL_METRICS[metric]
+
+    def is_reference(t: dict) -> bool:
+        return (all(t.get(f, TRIAL_DEFAULTS[f]) == TRIAL_DEFAULTS[f] for f in (*RECIPE_OPTIONS.values(), *ADAPTATION_OPTIONS.values()))
+                and t["lr"] == dict(preset.model_lr).get(t["model"], preset.lr) and t["schedule"] == preset.schedule)
+
+    def seconds_to(r: dict, target: float) -> float | None:
+        s = 0.0
+        for e, sec in zip(r["log"], r.get("epoch_train_s") or []):
+            s += sec
+            if e[col] <= target:
+                return s
+        return None
+
+    refs = {(r["trial"]["model"], r["trial"]["size"], r["trial"].get("seed", 0)): r for r in results if is_reference(r["trial"])}
+    rows = []
+    for r in sorted(results, key=lambda r: (r["trial"]["model"], r["trial"]["size"], r["trial"].get("seed", 0))):
+        t = r["trial"]
+        ref = refs.get((t["model"], t["size"], t.get("seed", 0)))
+        if ref is None or not r.get("epoch_train_s") or not ref.get("epoch_train_s"):
+            continue
+        ref_s = seconds_to(ref, ref["best_val_m"])
+        got = seconds_to(r, ref["best_val_m"])
+        name = Trial(**{**TRIAL_DEFAULTS, **t}).name(seed=False)
+        rows.append(f"| {name} | {t.get('seed', 0)} | {ref['best_val_m']:.3f} | " + ("not reached | - |" if got is None or not ref_s else
+                                                             f"{got:.0f} | {got / ref_s:.2f} |"))
+    if not rows:
+        return []
+    return ["", f"## Training seconds to the preset recipe's best validation {metric}", "",
+            "Per trial, the seconds of training steps (validation not counted) until its first epoch at or below the best "
+            f"validation {metric} of the same model, size and seed trained with the preset's recipe (its rate and "
+            "schedule, batch 128, free-running, the preset's precision); the ratio is against that reference's own "
+            "seconds to its best (1.00 for the reference itself). Seconds are wall time: compare ratios within one run.", "",
+            f"| trial | seed | reference best {metric}, m | seconds to it | vs reference |", "|---|---|---|---|---|", *rows]

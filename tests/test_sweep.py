@@ -20,6 +20,7 @@ def test_sweep_trials_cost_and_resume(tmp_path, capsys):
         assert set(data) == {"source", "target", "selection"} and len(data["source"]) == len(data["target"]) == 2
         assert len(r["log"]) == r["epochs"] and all("val_ade_m" in e and "val_rmse_average_m" in e for e in r["log"])
         assert r["val_metric"] == "rmse_average" and r["best_val_m"] == min(e["val_rmse_average_m"] for e in r["log"])
+        assert len(r["epoch_train_s"]) == r["epochs"] and all(s > 0 for s in r["epoch_train_s"])
     assert {(c["model"], c["size"]) for c in js["costs"].values()} == {("lstm", "paper"), ("lstm", "h64"), ("const_vel", "paper")}
     md = (out / "sweep" / "sweep.md").read_text()
     assert "Constant velocity on the same validation windows: RMSE average" in md and md.count("| lstm | h64 |") == 3  # 1 cost row + 2 trials
@@ -76,3 +77,47 @@ def test_a_trial_seed_reaches_training_and_keeps_seed_zero_keys():
     for bad in ("seed=x", "seed=-1", "seed=99999999999"):
         with pytest.raises(ValueError, match="expected model:size"):
             parse_trial("lstm:paper:1e-3:cosine:" + bad)
+
+
+def test_recipe_options_reach_training_and_keep_other_keys():
+    """b=, tf= and prec= set the trial's batch, teacher forcing and precision; a trial without
+    them keeps the key it had before they existed."""
+    from model.train import TrainConfig
+    from study.sweep import parse_trial, trial_train_config
+
+    t = parse_trial("transformer:d64:2e-3:cosine:b=256:tf=1:prec=bf16")
+    assert (t.batch, t.teacher_forcing, t.precision) == (256, True, "bf16")
+    assert t.name() == "transformer:d64:0.002:cosine:b=256:tf=1:prec=bf16" and parse_trial(t.name()) == t
+    tc = trial_train_config(TrainConfig(precision="fp32"), t)
+    assert (tc.batch_size, tc.teacher_forcing, tc.precision, tc.lr) == (256, True, "bf16", 2e-3)
+    plain = parse_trial("transformer:d64:1e-3:cosine")
+    assert plain.key() == {"model": "transformer", "size": "d64", "lr": 1e-3, "schedule": "cosine"}
+    assert trial_train_config(TrainConfig(precision="fp32"), plain).precision == "fp32"
+    assert t.key()["batch"] == 256 and t.key()["teacher_forcing"] is True and t.key()["precision"] == "bf16"
+    for bad in ("b=0", "b=x", "tf=2", "prec=fp16", "zz=1"):
+        with pytest.raises(ValueError, match="batch|expected model:size"):
+            parse_trial("transformer:d64:1e-3:cosine:" + bad)
+
+
+def test_seconds_to_the_preset_recipes_best():
+    """The section reads each trial against its reference (same model, size and seed at the
+    preset's recipe): training seconds to the reference's best, and their ratio."""
+    from study.catalogue import PRESETS
+    from study.sweep import _time_to_reference
+
+    preset = PRESETS["standard"]
+
+    def result(lr, curve, secs, **opts):
+        trial = {"model": "transformer", "size": "d64", "lr": lr, "schedule": preset.schedule, "seed": 0, **opts}
+        return {"trial": trial, "best_val_m": min(curve), "log": [{"val_rmse_average_m": v} for v in curve],
+                "epoch_train_s": secs}
+
+    ref = result(preset.lr, [3.0, 2.5, 2.2, 2.0], [10.0] * 4)  # its best (2.0) after 40 s
+    fast = result(2e-3, [2.6, 1.9, 1.8], [5.0] * 3, batch=256)  # reaches 2.0 at its 2nd epoch: 10 s
+    slow = result(1e-4, [3.5, 3.2], [10.0] * 2)  # never reaches it
+    lines = _time_to_reference([ref, fast, slow], preset, "rmse_average")
+    text = "\n".join(lines)
+    assert "| transformer:d64:0.001:cosine | 0 | 2.000 | 40 | 1.00 |" in text
+    assert "| transformer:d64:0.002:cosine:b=256 | 0 | 2.000 | 10 | 0.25 |" in text
+    assert "| transformer:d64:0.0001:cosine | 0 | 2.000 | not reached | - |" in text
+    assert _time_to_reference([fast, slow], preset, "rmse_average") == []  # no reference, no section
