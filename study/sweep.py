@@ -61,6 +61,8 @@ class Trial:
     """Train the decoder on the true previous positions (:attr:`model.train.TrainConfig.teacher_forcing`)."""
     precision: str = ""
     """The training forward pass's precision, ``fp32`` or ``bf16``; empty: the preset's."""
+    epochs: int = 0
+    """Epochs of the preset's steps each (the schedule runs over them); 0: the preset's."""
 
     def name(self, seed: bool = True) -> str:
         """``model:size:lr:schedule`` with the options that differ from their defaults (the seed
@@ -84,7 +86,7 @@ class Trial:
 ADAPTATION_OPTIONS = {"grl": "grl_max", "dw": "domain_weight"}
 """The adapted model's ``:tag=value`` parts of a trial name and the fields they set."""
 
-RECIPE_OPTIONS = {"b": "batch", "tf": "teacher_forcing", "prec": "precision"}
+RECIPE_OPTIONS = {"b": "batch", "tf": "teacher_forcing", "prec": "precision", "ep": "epochs"}
 """The training recipe's ``:tag=value`` parts of a trial name and the fields they set."""
 
 
@@ -101,10 +103,11 @@ def _precision(v: str) -> str:
 
 
 OPTIONS = {**{tag: (f, float) for tag, f in ADAPTATION_OPTIONS.items()},
-           "b": ("batch", int), "tf": ("teacher_forcing", _bool01), "prec": ("precision", _precision)}
+           "b": ("batch", int), "tf": ("teacher_forcing", _bool01), "prec": ("precision", _precision), "ep": ("epochs", int)}
 """Every optional ``:tag=value`` part of a trial name (the seed apart): the field and its parser."""
 
-TRIAL_DEFAULTS = {"grl_max": 1.0, "domain_weight": 1.0, "seed": 0, "batch": 128, "teacher_forcing": False, "precision": ""}
+TRIAL_DEFAULTS = {"grl_max": 1.0, "domain_weight": 1.0, "seed": 0, "batch": 128, "teacher_forcing": False, "precision": "",
+                  "epochs": 0}
 
 
 def _fmt(v) -> str:
@@ -160,7 +163,7 @@ def parse_trial(text: str) -> Trial:
                 extra[f] = parse(v)
         t = Trial(model, size, float(lr), schedule, **extra)
     except (ValueError, KeyError):
-        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W][:b=B][:tf=0|1][:prec=fp32|bf16]"
+        raise ValueError(f"trial {text!r}: expected model:size:lr:schedule[:grl=G][:dw=W][:b=B][:tf=0|1][:prec=fp32|bf16][:ep=E]"
                          f"[:seed=S] (S in [0, {SEED_MAX}]), e.g. lstm:paper:1e-3:cosine "
                          "or gcn_transformer_da:d64:2e-3:cosine:b=256:prec=bf16") from None
     if size not in registry.LADDER.get(model, {}):
@@ -175,6 +178,8 @@ def parse_trial(text: str) -> Trial:
         raise ValueError(f"trial {text!r}: grl and dw must lie in [0, 10]")
     if not 1 <= t.batch <= 8192:
         raise ValueError(f"trial {text!r}: the batch (b=) must lie in [1, 8192]")
+    if not 0 <= t.epochs <= 1000:
+        raise ValueError(f"trial {text!r}: the epochs (ep=) must lie in [1, 1000] (0: the preset's)")
     return t
 
 
@@ -239,7 +244,7 @@ def trial_train_config(tc, t: Trial):
     """The preset's training settings with the trial's rate, schedule, domain-loss and recipe options."""
     return replace(tc, lr=t.lr, schedule=t.schedule, grl_max=t.grl_max, domain_weight=t.domain_weight,
                    seed=t.seed or 0, batch_size=t.batch, teacher_forcing=t.teacher_forcing,
-                   precision=t.precision or tc.precision)
+                   precision=t.precision or tc.precision, epochs=t.epochs or tc.epochs)
 
 
 def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:

@@ -85,17 +85,18 @@ def test_recipe_options_reach_training_and_keep_other_keys():
     from model.train import TrainConfig
     from study.sweep import parse_trial, trial_train_config
 
-    t = parse_trial("transformer:d64:2e-3:cosine:b=256:tf=1:prec=bf16")
-    assert (t.batch, t.teacher_forcing, t.precision) == (256, True, "bf16")
-    assert t.name() == "transformer:d64:0.002:cosine:b=256:tf=1:prec=bf16" and parse_trial(t.name()) == t
-    tc = trial_train_config(TrainConfig(precision="fp32"), t)
-    assert (tc.batch_size, tc.teacher_forcing, tc.precision, tc.lr) == (256, True, "bf16", 2e-3)
+    t = parse_trial("transformer:d64:2e-3:cosine:b=256:tf=1:prec=bf16:ep=3")
+    assert (t.batch, t.teacher_forcing, t.precision, t.epochs) == (256, True, "bf16", 3)
+    assert t.name() == "transformer:d64:0.002:cosine:b=256:tf=1:prec=bf16:ep=3" and parse_trial(t.name()) == t
+    tc = trial_train_config(TrainConfig(precision="fp32", epochs=8), t)
+    assert (tc.batch_size, tc.teacher_forcing, tc.precision, tc.lr, tc.epochs) == (256, True, "bf16", 2e-3, 3)
+    assert trial_train_config(TrainConfig(epochs=8), parse_trial("transformer:d64:1e-3:cosine")).epochs == 8
     plain = parse_trial("transformer:d64:1e-3:cosine")
     assert plain.key() == {"model": "transformer", "size": "d64", "lr": 1e-3, "schedule": "cosine"}
     assert trial_train_config(TrainConfig(precision="fp32"), plain).precision == "fp32"
     assert t.key()["batch"] == 256 and t.key()["teacher_forcing"] is True and t.key()["precision"] == "bf16"
-    for bad in ("b=0", "b=x", "tf=2", "prec=fp16", "zz=1"):
-        with pytest.raises(ValueError, match="batch|expected model:size"):
+    for bad in ("b=0", "b=x", "tf=2", "prec=fp16", "zz=1", "ep=-1", "ep=1.5"):
+        with pytest.raises(ValueError, match="batch|epochs|expected model:size"):
             parse_trial("transformer:d64:1e-3:cosine:" + bad)
 
 
