@@ -93,7 +93,7 @@ def _open_text(path: Path) -> tuple[str, bytes]:
     if b"\x00" in data[:65536]:
         raise NgsimFormatError(f"{name}: a binary file, not NGSIM text (raw .txt, CSV export or metric subset)")
     try:
-        data.decode("utf-8")
+        data.isascii() or data.decode("utf-8")  # ASCII (NGSIM's own files) is UTF-8: no decoded copy made
     except UnicodeDecodeError as e:
         line = data[:e.start].count(b"\n") + 1
         raise NgsimFormatError(f"{name}: line {line}: not text (byte {e.start} is not UTF-8): a damaged file?") from None
@@ -335,10 +335,12 @@ def _periods(df: pd.DataFrame, location: str, name: str, header_lines: int, peri
     return lut[inv], names
 
 
-def read_raw(path: str | Path, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
-    """An 18-column raw text file (feet), plain, gzip or zip."""
+def read_raw(path: str | Path, location: str | None = None, period: str | None = None,
+             opened: tuple[str, bytes] | None = None) -> tuple[pd.DataFrame, ReadSummary]:
+    """An 18-column raw text file (feet), plain, gzip or zip (``opened``: its name and bytes, where
+    the caller has read them already)."""
     path = Path(path)
-    name, data = _open_text(path)
+    name, data = opened or _open_text(path)
     first = _first_line(data).split()
     if first and not first[0].replace(".", "").isdigit():
         raise NgsimFormatError(f"{name}: line 1: a header line; raw NGSIM files have none (is this the CSV export?)")
@@ -408,11 +410,12 @@ def _periods_counted(codes: np.ndarray, names: list[str], summary: ReadSummary) 
     return pd.Categorical.from_codes(codes, names)
 
 
-def read_export(path: str | Path, location: str | None = None, period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
+def read_export(path: str | Path, location: str | None = None, period: str | None = None,
+                opened: tuple[str, bytes] | None = None) -> tuple[pd.DataFrame, ReadSummary]:
     """The data.transportation.gov CSV export (25 columns, feet). ``location`` picks one of the
-    freeway locations; without it every I-80 and US-101 row is read."""
+    freeway locations; without it every I-80 and US-101 row is read (``opened`` as for :func:`read_raw`)."""
     path = Path(path)
-    name, data = _open_text(path)
+    name, data = opened or _open_text(path)
     raw, kind = _parse_csv(name, data)
     if kind != "export":
         raise NgsimFormatError(f"{name}: line 1: this is a metric subset file, not the 25-column export")
@@ -457,10 +460,12 @@ def lanes_from_local_x(local_x_m: np.ndarray, centres_m: np.ndarray) -> np.ndarr
     return lane.astype(np.int64)
 
 
-def read_metric_subset(path: str | Path, location: str = "us101", period: str | None = None) -> tuple[pd.DataFrame, ReadSummary]:
-    """The partial metric files (``local_x(m)`` columns, metres, no lane/class/length)."""
+def read_metric_subset(path: str | Path, location: str = "us101", period: str | None = None,
+                       opened: tuple[str, bytes] | None = None) -> tuple[pd.DataFrame, ReadSummary]:
+    """The partial metric files (``local_x(m)`` columns, metres, no lane/class/length; ``opened``
+    as for :func:`read_raw`)."""
     path = Path(path)
-    name, data = _open_text(path)
+    name, data = opened or _open_text(path)
     raw, kind = _parse_csv(name, data)
     if kind != "metric":
         raise NgsimFormatError(f"{name}: line 1: not a metric subset file (no 'local_x(m)' column)")
@@ -491,9 +496,9 @@ def read_metric_subset(path: str | Path, location: str = "us101", period: str | 
     return table, summary
 
 
-def detect_format(path: str | Path) -> str:
-    """``raw``, ``export`` or ``metric`` from the file's first line."""
-    name, data = _open_text(Path(path))
+def detect_format(path: str | Path, opened: tuple[str, bytes] | None = None) -> str:
+    """``raw``, ``export`` or ``metric`` from the file's first line (``opened`` as for :func:`read_raw`)."""
+    name, data = opened or _open_text(Path(path))
     head = _first_line(data).strip()
     if not head:
         raise NgsimFormatError(f"{name}: line 1: empty line")
@@ -540,11 +545,13 @@ def read_ngsim(paths, location: str | None = None, period: str | None = None) ->
     tables, total = [], ReadSummary()
     readers = {"raw": read_raw, "export": read_export, "metric": read_metric_subset}
     for p in paths:
-        kind = detect_format(p)
+        opened = _open_text(Path(p))  # each file read once: its format told from the bytes its reader parses
+        kind = detect_format(p, opened)
         if kind == "metric":
-            t, s = read_metric_subset(p, location or "us101", period)
+            t, s = read_metric_subset(p, location or "us101", period, opened)
         else:
-            t, s = readers[kind](p, location, period)
+            t, s = readers[kind](p, location, period, opened)
+        del opened
         tables.append(t)
         total.files += s.files
         total.rows_read += s.rows_read
