@@ -63,10 +63,10 @@ def run_variant(a, name: str, model: str, attrs: dict[str, str]) -> dict:
 
     from gen.calibration.objective import spacing_error
     from experiments.measures import density_by_speed, response_delay
-    from gen.traffic.macro import CELL_M, Fields, field_figures, fields, read_real_fields, table_figures
     from gen.replay import END_BAND, END_LEAD_S, read_replay
-    from gen.traffic.spacing import pairs_curve, table_curve
     from gen.sumo_run import record
+    from gen.traffic.macro import CELL_M, Fields, field_figures, fields, read_real_fields, table_figures
+    from gen.traffic.spacing import pairs_curve, table_curve
     from gen.traffic.waves import band_series, field_correlation, field_match, wave_measure
     from sumo_scenarios.build import build_scenario
     from sumo_scenarios.periods import FITTED_PARAMS, resolve_period, with_params

@@ -484,8 +484,14 @@ def write_json(path: Path, obj: dict) -> None:
 def write_run(directory: Path, table: pd.DataFrame, scenes: Scenes, meta: dict) -> None:
     """The outputs of a run (table, scenes) into ``directory`` beside what is there already
     (``scenario/``, ``trajectories.txt``), then ``meta.json`` with the record of every one of them
-    (:data:`RECORD_KEY`, :func:`file_record`): ``meta`` gains the record."""
-    table.to_parquet(directory / "trajectories.parquet", index=False, compression="zstd")
-    scenes.save(directory / "scenes.npz")
+    (:data:`RECORD_KEY`, :func:`file_record`): ``meta`` gains the record. The table and the scenes
+    are written at once, the table's parquet in a second thread (Arrow's encoding and zlib's
+    compression both run without the GIL); each file's bytes are its own alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1) as pool:
+        parquet = pool.submit(table.to_parquet, directory / "trajectories.parquet", index=False, compression="zstd")
+        scenes.save(directory / "scenes.npz")
+        parquet.result()  # its error, if any, raised here
     meta[RECORD_KEY] = file_record(directory, ("meta.json", STAGING_MARKER))
     write_json(directory / "meta.json", meta)

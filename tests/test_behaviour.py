@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from gen.traffic.behaviour import Behaviour, behaviour, comparison_rows
 from gen.table import conform
+from gen.traffic.behaviour import Behaviour, behaviour, comparison_rows
 from tests.factories import need_shared, tiny_settings
 
 LANE_W = 3.6

@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gen.traffic.macro import Fields, edie, fields, profile_kmh, speed_percentiles
 from gen.calibration.install import ROUNDS_FILE
 from gen.calibration.records import DriverStage, Round, Trial, fitted_params, preset_params
+from gen.traffic.macro import Fields, edie, fields, profile_kmh, speed_percentiles
 from sumo_scenarios.periods import FIRST_SETTINGS, PERIODS, PRESETS_FILE, congestion_settings, with_params
 from gen.calibration.runs import ScoreTerms
 from tests.factories import SerialPool, make_table, need_shared, tiny_field
@@ -725,8 +725,8 @@ def test_one_fixed_driver_leaves_the_other_drawn(tmp_path, monkeypatch):
 
 def test_spacing_curve_selects_car_following_as_the_real_pairs():
     from gen.calibration.objective import spacing_error
-    from gen.traffic.spacing import SpacingCurve, following_rows, spacing_curve, table_curve
     from gen.table import derive_leaders
+    from gen.traffic.spacing import SpacingCurve, following_rows, spacing_curve, table_curve
     from tests.factories import straight
 
     # lane 2: 1 follows 2 at 20 m and 10 m/s for 40 s (kept); lane 3: 3 follows 4 at 60 m (6 s, cut);
@@ -1109,8 +1109,8 @@ def test_a_behaviour_round_scores_behaviour_where_real_trajectories_exist(tmp_pa
 
 
 def test_behaviour_error_and_the_real_targets():
-    from gen.traffic.behaviour import figure
     from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_error, real_behaviour
+    from gen.traffic.behaviour import figure
 
     pairs = need_shared("ngsim", "i80_0400-0415_carfollowing_pairs.parquet")
     rb = real_behaviour(str(pairs), "i80", "0400-0415")

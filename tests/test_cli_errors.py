@@ -15,11 +15,11 @@ import pytest
 from gen.calibration.cli import main as calibrate_main
 from gen.calibration.report_cli import main as report_main
 from gen.cli import main as scenes_main
-from gen.traffic.macro import REAL_FILES, macro_files
-from gen.ngsim.write import write_raw
 from gen.ngsim.cli import main as ngsim_main
+from gen.ngsim.write import write_raw
 from gen.output import STAGING_MARKER, file_record
 from gen.scenes import WindowConfig
+from gen.traffic.macro import REAL_FILES, macro_files
 from tests.factories import make_table
 from tests.test_ngsim import three_period_table, write_export
 

@@ -10,8 +10,8 @@ import pytest
 from gen.ngsim.cli import main as ngsim_main
 from gen.ngsim.fileformat import EXPORT_EXTRA, RAW_COLUMNS
 from gen.ngsim.read import NgsimFormatError, lanes_from_local_x, read_export, read_metric_subset, read_ngsim, read_raw
-from gen.ngsim.write import write_raw
 from gen.ngsim.smooth import smooth_positions
+from gen.ngsim.write import write_raw
 from gen.table import conform
 from tests.factories import make_table, need_shared
 

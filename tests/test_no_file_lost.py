@@ -19,11 +19,11 @@ from gen.calibration.cli import main as calibrate_main
 from gen.calibration.report_cli import main as report_main
 from gen.cli import main as scenes_main
 from gen.inputs import InputError, load_npz, load_text_table, read_json, read_parquet
-from gen.traffic.macro import REAL_FILES, macro_files, read_pairs
 from gen.ngsim.cli import main as ngsim_main
 from gen.ngsim.read import NgsimFormatError, read_ngsim
 from gen.ngsim.write import write_raw
 from gen.output import LEDGER, OutputError, claim, file_record, is_complete, owned_outputs
+from gen.traffic.macro import REAL_FILES, macro_files, read_pairs
 from study.cli import main as study_main
 from tests.factories import make_table, tiny_field
 from tests.test_ngsim import three_period_table

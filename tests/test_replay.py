@@ -110,8 +110,8 @@ def test_read_replay_from_the_real_fields(tmp_path):
     u = read_replay(macro, "us101", "0805-0820")
     assert len(u.offramp_vph) == 15 and min(u.offramp_vph) >= 0
     # the key holds the series, not the folder: a copy of the files gives the same run key
-    from gen.traffic.macro import macro_files
     from gen.simulate import RunSpec
+    from gen.traffic.macro import macro_files
 
     copy = tmp_path / "macro"
     copy.mkdir()

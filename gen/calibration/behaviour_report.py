@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.traffic.behaviour import FIGURES, HORIZONS_S, figure
 from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measure, real_behaviour
+from gen.traffic.behaviour import FIGURES, HORIZONS_S, figure
 
 
 def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], pairs: Path | None,

@@ -66,10 +66,10 @@ import numpy as np
 from gen.args import UsageError, guarded
 from gen.calibration import install as installing
 from gen.calibration import settings, stages
-from gen.calibration.settings import BATCH
 from gen.calibration.objective import DRIVER_PERIODS, behaviour_material, describe
 from gen.calibration.records import entry_rounds, fitted_params, read_results
 from gen.calibration.search import BOX_KEYS, PARAMS, START_KEYS
+from gen.calibration.settings import BATCH
 from gen.executor_args import executor_from_args
 from gen.memory import configure_memory
 from gen.output import check_writable

@@ -30,9 +30,9 @@ from gen.args import (MAX_SIM_S, Opt, Parser, UsageError, add_config_args, confi
                       metric_subset, real, recorded_periods, seed_list)
 from gen.calibration.behaviour_report import behaviour_section
 from gen.calibration.report import period_run, render, run_periods, write_text
-from gen.traffic.macro import REAL_FILES, check_fields, read_pairs
 from gen.memory import configure_memory
 from gen.output import check_writable, owned_outputs
+from gen.traffic.macro import REAL_FILES, check_fields, read_pairs
 from sumo_scenarios.replay import CONTROLS
 
 

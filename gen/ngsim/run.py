@@ -17,9 +17,9 @@ from pathlib import Path
 import pandas as pd
 
 from gen.ngsim.read import NgsimFormatError, ReadSummary, read_ngsim
+from gen.ngsim.smooth import smooth_positions
 from gen.output import NoDataError, check_replaceable, check_writable, staged_dir, versions, write_run
 from gen.scenes import Scenes, WindowConfig, extract_scenes
-from gen.ngsim.smooth import smooth_positions
 from sumo_scenarios.periods import ALIASES, period_names
 
 
@@ -66,7 +66,7 @@ class NgsimRun:
             "source": "ngsim",
             "simulated": False,
             "locations": self.locations,
-            "periods": sorted(self.table["period"].astype(str).unique()),
+            "periods": values_in(self.table["period"]),
             "inputs": [str(p) for p in self.request.inputs],
             "request": self.request.record(),
             "smoothing": s.smoothing,
@@ -106,7 +106,7 @@ def _keep_period(req: NgsimRequest, table: pd.DataFrame, summary: ReadSummary, l
     known = {p for loc in locations for p in period_names(loc)}
     if not want <= known:
         raise NgsimFormatError(f"argument --period: {req.period!r} is not a period of {locations} ({sorted(known)})")
-    keep = table["period"].astype(str).isin(want).to_numpy()
+    keep = table["period"].isin(want).to_numpy()
     if not keep.any():
         raise NoPeriodRowsError(f"argument --period: {req.period!r}: the inputs hold no rows of it "
                                 f"(they hold {sorted(summary.periods)})")
@@ -119,13 +119,19 @@ def _keep_period(req: NgsimRequest, table: pd.DataFrame, summary: ReadSummary, l
     return table
 
 
+def values_in(col: pd.Series) -> list[str]:
+    """The sorted distinct values of a table's categorical column, as strings (from its codes: no
+    per-row string column made)."""
+    return sorted(str(v) for v in col.unique())
+
+
 def read_run(req: NgsimRequest) -> NgsimRun:
     """Read ``req``'s files into the table and scenes of one location (and period, where asked);
     the scenes may be empty (each caller says what that means for it)."""
     table, summary = read_ngsim(list(req.inputs), req.location)
-    locations = sorted(table["location"].astype(str).unique())
+    locations = values_in(table["location"])
     if len(locations) > 1:
-        rows = table["location"].astype(str).value_counts()
+        rows = table["location"].value_counts()
         raise NgsimFormatError(f"the inputs hold {len(locations)} locations ({', '.join(f'{k}: {rows[k]} rows' for k in locations)}); "
                                f"one run is one location: give one location's files, or --location to keep one")
     if req.period:
