@@ -34,7 +34,7 @@ from gen.args import SEED_MAX
 from gen.executor import ExecutorSpec, cores, map_units, set_torch_threads
 from gen.output import write_npz, write_text_atomic
 from model import registry
-from model.train import VAL_METRICS, config_dict
+from model.train import VAL_METRICS, TrainConfig, config_dict
 from study.catalogue import PRESETS, PROTOCOL_VERSION, SELECTION, StudyConfig, preset_key, preset_train_config
 from study.cells import Cell, cell_data, same_key
 from study.data import load_domains, scenes_digest
@@ -255,9 +255,24 @@ def _trial_key(cfg: SweepConfig, t: Trial, digests: dict, tc) -> dict:
             "train_config": config_dict(tc), "data": digests}
 
 
-def _run_trial(args) -> dict:
+@dataclass(frozen=True)
+class TrialJob:
+    """One trial's unit of work, as a worker process receives it."""
+
+    trial: Trial
+    directory: Path
+    """The trial's directory (``trials/<model>/<size>-<schedule>-lr<lr>-<key>/``)."""
+    key: dict
+    """Everything its result depends on (:func:`_trial_key`)."""
+    train_config: TrainConfig
+    """Its :class:`model.train.TrainConfig` (:func:`trial_train_config`)."""
+    data_dir: Path
+    """The training and validation windows every trial of the sweep trains on."""
+
+
+def _run_trial(job: TrialJob) -> dict:
     """Train one trial into its directory (a top-level function: it runs in a worker process)."""
-    t, d, key, tc, data_dir = args
+    t, d, key, tc, data_dir = job.trial, job.directory, job.key, job.train_config, job.data_dir
     from gen.scenes import Scenes
     from model.train import train
 
@@ -335,7 +350,7 @@ def run_sweep(cfg: SweepConfig) -> Path:
     for t in expand_seeds(cfg.trials, cfg.seeds):
         key = _trial_key(cfg, t, digests, tc)  # the preset's config: the trial's own options are in t.key()
         d = root / "trials" / t.model / f"{t.size}-{t.schedule}-lr{t.lr:g}-{content_key(key)}"
-        jobs.append((t, d, key, trial_train_config(tc, t), data_dir))
+        jobs.append(TrialJob(t, d, key, trial_train_config(tc, t), data_dir))
     # each worker gets cores // workers torch threads (gen.executor)
     results = map_units(ExecutorSpec(workers=cfg.workers), _run_trial, jobs, torch=True)
     # constant velocity on the validation windows: the floor every trial is read against

@@ -40,24 +40,19 @@ def period_run(location: str, period: str, minutes: float, runs: Path, seed: int
                    replay_control=replay_control if replay is not None else None)
 
 
-def run_period(location: str, period: str, minutes: float, runs: Path, seed: int = 0, warmup_s: float | None = None,
-               overwrite: bool = False, replay: Path | None = None, replay_control: str | None = None) -> Path:
-    """The trajectories file of the period's run in ``runs`` (made by ``gen-scenes`` unless a run
-    with the same settings is already there)."""
+def _run(spec) -> str:
+    """The trajectories file of ``spec``'s run (made by ``gen-scenes`` unless a run with the same
+    settings is already there)."""
     from gen.simulate import run_one
 
-    spec = period_run(location, period, minutes, runs, seed, warmup_s, overwrite, replay, replay_control)
     run_one(spec)
-    return spec.out / "trajectories.parquet"
+    return str(spec.out / "trajectories.parquet")
 
 
-def _run(args) -> str:
-    return str(run_period(*args))
-
-
-def run_periods(jobs: list[tuple], workers: int) -> list[str]:
-    """The trajectories files of :func:`run_period` for every job's arguments, ``workers`` in
-    parallel; an interrupted pool leaves no temporary run directory behind."""
+def run_periods(jobs: list, workers: int) -> list[str]:
+    """The trajectories files of the runs ``jobs`` (:class:`gen.simulate.RunSpec`, as
+    :func:`period_run` makes them), ``workers`` in parallel; an interrupted pool leaves no
+    temporary run directory behind."""
     if workers <= 1:
         return [_run(j) for j in jobs]
     import multiprocessing as mp

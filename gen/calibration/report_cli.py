@@ -109,22 +109,21 @@ def _main(argv: list[str] | None) -> int:
         pairs = read_pairs(a.pairs)
     check_writable(a.out)
     check_writable(a.runs, "--runs")
-    jobs = [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in a.seeds]
+    jobs = [period_run(loc, per, a.minutes, a.runs, sd, a.warmup_s, a.overwrite) for loc, per in todo for sd in a.seeds]
     if a.replay:
-        jobs += [(loc, per, a.minutes, str(a.runs), sd, a.warmup_s, a.overwrite, str(a.macro), a.replay_control)
+        jobs += [period_run(loc, per, a.minutes, a.runs, sd, a.warmup_s, a.overwrite, a.macro, a.replay_control)
                  for loc, per in todo for sd in a.seeds]
     from gen.simulate import preflight
 
-    for j in jobs:  # every run checked before the first starts
-        spec = period_run(*j)
+    for spec in jobs:  # every run checked before the first starts
         spec.validate()
         preflight(spec, "--runs")
     with owned_outputs(a.out, REPORT_FILES, "calibration-report"):  # a user's calibration.md is refused up front
         a.out.mkdir(parents=True, exist_ok=True)  # an --out the report makes is removed again if nothing is written
         by_period: dict[tuple[str, str], list[str]] = {}
         replays: dict[tuple[str, str], list[str]] = {}
-        for j, path in zip(jobs, run_periods(jobs, a.workers)):
-            (replays if len(j) > 7 else by_period).setdefault((j[0], j[1]), []).append(path)
+        for spec, path in zip(jobs, run_periods(jobs, a.workers)):
+            (replays if spec.replay is not None else by_period).setdefault((spec.location, spec.period), []).append(path)
         text = render(todo, by_period, a.macro, a.minutes, a.seeds, pairs, a.out, replays or None, a.replay_control)
         text += "".join(line + "\n" for line in behaviour_section(todo, by_period, a.pairs, a.subset, a.out))
         write_text(a.out / "calibration.md", text)
