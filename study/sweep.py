@@ -292,7 +292,10 @@ def _run_trial(job: TrialJob) -> dict:
     times = json.loads(times_f.read_text()) if times_f.is_file() else []
 
     def timed(entry: dict) -> None:
-        times[entry["epoch"] - 1:] = [entry["train_s"]]
+        # epoch k's seconds at index k - 1; an epoch whose seconds were not kept (a trial stopped
+        # between its checkpoint and this file, or trained before the file existed) stays None
+        i = entry["epoch"] - 1
+        times[i:] = [None] * (i - len(times)) + [entry["train_s"]]
         write_text_atomic(times_f, json.dumps(times) + "\n")
 
     t0 = time.perf_counter()
@@ -455,9 +458,13 @@ def _time_to_reference(results: list[dict], preset, metric: str) -> list[str]:
         return (all(t.get(f, TRIAL_DEFAULTS[f]) == TRIAL_DEFAULTS[f] for f in (*RECIPE_OPTIONS.values(), *ADAPTATION_OPTIONS.values()))
                 and t["lr"] == dict(preset.model_lr).get(t["model"], preset.lr) and t["schedule"] == preset.schedule)
 
+    def timed(r: dict) -> bool:  # every epoch's training seconds kept
+        secs = r.get("epoch_train_s") or []
+        return len(secs) == len(r["log"]) > 0 and all(x is not None for x in secs)
+
     def seconds_to(r: dict, target: float) -> float | None:
         s = 0.0
-        for e, sec in zip(r["log"], r.get("epoch_train_s") or []):
+        for e, sec in zip(r["log"], r["epoch_train_s"]):
             s += sec
             if e[col] <= target:
                 return s
@@ -468,7 +475,11 @@ def _time_to_reference(results: list[dict], preset, metric: str) -> list[str]:
     for r in sorted(results, key=lambda r: (r["trial"]["model"], r["trial"]["size"], r["trial"].get("seed", 0))):
         t = r["trial"]
         ref = refs.get((t["model"], t["size"], t.get("seed", 0)))
-        if ref is None or not r.get("epoch_train_s") or not ref.get("epoch_train_s"):
+        if ref is None:
+            continue
+        if not (timed(r) and timed(ref)):
+            rows.append(f"| {Trial(**{**TRIAL_DEFAULTS, **t}).name(seed=False)} | {t.get('seed', 0)} | "
+                        f"{ref['best_val_m']:.3f} | - (epoch seconds not all kept) | - |")
             continue
         ref_s = seconds_to(ref, ref["best_val_m"])
         got = seconds_to(r, ref["best_val_m"])

@@ -1196,3 +1196,19 @@ def test_a_round_on_other_workers_is_the_same_round(tmp_path):
     entry = {"rounds": [Round(trials=[], **head).to_dict()]}
     assert _recorded(entry, {**head, "command": "calibrate --macro m --workers 1"})
     assert not _recorded(entry, {**head, "command": "calibrate --macro n --workers 2"})
+
+
+def test_report_runs_in_a_pool_stop_cleanly_on_a_failing_run(tmp_path):
+    """A run that fails in a pool worker ends calibration-report's runs with that run's error (the
+    pool stopped, the stopped workers' temporary run directories cleaned), not another one."""
+    from dataclasses import replace
+
+    from gen.calibration.report import period_run, run_periods
+
+    spec = period_run("i80", "0400-0415", 0.1, tmp_path / "runs", seed=0)
+    bad = [replace(spec, period="0000-0015", out=tmp_path / "runs" / f"bad-s{i}") for i in range(2)]
+    with pytest.raises(Exception) as e:
+        run_periods(bad, 2)
+    assert not isinstance(e.value, TypeError), e.value
+    assert "0000-0015" in str(e.value)
+    assert not list((tmp_path / "runs").glob(".*tmp*"))

@@ -122,3 +122,6 @@ def test_seconds_to_the_preset_recipes_best():
     assert "| transformer:d64:0.002:cosine:b=256 | 0 | 2.000 | 10 | 0.25 |" in text
     assert "| transformer:d64:0.0001:cosine | 0 | 2.000 | not reached | - |" in text
     assert _time_to_reference([fast, slow], preset, "rmse_average") == []  # no reference, no section
+    gap = result(2e-3, [2.6, 1.9], [None, 5.0], batch=512)  # an epoch's seconds not kept: no figure
+    assert "| transformer:d64:0.002:cosine:b=512 | 0 | 2.000 | - (epoch seconds not all kept) | - |" in "\n".join(
+        _time_to_reference([ref, gap], preset, "rmse_average"))

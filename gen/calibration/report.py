@@ -22,7 +22,7 @@ import pandas as pd
 
 from gen.args import quiet_worker
 from gen.traffic.macro import (BLOCK_S, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, pairs_headways, profile_kmh,
-                       read_real_fields, table_figures, table_headways)
+                              read_real_fields, table_figures, table_headways)
 from gen.traffic.spacing import curve_rows, pairs_curve, table_curve
 from gen.traffic.waves import field_match, wave_measure
 
@@ -65,8 +65,8 @@ def run_periods(jobs: list, workers: int) -> list[str]:
 
             pool.terminate()
             pool.join()
-            for j in jobs:  # the stopped workers' temporary run directories
-                clean_stale(period_run(*j).out)
+            for spec in jobs:  # the stopped workers' temporary run directories
+                clean_stale(spec.out)
             raise
 
 

@@ -20,7 +20,7 @@ from gen.calibration.objective import (aux_error, behaviour_error, block_error, 
                                        real_behaviour, spacing_error)
 from gen.calibration.records import Round, Trial
 from gen.traffic.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
-                       read_real_fields, table_figures)
+                              read_real_fields, table_figures)
 from sumo_scenarios.periods import with_params
 
 
