@@ -3,7 +3,8 @@
 # 5-minute runs, and its validation at 15 minutes found the I-80 periods' section slower and denser
 # than the real (the drivers' perception errors let congestion grow through the quarter-hour).
 # Every round here runs 15 minutes, so a results file of one run length becomes the presets:
-#   - US-101, the three periods: their validated fits of behaviour.json as the only candidates;
+#   - US-101 7:50-8:05 and 8:05-8:20: their validated fits of behaviour.json as the only candidates;
+#     8:20-8:35: the behaviour held, bottleneck speed, demand and T searched;
 #   - I-80, the three periods: the behaviour held at I-80 4:00-4:15's validated fit, demand,
 #     bottleneck and T searched;
 #   - then validation on seeds 6 and 7.
@@ -37,12 +38,36 @@ for P in 0500-0515:main_vph=8666.367,onramp_vph=775.668,bottleneck_lanes=6,bottl
   has i80:${P%%:*} 40 || nice $CAL search --macro $S/macro --out $ALL --periods i80:${P%%:*} --search-seeds 0,1 \
     --seed 40 --trials 8 --batch 2 --minutes 15 --workers 2 --fix $I80_BEH --box $BOX --start "${P#*:}"
 done
-# 2. US-101: each period's validated fit of behaviour.json, rerun at 15 minutes on the search seeds
-for P in 0750-0805 0805-0820 0820-0835; do
-  has us101:$P 40 || nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
-    --periods us101:$P --search-seeds 0,1 --seed 40 --trials 0 --batch 2 --minutes 15 --workers 2 \
-    --start "$(validated $OUT/behaviour.json us101:$P)"
-done
+# 2. US-101. 7:50-8:05: its validated fit of behaviour.json held but for the lane-change eagerness
+#    (lcSpeedGain), searched below the fit's 5 (its validation counted 26-44 % more lane changes
+#    per vehicle-km than the real); 8:05-8:20: its validated fit rerun with 7:50-8:05's eagerness;
+#    8:20-8:35 (its validated fit 17 % slow and 15 % dense at 15 minutes): the same drivers, the
+#    bottleneck speed searched between that fit's and 8:05-8:20's
+params() {  # params FILE PERIOD validation|best [-K...]: a period's preset "k=v,...", the keys given with - left out
+  .venv/bin/python - "$@" <<'PY'
+import json, sys
+f, period, which, *drop = sys.argv[1:]
+e = json.load(open(f))["periods"][period]
+p = (e["validation"]["best"] if which == "validation" else e["best"])["params"]
+print(",".join(f"{k}={v}" for k, v in p.items() if "-" + k not in drop))
+PY
+}
+has us101:0750-0805 40 || nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+  --periods us101:0750-0805 --search-seeds 0,1 --seed 40 --trials 6 --batch 2 --minutes 15 --workers 2 \
+  --fix "$(params $OUT/behaviour.json us101:0750-0805 validation -lc_speed_gain)" --box lc_speed_gain=2.5:5 \
+  --start lc_speed_gain=5 --start lc_speed_gain=4 --start lc_speed_gain=3.5
+LCG=$(params $ALL us101:0750-0805 best | tr ',' '\n' | grep '^lc_speed_gain=')
+has us101:0805-0820 40 || nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+  --periods us101:0805-0820 --search-seeds 0,1 --seed 40 --trials 0 --batch 2 --minutes 15 --workers 2 \
+  --start "$(params $OUT/behaviour.json us101:0805-0820 validation -lc_speed_gain),$LCG"
+US_BEH_KEYS="awareness error_noise lc_assertive lc_speed_gain_right lc_keep_right lane_change_duration_s
+  lc_sigma lc_strategic tau_sd min_gap_m lc_impatience lc_cooperative"
+has us101:0820-0835 40 || nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+  --periods us101:0820-0835 --search-seeds 0,1 --seed 40 --trials 6 --batch 2 --minutes 15 --workers 2 \
+  --fix "$(validated $OUT/behaviour.json us101:0820-0835 $US_BEH_KEYS),$LCG" \
+  --box bottleneck_lanes_below_mainline=0:0,bottleneck_speed_mps=9.5:13.5,tau_s=1.3:1.6,main_vph_factor=0.9:1.1 \
+  --start main_vph=9317.177,onramp_vph=249.369,bottleneck_lanes=5,bottleneck_speed_mps=11,tau_s=1.414,offramp_share=0.036 \
+  --start main_vph=9317.177,onramp_vph=249.369,bottleneck_lanes=5,bottleneck_speed_mps=12,tau_s=1.414,offramp_share=0.036
 # 3. Validation on seeds no search used: each period's two best on seeds 6 and 7, 15 minutes; the
 #    preset is the best mean among those within 15 % of the real speed, flow and density on every seed
 nice $CAL validate --best 2 --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet \
