@@ -487,11 +487,24 @@ def write_run(directory: Path, table: pd.DataFrame, scenes: Scenes, meta: dict) 
     (:data:`RECORD_KEY`, :func:`file_record`): ``meta`` gains the record. The table and the scenes
     are written at once, the table's parquet in a second thread (Arrow's encoding and zlib's
     compression both run without the GIL); each file's bytes are its own alone."""
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import ThreadPoolExecutor, wait
 
-    with ThreadPoolExecutor(1) as pool:
-        parquet = pool.submit(table.to_parquet, directory / "trajectories.parquet", index=False, compression="zstd")
+    pool = ThreadPoolExecutor(1)
+    parquet = pool.submit(table.to_parquet, directory / "trajectories.parquet", index=False, compression="zstd")
+    try:
         scenes.save(directory / "scenes.npz")
-        parquet.result()  # its error, if any, raised here
+    finally:
+        # the thread writes into the caller's staging directory: it ends before anything unwinds
+        # (a Ctrl-C or SIGTERM meanwhile is raised once it has)
+        stop = None
+        while not parquet.done():
+            try:
+                wait([parquet])
+            except BaseException as e:  # noqa: B036 - re-raised below
+                stop = stop or e
+        pool.shutdown()
+        if stop is not None:
+            raise stop
+    parquet.result()  # its error, if any, raised here
     meta[RECORD_KEY] = file_record(directory, ("meta.json", STAGING_MARKER))
     write_json(directory / "meta.json", meta)
