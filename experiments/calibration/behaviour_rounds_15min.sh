@@ -3,10 +3,12 @@
 # 5-minute runs, and its validation at 15 minutes found the I-80 periods' section slower and denser
 # than the real (the drivers' perception errors let congestion grow through the quarter-hour).
 # Every round here runs 15 minutes, so a results file of one run length becomes the presets:
-#   - US-101 7:50-8:05 and 8:05-8:20: their validated fits of behaviour.json as the only candidates;
-#     8:20-8:35: the behaviour held, bottleneck speed, demand and T searched;
 #   - I-80, the three periods: the behaviour held at I-80 4:00-4:15's validated fit, demand,
 #     bottleneck and T searched;
+#   - US-101 7:50-8:05: its validated fit held but for the lane-change eagerness (lcSpeedGain),
+#     searched (its validation counted 26-44 % too many lane changes per vehicle-km);
+#   - US-101 8:05-8:20: its validated fit with 7:50-8:05's eagerness, then with its bottleneck
+#     speed raised; 8:20-8:35: the same drivers, its bottleneck speed, demand and T searched;
 #   - then validation on seeds 6 and 7.
 # Resumable: a step whose round is recorded is skipped, an unfinished round resumes from its journal.
 #   bash experiments/calibration/behaviour_rounds_15min.sh   (from the repository root, .venv set up)
@@ -68,6 +70,12 @@ has us101:0820-0835 40 || nice $CAL search --macro $S/macro --subset $S/us101_su
   --box bottleneck_lanes_below_mainline=0:0,bottleneck_speed_mps=9.5:13.5,tau_s=1.3:1.6,main_vph_factor=0.9:1.1 \
   --start main_vph=9317.177,onramp_vph=249.369,bottleneck_lanes=5,bottleneck_speed_mps=11,tau_s=1.414,offramp_share=0.036 \
   --start main_vph=9317.177,onramp_vph=249.369,bottleneck_lanes=5,bottleneck_speed_mps=12,tau_s=1.414,offramp_share=0.036
+# 2b. US-101 8:05-8:20 again: with 7:50-8:05's lower eagerness its validated fit ran 11-14 % slow on
+#     the search seeds; its bottleneck speed raised (two starts)
+has us101:0805-0820 41 || nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
+  --periods us101:0805-0820 --search-seeds 0,1 --seed 41 --trials 0 --batch 2 --minutes 15 --workers 2 \
+  --start "$(params $OUT/behaviour.json us101:0805-0820 validation -lc_speed_gain -bottleneck_speed_mps),$LCG,bottleneck_speed_mps=14" \
+  --start "$(params $OUT/behaviour.json us101:0805-0820 validation -lc_speed_gain -bottleneck_speed_mps),$LCG,bottleneck_speed_mps=15.5"
 # 3. Validation on seeds no search used: each period's two best on seeds 6 and 7, 15 minutes; the
 #    preset is the best mean among those within 15 % of the real speed, flow and density on every seed
 nice $CAL validate --best 2 --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet \
