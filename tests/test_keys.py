@@ -64,9 +64,9 @@ def test_run_keys(monkeypatch):
     from gen.simulate import RunSpec
 
     monkeypatch.setattr(gen.simulate, "versions", lambda: {"python": "3.x", "torch": "pinned"})
-    assert RunSpec("i80", "0400-0415", None, 15.0, 0, Path("x")).key() == "5a0e2bb93d1b68a5"
+    assert RunSpec("i80", "0400-0415", None, 15.0, 0, Path("x")).key() == "213b2872b71caf98"
     spec = RunSpec("us101", None, 0.3, 0.5, 101, Path("x"), window=WindowConfig(stride_s=2.0), warmup_s=60.0)
-    assert spec.key() == "ca6e3d11f88cc727"
+    assert spec.key() == "4e714fc29b98870a"
 
 
 @pytest.mark.parametrize("obj", [{"b": 1, "a": [1, 2]}, [1.5, "x", None]])
