@@ -1,0 +1,46 @@
+"""Before and after rows from two calibration-report pages (calibration.md): section figures and
+waves per period, and I-80 4:00-4:15's spacing medians per speed bin.
+
+    python experiments/calibration/report_compare.py BEFORE.md AFTER.md
+"""
+from __future__ import annotations
+
+import re
+import sys
+
+
+def parse(path: str):
+    """(waves, I-80 4:00 spacing medians, section %, real waves) of one report page."""
+    t = open(path).read().split("\n")
+    waves, spacing, section = {}, {}, {}
+    for l in t:
+        m = re.match(r"\| (i80|us101) (\d{4}-\d{4}) \| (-?[\d.]+) km/h, ([\d.]+) \(seeds", l)
+        if m: waves[f"{m[1]} {m[2]}"] = (float(m[3]), float(m[4]))
+        m = re.match(r"\| (\d+-\d+) \| \d+ / \d+ \| [-\d.]+ / [\d.]+ \| [^|]+ \| ([-\d.]+) / ([\d.]+)", l)
+        if m and m[2] != "-": spacing[m[1]] = (float(m[2]), float(m[3]))
+        m = re.match(r"\| (i80|us101) (\d{4}-\d{4}) \| [\d.]+ / [\d.]+ \(([-+]\d+) %\)[^|]*\| [\d.]+ / [\d.]+ \(([-+]\d+) %\)[^|]*\| [\d.]+ / [\d.]+ \(([-+]\d+) %\)", l)
+        if m: section[f"{m[1]} {m[2]}"] = (m[3], m[4], m[5])
+    real = {}
+    for l in t:
+        m = re.match(r"\| (i80|us101) (\d{4}-\d{4}) \| .* \| (-?[\d.]+) km/h, ([\d.]+) \|$", l)
+        if m: real[f"{m[1]} {m[2]}"] = (float(m[3]), float(m[4]))
+    return waves, spacing, section, real
+
+
+def main(before: str, after: str) -> None:
+    b, a = parse(before), parse(after)
+    print("| period | section speed / flow / density %, before | after | wave speed km/h, peak correlation: before | after | real |")
+    print("|---|---|---|---|---|---|")
+    for p in b[0]:
+        print(f"| {p} | {' / '.join(b[2].get(p, ('?',)*3))} | {' / '.join(a[2].get(p, ('?',)*3))} | {b[0][p][0]:.1f}, {b[0][p][1]:.2f} | "
+              + (f"{a[0][p][0]:.1f}, {a[0][p][1]:.2f}" if p in a[0] else "-") + f" | {b[3][p][0]:.1f}, {b[3][p][1]:.2f} |")
+    print()
+    print("| I-80 4:00-4:15, lanes 1-3, speed bin (m/s) | spacing p50 before, SUMO / real (m) | after |")
+    print("|---|---|---|")
+    for k in b[1]:
+        fa = a[1].get(k)
+        print(f"| {k} | {b[1][k][0]:.1f} / {b[1][k][1]:.1f} ({100*(b[1][k][0]/b[1][k][1]-1):+.0f} %) | " + (f"{fa[0]:.1f} / {fa[1]:.1f} ({100*(fa[0]/fa[1]-1):+.0f} %)" if fa else "-") + " |")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])
