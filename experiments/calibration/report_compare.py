@@ -1,7 +1,7 @@
-"""Before and after rows from two calibration-report pages (calibration.md): section figures and
-waves per period, and I-80 4:00-4:15's spacing medians per speed bin.
+"""Two calibration-report pages (calibration.md) side by side: section figures and waves per
+period, and I-80 4:00-4:15's spacing medians per speed bin, each column named by its label.
 
-    python experiments/calibration/report_compare.py BEFORE.md AFTER.md
+    python experiments/calibration/report_compare.py A.md B.md [LABEL_A LABEL_B]
 """
 from __future__ import annotations
 
@@ -27,15 +27,15 @@ def parse(path: str):
     return waves, spacing, section, real
 
 
-def main(before: str, after: str) -> None:
+def main(before: str, after: str, la: str = "A", lb: str = "B") -> None:
     b, a = parse(before), parse(after)
-    print("| period | section speed / flow / density %, before | after | wave speed km/h, peak correlation: before | after | real |")
+    print(f"| period | section speed / flow / density %, {la} | {lb} | wave speed km/h, peak correlation, {la} | {lb} | real |")
     print("|---|---|---|---|---|---|")
     for p in b[0]:
         print(f"| {p} | {' / '.join(b[2].get(p, ('?',)*3))} | {' / '.join(a[2].get(p, ('?',)*3))} | {b[0][p][0]:.1f}, {b[0][p][1]:.2f} | "
               + (f"{a[0][p][0]:.1f}, {a[0][p][1]:.2f}" if p in a[0] else "-") + f" | {b[3][p][0]:.1f}, {b[3][p][1]:.2f} |")
     print()
-    print("| I-80 4:00-4:15, lanes 1-3, speed bin (m/s) | spacing p50 before, SUMO / real (m) | after |")
+    print(f"| I-80 4:00-4:15, lanes 1-3, speed bin (m/s) | spacing p50 SUMO / real (m), {la} | {lb} |")
     print("|---|---|---|")
     for k in b[1]:
         fa = a[1].get(k)
@@ -43,4 +43,4 @@ def main(before: str, after: str) -> None:
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:5])
