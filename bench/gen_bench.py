@@ -54,11 +54,11 @@ def main(argv=None) -> int:
                         "--end", f"{sc.end_s:.1f}"], check=True)
         fcd_lib = time.perf_counter() - t
         gen = {"1": [], "0": []}
-        for _ in range(a.rounds):
-            for hp in gen:
+        for i in range(a.rounds):
+            for hp in gen:  # each run into a folder of its own (a finished run's folder is skipped)
                 t = time.perf_counter()
                 subprocess.run([sys.executable, "-m", "gen.cli", "--location", a.location, "--period", a.period,
-                                "--minutes", str(a.minutes), "--no-progress", "--overwrite", "--out", str(td / "run")],
+                                "--minutes", str(a.minutes), "--no-progress", "--out", str(td / f"run-{hp}-{i}")],
                                check=True, env={**os.environ, "NUMPY_MADVISE_HUGEPAGE": hp})
                 gen[hp].append(time.perf_counter() - t)
     print(f"{a.location} {a.period}, {a.minutes:g} min after warm-up, one process each:")

@@ -1108,6 +1108,60 @@ def test_a_behaviour_round_scores_behaviour_where_real_trajectories_exist(tmp_pa
         assert "--subset" in err and str(path) in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
 
 
+def test_the_lateral_term_adds_the_lateral_error_to_the_us101_behaviour_term(tmp_path, monkeypatch, capsys):
+    """``--behaviour --lateral``: the US-101 round's scoring names the term ``lateral`` (so its
+    objectives are not compared with, nor its validation runs reused from, a round without it),
+    its runs and its validation are asked to score the lateral constant-velocity error; the I-80
+    pairs' target (positions not smoothed) does not take it; ``--lateral`` alone is refused."""
+    import gen.calibration.cli as cal
+    import gen.calibration.runs
+    from gen.calibration.objective import BEHAVIOUR_TARGETS, LATERAL_FIGURE, scored_figures, scoring
+    from gen.traffic.macro import macro_files
+
+    us, i80 = BEHAVIOUR_TARGETS[("us101", "0750-0805")], BEHAVIOUR_TARGETS[("i80", "0400-0415")]
+    assert scored_figures(us) == us.figures and LATERAL_FIGURE not in us.figures
+    assert scored_figures(us, lateral=True) == (*us.figures, LATERAL_FIGURE)
+    assert scored_figures(i80, lateral=True) == i80.figures
+    assert scoring("us101", "0750-0805", [0], 5, None, behaviour=True, subset="s", lateral=True)["terms"] == \
+        ["macro", "aux", "behaviour", "lateral"]
+    assert scoring("i80", "0400-0415", [0], 5, "p", behaviour=True, lateral=True)["terms"] == \
+        ["macro", "headways", "behaviour"]
+    assert scoring("us101", "0750-0805", [0], 5, None, lateral=True)["terms"] == ["macro", "aux"]
+
+    subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
+    asked = []
+    monkeypatch.setattr(gen.calibration.runs, "score", recording_score(asked, lambda params: params["main_vph"] / 1e4))
+    for name in macro_files("us101", "0805-0820"):
+        tiny_field(tmp_path / name)
+    out = tmp_path / "c.json"
+    argv = ["--macro", str(tmp_path), "--out", str(out), "--workers", "1", "--periods", "us101:0805-0820"]
+    assert cal.main(argv + ["--lateral"]) == 2
+    assert "--lateral" in capsys.readouterr().err
+    assert cal.main(argv + ["--behaviour", "--lateral", "--subset", str(subset), "--trials", "2", "--batch", "2"]) == 0
+    (r,) = json.loads(out.read_text())["periods"]["us101:0805-0820"]["rounds"]
+    assert r["scoring"]["terms"] == ["macro", "aux", "behaviour", "lateral"]
+    assert set(asked) == {ScoreTerms(behaviour=str(subset), lateral=True)}
+    asked.clear()
+    assert cal.main(argv + ["--validate", "1", "--seeds", "7", "--subset", str(subset)]) == 0
+    assert asked == [ScoreTerms(behaviour=str(subset), lateral=True)]
+
+
+def test_a_lateral_term_scores_the_lateral_error():
+    """The behaviour term with the lateral figure: a run whose lateral error is off by half
+    scores half an error more, over one more figure, than the same run without it."""
+    import dataclasses
+
+    from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_error, real_behaviour, scored_figures
+
+    subset = str(need_shared("ngsim", "us101_subset_metric.csv.gz"))
+    rb = real_behaviour(subset, "us101", "0750-0805")
+    b = rb.behaviour
+    off = dataclasses.replace(b, cv_lat_rmse_m=b.cv_lat_rmse_m[:-1] + (b.cv_lat_rmse_m[-1] / 2,))
+    target = BEHAVIOUR_TARGETS[("us101", "0750-0805")]
+    assert behaviour_error(off, b, scored_figures(target)) == 0.0
+    figs = scored_figures(target, lateral=True)
+    assert behaviour_error(off, b, figs) == pytest.approx(0.5 / len(figs))
+
 def test_behaviour_error_and_the_real_targets():
     from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_error, real_behaviour
     from gen.traffic.behaviour import figure

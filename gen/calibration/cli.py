@@ -4,7 +4,7 @@
                      [--minutes 5] [--seed 0] [--workers 2] [--executor local|ray[:ADDRESS]] [--from-presets]
     calibrate search ... --search random [--trials 12] [--refine 6]    (the random draws and refinement)
     calibrate search ... --fix bottleneck_lanes=6 --box tau_s=1.2:1.9 --start main_vph=8800,...
-    calibrate search ... --search-seeds 0,1 --pairs FILE [--spacing] [--blocks] [--behaviour --subset FILE]
+    calibrate search ... --search-seeds 0,1 --pairs FILE [--spacing] [--blocks] [--behaviour [--lateral] --subset FILE]
     calibrate search ... --periods i80:0500-0515 --drivers-from i80:0400-0415 [--lane-change]
     calibrate validate --macro DIR --out FILE [--best 3] [--seeds 0,1,2] [--within PCT] [--pairs FILE]
     calibrate drivers --macro DIR --out FILE --pairs FILE [--trials 12] [--seed 0]
@@ -159,6 +159,8 @@ def _check_options(verb: str, a) -> None:
     if behaviour and (drivers or validate):
         raise UsageError("--behaviour scores a search round: give it without --drivers or --validate (a validation "
                          "scores as its period's rounds did)")
+    if getattr(a, "lateral", False) and not behaviour:
+        raise UsageError("--lateral adds a figure to the behaviour term: give it with --behaviour")
     if behaviour and pairs is None and getattr(a, "subset", None) is None:
         raise UsageError("--behaviour needs the real trajectories: --pairs FILE (I-80 4:00-4:15) and/or --subset FILE (US-101)")
     if getattr(a, "within", None) is not None and not validate:
@@ -233,7 +235,7 @@ def _search(c: settings.SearchConfig, result: dict, executor, command: str, name
                              search=c.search, batch=c.batch or BATCH, refine=6 if c.refine is None else c.refine,
                              minutes=c.minutes, executor=executor, pairs=c.pairs, fixed=fixed, box=box, starts=starts,
                              lane_change=c.lane_change, spacing=c.spacing, blocks=c.blocks, behaviour=c.behaviour,
-                             subset=c.subset)
+                             lateral=c.lateral, subset=c.subset)
     stages.check_box(todo, opt)
 
     def run() -> None:

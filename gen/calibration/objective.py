@@ -105,10 +105,26 @@ BEHAVIOUR_TARGETS: dict[tuple[str, str], BehaviourTarget] = {
 """The periods with real trajectories and what their behaviour term scores. I-80 4:00-4:15, lanes
 1-3: car following against the pairs (which hold no lane changes). US-101, lanes 1-5, against the
 subset: 7:50-8:05 against its own 239 vehicles; 8:05-8:20 and 8:20-8:35 (51 and 10 vehicles)
-against the three periods' 300 pooled. The lateral constant-velocity error is reported, not
-scored: on real positions it is dominated by the noise of a 0.2 s lateral velocity (on the
-subset's windows without a lane change, 0.90 m against 0.44 m for no lateral motion at all). I-80
-5:00-5:30 has no real trajectories offline."""
+against the three periods' 300 pooled. The lateral constant-velocity error is reported, and
+scored only with the term ``lateral`` (:func:`scored_figures`): on raw positions it is dominated by
+the noise of a 0.2 s lateral velocity (on the subset's windows without a lane change, 0.90 m
+against 0.44 m for no lateral motion at all), so it is scored on the positions smoothed as the
+target says. I-80 5:00-5:30 has no real trajectories offline."""
+
+
+LATERAL_FIGURE = "cv_lat_rmse_5s"
+"""The figure the term ``lateral`` adds to the US-101 periods' behaviour term: the lateral
+constant-velocity RMSE at 5 s of the positions smoothed over :data:`SUBSET_SMOOTH_S` (on the raw
+subset the 0.2 s lateral velocity is mostly tracking noise; smoothed, lane changes and drift
+dominate it)."""
+
+
+def scored_figures(target: BehaviourTarget, lateral: bool = False) -> tuple[str, ...]:
+    """The figures a behaviour term scores: the target's, plus :data:`LATERAL_FIGURE` where
+    ``lateral`` and the target's positions are smoothed (the US-101 subset)."""
+    if lateral and target.smooth_s is not None and LATERAL_FIGURE not in target.figures:
+        return (*target.figures, LATERAL_FIGURE)
+    return target.figures
 
 
 def measured_rows(table, target: BehaviourTarget):
@@ -196,15 +212,17 @@ def behaviour_material(location: str, period: str, pairs, subset):
 
 
 def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs, spacing: bool = False,
-            blocks: bool = False, behaviour: bool = False, subset=None) -> dict:
+            blocks: bool = False, behaviour: bool = False, subset=None, lateral: bool = False) -> dict:
     """How a round's objectives are made: network version, objective terms, seeds and minutes.
     Objectives of two scorings are not comparable (another seed set alone moves a noisy mean).
     With ``spacing`` the period with pairs adds :func:`spacing_error` (term ``spacing``); with
     ``blocks`` every period adds :func:`block_error` (term ``blocks``); with ``behaviour`` a period
     whose real trajectories are given (``pairs`` or ``subset``, :func:`behaviour_material`) adds
-    :func:`behaviour_error` (term ``behaviour``)."""
+    :func:`behaviour_error` (term ``behaviour``), and with ``lateral`` as well the US-101 periods'
+    behaviour term scores :data:`LATERAL_FIGURE` (term ``lateral``, :func:`scored_figures`)."""
     paired = pairs is not None and (location, period) in DRIVER_PERIODS
     behaves = behaviour and behaviour_material(location, period, pairs, subset) is not None
     terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (["headways"] if paired else []) + (
-        ["spacing"] if paired and spacing else []) + (["blocks"] if blocks else []) + (["behaviour"] if behaves else [])
+        ["spacing"] if paired and spacing else []) + (["blocks"] if blocks else []) + (["behaviour"] if behaves else []) + (
+        ["lateral"] if behaves and lateral and BEHAVIOUR_TARGETS[(location, period)].smooth_s is not None else [])
     return {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}

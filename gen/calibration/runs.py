@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.calibration.objective import (aux_error, behaviour_error, block_error, headway_error, measure, objective,
+                                       scored_figures,
                                        real_behaviour, spacing_error)
 from gen.calibration.records import Round, Trial
 from gen.traffic.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
@@ -51,6 +52,9 @@ class ScoreTerms:
     """The real trajectories the behaviour figures are scored against
     (:func:`~gen.calibration.objective.behaviour_error`): the pairs file (I-80 4:00-4:15) or the
     metric subset (US-101); None: not scored."""
+    lateral: bool = False
+    """Where the behaviour is scored against the subset (US-101): also its lateral
+    constant-velocity RMSE at 5 s (:func:`~gen.calibration.objective.scored_figures`)."""
 
 
 @dataclass(frozen=True)
@@ -119,8 +123,9 @@ def score(job: ScoreJob) -> Trial:
         sb = measure(table, real_b.target)
         n_veh = table["vehicle_id"].nunique()
         lost = table.loc[table["flagged"], "vehicle_id"].nunique() / n_veh if n_veh else 0.0
-        err = behaviour_error(sb, real_b.behaviour, real_b.target.figures, lost)
-        out.behaviour = {"error": err, "figures": list(real_b.target.figures), "lost_share": lost, "sim": sb.to_dict(),
+        figures = scored_figures(real_b.target, terms.lateral)
+        err = behaviour_error(sb, real_b.behaviour, figures, lost)
+        out.behaviour = {"error": err, "figures": list(figures), "lost_share": lost, "sim": sb.to_dict(),
                          "real": real_b.behaviour.to_dict()}
         out.objective += err
     return out

@@ -99,6 +99,9 @@ class SearchConfig(StageConfig):
     gen.traffic.behaviour) against the real trajectories of the periods that have them (I-80 4:00-4:15:
     --pairs; US-101: --subset) and draw the drivers' behaviour (driver-state awareness, lane-change
     eagerness, assertiveness, impatience, lateral imperfection); scoring term behaviour."""
+    lateral: bool = False
+    """With --behaviour: the US-101 periods' behaviour term also scores the lateral constant-velocity
+    RMSE at 5 s of the smoothed positions (cv_lat_rmse_5s; scoring term lateral)."""
     subset: Path | None = None
     """The real US-101 metric subset (us101_subset_metric.csv.gz): the US-101 periods' behaviour is
     scored against it with --behaviour (a validation: where the rounds scored behaviour)."""

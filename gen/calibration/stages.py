@@ -75,6 +75,9 @@ class SearchRound:
     """Score the behaviour figures against the real trajectories and draw the drivers' behaviour
     (:data:`gen.calibration.search.BEHAVIOUR_SEARCH`), where the period has real trajectories
     given (``--behaviour``, term ``behaviour``)."""
+    lateral: bool = False
+    """With ``behaviour``: the US-101 periods' behaviour term also scores the lateral
+    constant-velocity RMSE at 5 s (``--lateral``, term ``lateral``)."""
     subset: Path | None = None
     """The real US-101 metric subset (``--subset``): the US-101 periods' behaviour is scored against it."""
 
@@ -83,7 +86,8 @@ def score_terms(loc: str, per: str, terms: list[str], pairs: Path | None, subset
     """The optional terms a round's scoring names (its ``terms``), with the real files they read."""
     material = behaviour_material(loc, per, pairs, subset) if "behaviour" in terms else None
     return runs.ScoreTerms(pairs=str(pairs) if "headways" in terms else None, spacing="spacing" in terms,
-                           blocks="blocks" in terms, behaviour=str(material) if material is not None else None)
+                           blocks="blocks" in terms, behaviour=str(material) if material is not None else None,
+                           lateral="lateral" in terms)
 
 
 def _recorded(entry: dict | None, head: dict) -> bool:
@@ -119,7 +123,8 @@ def round_box(loc: str, per: str, opt: SearchRound) -> RoundBox:
 
     fixed = opt.fixed
     site = get_site(loc)
-    how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing, opt.blocks, opt.behaviour, opt.subset)
+    how = scoring(loc, per, opt.seeds, opt.minutes, opt.pairs, opt.spacing, opt.blocks, opt.behaviour, opt.subset,
+                  opt.lateral)
     joint = "headways" in how["terms"] and not {"tau_sd", "min_gap_m"} <= fixed.keys()
     hov = site.hov_lane is not None and "hov_share" not in fixed
     ramps = any(r.kind == "off" for r in site.ramps) and "offramp_share" not in fixed
