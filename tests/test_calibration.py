@@ -1128,15 +1128,15 @@ def test_the_lateral_term_adds_the_lateral_error_to_the_us101_behaviour_term(tmp
         ["macro", "headways", "behaviour"]
     assert scoring("us101", "0750-0805", [0], 5, None, lateral=True)["terms"] == ["macro", "aux"]
 
-    subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
-    asked = []
-    monkeypatch.setattr(gen.calibration.runs, "score", recording_score(asked, lambda params: params["main_vph"] / 1e4))
     for name in macro_files("us101", "0805-0820"):
         tiny_field(tmp_path / name)
     out = tmp_path / "c.json"
     argv = ["--macro", str(tmp_path), "--out", str(out), "--workers", "1", "--periods", "us101:0805-0820"]
     assert cal.main(argv + ["--lateral"]) == 2
-    assert "--lateral" in capsys.readouterr().err
+    assert "--lateral" in capsys.readouterr().err and not out.exists()
+    subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
+    asked = []
+    monkeypatch.setattr(gen.calibration.runs, "score", recording_score(asked, lambda params: params["main_vph"] / 1e4))
     assert cal.main(argv + ["--behaviour", "--lateral", "--subset", str(subset), "--trials", "2", "--batch", "2"]) == 0
     (r,) = json.loads(out.read_text())["periods"]["us101:0805-0820"]["rounds"]
     assert r["scoring"]["terms"] == ["macro", "aux", "behaviour", "lateral"]
@@ -1161,6 +1161,33 @@ def test_a_lateral_term_scores_the_lateral_error():
     assert behaviour_error(off, b, scored_figures(target)) == 0.0
     figs = scored_figures(target, lateral=True)
     assert behaviour_error(off, b, figs) == pytest.approx(0.5 / len(figs))
+
+
+def test_a_runs_behaviour_record_scores_the_figures_its_terms_name():
+    """:func:`gen.calibration.runs.behaviour_record` (what a scored run records and adds to its
+    objective): the target's four figures without ``lateral``, the lateral error fifth with it,
+    the error the mean relative error of exactly those figures plus the share of vehicles lost."""
+    from gen.calibration.objective import BEHAVIOUR_TARGETS, LATERAL_FIGURE, behaviour_error, measure, real_behaviour
+    from gen.calibration.runs import ScoreTerms, behaviour_record
+
+    subset = str(need_shared("ngsim", "us101_subset_metric.csv.gz"))
+    frames = range(0, 600)
+    tracks = {v: [(f, 1.8 + 3.66 * (lane - 1) + 0.3 * np.sin(f / 40 + v), 20.0 * v + 1.2 * f, lane) for f in frames]
+              for v, lane in ((1, 1), (2, 2), (3, 3), (4, 2))}
+    tracks[5] = [(f, 1.8 + (3.66 if f >= 300 else 0.0), 30.0 + 1.1 * f, 2 if f >= 300 else 1) for f in frames]
+    table = make_table(tracks, location="us101", period="0750-0805")
+    table.loc[table["vehicle_id"] == 4, "flagged"] = True  # one of five lost
+    target = BEHAVIOUR_TARGETS[("us101", "0750-0805")]
+    real = real_behaviour(subset, "us101", "0750-0805").behaviour
+    sim = measure(table, target)
+    plain = behaviour_record(table, "us101", "0750-0805", ScoreTerms(behaviour=subset))
+    lat = behaviour_record(table, "us101", "0750-0805", ScoreTerms(behaviour=subset, lateral=True))
+    assert plain["figures"] == list(target.figures) and lat["figures"] == [*target.figures, LATERAL_FIGURE]
+    assert plain["lost_share"] == lat["lost_share"] == pytest.approx(0.2)
+    assert plain["error"] == pytest.approx(behaviour_error(sim, real, target.figures, 0.2))
+    assert lat["error"] == pytest.approx(behaviour_error(sim, real, (*target.figures, LATERAL_FIGURE), 0.2))
+    assert lat["error"] != pytest.approx(plain["error"])
+
 
 def test_behaviour_error_and_the_real_targets():
     from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_error, real_behaviour

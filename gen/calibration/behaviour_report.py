@@ -17,8 +17,22 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measure, real_behaviour
+from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measure, real_behaviour, scored_figures
 from gen.traffic.behaviour import FIGURES, HORIZONS_S, figure
+
+
+def installed_figures(location: str, period: str, rounds_file: Path | None = None) -> tuple[str, ...]:
+    """The behaviour figures the installed preset of a period was scored on: its target's, plus the
+    lateral error where the preset's last round scored the term ``lateral`` (the installed round
+    log, :data:`gen.calibration.install.ROUNDS_FILE`)."""
+    import json
+
+    from gen.calibration.install import ROUNDS_FILE
+    from gen.calibration.records import entry_rounds
+
+    entry = json.loads(Path(rounds_file or ROUNDS_FILE).read_text())["periods"].get(f"{location}:{period}")
+    terms = (entry_rounds(entry)[-1].effective_scoring()["terms"] or []) if entry else []
+    return scored_figures(BEHAVIOUR_TARGETS[(location, period)], "lateral" in terms)
 
 
 def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], pairs: Path | None,
@@ -42,7 +56,7 @@ def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], 
                   f"[min-max]) against {what}; {real.vehicles} real and {np.mean([s.vehicles for s in sims]):.0f} "
                   f"simulated vehicles, {real.windows} and {np.mean([s.windows for s in sims]):.0f} windows "
                   "(3 s + 5 s, a current frame every 2 s). Scored in the objective: "
-                  + ", ".join(f"`{f}`" for f in target.figures) + ".", "",
+                  + ", ".join(f"`{f}`" for f in installed_figures(loc, per)) + ".", "",
                   "| figure | SUMO | real | SUMO / real |", "|---|---|---|---|"]
         for name, words in FIGURES:
             vals = [figure(s, name) for s in sims]

@@ -119,16 +119,23 @@ def score(job: ScoreJob) -> Trial:
             out.spacing = {"error": err, "sim": sc.to_dict(), "real": rc.to_dict()}
             out.objective += err
     if terms.behaviour is not None:
-        real_b = real_behaviour(terms.behaviour, location, period)
-        sb = measure(table, real_b.target)
-        n_veh = table["vehicle_id"].nunique()
-        lost = table.loc[table["flagged"], "vehicle_id"].nunique() / n_veh if n_veh else 0.0
-        figures = scored_figures(real_b.target, terms.lateral)
-        err = behaviour_error(sb, real_b.behaviour, figures, lost)
-        out.behaviour = {"error": err, "figures": list(figures), "lost_share": lost, "sim": sb.to_dict(),
-                         "real": real_b.behaviour.to_dict()}
-        out.objective += err
+        out.behaviour = behaviour_record(table, location, period, terms)
+        out.objective += out.behaviour["error"]
     return out
+
+
+def behaviour_record(table, location: str, period: str, terms: ScoreTerms) -> dict:
+    """A run's behaviour term against the real trajectories of ``terms.behaviour``: ``{"error",
+    "figures", "lost_share", "sim", "real"}`` (:attr:`gen.calibration.records.Trial.behaviour`),
+    the figures the target scores (with ``terms.lateral``, the lateral error as well)."""
+    real_b = real_behaviour(terms.behaviour, location, period)
+    sb = measure(table, real_b.target)
+    n_veh = table["vehicle_id"].nunique()
+    lost = table.loc[table["flagged"], "vehicle_id"].nunique() / n_veh if n_veh else 0.0
+    figures = scored_figures(real_b.target, terms.lateral)
+    err = behaviour_error(sb, real_b.behaviour, figures, lost)
+    return {"error": err, "figures": list(figures), "lost_share": lost, "sim": sb.to_dict(),
+            "real": real_b.behaviour.to_dict()}
 
 
 @functools.lru_cache(maxsize=2)
