@@ -1,5 +1,5 @@
 """The validated fit of every period of a behaviour-round results file as the table of
-docs/behaviour.md: section figures against the real per validation seed, teleports and collisions,
+docs/behaviour.md: its validation seeds, section figures against the real per seed, teleports and collisions,
 and the behaviour figures as the targets measure them (the real figure in brackets).
 
     python experiments/calibration/fits_table.py experiments/calibration/behaviour-15min.json
@@ -21,7 +21,7 @@ def row(period: str, v: dict) -> str:
     section = "; ".join(" / ".join(pct(r["sim"][k], r["real"][k]) for k in ("speed_kmh", "flow_vph", "density_vpkm"))
                         for r in runs) + ("" if best["within"] else f" (not within {v['within_pct']:g} %)")
     tele = "/".join(str(r["teleports"]) for r in runs) + " (collisions " + "/".join(str(r["collisions"]) for r in runs) + ")"
-    cells = [period.replace(":", " "), section, tele]
+    cells = [period.replace(":", " "), ", ".join(str(r["seed"]) for r in runs), section, tele]
     beh = [r.get("behaviour") for r in runs]
     if not all(beh):
         return "| " + " | ".join(cells + ["no real trajectories", "", "", "", ""]) + " |"
@@ -39,19 +39,16 @@ def row(period: str, v: dict) -> str:
 
 def main(argv: list[str]) -> int:
     d = json.load(open(argv[0]))
-    seeds = None
     lines = []
     for period, e in sorted(d["periods"].items()):
         v = e.get("validation")
         if v is None:
-            lines.append(f"| {period.replace(':', ' ')} | not validated | | | | | | |")
+            lines.append(f"| {period.replace(':', ' ')} | not validated | | | | | | | |")
             continue
-        seeds = v["seeds"]
         lines.append(row(period, v))
-    head = ("| period | speed / flow / density vs real, %, seed " + "; seed ".join(map(str, seeds or [])) +
-            " | teleports | CV RMSE 5 s lon, m (real) | lat, m (real) | 1 s, 5 s speed-change spread, m/s (real) | "
+    head = ("| period | validation seeds | speed / flow / density vs real, % per seed | teleports | CV RMSE 5 s lon, m (real) | lat, m (real) | 1 s, 5 s speed-change spread, m/s (real) | "
             "lane changes per veh-km (real) | lateral deviation, m (real) |")
-    print("\n".join([head, "|---|---|---|---|---|---|---|---|", *lines]))
+    print("\n".join([head, "|---|---|---|---|---|---|---|---|---|", *lines]))
     return 0
 
 
