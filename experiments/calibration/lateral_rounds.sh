@@ -6,11 +6,12 @@
 # positions smoothed over 1 s on both sides:
 #   1. US-101 7:50-8:05: its preset held but for the lane-change eagerness (lcSpeedGain), the
 #      lateral imperfection (lcSigma) and the lane-change duration, searched;
-#   2. US-101 8:05-8:20 and 8:20-8:35: their presets with 7:50-8:05's new drivers, each with its
-#      bottleneck speed and one faster (more lane changes slow the section);
-#   3. validation of the three US-101 periods on seeds 13 and 14 (no search used them, nor any
-#      round of behaviour-15min.json, nor the calibration report's 11 and 12); the I-80 periods
-#      keep their validation of behaviour-15min.json.
+#   1b. its validation on seeds 13 and 14 (no search used them, nor any round of
+#      behaviour-15min.json, nor the calibration report's 11 and 12): its two best trials, the
+#      preset the best mean among those within 15 % of the real section figures;
+#   2. US-101 8:05-8:20 and 8:20-8:35: their presets with the validated 7:50-8:05 drivers, each
+#      with its bottleneck speed and one faster (more lane changes slow the section), then their
+#      validation on seeds 13 and 14; the I-80 periods keep their validation of behaviour-15min.json.
 # Record: experiments/calibration/behaviour-lateral.json, started from a copy of the installed
 # round log. Resumable: a step whose round is recorded is skipped, an unfinished round resumes from
 # its journal.
@@ -30,14 +31,6 @@ p = json.load(open(f))["periods"][period]["validation"]["best"]["params"]
 print(",".join(f"{k}={v}" for k, v in p.items() if "-" + k not in drop))
 PY
 }
-best() {  # best FILE PERIOD K...: the best trial's values of the keys given, "k=v,..."
-  .venv/bin/python - "$@" <<'PY'
-import json, sys
-f, period, *keys = sys.argv[1:]
-p = json.load(open(f))["periods"][period]["best"]["params"]
-print(",".join(f"{k}={p[k]}" for k in keys))
-PY
-}
 INSTALLED=$OUT/behaviour-15min.json
 COMMON="--macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --lateral --out $ALL --search-seeds 0,1
   --seed 50 --batch 2 --minutes 15 --workers 2"
@@ -50,7 +43,19 @@ has us101:0750-0805 50 || $CAL search $COMMON $FROM --periods us101:0750-0805 --
   --start lc_speed_gain=2.521,lc_sigma=0.758,lane_change_duration_s=5 \
   --start lc_speed_gain=4,lc_sigma=0.758,lane_change_duration_s=5 \
   --start lc_speed_gain=3.5,lc_sigma=0.9,lane_change_duration_s=4
-NEW=$(best $ALL us101:0750-0805 $DRV)
+# 1b. 7:50-8:05's preset validated before the later periods take its drivers: its two best on
+#     seeds 13 and 14, the best mean among those within 15 % of the real section figures
+$CAL validate --best 2 --macro $S/macro --subset $S/us101_subset_metric.csv.gz --out $ALL --within 15 --seeds 13,14 \
+  --minutes 15 --workers 2 --periods us101:0750-0805
+pick() {  # pick FILE PERIOD K...: the keys given of a period's validated preset, "k=v,..."
+  .venv/bin/python - "$@" <<'PY'
+import json, sys
+f, period, *keys = sys.argv[1:]
+p = json.load(open(f))["periods"][period]["validation"]["best"]["params"]
+print(",".join(f"{k}={p[k]}" for k in keys))
+PY
+}
+NEW=$(pick $ALL us101:0750-0805 $DRV)
 for P in 0805-0820:bottleneck_speed_mps=14:bottleneck_speed_mps=15.5 \
          0820-0835:bottleneck_speed_mps=12.635:bottleneck_speed_mps=14; do
   IFS=: read -r PER A B <<<"$P"
@@ -59,4 +64,4 @@ for P in 0805-0820:bottleneck_speed_mps=14:bottleneck_speed_mps=15.5 \
     --start "$(params $INSTALLED us101:$PER -bottleneck_speed_mps $(printf -- '-%s ' $DRV)),$B"
 done
 $CAL validate --best 2 --macro $S/macro --subset $S/us101_subset_metric.csv.gz --out $ALL --within 15 --seeds 13,14 \
-  --minutes 15 --workers 2 --periods us101:0750-0805,us101:0805-0820,us101:0820-0835
+  --minutes 15 --workers 2 --periods us101:0805-0820,us101:0820-0835
