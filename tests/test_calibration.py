@@ -593,11 +593,16 @@ def redrawn_optuna_round(key: str, r: dict, journal) -> list[dict]:
     from sumo_scenarios.periods import resolve_period
     from sumo_scenarios.sites import get_site
 
+    from gen.calibration.search import search_box
+
     loc, per = key.split(":")
     base = resolve_period(loc, per, calibrated=False)
     sm = r["sampler"]
-    space = optuna_round.search_space(base, len(get_site(loc).main_lanes), {k: tuple(v) for k, v in r["search"].items()},
-                                      r["fixed"])
+    # the box in the order a round's command builds it (search_box's groups in turn; the record's
+    # JSON is key-sorted): TPE draws the parameters in the space's order
+    order = list(search_box(True, True, True, True, None, True, True))
+    box = {k: tuple(r["search"][k]) for k in sorted(r["search"], key=order.index)}
+    space = optuna_round.search_space(base, len(get_site(loc).main_lanes), box, r["fixed"])
     recorded = [Trial.from_dict(t) for t in r["trials"]]
     asked = []
 
