@@ -119,3 +119,23 @@ def test_a_cell_result_reads_and_writes_back_the_same_bytes(tmp_path):
         assert r.cell == Cell(**rec["cell"]) and r.dir == d
         r.write()
         assert (d / "result.json").read_text() == text
+
+
+def test_the_protocol_says_when_the_simulated_source_was_fitted_to_the_real_trajectories():
+    """A sim-to-real page says the source's drivers were fitted to behaviour figures of the real
+    period's trajectories, test block included, where the source preset has behaviour settings;
+    otherwise only the macroscopic fields."""
+    from pathlib import Path
+
+    from study.tables import protocol_lines
+
+    store = Path(__file__).resolve().parents[1] / "results" / "sim-to-real-standard-behaviour" / "tables.json"
+    if not store.exists():
+        pytest.skip(f"{store} absent (the committed results store)")
+    summary = json.loads(store.read_text())["summary"]
+    text = "\n".join(protocol_lines(summary))
+    assert "took part in fitting the source" in text and "aggregate statistics" in text
+    src = summary["splits"]["source"]
+    src["rule"] = src["rule"].replace("awareness", "x")
+    plain = "\n".join(protocol_lines(summary))
+    assert "took part in fitting" not in plain and "aggregate statistics, no trajectory." in plain
