@@ -129,9 +129,7 @@ def test_the_protocol_says_when_the_simulated_source_was_fitted_to_the_real_traj
 
     from study.tables import protocol_lines
 
-    store = Path(__file__).resolve().parents[1] / "results" / "sim-to-real-standard-behaviour" / "tables.json"
-    if not store.exists():
-        pytest.skip(f"{store} absent (the committed results store)")
+    store = Path(__file__).resolve().parents[1] / "results" / "sim-to-real-standard-behaviour" / "tables.json"  # committed
     summary = json.loads(store.read_text())["summary"]
     text = "\n".join(protocol_lines(summary))
     assert "took part in fitting the source" in text and "aggregate statistics" in text

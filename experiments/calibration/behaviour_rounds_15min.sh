@@ -18,15 +18,7 @@ S=../shared/ngsim
 OUT=experiments/calibration
 CAL=".venv/bin/calibrate"
 ALL=$OUT/behaviour-15min.json
-. experiments/calibration/lib.sh  # has PERIOD SEED
-validated() {  # validated FILE PERIOD [K...]: a period's validated preset, "k=v,..." (the keys given, or all)
-  .venv/bin/python - "$@" <<'PY'
-import json, sys
-f, period, *keys = sys.argv[1:]
-p = json.load(open(f))["periods"][period]["validation"]["best"]["params"]
-print(",".join(f"{k}={v}" for k, v in p.items() if not keys or k in keys))
-PY
-}
+. experiments/calibration/lib.sh  # has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 # 1. I-80: the behaviour of 4:00-4:15's validated fit held
 I80_BEH=$(validated $OUT/behaviour.json i80:0400-0415 awareness error_noise lc_sigma tau_sd min_gap_m lc_speed_gain \
   lc_assertive lc_speed_gain_right lc_keep_right lane_change_duration_s lc_impatience lc_cooperative)
@@ -45,15 +37,6 @@ done
 #    per vehicle-km than the real); 8:05-8:20: its validated fit rerun with 7:50-8:05's eagerness;
 #    8:20-8:35 (its validated fit 17 % slow and 15 % dense at 15 minutes): the same drivers, the
 #    bottleneck speed searched between that fit's and 8:05-8:20's
-params() {  # params FILE PERIOD validation|best [-K...]: a period's preset "k=v,...", the keys given with - left out
-  .venv/bin/python - "$@" <<'PY'
-import json, sys
-f, period, which, *drop = sys.argv[1:]
-e = json.load(open(f))["periods"][period]
-p = (e["validation"]["best"] if which == "validation" else e["best"])["params"]
-print(",".join(f"{k}={v}" for k, v in p.items() if "-" + k not in drop))
-PY
-}
 has us101:0750-0805 40 || nice $CAL search --macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --out $ALL \
   --periods us101:0750-0805 --search-seeds 0,1 --seed 40 --trials 6 --batch 2 --minutes 15 --workers 2 \
   --fix "$(params $OUT/behaviour.json us101:0750-0805 validation -lc_speed_gain)" --box lc_speed_gain=2.5:5 \

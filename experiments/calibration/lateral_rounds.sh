@@ -22,15 +22,7 @@ S=../shared/ngsim
 OUT=experiments/calibration
 CAL=".venv/bin/calibrate"
 ALL=$OUT/behaviour-lateral.json
-. experiments/calibration/lib.sh  # has PERIOD SEED
-params() {  # params FILE PERIOD [-K...]: a period's validated preset "k=v,...", the keys given with - left out
-  .venv/bin/python - "$@" <<'PY'
-import json, sys
-f, period, *drop = sys.argv[1:]
-p = json.load(open(f))["periods"][period]["validation"]["best"]["params"]
-print(",".join(f"{k}={v}" for k, v in p.items() if "-" + k not in drop))
-PY
-}
+. experiments/calibration/lib.sh  # has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 INSTALLED=$OUT/behaviour-15min.json
 COMMON="--macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --lateral --out $ALL --search-seeds 0,1
   --seed 50 --batch 2 --minutes 15 --workers 2"
@@ -38,7 +30,7 @@ FROM=""
 [ -e $ALL ] || FROM=--from-presets
 DRV="lc_speed_gain lc_sigma lane_change_duration_s"
 has us101:0750-0805 50 || $CAL search $COMMON $FROM --periods us101:0750-0805 --trials 8 \
-  --fix "$(params $INSTALLED us101:0750-0805 -lc_speed_gain -lc_sigma -lane_change_duration_s)" \
+  --fix "$(params $INSTALLED us101:0750-0805 validation -lc_speed_gain -lc_sigma -lane_change_duration_s)" \
   --box lc_speed_gain=2.5:5,lc_sigma=0.5:0.9,lane_change_duration_s=3:6 \
   --start lc_speed_gain=2.521,lc_sigma=0.758,lane_change_duration_s=5 \
   --start lc_speed_gain=4,lc_sigma=0.758,lane_change_duration_s=5 \
@@ -47,21 +39,13 @@ has us101:0750-0805 50 || $CAL search $COMMON $FROM --periods us101:0750-0805 --
 #     seeds 13 and 14, the best mean among those within 15 % of the real section figures
 $CAL validate --best 2 --macro $S/macro --subset $S/us101_subset_metric.csv.gz --out $ALL --within 15 --seeds 13,14 \
   --minutes 15 --workers 2 --periods us101:0750-0805
-pick() {  # pick FILE PERIOD K...: the keys given of a period's validated preset, "k=v,..."
-  .venv/bin/python - "$@" <<'PY'
-import json, sys
-f, period, *keys = sys.argv[1:]
-p = json.load(open(f))["periods"][period]["validation"]["best"]["params"]
-print(",".join(f"{k}={p[k]}" for k in keys))
-PY
-}
-NEW=$(pick $ALL us101:0750-0805 $DRV)
+NEW=$(validated $ALL us101:0750-0805 $DRV)
 for P in 0805-0820:bottleneck_speed_mps=14:bottleneck_speed_mps=15.5 \
          0820-0835:bottleneck_speed_mps=12.635:bottleneck_speed_mps=14; do
   IFS=: read -r PER A B <<<"$P"
   has us101:$PER 50 || $CAL search $COMMON --periods us101:$PER --trials 0 --fix "$NEW" \
-    --start "$(params $INSTALLED us101:$PER -bottleneck_speed_mps $(printf -- '-%s ' $DRV)),$A" \
-    --start "$(params $INSTALLED us101:$PER -bottleneck_speed_mps $(printf -- '-%s ' $DRV)),$B"
+    --start "$(params $INSTALLED us101:$PER validation -bottleneck_speed_mps $(printf -- '-%s ' $DRV)),$A" \
+    --start "$(params $INSTALLED us101:$PER validation -bottleneck_speed_mps $(printf -- '-%s ' $DRV)),$B"
 done
 $CAL validate --best 2 --macro $S/macro --subset $S/us101_subset_metric.csv.gz --out $ALL --within 15 --seeds 13,14 \
   --minutes 15 --workers 2 --periods us101:0805-0820,us101:0820-0835

@@ -10,3 +10,20 @@ entry = json.loads(p.read_text())["periods"].get(period, {}) if p.exists() else 
 sys.exit(0 if any(r["seed"] == int(seed) for r in entry.get("rounds", [])) else 1)
 PY
 }
+validated() {  # validated FILE PERIOD [K...]: a period's validated preset, "k=v,..." (the keys given, or all)
+  .venv/bin/python - "$@" <<'PY'
+import json, sys
+f, period, *keys = sys.argv[1:]
+p = json.load(open(f))["periods"][period]["validation"]["best"]["params"]
+print(",".join(f"{k}={v}" for k, v in p.items() if not keys or k in keys))
+PY
+}
+params() {  # params FILE PERIOD validation|best [-K...]: a period's preset "k=v,...", the keys given with - left out
+  .venv/bin/python - "$@" <<'PY'
+import json, sys
+f, period, which, *drop = sys.argv[1:]
+e = json.load(open(f))["periods"][period]
+p = (e["validation"]["best"] if which == "validation" else e["best"])["params"]
+print(",".join(f"{k}={v}" for k, v in p.items() if "-" + k not in drop))
+PY
+}

@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.calibration.objective import (aux_error, behaviour_error, block_error, headway_error, measure, objective,
-                                       scored_figures,
-                                       real_behaviour, spacing_error)
+                                       real_behaviour, scored_figures, spacing_error)
 from gen.calibration.records import Round, Trial
 from gen.traffic.macro import (AUX_LANES, CELL_M, block_speed_kmh, field_figures, fields, lane_shares, profile_kmh,
                               read_real_fields, table_figures)
