@@ -1132,6 +1132,12 @@ def test_the_lateral_term_adds_the_lateral_error_to_the_us101_behaviour_term(tmp
     assert scoring("i80", "0400-0415", [0], 5, "p", behaviour=True, lateral=True)["terms"] == \
         ["macro", "headways", "behaviour"]
     assert scoring("us101", "0750-0805", [0], 5, None, lateral=True)["terms"] == ["macro", "aux"]
+    # the US-101 behaviour term measures part of the subset's rows, so its scoring names them; the
+    # I-80 one (all of the pairs) and a scoring without the term keep their identity
+    assert scoring("us101", "0750-0805", [0], 5, None, behaviour=True, subset="s")["behaviour_rows"] == \
+        "the first 50% of each period's time less 8 s"
+    assert "behaviour_rows" not in scoring("i80", "0400-0415", [0], 5, "p", behaviour=True)
+    assert "behaviour_rows" not in scoring("us101", "0750-0805", [0], 5, None, subset="s")
 
     for name in macro_files("us101", "0805-0820"):
         tiny_field(tmp_path / name)
@@ -1213,12 +1219,13 @@ def test_behaviour_error_and_the_real_targets():
     assert figure(rb.behaviour, "cv_lon_rmse_5s") == rb.behaviour.cv_lon_rmse_m[-1]
     with pytest.raises(ValueError, match="no real trajectories"):
         real_behaviour(str(pairs), "i80", "0500-0515")
-    # the US-101 targets: 7:50 its own vehicles, 8:05 and 8:20 the three periods pooled
+    # the US-101 targets: 7:50 its own vehicles, 8:05 and 8:20 the three periods pooled, each
+    # period's first half less 8 s (of its 239, 51 and 10 vehicles, 158, 34 and 4 are seen there)
     subset = str(need_shared("ngsim", "us101_subset_metric.csv.gz"))
     own, pooled = real_behaviour(subset, "us101", "0750-0805"), real_behaviour(subset, "us101", "0805-0820")
-    assert own.behaviour.vehicles == 239 and pooled.behaviour.vehicles == 300
+    assert own.behaviour.vehicles == 158 and pooled.behaviour.vehicles == 196
     assert real_behaviour(subset, "us101", "0820-0835").behaviour == pooled.behaviour
-    assert own.behaviour.lane_changes_per_vkm == pytest.approx(1.26, abs=0.02)
+    assert own.behaviour.lane_changes_per_vkm == pytest.approx(1.24, abs=0.02)
 
 
 def test_a_target_measures_both_sides_alike():
@@ -1298,3 +1305,35 @@ def test_report_runs_in_a_pool_stop_cleanly_on_a_failing_run(tmp_path):
     assert not isinstance(e.value, TypeError), e.value
     assert "0000-0015" in str(e.value)
     assert not list((tmp_path / "runs").glob(".*tmp*"))
+
+
+@pytest.mark.parametrize("preset", ["standard", "converged"])
+def test_us101_behaviour_targets_share_no_frame_with_the_studies_real_test_windows(preset):
+    """The US-101 behaviour targets measure real rows the sim-to-real study never tests on: every
+    measured row's frame is before the first frame (history included, any agent) of the study's
+    real test windows, and their share is the study's target test share."""
+    from gen.calibration.objective import BEHAVIOUR_TARGETS, US101_MEASURED_SHARE, measured_real_rows
+    from gen.ngsim.read import read_metric_subset
+    from gen.ngsim.run import NgsimRequest, read_run
+    from gen.scenes import WindowConfig
+    from study.catalogue import PRESETS, STUDIES, TEST_FRACTION
+    from study.splits import _frames, time_blocks
+
+    subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
+    assert US101_MEASURED_SHARE == 1 - TEST_FRACTION["target"]
+    target = STUDIES["sim-to-real"][1]
+    p = PRESETS[preset]
+    sc = read_run(NgsimRequest((str(subset),), target.location, target.period,
+                               window=WindowConfig(stride_s=p.stride_s))).scenes
+    _, _, te = time_blocks(sc, TEST_FRACTION["target"], p.val_fraction)
+    first_test_frame = int(_frames(sc.subset(te)).min())
+    sub, _ = read_metric_subset(subset, "us101")
+    for (loc, per), t in BEHAVIOUR_TARGETS.items():
+        if loc != target.location or target.period not in t.real_periods:
+            continue
+        assert t.measured_share == US101_MEASURED_SHARE
+        rows = sub[sub["period"].isin(t.real_periods).to_numpy()]
+        kept = measured_real_rows(rows, t.measured_share)
+        mine = kept[kept["period"] == target.period]
+        assert 0 < len(mine) < (rows["period"] == target.period).sum()
+        assert int(mine["frame"].max()) < first_test_frame

@@ -84,6 +84,41 @@ class BehaviourTarget:
     smooth_s: float | None = None
     """Positions smoothed over this window on both sides before measuring
     (:func:`gen.ngsim.smooth.smooth_positions`: the subset's tracking noise is not behaviour), s."""
+    measured_share: float = 1.0
+    """Share of each real period's time measured, from its start (:func:`measured_real_rows`): below
+    1 the rest is held out, because a study tests on it."""
+
+
+MEASURED_GUARD_S = 8.0
+"""Seconds left out before a held-out share of a real period's time begins (one whole window: a
+study's test window reaches 3 s back from its current frame)."""
+
+
+def measured_real_rows(table, share: float, guard_s: float = MEASURED_GUARD_S):
+    """The rows of a real ``table`` whose time is in the first ``share`` of their period's time
+    (each (location, period) on its own, the span of its rows' frames) less ``guard_s``; all rows
+    where ``share`` is 1. The studies test a real target period on the windows whose current frame
+    is in the last half of their span (:data:`study.catalogue.TEST_FRACTION`), so a behaviour target
+    measured on the first half less one window shares no frame with them (tests/test_calibration.py
+    checks it on the US-101 subset)."""
+    if share >= 1.0:
+        return table
+    from gen.table import FRAME_DT_S
+
+    keep = np.zeros(len(table), bool)
+    frame = table["frame"].to_numpy(np.int64)
+    groups = table.groupby(["location", "period"], observed=True).indices
+    for idx in groups.values():
+        f0, f1 = frame[idx].min(), frame[idx].max()
+        cut = f0 + share * (f1 - f0) - guard_s / FRAME_DT_S
+        keep[idx] = frame[idx] < cut
+    return table[keep]
+
+
+US101_MEASURED_SHARE = 0.5
+"""The US-101 behaviour targets measure the first half of each period's time: the sim-to-real study
+tests on the last half of the real 7:50-8:05 (:data:`study.catalogue.TEST_FRACTION`'s target share,
+which a test holds equal to it)."""
 
 
 SUBSET_SMOOTH_S = 1.0
@@ -96,11 +131,11 @@ BEHAVIOUR_TARGETS: dict[tuple[str, str], BehaviourTarget] = {
     ("i80", "0400-0415"): BehaviourTarget("pairs", (1, 2, 3), ("cv_lon_rmse_5s", "dv_1s_sd_mps", "dv_5s_sd_mps",
                                                                 "lateral_dev_sd_m"), ("0400-0415",), following=True),
     ("us101", "0750-0805"): BehaviourTarget("subset", (1, 2, 3, 4, 5), _US101_FIGURES, ("0750-0805",),
-                                            smooth_s=SUBSET_SMOOTH_S),
+                                            smooth_s=SUBSET_SMOOTH_S, measured_share=US101_MEASURED_SHARE),
     ("us101", "0805-0820"): BehaviourTarget("subset", (1, 2, 3, 4, 5), _US101_FIGURES, US101_PERIODS,
-                                            smooth_s=SUBSET_SMOOTH_S),
+                                            smooth_s=SUBSET_SMOOTH_S, measured_share=US101_MEASURED_SHARE),
     ("us101", "0820-0835"): BehaviourTarget("subset", (1, 2, 3, 4, 5), _US101_FIGURES, US101_PERIODS,
-                                            smooth_s=SUBSET_SMOOTH_S),
+                                            smooth_s=SUBSET_SMOOTH_S, measured_share=US101_MEASURED_SHARE),
 }
 """The periods with real trajectories and what their behaviour term scores. I-80 4:00-4:15, lanes
 1-3: car following against the pairs (which hold no lane changes). US-101, lanes 1-5, against the
@@ -189,7 +224,7 @@ def real_behaviour(path: str, location: str, period: str) -> RealBehaviour:
         from gen.ngsim.read import read_metric_subset
 
         sub, _ = read_metric_subset(path, location)  # every period, told apart by the file
-        table = sub[sub["period"].isin(target.real_periods).to_numpy()]
+        table = measured_real_rows(sub[sub["period"].isin(target.real_periods).to_numpy()], target.measured_share)
     return RealBehaviour(measure(table, target), target)
 
 
@@ -219,10 +254,23 @@ def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs,
     ``blocks`` every period adds :func:`block_error` (term ``blocks``); with ``behaviour`` a period
     whose real trajectories are given (``pairs`` or ``subset``, :func:`behaviour_material`) adds
     :func:`behaviour_error` (term ``behaviour``), and with ``lateral`` as well the US-101 periods'
-    behaviour term scores :data:`LATERAL_FIGURE` (term ``lateral``, :func:`scored_figures`)."""
+    behaviour term scores :data:`LATERAL_FIGURE` (term ``lateral``, :func:`scored_figures`). A
+    behaviour target measuring only part of its real rows names them (``behaviour_rows``,
+    :func:`measured_rows_text`)."""
     paired = pairs is not None and (location, period) in DRIVER_PERIODS
     behaves = behaviour and behaviour_material(location, period, pairs, subset) is not None
     terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (["headways"] if paired else []) + (
         ["spacing"] if paired and spacing else []) + (["blocks"] if blocks else []) + (["behaviour"] if behaves else []) + (
         ["lateral"] if behaves and lateral and BEHAVIOUR_TARGETS[(location, period)].smooth_s is not None else [])
-    return {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}
+    out = {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}
+    if behaves and BEHAVIOUR_TARGETS[(location, period)].measured_share < 1:
+        out["behaviour_rows"] = measured_rows_text(BEHAVIOUR_TARGETS[(location, period)])
+    return out
+
+
+def measured_rows_text(target: BehaviourTarget) -> str:
+    """Which real rows a behaviour target measures, in words (part of a scoring where not all:
+    a round scored against other rows is another scoring)."""
+    if target.measured_share >= 1:
+        return "all"
+    return f"the first {target.measured_share:.0%} of each period's time less {MEASURED_GUARD_S:g} s"

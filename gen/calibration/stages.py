@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.calibration import optuna_round, runs
-from gen.calibration.objective import behaviour_material, scoring
+from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measured_rows_text, scoring
 from gen.calibration.records import (Candidate, DriverStage, Round, Trial, Validation, entry_rounds, fitted_params,
                                      merge_entry, preset_params, write_results)
 from gen.args import UsageError
@@ -248,6 +248,9 @@ def _scored_with(location: str, period: str, terms: list[str], macro: Path, pair
            "pairs_sha256": digest([Path(pairs)]) if pairs else None}
     if behaviour:  # only where scored, so earlier validations' records still match
         out["behaviour_sha256"] = digest([Path(behaviour)])
+        target = BEHAVIOUR_TARGETS[(location, period)]
+        if target.measured_share < 1:  # likewise only where not all its rows are measured
+            out["behaviour_rows"] = measured_rows_text(target)
     return out
 
 
