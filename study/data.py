@@ -121,10 +121,35 @@ def preset_text(domain: Domain) -> str:
     return ", ".join(f"{k} {v:g}" for k, v in sorted(params.items())) or "none"
 
 
+def fit_text(domain: Domain) -> str:
+    """How the installed preset of a simulated domain was fitted, from the installed round log
+    (:data:`gen.calibration.install.ROUNDS_FILE`): its last round's objective terms and, where its
+    behaviour target measures part of the real rows, which ("" where the log holds no round)."""
+    import json
+
+    from gen.calibration.install import ROUNDS_FILE
+    from gen.calibration.records import entry_rounds
+
+    try:
+        entry = json.loads(ROUNDS_FILE.read_text())["periods"].get(f"{domain.location}:{domain.period}", {})
+    except (OSError, ValueError, KeyError):
+        return ""
+    rounds = entry_rounds(entry)
+    if not rounds:
+        return ""
+    how = rounds[-1].effective_scoring()
+    text = f"fitted with the terms {', '.join(how['terms'] or ['(not recorded)'])}"
+    if how.get("behaviour_rows"):
+        text += f" against the real behaviour rows of {how['behaviour_rows']}"
+    return text
+
+
 def _sim_split(role: str, domain: Domain, preset: Preset, cache: Path) -> DomainSplit:
     a, b, c = SIM_SEEDS[role]
+    fit = fit_text(domain)
     rule = (f"simulated: independent SUMO runs, seed {a} for training, {b} for validation, "
-            f"{', '.join(map(str, c))} for testing, of the period's preset ({preset_text(domain)})")
+            f"{', '.join(map(str, c))} for testing, of the period's preset ({preset_text(domain)}"
+            + (f"; {fit}" if fit else "") + ")")
     test = Scenes.concat([_simulated(domain, preset, s, cache) for s in c])
     return DomainSplit(role, domain.label, SIMULATED, rule, _simulated(domain, preset, a, cache),
                        _simulated(domain, preset, b, cache), test)

@@ -361,13 +361,19 @@ def protocol_lines(summary: dict) -> list[str]:
                + f" Model sizes: {SIZE_TEXT.get(ps['sizes'], ps['sizes'])} (`model.registry.SIZES`)."
                + f" Forward pass in training: {tc['precision']} (losses and metrics in fp32).")
     if "real" in sp["target"]["provenance"] and "simulated" in sp["source"]["provenance"]:
-        behaviour = "awareness" in sp["source"]["rule"]  # the preset's drivers fitted with behaviour terms
+        rule = sp["source"]["rule"]
+        behaviour = "awareness" in rule  # the preset's drivers fitted with behaviour terms
+        held_out = "behaviour rows of the first" in rule  # ... to the real rows before the test block only
+        figures = ("its drivers to behaviour figures of the period's real trajectories (constant-velocity errors, "
+                   "speed changes, lane changes, lateral deviation; docs/behaviour.md)")
         out.append("- The simulated source is calibrated to the real period's macroscopic fields (speed, flow, density over "
                    "the whole recorded quarter-hour, test block included)"
-                   + (" and its drivers to behaviour figures of the period's real trajectories (constant-velocity errors, "
-                      "speed changes, lane changes, lateral deviation; docs/behaviour.md) over all of its vehicles, the test "
-                      "block's included: aggregate statistics, no trajectory trained on, but the test vehicles' statistics "
-                      "took part in fitting the source." if behaviour else ": aggregate statistics, no trajectory."))
+                   + (f" and {figures} measured on the first half of the period's time less 8 s, which ends before the "
+                      "first frame of any real test window: aggregate statistics, and no test-block row took part in "
+                      "fitting the source's drivers." if held_out else
+                      f" and {figures} over all of its vehicles, the test block's included: aggregate statistics, no "
+                      "trajectory trained on, but the test vehicles' statistics took part in fitting the source."
+                      if behaviour else ": aggregate statistics, no trajectory."))
     out.append(f"- **Seeds**: {len(summary['seeds'])} training seeds ({', '.join(map(str, summary['seeds']))}: initialisation, "
                "shuffles and the draw of labelled target vehicles); the scenes are the same for every seed. Tables give the "
                "mean ± sample std (ddof 1) over seeds.")

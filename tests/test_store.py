@@ -134,6 +134,10 @@ def test_the_protocol_says_when_the_simulated_source_was_fitted_to_the_real_traj
     text = "\n".join(protocol_lines(summary))
     assert "took part in fitting the source" in text and "aggregate statistics" in text
     src = summary["splits"]["source"]
+    held = dict(src, rule=src["rule"] + "; fitted with the terms macro, aux, behaviour, lateral against the real "
+                "behaviour rows of the first 50% of each period's time less 8 s")
+    text = "\n".join(protocol_lines(dict(summary, splits=dict(summary["splits"], source=held))))
+    assert "no test-block row took part" in text and "test vehicles' statistics" not in text
     src["rule"] = src["rule"].replace("awareness", "x")
     plain = "\n".join(protocol_lines(summary))
     assert "took part in fitting" not in plain and "aggregate statistics, no trajectory." in plain
