@@ -363,14 +363,17 @@ def protocol_lines(summary: dict) -> list[str]:
     if "real" in sp["target"]["provenance"] and "simulated" in sp["source"]["provenance"]:
         rule = sp["source"]["rule"]
         behaviour = "awareness" in rule  # the preset's drivers fitted with behaviour terms
-        held_out = "behaviour rows of the first" in rule  # ... to the real rows before the test block only
+        marker = "against the real behaviour rows of "  # study.data.fit_text: the rows its behaviour term measured
+        rows = rule.split(marker, 1)[1].rstrip(")") if marker in rule else ""
+        held_out = rows.startswith("the first")  # ... the real rows before the test block only
         figures = ("its drivers to behaviour figures of the period's real trajectories (constant-velocity errors, "
                    "speed changes, lane changes, lateral deviation; docs/behaviour.md)")
         out.append("- The simulated source is calibrated to the real period's macroscopic fields (speed, flow, density over "
                    "the whole recorded quarter-hour, test block included)"
-                   + (f" and {figures} measured on the first half of the period's time less 8 s, which ends before the "
-                      "first frame of any real test window: aggregate statistics, and no test-block row took part in "
-                      "fitting the source's drivers." if held_out else
+                   + (f" and {figures} measured on the real rows of {rows}, which end before the first frame of any "
+                      "real test window: aggregate statistics, and no test-block row took part in the behaviour terms "
+                      "that fitted the source's drivers (docs/behaviour.md names the settings not fitted by them)."
+                      if held_out else
                       f" and {figures} over all of its vehicles, the test block's included: aggregate statistics, no "
                       "trajectory trained on, but the test vehicles' statistics took part in fitting the source."
                       if behaviour else ": aggregate statistics, no trajectory."))

@@ -1307,8 +1307,8 @@ def test_report_runs_in_a_pool_stop_cleanly_on_a_failing_run(tmp_path):
     assert not list((tmp_path / "runs").glob(".*tmp*"))
 
 
-@pytest.mark.parametrize("preset", ["standard", "converged"])
-def test_us101_behaviour_targets_share_no_frame_with_the_studies_real_test_windows(preset):
+@pytest.mark.parametrize("stride_s", [2.0, 8.0])  # the studies' presets' strides (checked below)
+def test_us101_behaviour_targets_share_no_frame_with_the_studies_real_test_windows(stride_s):
     """The US-101 behaviour targets measure real rows the sim-to-real study never tests on: every
     measured row's frame is before the first frame (history included, any agent) of the study's
     real test windows, and their share is the study's target test share."""
@@ -1321,11 +1321,11 @@ def test_us101_behaviour_targets_share_no_frame_with_the_studies_real_test_windo
 
     subset = need_shared("ngsim", "us101_subset_metric.csv.gz")
     assert US101_MEASURED_SHARE == 1 - TEST_FRACTION["target"]
+    assert {p.stride_s for p in PRESETS.values()} == {2.0, 8.0}
     target = STUDIES["sim-to-real"][1]
-    p = PRESETS[preset]
     sc = read_run(NgsimRequest((str(subset),), target.location, target.period,
-                               window=WindowConfig(stride_s=p.stride_s))).scenes
-    _, _, te = time_blocks(sc, TEST_FRACTION["target"], p.val_fraction)
+                               window=WindowConfig(stride_s=stride_s))).scenes
+    _, _, te = time_blocks(sc, TEST_FRACTION["target"], PRESETS["standard"].val_fraction)
     first_test_frame = int(_frames(sc.subset(te)).min())
     sub, _ = read_metric_subset(subset, "us101")
     for (loc, per), t in BEHAVIOUR_TARGETS.items():
@@ -1337,3 +1337,53 @@ def test_us101_behaviour_targets_share_no_frame_with_the_studies_real_test_windo
         mine = kept[kept["period"] == target.period]
         assert 0 < len(mine) < (rows["period"] == target.period).sum()
         assert int(mine["frame"].max()) < first_test_frame
+
+
+def test_a_validation_refuses_rounds_scored_against_other_real_rows():
+    """A US-101 period's rounds whose behaviour term measured all of the subset's rows (the target
+    before it held out the studies' test time) are refused by a validation under the current
+    target, whose rows they name otherwise; the I-80 target (all of the pairs) is unaffected."""
+    from gen.calibration import stages
+    from gen.calibration.objective import scoring
+
+    old = {"network": 1, "terms": ["macro", "aux", "behaviour"], "seeds": [0], "minutes": 5}
+    with pytest.raises(ValueError, match="us101:0750-0805: its rounds scored behaviour against the real rows all"):
+        stages._same_behaviour_rows("us101:0750-0805", old)
+    stages._same_behaviour_rows("us101:0750-0805", scoring("us101", "0750-0805", [0], 5, None, behaviour=True, subset="s"))
+    stages._same_behaviour_rows("i80:0400-0415", scoring("i80", "0400-0415", [0], 5, "p", behaviour=True))
+    with pytest.raises(ValueError, match="target now measures all"):
+        stages._same_behaviour_rows("i80:0400-0415", {**old, "behaviour_rows": "the first 50% of each period's time less 8 s"})
+
+
+def test_the_measured_rows_end_before_a_test_block_of_a_wider_recording():
+    """A user's full NGSIM file may start its 7:50-8:05 rows earlier than the subset (frame 0): the
+    study's first test frame is then earliest, the middle of its windows' span less the history;
+    the subset's measured rows still end before it."""
+    from gen.calibration.objective import US101_MEASURED_SHARE, measured_real_rows
+    from gen.ngsim.read import read_metric_subset
+    from study.catalogue import TEST_FRACTION
+
+    sub, _ = read_metric_subset(need_shared("ngsim", "us101_subset_metric.csv.gz"), "us101")
+    rows = sub[sub["period"] == "0750-0805"]
+    kept = measured_real_rows(rows, US101_MEASURED_SHARE)
+    history, future = 30, 50  # 10 Hz frames of a window's 3 s history and 5 s future
+    f0, f1 = 0 + history, int(rows["frame"].max()) - future  # the widest span of current frames
+    first_test_frame = f1 - TEST_FRACTION["target"] * (f1 - f0) - history
+    assert int(kept["frame"].max()) < first_test_frame
+
+
+def test_the_report_says_when_the_installed_preset_was_scored_against_other_real_rows(tmp_path):
+    from gen.calibration.behaviour_report import rows_note
+    from gen.calibration.objective import scoring
+
+    def log(how):
+        f = tmp_path / "rounds.json"
+        f.write_text(json.dumps({"periods": {"us101:0750-0805": {"rounds": [
+            Round(command="r", seed=0, minutes=15.0, search={}, trials=[], scoring=how).to_dict()]}}}))
+        return f
+
+    new = scoring("us101", "0750-0805", [0], 15, None, behaviour=True, subset="s")
+    assert rows_note("us101", "0750-0805", log(new)) == ""
+    old = {k: v for k, v in new.items() if k != "behaviour_rows"}
+    assert "fitted against the real rows of all, not these (the first 50%" in rows_note("us101", "0750-0805", log(old))
+    assert rows_note("us101", "0750-0805", log(scoring("us101", "0750-0805", [0], 15, None))) == ""

@@ -138,6 +138,7 @@ def test_the_protocol_says_when_the_simulated_source_was_fitted_to_the_real_traj
                 "behaviour rows of the first 50% of each period's time less 8 s")
     text = "\n".join(protocol_lines(dict(summary, splits=dict(summary["splits"], source=held))))
     assert "no test-block row took part" in text and "test vehicles' statistics" not in text
+    assert "real rows of the first 50% of each period's time less 8 s, which end before" in text
     src["rule"] = src["rule"].replace("awareness", "x")
     plain = "\n".join(protocol_lines(summary))
     assert "took part in fitting" not in plain and "aggregate statistics, no trajectory." in plain

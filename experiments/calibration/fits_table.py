@@ -48,7 +48,11 @@ def main(argv: list[str]) -> int:
         lines.append(row(period, v))
     head = ("| period | validation seeds | speed / flow / density vs real, % per seed | teleports | CV RMSE 5 s lon, m (real) | lat, m (real) | 1 s, 5 s speed-change spread, m/s (real) | "
             "lane changes per veh-km (real) | lateral deviation, m (real) |")
+    rows = sorted({(e["validation"].get("scored_with") or {}).get("behaviour_rows", "all")
+                   for e in d["periods"].values() if e.get("validation") and (e["validation"].get("scored_with") or {}).get("behaviour_sha256")})
     print("\n".join([head, "|---|---|---|---|---|---|---|---|---|", *lines]))
+    if rows:
+        print(f"\nThe real figures in brackets: each target's real rows of {' / '.join(rows)} (the validations' scoring).")
     return 0
 
 

@@ -12,28 +12,26 @@
 #   2. US-101 8:05-8:20 and 8:20-8:35: their presets with the validated 7:50-8:05 drivers, each
 #      with its bottleneck speed and one faster (more lane changes slow the section), then their
 #      validation on seeds 13 and 14; the I-80 periods keep their validation of behaviour-15min.json.
-# Record: RECORD (behaviour-lateral.json by default), started from a copy of the installed round
-# log; search seed SEED (50). Resumable: a step whose round of that seed is recorded is skipped, an
-# unfinished round resumes from its journal. The US-101 behaviour targets measure the first half
-# of each period's real time (gen.calibration.objective.US101_MEASURED_SHARE); behaviour-lateral.json
-# was scored against all of it, behaviour-heldout.json is this script's record with that target:
-#   bash experiments/calibration/lateral_rounds.sh [RECORD SEED]   (from the repository root, .venv set up)
-#   bash experiments/calibration/lateral_rounds.sh experiments/calibration/behaviour-heldout.json 51
+# Record: experiments/calibration/behaviour-lateral.json, started from a copy of the installed
+# round log, its US-101 behaviour terms scored against all of the subset's real rows (the target
+# before US101_MEASURED_SHARE: a validation under the current target refuses its rounds;
+# heldout_rounds.sh is the refit against the first half of each period's time). Resumable: a step whose round is recorded is skipped, an unfinished round resumes from
+# its journal.
+#   bash experiments/calibration/lateral_rounds.sh   (from the repository root, .venv set up)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 S=../shared/ngsim
 OUT=experiments/calibration
 CAL=".venv/bin/calibrate"
-ALL=${1:-$OUT/behaviour-lateral.json}
-SEED=${2:-50}
+ALL=$OUT/behaviour-lateral.json
 . experiments/calibration/lib.sh  # has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 INSTALLED=$OUT/behaviour-15min.json
 COMMON="--macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --lateral --out $ALL --search-seeds 0,1
-  --seed $SEED --batch 2 --minutes 15 --workers 2"
+  --seed 50 --batch 2 --minutes 15 --workers 2"
 FROM=""
 [ -e $ALL ] || FROM=--from-presets
 DRV="lc_speed_gain lc_sigma lane_change_duration_s"
-has us101:0750-0805 $SEED || $CAL search $COMMON $FROM --periods us101:0750-0805 --trials 8 \
+has us101:0750-0805 50 || $CAL search $COMMON $FROM --periods us101:0750-0805 --trials 8 \
   --fix "$(params $INSTALLED us101:0750-0805 validation -lc_speed_gain -lc_sigma -lane_change_duration_s)" \
   --box lc_speed_gain=2.5:5,lc_sigma=0.5:0.9,lane_change_duration_s=3:6 \
   --start lc_speed_gain=2.521,lc_sigma=0.758,lane_change_duration_s=5 \
@@ -47,7 +45,7 @@ NEW=$(validated $ALL us101:0750-0805 $DRV)
 for P in 0805-0820:bottleneck_speed_mps=14:bottleneck_speed_mps=15.5 \
          0820-0835:bottleneck_speed_mps=12.635:bottleneck_speed_mps=14; do
   IFS=: read -r PER A B <<<"$P"
-  has us101:$PER $SEED || $CAL search $COMMON --periods us101:$PER --trials 0 --fix "$NEW" \
+  has us101:$PER 50 || $CAL search $COMMON --periods us101:$PER --trials 0 --fix "$NEW" \
     --start "$(params $INSTALLED us101:$PER validation -bottleneck_speed_mps $(printf -- '-%s ' $DRV)),$A" \
     --start "$(params $INSTALLED us101:$PER validation -bottleneck_speed_mps $(printf -- '-%s ' $DRV)),$B"
 done

@@ -17,22 +17,42 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measure, real_behaviour, scored_figures
+from gen.calibration.objective import (BEHAVIOUR_TARGETS, behaviour_material, measure, measured_rows_text, real_behaviour,
+                                       scored_figures)
 from gen.traffic.behaviour import FIGURES, HORIZONS_S, figure
 
 
-def installed_figures(location: str, period: str, rounds_file: Path | None = None) -> tuple[str, ...]:
-    """The behaviour figures the installed preset of a period was scored on: its target's, plus the
-    lateral error where the preset's last round scored the term ``lateral`` (the installed round
-    log, :data:`gen.calibration.install.ROUNDS_FILE`)."""
+def installed_scoring(location: str, period: str, rounds_file: Path | None = None) -> dict:
+    """The scoring of the installed preset's last round of a period (the installed round log,
+    :data:`gen.calibration.install.ROUNDS_FILE`; empty where it holds none)."""
     import json
 
     from gen.calibration.install import ROUNDS_FILE
     from gen.calibration.records import entry_rounds
 
     entry = json.loads(Path(rounds_file or ROUNDS_FILE).read_text())["periods"].get(f"{location}:{period}")
-    terms = (entry_rounds(entry)[-1].effective_scoring()["terms"] or []) if entry else []
+    rounds = entry_rounds(entry) if entry else []
+    return rounds[-1].effective_scoring() if rounds else {}
+
+
+def installed_figures(location: str, period: str, rounds_file: Path | None = None) -> tuple[str, ...]:
+    """The behaviour figures the installed preset of a period was scored on: its target's, plus the
+    lateral error where the preset's last round scored the term ``lateral``."""
+    terms = installed_scoring(location, period, rounds_file).get("terms") or []
     return scored_figures(BEHAVIOUR_TARGETS[(location, period)], "lateral" in terms)
+
+
+def rows_note(location: str, period: str, rounds_file: Path | None = None) -> str:
+    """A sentence where the installed preset's behaviour term measured other real rows than the
+    period's target now measures (:func:`gen.calibration.objective.measured_rows_text`), else ""."""
+    how = installed_scoring(location, period, rounds_file)
+    if "behaviour" not in (how.get("terms") or []):
+        return ""
+    target = BEHAVIOUR_TARGETS[(location, period)]
+    want = measured_rows_text(target)
+    had = how.get("behaviour_rows") or "all"
+    return "" if had == want else (f" The installed preset was fitted against the real rows of {had}, not these "
+                                   f"({want}): the comparison is not the one it was scored on.")
 
 
 def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], pairs: Path | None,
@@ -50,13 +70,14 @@ def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], 
         sims = [measure(pd.read_parquet(p), target) for p in paths[(loc, per)]]
         what = ("car following (one leader in one lane for 30 s or more, time headway under 5 s) on both sides, "
                 "the real from the car-following pairs (smoothed by their publisher)" if target.following else
-                f"the real subset's rows of {', '.join(target.real_periods)}, positions on both sides smoothed over "
-                f"{target.smooth_s:g} s")
+                f"the real subset's rows of {', '.join(target.real_periods)}"
+                + ("" if target.measured_share >= 1 else f" in {measured_rows_text(target)}")
+                + f", positions on both sides smoothed over {target.smooth_s:g} s")
         lines += ["", f"Behaviour, {loc} {per}, lanes {', '.join(map(str, target.lanes))}: SUMO (mean of the seeds, "
                   f"[min-max]) against {what}; {real.vehicles} real and {np.mean([s.vehicles for s in sims]):.0f} "
                   f"simulated vehicles, {real.windows} and {np.mean([s.windows for s in sims]):.0f} windows "
                   "(3 s + 5 s, a current frame every 2 s). Scored in the objective: "
-                  + ", ".join(f"`{f}`" for f in installed_figures(loc, per)) + ".", "",
+                  + ", ".join(f"`{f}`" for f in installed_figures(loc, per)) + "." + rows_note(loc, per), "",
                   "| figure | SUMO | real | SUMO / real |", "|---|---|---|---|"]
         for name, words in FIGURES:
             vals = [figure(s, name) for s in sims]

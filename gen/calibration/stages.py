@@ -297,6 +297,18 @@ def _candidate(params: dict, by_seed: dict[int, Trial], seeds: list[int], within
     return c
 
 
+def _same_behaviour_rows(key: str, how: dict) -> None:
+    """Refuse (``ValueError``) to validate a period's rounds whose behaviour term measured other
+    real rows than its target measures now (:func:`gen.calibration.objective.measured_rows_text`):
+    their trials were chosen by another objective, and their own runs would be taken as this one's."""
+    loc, per = key.split(":")
+    target = BEHAVIOUR_TARGETS[(loc, per)]
+    want = measured_rows_text(target) if target.measured_share < 1 else None
+    if how.get("behaviour_rows") != want:
+        raise ValueError(f"{key}: its rounds scored behaviour against the real rows {how.get('behaviour_rows') or 'all'}, "
+                         f"its target now measures {want or 'all'}; search it again into a new results file")
+
+
 def validate_period(pool: Executor, key: str, entry: dict, *, k: int, seeds: list[int], minutes: float, macro: Path,
                     pairs: Path | None, command: str, within: float | None = None,
                     subset: Path | None = None) -> Validation:
@@ -306,6 +318,8 @@ def validate_period(pool: Executor, key: str, entry: dict, *, k: int, seeds: lis
     terms = rounds[-1].effective_scoring()["terms"] or []
     scored_pairs = str(pairs) if "headways" in terms else None
     st = score_terms(loc, per, terms, pairs, subset)
+    if st.behaviour is not None:
+        _same_behaviour_rows(key, rounds[-1].effective_scoring())
     top = _top(rounds, k)
     scored = _scored_with(loc, per, terms, macro, scored_pairs, st.behaviour)
     earlier = _earlier_runs(entry, len(rounds), minutes, scored)
