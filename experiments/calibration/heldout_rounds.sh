@@ -43,9 +43,10 @@ has us101:0750-0805 51 || $CAL search $C1 --seed 51 $C2 $FROM --periods us101:07
   --start lc_speed_gain=2.521,lc_sigma=0.758,lane_change_duration_s=5 \
   --start lc_speed_gain=4,lc_sigma=0.758,lane_change_duration_s=5 \
   --start lc_speed_gain=3.5,lc_sigma=0.9,lane_change_duration_s=4
-has us101:0750-0805 52 || $CAL search $C1 --seed 52 $C2 --periods us101:0750-0805 --trials 8 \
-  --fix "$(params $ALL us101:0750-0805 best $(printf -- '-%s ' $LON))" \
-  --box awareness=0.1:1,error_noise=0.2:1,lc_assertive=0.5:5,lc_speed_gain_right=0.1:1,lc_keep_right=0:1,tau_s=1.1:1.9,bottleneck_speed_mps=14:22
+DEMAND="main_vph onramp_vph offramp_share"
+has us101:0750-0805 52 || $CAL search $C1 --seed 52 $C2 --periods us101:0750-0805 --trials 10 \
+  --fix "$(params $ALL us101:0750-0805 best $(printf -- '-%s ' $LON $DEMAND))" \
+  --box awareness=0.1:1,error_noise=0.2:1,lc_assertive=0.5:5,lc_speed_gain_right=0.1:1,lc_keep_right=0:1,tau_s=1.1:1.9,bottleneck_speed_mps=14:22,main_vph_factor=1.05:1.25,onramp_vph_factor=0.1:0.5,offramp_share=0.02:0.15
 $CAL validate --best 2 --macro $S/macro --subset $S/us101_subset_metric.csv.gz --out $ALL --within 15 --seeds 13,14 \
   --minutes 15 --workers 2 --periods us101:0750-0805
 DRV="$LC awareness error_noise lc_assertive lc_speed_gain_right lc_keep_right"

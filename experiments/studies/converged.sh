@@ -7,13 +7,15 @@
 # finished cells of the committed store (results/) whose keys equal its own, so commit results/
 # before a session ends.
 #   bash experiments/studies/converged.sh   (from the repository root, .venv set up)
+# The simulated runs are kept in runs/sim-cache, shared by the study scripts (a run is reused
+# only where its settings' key matches).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 S=../shared/ngsim
 STUDY=".venv/bin/study"
 MODELS=const_vel,gcn_transformer,gcn_transformer_da
 nice $STUDY cross-city --preset converged --models $MODELS --seeds 0,1,2 --labelled-target 0,0.1,1 \
-  --workers 2 --no-progress --out runs/cross-city-converged --store results/cross-city-converged
+  --workers 2 --no-progress --cache runs/sim-cache --out runs/cross-city-converged --store results/cross-city-converged
 nice $STUDY sim-to-real --preset converged --models $MODELS --seeds 0,1,2 --labelled-target 0,0.1,1 \
-  --ngsim $S/us101_subset_metric.csv.gz --workers 2 --no-progress \
+  --ngsim $S/us101_subset_metric.csv.gz --workers 2 --no-progress --cache runs/sim-cache \
   --out runs/sim-to-real-converged --store results/sim-to-real-converged
