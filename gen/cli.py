@@ -4,6 +4,7 @@ binary runs it; libsumo steps a replay whose end-speed control is applied from P
     gen-scenes [--location i80|us101] [--period P | --congestion LEVEL] [--minutes M] [--seed S]
                [--replications R] [--workers W] [--executor local|ray[:ADDRESS]] [--ngsim-txt] [--out DIR]
                [--overwrite] [--replay --macro DIR [--replay-control track|sign|vehicles]]
+               [--observation-noise ngsim]
 
 Writes ``trajectories.parquet`` (the canonical table), ``scenes.npz`` (load with
 ``gen.load_scenes``), ``meta.json`` and, with ``--ngsim-txt``, ``trajectories.txt`` in NGSIM's raw
@@ -16,7 +17,9 @@ checked before the simulation starts; a run that records no vehicle or no comple
 writes nothing and exits 2. ``--replay --macro DIR`` drives the period's boundaries with its
 recorded quarter-hour read from the real fields in DIR (:mod:`gen.replay`), into
 ``data/sumo/<location>-<period>-replay-s<seed>/`` by default (``-replay-sign-``,
-``-replay-vehicles-`` with those ``--replay-control`` values).
+``-replay-vehicles-`` with those ``--replay-control`` values). ``--observation-noise ngsim`` adds
+NGSIM's measured tracking noise to the recorded positions before they are windowed and written
+(:mod:`gen.ngsim.noise`; recorded in ``meta.json``, part of the run's key).
 
 ``--workers`` runs replications in parallel processes; ``--executor ray[:ADDRESS]`` runs each as a
 Ray task (:mod:`gen.executor`, ``docs/executors.md``); the files are the same bytes either way.
@@ -34,6 +37,7 @@ from gen.args import (MAX_SIM_S, SEED_MAX, Opt, Parser, UsageError, add_config_a
 from gen.executor import map_units
 from gen.executor_args import add_executor_args, executor_from_args
 from gen.memory import configure_memory
+from gen.ngsim.noise import NOISE_MODELS
 from gen.output import clean_stale
 from gen.scenes import WindowConfig
 from gen.simulate import MAX_REPLICATIONS, RunSpec, preflight, replay_suffix, run_one
@@ -63,6 +67,9 @@ class ScenesConfig:
     """Independent runs with seeds seed..seed+R-1, 1 to 10000 (gen.simulate.MAX_REPLICATIONS)."""
     ngsim_txt: bool = False
     """Also write trajectories.txt in NGSIM's raw 18-column format, feet."""
+    observation_noise: str | None = None
+    """Add measured observation noise to the recorded positions: ngsim (NGSIM's video-tracking
+    noise, gen.ngsim.noise; recorded in meta.json; default: positions as simulated)."""
     stride_s: float = WindowConfig.stride_s
     """Seconds between scene current frames, > 0."""
     out: Path | None = None
@@ -94,6 +101,7 @@ OPTIONS = {
     "out": Opt(type=Path, extra={"metavar": "DIR"}, show_default="data/sumo/<location>-<period>-s<seed>"),
     "macro": Opt(type=Path, extra={"metavar": "DIR"}, show_default="none"),
     "replay_control": Opt(extra={"choices": CONTROLS}, show_default=CONTROLS[0]),
+    "observation_noise": Opt(extra={"choices": sorted(NOISE_MODELS)}, show_default="none"),
 }
 """How :class:`ScenesConfig`'s fields are parsed; names, defaults and help come from it."""
 
@@ -140,7 +148,8 @@ def run_specs(c: ScenesConfig, progress: bool) -> tuple[list[RunSpec], list[Path
         RunSpec(c.location, None if c.congestion is not None else (c.period or "congested"),
                 c.congestion, c.minutes, s, o, c.ngsim_txt, window,
                 progress=progress, warmup_s=c.warmup_s, overwrite=c.overwrite,
-                replay=c.macro if c.replay else None, replay_control=c.replay_control)
+                replay=c.macro if c.replay else None, replay_control=c.replay_control,
+                observation_noise=c.observation_noise)
         for s, o in zip(seeds, outs)
     ]
     return specs, outs

@@ -74,6 +74,17 @@ class RunSpec:
     replay_control: str | None = None
     """How the replay imposes the speed at the section's end (one of
     :data:`sumo_scenarios.replay.CONTROLS`); None: the :class:`~sumo_scenarios.replay.Replay` default."""
+    observation_noise: str | None = None
+    """A model of :data:`gen.ngsim.noise.NOISE_MODELS` whose noise is added to the recorded
+    positions before they are windowed and written (seeded by the run's seed); None: as simulated."""
+
+    def noise(self):
+        """The :class:`gen.ngsim.noise.ObservationNoise` of ``observation_noise`` (None without)."""
+        if self.observation_noise is None:
+            return None
+        from gen.ngsim.noise import NOISE_MODELS
+
+        return NOISE_MODELS[self.observation_noise]
 
     def settings(self):
         if self.congestion is not None:
@@ -103,6 +114,8 @@ class RunSpec:
                 "window": asdict(self.window), "ngsim_txt": self.ngsim_txt, "versions": versions()}
         if self.replay is not None:  # the series replayed, not the folder they were read from
             what["replay"] = self.replayed().digest()
+        if self.observation_noise is not None:  # only where added, so the runs without keep their keys
+            what["observation_noise"] = self.noise().record()
         return content_key(what)
 
     def validate(self) -> None:
@@ -117,6 +130,11 @@ class RunSpec:
             raise ValueError(f"--warmup-s must be in [0, {MAX_SIM_S:g}] s, got {settings.warmup_s}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or not 0 <= self.seed <= SEED_MAX:
             raise ValueError(f"--seed must be a whole number in [0, {SEED_MAX}] (SUMO's 32-bit seed), got {self.seed}")
+        if self.observation_noise is not None:
+            from gen.ngsim.noise import NOISE_MODELS
+
+            if self.observation_noise not in NOISE_MODELS:
+                raise ValueError(f"--observation-noise {self.observation_noise!r}: not one of {', '.join(NOISE_MODELS)}")
         if self.replay is not None:
             self._validate_replay()
         elif self.replay_control is not None:
@@ -176,7 +194,8 @@ class RunSpec:
         s = self.settings()
         return {"location": self.location, "period": s.period, "congestion": self.congestion, "minutes": self.minutes,
                 "seed": self.seed, "warmup_s": s.warmup_s, "window": asdict(self.window), "ngsim_txt": self.ngsim_txt,
-                "replay": self.replay is not None, "replay_control": self.control()}
+                "replay": self.replay is not None, "replay_control": self.control(),
+                "observation_noise": self.observation_noise}
 
     def control(self) -> str | None:
         """The replay's end-speed control (None without ``replay``)."""
@@ -193,7 +212,9 @@ class RunSpec:
                 "minutes": meta.get("minutes"), "seed": meta.get("seed"), "warmup_s": meta.get("warmup_s"),
                 "window": meta.get("window"), "ngsim_txt": "trajectories.txt" in (meta.get("files") or []),
                 "replay": bool(meta.get("replay")),
-                "replay_control": meta["replay"].get("control") if isinstance(meta.get("replay"), dict) else None}
+                "replay_control": meta["replay"].get("control") if isinstance(meta.get("replay"), dict) else None,
+                "observation_noise": meta["observation_noise"].get("name") if isinstance(meta.get("observation_noise"), dict)
+                else None}
 
 
 def replay_suffix(control: str | None) -> str:
@@ -246,6 +267,11 @@ def run_one(spec: RunSpec) -> dict:
         replay = spec.replayed()
         scenario = build_scenario(site, settings, spec.seed, spec.minutes, tmp / "scenario", replay)
         table, stats = record(scenario, progress=spec.progress)
+        noise = spec.noise()
+        if noise is not None and len(table):
+            from gen.ngsim.noise import add_noise
+
+            table = add_noise(table, noise, spec.seed)
         if len(table) == 0:
             raise NoDataError(f"{spec.out}: no vehicle entered the section in {spec.minutes:g} min after a "
                               f"{settings.warmup_s:g} s warm-up; nothing written (record longer: --minutes, --warmup-s)")
@@ -271,6 +297,10 @@ def run_one(spec: RunSpec) -> dict:
             **({"replay": {"macro": str(spec.replay), **replay.to_dict(),
                            **({"sign_shown": stats.sign_shown} if stats.sign_shown else {})}}
                if replay is not None else {}),
+            **({"observation_noise": {"name": spec.observation_noise, **noise.record(), "seed": spec.seed,
+                                      "added_to": "local_x_m and local_y_m of trajectories.parquet (and so the scenes); "
+                                                  "speed, acceleration and headways as simulated"}}
+               if noise is not None else {}),
             "window": asdict(spec.window),
             "versions": versions(),
             "counts": {

@@ -148,12 +148,21 @@ SETTINGS = {
     "source+sim+target": "as source+target, plus simulated source-site trajectories at several congestion levels",
     "source-only": "trained on the source training set alone",
     "target-only": "trained on the labelled target vehicles alone",
+    "noisy-source+target": "as source+target, the simulated source's positions observed with NGSIM's tracking noise",
 }
 """What each setting trains on."""
 
 THINNED = "thinned-source+target"
 """The setting of ``--thin-source``: source + target, the source's neighbourhoods thinned to the
 target's density (:meth:`StudyData.thin_keep`, :meth:`gen.scenes.Scenes.thin_neighbours`)."""
+
+NOISY = "noisy-source+target"
+"""The setting of ``--noisy-source``: source + target, the simulated source's training run made with
+NGSIM's observation noise on its positions (``gen-scenes --observation-noise ngsim``,
+:data:`gen.ngsim.noise.NGSIM_NOISE`), the same traffic otherwise (the same SUMO seed)."""
+
+NOISE_MODEL = "ngsim"
+"""The observation-noise model of the noisy setting (:data:`gen.ngsim.noise.NOISE_MODELS`)."""
 
 THIN_MODELS = ("gcn_transformer", "gcn_transformer_da")
 """The models of the thinned setting: the interacting reference and its adapted form."""
@@ -225,6 +234,10 @@ class StudyConfig:
     """A results store (a directory committed in the repository, e.g. ``results/<run>``): finished
     cells found there under the same key are copied in, not rerun, and every cell this run
     finishes is written to it (:mod:`study.store`: results, error sums and curves, no checkpoint)."""
+    noisy_source: bool = False
+    """Add the setting noisy-source+target for the GCN-Transformer and its adapted form: the
+    simulated source's training run made again with NGSIM's observation noise on its positions
+    (gen-scenes --observation-noise ngsim), the same traffic otherwise."""
     thin_source: bool = False
     """Add the setting thinned-source+target for the GCN-Transformer and its adapted form: the
     simulated source's neighbourhoods thinned to the target training scenes' mean vehicles per

@@ -18,7 +18,7 @@ import numpy as np
 from gen.output import write_text_atomic
 from gen.scenes import Scenes
 from model.train import TrainConfig, config_dict
-from study.catalogue import (PRESETS, PROTOCOL_VERSION, REFERENCE_MODEL, SELECTION, SIMULATED, THIN_MODELS, THINNED,
+from study.catalogue import (NOISY, PRESETS, PROTOCOL_VERSION, REFERENCE_MODEL, SELECTION, SIMULATED, THIN_MODELS, THINNED,
                              VOLUME_MODELS, StudyConfig, preset_key, volume_of, volume_setting)
 from study.data import StudyData, evenly_of
 from study.splits import labelled_vehicles, mask_unlabelled, vehicle_keys
@@ -65,6 +65,8 @@ def cells(cfg: StudyConfig) -> list[Cell]:
     out = [Cell(s, m, k, f) for f in cfg.labelled for s in settings for m in models for k in cfg.seeds]
     if cfg.thin_source:
         out += [Cell(THINNED, m, k, f) for f in cfg.labelled for m in THIN_MODELS if m in models for k in cfg.seeds]
+    if cfg.noisy_source:
+        out += [Cell(NOISY, m, k, f) for f in cfg.labelled for m in THIN_MODELS if m in models for k in cfg.seeds]
     if "gcn_transformer_da" in cfg.models:
         out += [Cell("source-only", REFERENCE_MODEL, k, None) for k in cfg.seeds]
         out += [Cell("target-only", REFERENCE_MODEL, k, f) for f in cfg.labelled if f > 0 for k in cfg.seeds]
@@ -109,6 +111,8 @@ def cell_data(cell: Cell, data: StudyData) -> CellData:
         return CellData(t_tr.subset(np.flatnonzero(lab_tr)), t_va.subset(np.flatnonzero(lab_va)),
                         np.ones(int(lab_tr.sum())), np.ones(int(lab_tr.sum()), bool), info)
     src_train = src.train
+    if cell.setting == NOISY:
+        src_train = data.noisy_source
     if cell.setting == THINNED:
         keep = data.thin_keep()
         src_train = src.train.thin_neighbours(keep)
@@ -140,7 +144,8 @@ def cell_key(cfg: StudyConfig, cell: Cell, digests: dict, mcfg, tc: TrainConfig)
     return ({"protocol": PROTOCOL_VERSION, "study": cfg.study, "preset": preset_key(PRESETS[cfg.preset]), "setting": cell.setting, "model": cell.model,
             "seed": cell.seed, "labelled": cell.labelled, "model_config": asdict(mcfg), "train_config": config_dict(tc),
             "data": {k: v for k, v in digests.items()
-                     if k != "augment" or cell.setting == "source+sim+target" or volume_of(cell.setting) is not None},
+                     if (k != "augment" or cell.setting == "source+sim+target" or volume_of(cell.setting) is not None)
+                     and (k != "noisy_source" or cell.setting == NOISY)},
             "selection": SELECTION}
             # K = 0 trains on the target alone: one domain, so the trainer leaves the domain loss off
             | ({"domain_loss": "off: one domain"} if volume_of(cell.setting) == 0 and getattr(mcfg, "adversarial", False) else {}))

@@ -295,6 +295,8 @@ def main(argv: list[str] | None = None) -> int:
         _check_ngsim(a.ngsim)
         if a.volume and a.thin_source:
             raise ValueError("--thin-source: a data-volume run (--volume) has no thinned setting; run them apart")
+        if a.volume and a.noisy_source:
+            raise ValueError("--noisy-source: a data-volume run (--volume) has no noisy setting; run them apart")
         out = a.out or Path("runs") / (a.study + ("" if a.preset == "full" else f"-{a.preset}") + ("-volume" if a.volume else ""))
         _check_out_dir(out)
         if a.cache is not None:

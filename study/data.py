@@ -17,7 +17,7 @@ import numpy as np
 
 from gen.ngsim.run import NgsimRequest, NoPeriodRowsError, read_run
 from gen.scenes import Scenes, WindowConfig, load_scenes
-from study.catalogue import (AUGMENT_SEED, PRESETS, PROTOCOL_VERSION, SIM_SEEDS, SIMULATED, STUDIES, TEST_FRACTION, Domain,
+from study.catalogue import (AUGMENT_SEED, NOISE_MODEL, PRESETS, PROTOCOL_VERSION, SIM_SEEDS, SIMULATED, STUDIES, TEST_FRACTION, Domain,
                              Preset, StudyConfig)
 from study.splits import (DomainSplit, duplicate_share, leak_share, seen_positions, seen_vehicle_frames, time_blocks,
                           vehicle_keys)
@@ -34,6 +34,8 @@ class StudyData:
     """Simulated augmentation scenes (training only), or None."""
     augment_label: str = ""
     leaks: dict = field(default_factory=dict)
+    noisy_source: Scenes | None = None
+    """The simulated source's training run observed with NGSIM's tracking noise (``--noisy-source``), or None."""
     """Test set -> :func:`study.splits.leak_share` against every training and validation scene."""
 
     def thin_keep(self) -> float:
@@ -69,19 +71,22 @@ def data_digests(data: StudyData) -> dict:
     """The digests of the study's scenes a cell's key holds (:func:`study.cells.cell_key`)."""
     return {"source": [scenes_digest(x) for x in (data.source.train, data.source.val, data.source.test)],
             "target": [scenes_digest(x) for x in (data.target.train, data.target.val, data.target.test)],
-            "augment": scenes_digest(data.augment)}
+            "augment": scenes_digest(data.augment),
+            **({"noisy_source": scenes_digest(data.noisy_source)} if data.noisy_source is not None else {})}
 
 
-def _simulated(domain: Domain, preset: Preset, seed: int, cache: Path, congestion: float | None = None) -> Scenes:
-    """Scenes of one simulated run (cached under a name keyed by its settings)."""
+def _simulated(domain: Domain, preset: Preset, seed: int, cache: Path, congestion: float | None = None,
+               noise: str | None = None) -> Scenes:
+    """Scenes of one simulated run (cached under a name keyed by its settings), its positions
+    observed with the named noise model where ``noise`` is given."""
     from gen.simulate import RunSpec, run_one
 
     minutes = preset.minutes if congestion is None else preset.augment_minutes
-    tag = f"c{congestion:.2f}" if congestion is not None else "p"
+    tag = (f"c{congestion:.2f}" if congestion is not None else "p") + (f"-{noise}" if noise else "")
     key = content_key({"minutes": minutes, "warmup_s": preset.warmup_s, "stride_s": preset.stride_s})
     spec = RunSpec(domain.location, None if congestion is not None else domain.period, congestion, minutes, seed,
                    cache / f"sumo-{domain.key()}-{tag}-s{seed}-{key}", window=WindowConfig(stride_s=preset.stride_s),
-                   progress=False, warmup_s=preset.warmup_s)
+                   progress=False, warmup_s=preset.warmup_s, observation_noise=noise)
     run_one(spec)
     return load_scenes(spec.out)
 
@@ -211,13 +216,18 @@ def load_domains(cfg: StudyConfig) -> StudyData:
                 aug_label += (f"; the target period sits at congestion {lv:.2f} of the same site, so levels {near} simulate "
                               "target-like traffic: this setting trains on labelled simulated target-domain data whatever "
                               "--labelled-target says")
+    noisy = None
+    if cfg.noisy_source:
+        if src.provenance != SIMULATED:
+            raise ValueError("--noisy-source observes the simulated source with NGSIM's noise: its source must be simulated")
+        noisy = _simulated(src_d, preset, SIM_SEEDS["source"][0], cache, noise=NOISE_MODEL)
     src, tgt = cap(src, preset), cap(tgt, preset)
     for d in (src, tgt):
         for part in ("train", "val", "test"):
             if len(getattr(d, part)) == 0:
                 raise ValueError(f"the {d.role} domain ({d.label}, {d.provenance}) has no {part} scenes: "
                                  "give longer recordings or more simulated minutes")
-    seen = [src.train, src.val, tgt.train, tgt.val, aug]
+    seen = [src.train, src.val, tgt.train, tgt.val, aug, noisy]
     leaks = {}
     positions, vehicles = seen_positions(seen), seen_vehicle_frames(seen)  # once for both test sets
     for name, test in (("source_test", src.test), ("target_test", tgt.test)):
@@ -225,7 +235,7 @@ def load_domains(cfg: StudyConfig) -> StudyData:
         if leaks[name]["windows"] > 0 or leaks[name]["duplicated_windows"] > 0:
             raise RuntimeError(f"the {name} split leaks: {leaks[name]['windows']:.1%} of its windows are seen in training or "
                                f"validation, {leaks[name]['duplicated_windows']:.1%} duplicate a seen trajectory")
-    return StudyData(src, tgt, aug, aug_label, leaks)
+    return StudyData(src, tgt, aug, aug_label, leaks, noisy)
 
 
 def split_summary(s: DomainSplit) -> dict:

@@ -76,6 +76,8 @@ def command(summary: dict, run: Path) -> str:
         parts.append("--teacher-forcing")
     if summary.get("thin_source"):
         parts.append("--thin-source")
+    if summary.get("noisy_source"):
+        parts.append("--noisy-source")
     return " ".join(parts + [f"--out {run}"])
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.executor import ExecutorSpec, map_units
+from gen.ngsim.noise import NOISE_MODELS
 from gen.output import write_text_atomic
 from gen.scenes import Scenes
 from model import registry
@@ -25,7 +26,7 @@ from model.evaluate import domain_accuracy, domain_auc, ego_errors
 from model.metrics import TrajectoryMetrics
 from model.precision import pick_device, resolve
 from model.train import config_dict, train
-from study.catalogue import PRESETS, StudyConfig, preset_train_config
+from study.catalogue import NOISE_MODEL, PRESETS, StudyConfig, preset_train_config
 from study.cells import CellJob, CellResult, cell_data, cell_dir, cell_key, cells, same_key, volume_source_batch
 from study.curves import write_curve
 from study.data import StudyData, data_digests, load_domains, splits_summary
@@ -169,5 +170,6 @@ def run_summary(cfg: StudyConfig, data: StudyData, precision: str, wall_s: float
     return {"study": cfg.study, "preset": cfg.preset, "preset_settings": asdict(PRESETS[cfg.preset]),
             "labelled": cfg.labelled, "seeds": cfg.seeds, "models": cfg.models, "teacher_forcing": cfg.teacher_forcing,
             "ngsim": [str(p) for p in cfg.ngsim], "augment_levels": cfg.augment_levels, "volume": cfg.volume,
-            "thin_source": cfg.thin_source, "precision": precision, "train_config": config_dict(base_tc),
+            "thin_source": cfg.thin_source, "noisy_source": cfg.noisy_source,
+            **({"observation_noise": NOISE_MODELS[NOISE_MODEL].record()} if cfg.noisy_source else {}), "precision": precision, "train_config": config_dict(base_tc),
             "selection": "target", "splits": splits_summary(data), "leaks": data.leaks, "wall_s": wall_s}

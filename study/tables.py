@@ -17,7 +17,7 @@ from model import registry
 from model.metrics import HORIZONS_S
 from study.curves import plot_curves
 from study.paired import BLOCK_S, ROWS as PAIRED_ROWS, ErrorSums, WindowErrors, paired_by_seed
-from study.catalogue import THIN_MODELS, THINNED, volume_of
+from study.catalogue import NOISY, THIN_MODELS, THINNED, volume_of
 from study.cells import CellResult
 
 ROWS = [f"{h}s" for h in HORIZONS_S] + ["average", "ade", "fde"]
@@ -25,7 +25,7 @@ ROW_TITLES = {**{f"{h}s": str(h) for h in HORIZONS_S}, "average": "Average", "ad
 PARTS = ("target_test", "source_test")
 SIZE_TEXT = {"paper": "the paper's", "standard": "the standard preset's (the paper's where a cell's training fits the study budget, docs/models.md)",
              "tiny": "shrunken (tiny)"}
-SETTING_ORDER = ("source+target", "source+sim+target", THINNED, "source-only", "target-only")
+SETTING_ORDER = ("source+target", "source+sim+target", THINNED, NOISY, "source-only", "target-only")
 
 
 VAL_TEXT = {"rmse_average": "RMSE Average", "ade": "ADE"}
@@ -317,6 +317,8 @@ def effect_name(setting: str, reference: str) -> str:
 
 EFFECTS = ((THINNED, "source+target", THIN_MODELS,
             "The thinned source: thinned-source+target minus source+target, target test"),
+           (NOISY, "source+target", THIN_MODELS,
+            "The observed source: noisy-source+target minus source+target, target test"),
            ("source+sim+target", "source+target", None,
             "The simulated source-site runs: source+sim+target minus source+target, target test"),
            ("source+target", "target-only", None,
@@ -360,6 +362,11 @@ def protocol_lines(summary: dict) -> list[str]:
                "target vehicles is labelled (per vehicle); the futures of the others are masked in every scene."
                + f" Model sizes: {SIZE_TEXT.get(ps['sizes'], ps['sizes'])} (`model.registry.SIZES`)."
                + f" Forward pass in training: {tc['precision']} (losses and metrics in fp32).")
+    if summary.get("noisy_source"):
+        noise = summary.get("observation_noise") or {}
+        out.append(f"- **{NOISY}**: the source's training run made again with observation noise added to its positions "
+                   "(`gen-scenes --observation-noise ngsim`: " + ", ".join(f"{k} {v}" for k, v in noise.items())
+                   + "), the same SUMO traffic; its scenes' positions differ from source+target's by the noise alone.")
     if "real" in sp["target"]["provenance"] and "simulated" in sp["source"]["provenance"]:
         rule = sp["source"]["rule"]
         behaviour = "awareness" in rule  # the preset's drivers fitted with behaviour terms

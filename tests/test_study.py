@@ -250,7 +250,7 @@ def test_sim_to_real_selects_on_the_real_target_and_thins_the_source(tmp_path):
     path = need_shared("ngsim", "us101_subset_metric.csv.gz")
     out = tmp_path / "s2r"
     assert main(["sim-to-real", "--quick", "--seeds", "0", "--models", "gcn_transformer,gcn_transformer_da", "--ngsim", str(path),
-                 "--thin-source", "--labelled-target", "1", "--no-progress", "--out", str(out)]) == 0
+                 "--thin-source", "--noisy-source", "--labelled-target", "1", "--no-progress", "--out", str(out)]) == 0
     js = json.loads((out / "tables.json").read_text())
     target_val = js["summary"]["splits"]["target"]["val"]["windows"]
     results = {(r["cell"]["setting"], r["cell"]["model"]): r for r in map(lambda p: json.loads(p.read_text()),
@@ -269,6 +269,13 @@ def test_sim_to_real_selects_on_the_real_target_and_thins_the_source(tmp_path):
     md = (out / "tables.md").read_text()
     assert "## The thinned source" in md and "thinned-source+target, labelled target share 1, target test" in md
     assert "target's labelled validation windows alone" in md and "class-balanced" in md
+    # --noisy-source: the same source run observed with NGSIM's noise, its own digest in its cells' keys only
+    assert set(results) >= {("noisy-source+target", "gcn_transformer"), ("noisy-source+target", "gcn_transformer_da")}
+    noisy_key = results[("noisy-source+target", "gcn_transformer")]["key"]["data"]
+    assert "noisy_source" in noisy_key and "noisy_source" not in results[("source+target", "gcn_transformer")]["key"]["data"]
+    assert noisy_key["source"] == results[("source+target", "gcn_transformer")]["key"]["data"]["source"]
+    assert "## The observed source" in md and "--observation-noise ngsim" in md
+    assert js["summary"]["observation_noise"]["sd_y_m"] > 0
 
 
 def _one_line_error(capsys, prog, mentions):
@@ -285,6 +292,7 @@ def _one_line_error(capsys, prog, mentions):
     (["cross-city", "--ngsim", "MISSING"], "no such file"),
     (["cross-city", "--ngsim", "DIR"], "not a file"),
     (["cross-city", "--volume", "0,1", "--thin-source"], "--thin-source"),
+    (["cross-city", "--volume", "0,1", "--noisy-source"], "--noisy-source"),
     (["cross-city", "--seeds", "-1"], "--seeds"),
     (["cross-city", "--seeds", "0,0"], "--seeds"),
     (["cross-city", "--augment-source", "sumo:1.5"], "--augment-source"),
