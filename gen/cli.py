@@ -19,7 +19,8 @@ recorded quarter-hour read from the real fields in DIR (:mod:`gen.replay`), into
 ``data/sumo/<location>-<period>-replay-s<seed>/`` by default (``-replay-sign-``,
 ``-replay-vehicles-`` with those ``--replay-control`` values). ``--observation-noise ngsim`` adds
 NGSIM's measured tracking noise to the recorded positions before they are windowed and written
-(:mod:`gen.ngsim.noise`; recorded in ``meta.json``, part of the run's key).
+(:mod:`gen.ngsim.noise`; recorded in ``meta.json``, part of the run's key), into
+``data/sumo/<location>-<period>-noise-ngsim-s<seed>/`` by default.
 
 ``--workers`` runs replications in parallel processes; ``--executor ray[:ADDRESS]`` runs each as a
 Ray task (:mod:`gen.executor`, ``docs/executors.md``); the files are the same bytes either way.
@@ -137,7 +138,8 @@ def run_specs(c: ScenesConfig, progress: bool) -> tuple[list[RunSpec], list[Path
                          f"pass SUMO's largest seed {SEED_MAX}")
     window = WindowConfig(stride_s=c.stride_s)
     seeds = list(range(c.seed, c.seed + c.replications))
-    name = f"{c.location}-{settings.period}" + (replay_suffix(c.replay_control) if c.replay else "")
+    name = (f"{c.location}-{settings.period}" + (replay_suffix(c.replay_control) if c.replay else "")
+            + (f"-noise-{c.observation_noise}" if c.observation_noise else ""))
     if c.out is None:
         outs = [Path("data/sumo") / f"{name}-s{s}" for s in seeds]
     elif len(seeds) == 1:

@@ -297,6 +297,8 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--thin-source: a data-volume run (--volume) has no thinned setting; run them apart")
         if a.volume and a.noisy_source:
             raise ValueError("--noisy-source: a data-volume run (--volume) has no noisy setting; run them apart")
+        if a.noisy_source and a.study != "sim-to-real" and a.ngsim:
+            raise ValueError("--noisy-source observes a simulated source with NGSIM's noise: with --ngsim this study's source is real")
         out = a.out or Path("runs") / (a.study + ("" if a.preset == "full" else f"-{a.preset}") + ("-volume" if a.volume else ""))
         _check_out_dir(out)
         if a.cache is not None:

@@ -34,9 +34,9 @@ class StudyData:
     """Simulated augmentation scenes (training only), or None."""
     augment_label: str = ""
     leaks: dict = field(default_factory=dict)
+    """Test set -> :func:`study.splits.leak_share` against every training and validation scene."""
     noisy_source: Scenes | None = None
     """The simulated source's training run observed with NGSIM's tracking noise (``--noisy-source``), or None."""
-    """Test set -> :func:`study.splits.leak_share` against every training and validation scene."""
 
     def thin_keep(self) -> float:
         """The share of source vehicles kept as neighbours in thinned-source+target: the target

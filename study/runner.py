@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.executor import ExecutorSpec, map_units
-from gen.ngsim.noise import NOISE_MODELS
+from gen.ngsim.noise import NGSIM_NOISE_ROWS, NOISE_MODELS
 from gen.output import write_text_atomic
 from gen.scenes import Scenes
 from model import registry
@@ -171,5 +171,6 @@ def run_summary(cfg: StudyConfig, data: StudyData, precision: str, wall_s: float
             "labelled": cfg.labelled, "seeds": cfg.seeds, "models": cfg.models, "teacher_forcing": cfg.teacher_forcing,
             "ngsim": [str(p) for p in cfg.ngsim], "augment_levels": cfg.augment_levels, "volume": cfg.volume,
             "thin_source": cfg.thin_source, "noisy_source": cfg.noisy_source,
-            **({"observation_noise": NOISE_MODELS[NOISE_MODEL].record()} if cfg.noisy_source else {}), "precision": precision, "train_config": config_dict(base_tc),
+            **({"observation_noise": {**NOISE_MODELS[NOISE_MODEL].record(), "fitted_on": NGSIM_NOISE_ROWS}}
+               if cfg.noisy_source else {}), "precision": precision, "train_config": config_dict(base_tc),
             "selection": "target", "splits": splits_summary(data), "leaks": data.leaks, "wall_s": wall_s}

@@ -364,9 +364,12 @@ def protocol_lines(summary: dict) -> list[str]:
                + f" Forward pass in training: {tc['precision']} (losses and metrics in fp32).")
     if summary.get("noisy_source"):
         noise = summary.get("observation_noise") or {}
+        fitted = noise.get("fitted_on")
         out.append(f"- **{NOISY}**: the source's training run made again with observation noise added to its positions "
-                   "(`gen-scenes --observation-noise ngsim`: " + ", ".join(f"{k} {v}" for k, v in noise.items())
-                   + "), the same SUMO traffic; its scenes' positions differ from source+target's by the noise alone.")
+                   "(`gen-scenes --observation-noise ngsim`: " + ", ".join(f"{k} {v}" for k, v in noise.items() if k != "fitted_on")
+                   + (f"; fitted to {fitted}" if fitted else "") + "), the same SUMO traffic (the same seed): the same egos "
+                   "and windows, their positions observed with the noise (a neighbour near 30 m may enter or leave a scene). "
+                   "Where no target window is labelled, its epoch is picked on the clean source validation, as source+target's.")
     if "real" in sp["target"]["provenance"] and "simulated" in sp["source"]["provenance"]:
         rule = sp["source"]["rule"]
         behaviour = "awareness" in rule  # the preset's drivers fitted with behaviour terms

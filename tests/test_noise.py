@@ -101,3 +101,22 @@ def test_gen_scenes_with_observation_noise(tmp_path, capsys):
     # the clean run's folder is another run's: replacing it takes --overwrite
     assert main(args + ["--observation-noise", "ngsim", "--out", str(clean)]) == 2
     assert "--overwrite" in capsys.readouterr().err
+
+
+def test_a_noisy_run_has_its_own_default_folder():
+    from gen.cli import ScenesConfig, run_specs
+
+    _, clean = run_specs(ScenesConfig(location="us101", period="uncongested"), False)
+    _, noisy = run_specs(ScenesConfig(location="us101", period="uncongested", observation_noise="ngsim"), False)
+    assert [p.name for p in clean] == ["us101-0750-0805-s0"] and [p.name for p in noisy] == ["us101-0750-0805-noise-ngsim-s0"]
+
+
+def test_the_fit_command_refuses_a_noisy_run(tmp_path, capsys):
+    from gen.ngsim.noise import main
+
+    run = tmp_path / "run"
+    run.mkdir()
+    straight_table(2, 50).to_parquet(run / "trajectories.parquet")
+    (run / "meta.json").write_text(json.dumps({"observation_noise": {"name": "ngsim"}}))
+    assert main(["unused.csv.gz", str(run / "trajectories.parquet")]) == 2
+    assert "observation noise added" in capsys.readouterr().err

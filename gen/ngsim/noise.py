@@ -18,8 +18,10 @@ are made of positions alone).
 
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import asdict, dataclass
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -60,6 +62,10 @@ NGSIM_NOISE = ObservationNoise(sd_x_m=0.045, sd_y_m=0.118, width_x=7, width_y=7)
 rows (each period's first half less 8 s) against seed 11 of the installed US-101 7:50-8:05 preset
 (module doc; ``docs/behaviour.md``, "Observation noise", gives the figures; tests/test_noise.py
 checks the real residual it was fitted to)."""
+
+NGSIM_NOISE_ROWS = ("the US-101 metric subset's lanes 1-5 in the first 50% of each period's time less 8 s "
+                    "(the behaviour targets' rows: no row of a study's real test block)")
+"""The real rows :data:`NGSIM_NOISE` was fitted to."""
 
 NOISE_MODELS = {"ngsim": NGSIM_NOISE}
 """The models ``--observation-noise`` names."""
@@ -130,17 +136,20 @@ def fit_noise(real: pd.DataFrame, clean: pd.DataFrame, seed: int = 0,
               widths: tuple[int, ...] = tuple(range(1, 16, 2))) -> ObservationNoise:
     """The :class:`ObservationNoise` whose addition to ``clean`` gives ``real``'s residual figures
     (:func:`residual_figures`), per axis: for each width of ``widths`` the spread that matches the
-    residual's spread (residual variances add: the clean table's plus the noise's, the latter
-    measured on ``clean`` with unit noise of that width), then the width whose 1- and 2-frame
-    residual correlations are nearest the real's."""
+    residual's spread (residual variances add, the noise being independent of the motion: the
+    clean table's plus the noise's, the latter measured with unit noise of that width on the clean
+    table's tracks held still), then the width whose 1- and 2-frame residual correlations are
+    nearest the real's."""
     want = residual_figures(real)
     base = residual_figures(clean)
+    still = conform(clean).copy()
+    still[list(AXES)] = 0.0  # the clean table's tracks without their motion: the noise's residual alone
     best: dict[str, tuple[float, float, int]] = {}
     for w in widths:
-        unit = residual_figures(add_noise(clean, ObservationNoise(1.0, 1.0, w, w), seed))
+        unit = residual_figures(add_noise(still, ObservationNoise(1.0, 1.0, w, w), seed))
         sds = {}
         for col in AXES:
-            gain = unit[col]["sd"] ** 2 - base[col]["sd"] ** 2  # the residual variance unit noise adds
+            gain = unit[col]["sd"] ** 2  # the residual variance unit noise adds
             sds[col] = float(np.sqrt(max(want[col]["sd"] ** 2 - base[col]["sd"] ** 2, 0.0) / gain)) if gain > 0 else 0.0
         got = residual_figures(add_noise(clean, ObservationNoise(sds["local_x_m"], sds["local_y_m"], w, w), seed))
         for col in AXES:
@@ -161,6 +170,10 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if len(argv) != 2:
         print("usage: python -m gen.ngsim.noise REAL_SUBSET.csv.gz SIM/trajectories.parquet", file=sys.stderr)
+        return 2
+    meta = Path(argv[1]).with_name("meta.json")
+    if meta.is_file() and json.loads(meta.read_text()).get("observation_noise"):
+        print(f"{argv[1]}: a run with observation noise added (its meta.json says so); give a run without", file=sys.stderr)
         return 2
     real, _ = read_metric_subset(argv[0], "us101")
     real = measured_real_rows(real[real["lane_id"].between(1, 5).to_numpy()], US101_MEASURED_SHARE)
