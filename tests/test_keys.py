@@ -66,7 +66,7 @@ def test_run_keys(monkeypatch):
     monkeypatch.setattr(gen.simulate, "versions", lambda: {"python": "3.x", "torch": "pinned"})
     assert RunSpec("i80", "0400-0415", None, 15.0, 0, Path("x")).key() == "213b2872b71caf98"
     spec = RunSpec("us101", None, 0.3, 0.5, 101, Path("x"), window=WindowConfig(stride_s=2.0), warmup_s=60.0)
-    assert spec.key() == "90d99f4feeac2563"
+    assert spec.key() == "f74de6b7c3be600d"
 
 
 @pytest.mark.parametrize("obj", [{"b": 1, "a": [1, 2]}, [1.5, "x", None]])
