@@ -57,7 +57,7 @@ class ObservationNoise:
                                                          for k, v in asdict(self).items()}}
 
 
-NGSIM_NOISE = ObservationNoise(sd_x_m=0.045, sd_y_m=0.118, width_x=7, width_y=7)
+NGSIM_NOISE = ObservationNoise(sd_x_m=0.0044, sd_y_m=0.1201, width_x=7, width_y=7)
 """The NGSIM US-101 subset's tracking noise: the fit of its lanes 1-5 in the behaviour targets'
 rows (each period's first half less 8 s) against seed 11 of the installed US-101 7:50-8:05 preset
 (module doc; ``docs/behaviour.md``, "Observation noise", gives the figures; tests/test_noise.py
