@@ -595,12 +595,22 @@ def redrawn_optuna_round(key: str, r: dict, journal) -> list[dict]:
 
     from gen.calibration.search import search_box
 
+    from gen.calibration.search import LANE_CHANGE_SEARCH
+    from gen.traffic.macro import AUX_LANES
+
     loc, per = key.split(":")
     base = resolve_period(loc, per, calibrated=False)
     sm = r["sampler"]
-    # the box in the order a round's command builds it (search_box's groups in turn; the record's
-    # JSON is key-sorted): TPE draws the parameters in the space's order
-    order = list(search_box(True, True, True, True, None, True, True))
+    # the box in the order a round's command builds it (search_box's groups in turn, those the
+    # round drew as gen.calibration.stages.round_box picks them; the record's JSON is key-sorted):
+    # TPE draws the parameters in the space's order
+    fixed, site = r.get("fixed") or {}, get_site(loc)
+    terms = (r.get("scoring") or {}).get("terms") or []
+    joint = "headways" in terms and not {"tau_sd", "min_gap_m"} <= fixed.keys()
+    hov = site.hov_lane is not None and "hov_share" not in fixed
+    ramps = any(rp.kind == "off" for rp in site.ramps) and "offramp_share" not in fixed
+    lanes = (loc in AUX_LANES or "--lane-change" in r["command"]) and not set(LANE_CHANGE_SEARCH) & fixed.keys()
+    order = list(search_box(joint, hov, ramps, lanes, None, True, True))
     box = {k: tuple(r["search"][k]) for k in sorted(r["search"], key=order.index)}
     space = optuna_round.search_space(base, len(get_site(loc).main_lanes), box, r["fixed"])
     recorded = [Trial.from_dict(t) for t in r["trials"]]
