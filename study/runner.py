@@ -33,7 +33,7 @@ from study.data import StudyData, data_digests, load_domains, splits_summary
 from study.paired import ErrorSums, WindowErrors
 from study.probe import domain_probe
 from study.splits import vehicle_keys
-from study.store import restore_cell, store_run
+from study.store import restore_cell, store_cell, store_run
 from study.tables import render
 
 PARTS = ("source_test", "target_test")
@@ -97,7 +97,10 @@ def run_cell_unit(data: StudyData, job: CellJob) -> CellResult:
     ``job.dir`` in place (:func:`run_cell`) and returns the result. ``data`` is sent to each worker
     once."""
     print(f"{job.tag} {job.cell.title()}", file=sys.stderr, flush=True)
-    return run_cell(job, data)
+    result = run_cell(job, data)
+    if job.cfg.store is not None:  # stored as it finishes: a run stopped before its end keeps its finished cells
+        store_cell(job.dir, Path(job.cfg.store) / Path(job.dir).resolve().relative_to(Path(job.cfg.out).resolve()))
+    return result
 
 
 def _announce(cfg: StudyConfig, data: StudyData) -> None:

@@ -580,4 +580,25 @@ def test_a_run_in_the_results_store_renders_the_same_page_and_resumes_without_tr
     out = tmp_path / "new"
     assert main(ARGS + ["--out", str(out), "--cache", str(cross_period / "cache"), "--store", str(b / "results" / "cp")]) == 0
     assert not list(out.rglob("model.pt"))  # every cell came from the store
+    # a run stopped before its end has stored each cell it finished, as it finished
+    import study.runner
+    from study.catalogue import StudyConfig
+
+    real, calls = study.runner.run_cell, []
+
+    def stop_at_the_third(job, data):
+        calls.append(job)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(job, data)
+
+    monkeypatch.setattr(study.runner, "run_cell", stop_at_the_third)
+    part, partial = tmp_path / "part", tmp_path / "partial-store"
+    with pytest.raises(KeyboardInterrupt):
+        study.runner.run_study(StudyConfig(study="cross-period", out=part, preset="quick", seeds=[0, 1],
+                                           models=MODELS.split(","), labelled=[0.0, 1.0], cache=cross_period / "cache",
+                                           store=partial), progress=False)
+    stored = sorted(p.parent.relative_to(partial) for p in partial.rglob("result.json"))
+    assert len(stored) == 2 and not (partial / "tables.json").exists()
+    assert stored == sorted(p.parent.relative_to(part) for p in part.rglob("result.json"))
     assert (out / "tables.md").read_text().split("\nRun: ")[0] == (cross_period / "tables.md").read_text().split("\nRun: ")[0]
