@@ -124,6 +124,10 @@ def _finished(job: CellJob) -> CellResult | None:
     if done.exists() and all((d / f"{part}_errors.npz").exists() or (d / f"{part}_sums.npz").exists() for part in PARTS):
         r = json.loads(done.read_text())
         if same_key(r.get("key"), job.key):
+            if job.cfg.store is not None:  # finished here by a run that stopped before storing it
+                into = Path(job.cfg.store) / Path(d).resolve().relative_to(Path(job.cfg.out).resolve())
+                if not (into / "result.json").is_file():
+                    store_cell(d, into)
             return CellResult.from_dict(r, d)
     return None
 

@@ -601,4 +601,13 @@ def test_a_run_in_the_results_store_renders_the_same_page_and_resumes_without_tr
     stored = sorted(p.parent.relative_to(partial) for p in partial.rglob("result.json"))
     assert len(stored) == 2 and not (partial / "tables.json").exists()
     assert stored == sorted(p.parent.relative_to(part) for p in part.rglob("result.json"))
+    # a rerun with a store lacking them stores the cells it finds finished before it trains any
+    calls.clear()
+    calls.extend([None, None])  # the next training call is the third: it stops the run at once
+    fresh = tmp_path / "fresh-store"
+    with pytest.raises(KeyboardInterrupt):
+        study.runner.run_study(StudyConfig(study="cross-period", out=part, preset="quick", seeds=[0, 1],
+                                           models=MODELS.split(","), labelled=[0.0, 1.0], cache=cross_period / "cache",
+                                           store=fresh), progress=False)
+    assert sorted(p.parent.relative_to(fresh) for p in fresh.rglob("result.json")) == stored
     assert (out / "tables.md").read_text().split("\nRun: ")[0] == (cross_period / "tables.md").read_text().split("\nRun: ")[0]
