@@ -130,19 +130,14 @@ def fit_text(domain: Domain) -> str:
     """How the installed preset of a simulated domain was fitted, from the installed round log
     (:data:`gen.calibration.install.ROUNDS_FILE`): its last round's objective terms and, where its
     behaviour target measures part of the real rows, which ("" where the log holds no round)."""
-    import json
-
-    from gen.calibration.install import ROUNDS_FILE
-    from gen.calibration.records import entry_rounds
+    from gen.calibration.install import installed_scoring
 
     try:
-        entry = json.loads(ROUNDS_FILE.read_text())["periods"].get(f"{domain.location}:{domain.period}", {})
+        how = installed_scoring(domain.location, domain.period)
     except (OSError, ValueError, KeyError):
         return ""
-    rounds = entry_rounds(entry)
-    if not rounds:
+    if not how:
         return ""
-    how = rounds[-1].effective_scoring()
     text = f"fitted with the terms {', '.join(how['terms'] or ['(not recorded)'])}"
     if how.get("behaviour_rows"):
         text += f" against the real behaviour rows of {how['behaviour_rows']}"

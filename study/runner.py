@@ -33,7 +33,7 @@ from study.data import StudyData, data_digests, load_domains, splits_summary
 from study.paired import ErrorSums, WindowErrors
 from study.probe import domain_probe
 from study.splits import vehicle_keys
-from study.store import restore_cell, store_cell, store_run
+from study.store import keep_cell, restore_cell, store_run
 from study.tables import render
 
 PARTS = ("source_test", "target_test")
@@ -99,7 +99,7 @@ def run_cell_unit(data: StudyData, job: CellJob) -> CellResult:
     print(f"{job.tag} {job.cell.title()}", file=sys.stderr, flush=True)
     result = run_cell(job, data)
     if job.cfg.store is not None:  # stored as it finishes: a run stopped before its end keeps its finished cells
-        store_cell(job.dir, Path(job.cfg.store) / Path(job.dir).resolve().relative_to(Path(job.cfg.out).resolve()))
+        keep_cell(Path(job.cfg.store), job.cfg.out, job.dir)
     return result
 
 
@@ -125,9 +125,7 @@ def _finished(job: CellJob) -> CellResult | None:
         r = json.loads(done.read_text())
         if same_key(r.get("key"), job.key):
             if job.cfg.store is not None:  # finished here by a run that stopped before storing it
-                into = Path(job.cfg.store) / Path(d).resolve().relative_to(Path(job.cfg.out).resolve())
-                if not (into / "result.json").is_file():
-                    store_cell(d, into)
+                keep_cell(Path(job.cfg.store), job.cfg.out, d, replace=False)
             return CellResult.from_dict(r, d)
     return None
 

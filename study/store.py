@@ -34,6 +34,20 @@ def store_cell(d: Path, into: Path) -> None:
             shutil.copyfile(d / name, into / name)
 
 
+def stored_dir(store: Path, out: Path, d: Path) -> Path:
+    """Where the cell directory ``d`` of the run ``out`` lies in the store ``store``: its path under
+    ``out``, under ``store``."""
+    return Path(store) / Path(d).resolve().relative_to(Path(out).resolve())
+
+
+def keep_cell(store: Path, out: Path, d: Path, replace: bool = True) -> None:
+    """Store the finished cell ``d`` of the run ``out`` in ``store`` (:func:`stored_dir`); with
+    ``replace`` False only where the store lacks it."""
+    into = stored_dir(store, out, d)
+    if replace or not (into / "result.json").is_file():
+        store_cell(d, into)
+
+
 def store_run(run: Path, store: Path) -> Path:
     """Write the finished study run ``run`` (its ``tables.json`` and every cell it lists) into the
     store directory ``store``; returns it."""
@@ -51,7 +65,7 @@ def restore_cell(store: Path, out: Path, d: Path, key: dict) -> bool:
     where ``d`` has no result and the stored one holds ``key``; returns whether it did."""
     if (d / "result.json").is_file():
         return False
-    src = store / Path(d).resolve().relative_to(Path(out).resolve())
+    src = stored_dir(store, out, d)
     f = src / "result.json"
     if not f.is_file() or not same_key(json.loads(f.read_text()).get("key"), key):
         return False

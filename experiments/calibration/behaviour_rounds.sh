@@ -5,9 +5,7 @@
 #   bash experiments/calibration/behaviour_rounds.sh   (from the repository root, .venv set up)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-S=../shared/ngsim
-OUT=experiments/calibration
-CAL=".venv/bin/calibrate"
+. experiments/calibration/lib.sh  # S, OUT, CAL; has PERIOD SEED
 # 1. US-101 7:50-8:05 (239 real vehicles in the subset): demand, bottleneck and the drivers'
 #    behaviour together, two seeds per candidate, the preset and two screened behaviours first
 US_FIX=lc_strategic=2.875,tau_sd=0.553,min_gap_m=1.0,lc_impatience=1,lc_cooperative=0.3
@@ -52,7 +50,6 @@ for t in sorted(trials, key=lambda t: t["objective"])[:int(n)]:
     print(",".join(f"{k}={v}" for k, v in t["params"].items()))
 PY
 }
-. experiments/calibration/lib.sh  # has PERIOD SEED
 mapfile -t I80_TOP < <(top $OUT/i80-0400-0415.json i80:0400-0415 3)
 has i80:0400-0415 33 || nice $CAL search --macro $S/macro --pairs $S/i80_0400-0415_carfollowing_pairs.parquet --behaviour --out $ALL \
   --periods i80:0400-0415 --search-seeds 0,1 --seed 33 --trials 6 --batch 2 --minutes 5 --workers 2 \

@@ -14,11 +14,8 @@
 #   bash experiments/calibration/behaviour_rounds_15min.sh   (from the repository root, .venv set up)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-S=../shared/ngsim
-OUT=experiments/calibration
-CAL=".venv/bin/calibrate"
+. experiments/calibration/lib.sh  # S, OUT, CAL; has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 ALL=$OUT/behaviour-15min.json
-. experiments/calibration/lib.sh  # has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 # 1. I-80: the behaviour of 4:00-4:15's validated fit held
 I80_BEH=$(validated $OUT/behaviour.json i80:0400-0415 awareness error_noise lc_sigma tau_sd min_gap_m lc_speed_gain \
   lc_assertive lc_speed_gain_right lc_keep_right lane_change_duration_s lc_impatience lc_cooperative)

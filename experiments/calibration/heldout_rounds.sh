@@ -24,11 +24,8 @@
 #   bash experiments/calibration/heldout_rounds.sh   (from the repository root, .venv set up)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-S=../shared/ngsim
-OUT=experiments/calibration
-CAL=".venv/bin/calibrate"
+. experiments/calibration/lib.sh  # S, OUT, CAL; has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 ALL=$OUT/behaviour-heldout.json
-. experiments/calibration/lib.sh  # has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 FROM15=$OUT/behaviour-15min.json
 LATERAL=$OUT/behaviour-lateral.json
 C1="--macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --lateral --out $ALL --search-seeds 0,1"

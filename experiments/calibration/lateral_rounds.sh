@@ -20,11 +20,8 @@
 #   bash experiments/calibration/lateral_rounds.sh   (from the repository root, .venv set up)
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-S=../shared/ngsim
-OUT=experiments/calibration
-CAL=".venv/bin/calibrate"
+. experiments/calibration/lib.sh  # S, OUT, CAL; has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 ALL=$OUT/behaviour-lateral.json
-. experiments/calibration/lib.sh  # has PERIOD SEED, validated FILE PERIOD [K...], params FILE PERIOD validation|best [-K...]
 INSTALLED=$OUT/behaviour-15min.json
 COMMON="--macro $S/macro --subset $S/us101_subset_metric.csv.gz --behaviour --lateral --out $ALL --search-seeds 0,1
   --seed 50 --batch 2 --minutes 15 --workers 2"

@@ -1,4 +1,8 @@
-# Helpers of the behaviour-round scripts (sourced; $ALL is the script's results file).
+# Helpers of the behaviour-round scripts (sourced from the repository root; $ALL is the script's
+# results file): the real material, the records' folder and the command, then the helpers.
+S=../shared/ngsim
+OUT=experiments/calibration
+CAL=".venv/bin/calibrate"
 has() {  # has PERIOD SEED: $ALL holds a round of that search seed for the period (a rerun of a
   # step skips it: the same command is another round once the file holds the site's other fits,
   # which a round takes as starting candidates)

@@ -17,22 +17,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.calibration.objective import (BEHAVIOUR_TARGETS, behaviour_material, measure, measured_rows_text, real_behaviour,
+from gen.calibration.install import installed_scoring
+from gen.calibration.objective import (BEHAVIOUR_TARGETS, behaviour_material, behaviour_rows, measure, real_behaviour,
                                        scored_figures)
 from gen.traffic.behaviour import FIGURES, HORIZONS_S, figure
-
-
-def installed_scoring(location: str, period: str, rounds_file: Path | None = None) -> dict:
-    """The scoring of the installed preset's last round of a period (the installed round log,
-    :data:`gen.calibration.install.ROUNDS_FILE`; empty where it holds none)."""
-    import json
-
-    from gen.calibration.install import ROUNDS_FILE
-    from gen.calibration.records import entry_rounds
-
-    entry = json.loads(Path(rounds_file or ROUNDS_FILE).read_text())["periods"].get(f"{location}:{period}")
-    rounds = entry_rounds(entry) if entry else []
-    return rounds[-1].effective_scoring() if rounds else {}
 
 
 def installed_figures(location: str, period: str, rounds_file: Path | None = None) -> tuple[str, ...]:
@@ -44,15 +32,13 @@ def installed_figures(location: str, period: str, rounds_file: Path | None = Non
 
 def rows_note(location: str, period: str, rounds_file: Path | None = None) -> str:
     """A sentence where the installed preset's behaviour term measured other real rows than the
-    period's target now measures (:func:`gen.calibration.objective.measured_rows_text`), else ""."""
+    period's target now measures (:func:`gen.calibration.objective.behaviour_rows`), else ""."""
     how = installed_scoring(location, period, rounds_file)
     if "behaviour" not in (how.get("terms") or []):
         return ""
-    target = BEHAVIOUR_TARGETS[(location, period)]
-    want = measured_rows_text(target)
-    had = how.get("behaviour_rows") or "all"
-    return "" if had == want else (f" The installed preset was fitted against the real rows of {had}, not these "
-                                   f"({want}): the comparison is not the one it was scored on.")
+    want, had = behaviour_rows(BEHAVIOUR_TARGETS[(location, period)]), how.get("behaviour_rows")
+    return "" if had == want else (f" The installed preset was fitted against the real rows of {had or 'all'}, not these "
+                                   f"({want or 'all'}): the comparison is not the one it was scored on.")
 
 
 def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], list[str]], pairs: Path | None,
@@ -71,7 +57,7 @@ def behaviour_section(todo: list[tuple[str, str]], paths: dict[tuple[str, str], 
         what = ("car following (one leader in one lane for 30 s or more, time headway under 5 s) on both sides, "
                 "the real from the car-following pairs (smoothed by their publisher)" if target.following else
                 f"the real subset's rows of {', '.join(target.real_periods)}"
-                + ("" if target.measured_share >= 1 else f" in {measured_rows_text(target)}")
+                + (f" in {behaviour_rows(target)}" if behaviour_rows(target) else "")
                 + f", positions on both sides smoothed over {target.smooth_s:g} s")
         lines += ["", f"Behaviour, {loc} {per}, lanes {', '.join(map(str, target.lanes))}: SUMO (mean of the seeds, "
                   f"[min-max]) against {what}; {real.vehicles} real and {np.mean([s.vehicles for s in sims]):.0f} "

@@ -11,12 +11,21 @@ import math
 import sys
 from pathlib import Path
 
-from gen.calibration.records import dumps, fitted_params, read_results
+from gen.calibration.records import dumps, entry_rounds, fitted_params, read_results
 from gen.calibration.search import PARAMS
 from sumo_scenarios.periods import FIRST_SETTINGS, PRESETS_FILE, with_params
 
 ROUNDS_FILE = Path(__file__).with_name("rounds.json")
 """The round log of the installed presets: the results file ``calibrate install`` installed."""
+
+
+def installed_scoring(location: str, period: str, rounds_file: Path | None = None) -> dict:
+    """The scoring (:meth:`gen.calibration.records.Round.effective_scoring`) of the last round of
+    a period in the installed round log (``rounds_file``, default :data:`ROUNDS_FILE`); empty where
+    it holds none."""
+    entry = json.loads(Path(rounds_file or ROUNDS_FILE).read_text())["periods"].get(f"{location}:{period}")
+    rounds = entry_rounds(entry) if entry else []
+    return rounds[-1].effective_scoring() if rounds else {}
 
 
 def check_results(result: dict, path: Path) -> None:

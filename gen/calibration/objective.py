@@ -256,21 +256,20 @@ def scoring(location: str, period: str, seeds: list[int], minutes: float, pairs,
     :func:`behaviour_error` (term ``behaviour``), and with ``lateral`` as well the US-101 periods'
     behaviour term scores :data:`LATERAL_FIGURE` (term ``lateral``, :func:`scored_figures`). A
     behaviour target measuring only part of its real rows names them (``behaviour_rows``,
-    :func:`measured_rows_text`)."""
+    :func:`behaviour_rows`)."""
     paired = pairs is not None and (location, period) in DRIVER_PERIODS
     behaves = behaviour and behaviour_material(location, period, pairs, subset) is not None
     terms = ["macro"] + (["aux"] if location in AUX_LANES else []) + (["headways"] if paired else []) + (
         ["spacing"] if paired and spacing else []) + (["blocks"] if blocks else []) + (["behaviour"] if behaves else []) + (
         ["lateral"] if behaves and lateral and BEHAVIOUR_TARGETS[(location, period)].smooth_s is not None else [])
     out = {"network": NETWORK_VERSION, "terms": terms, "seeds": list(seeds), "minutes": minutes}
-    if behaves and BEHAVIOUR_TARGETS[(location, period)].measured_share < 1:
-        out["behaviour_rows"] = measured_rows_text(BEHAVIOUR_TARGETS[(location, period)])
-    return out
+    rows = behaviour_rows(BEHAVIOUR_TARGETS[(location, period)]) if behaves else None
+    return out | ({"behaviour_rows": rows} if rows else {})
 
 
-def measured_rows_text(target: BehaviourTarget) -> str:
-    """Which real rows a behaviour target measures, in words (part of a scoring where not all:
-    a round scored against other rows is another scoring)."""
+def behaviour_rows(target: BehaviourTarget) -> str | None:
+    """Which real rows a behaviour target measures, in words, where not all of them (None where
+    all): part of a scoring, so a round scored against other rows is another scoring."""
     if target.measured_share >= 1:
-        return "all"
+        return None
     return f"the first {target.measured_share:.0%} of each period's time less {MEASURED_GUARD_S:g} s"

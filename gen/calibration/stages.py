@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from gen.calibration import optuna_round, runs
-from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, measured_rows_text, scoring
+from gen.calibration.objective import BEHAVIOUR_TARGETS, behaviour_material, behaviour_rows, scoring
 from gen.calibration.records import (Candidate, DriverStage, Round, Trial, Validation, entry_rounds, fitted_params,
                                      merge_entry, preset_params, write_results)
 from gen.args import UsageError
@@ -248,9 +248,9 @@ def _scored_with(location: str, period: str, terms: list[str], macro: Path, pair
            "pairs_sha256": digest([Path(pairs)]) if pairs else None}
     if behaviour:  # only where scored, so earlier validations' records still match
         out["behaviour_sha256"] = digest([Path(behaviour)])
-        target = BEHAVIOUR_TARGETS[(location, period)]
-        if target.measured_share < 1:  # likewise only where not all its rows are measured
-            out["behaviour_rows"] = measured_rows_text(target)
+        rows = behaviour_rows(BEHAVIOUR_TARGETS[(location, period)])
+        if rows:  # likewise only where not all its rows are measured
+            out["behaviour_rows"] = rows
     return out
 
 
@@ -299,11 +299,10 @@ def _candidate(params: dict, by_seed: dict[int, Trial], seeds: list[int], within
 
 def _same_behaviour_rows(key: str, how: dict) -> None:
     """Refuse (``ValueError``) to validate a period's rounds whose behaviour term measured other
-    real rows than its target measures now (:func:`gen.calibration.objective.measured_rows_text`):
+    real rows than its target measures now (:func:`gen.calibration.objective.behaviour_rows`):
     their trials were chosen by another objective, and their own runs would be taken as this one's."""
     loc, per = key.split(":")
-    target = BEHAVIOUR_TARGETS[(loc, per)]
-    want = measured_rows_text(target) if target.measured_share < 1 else None
+    want = behaviour_rows(BEHAVIOUR_TARGETS[(loc, per)])
     if how.get("behaviour_rows") != want:
         raise ValueError(f"{key}: its rounds scored behaviour against the real rows {how.get('behaviour_rows') or 'all'}, "
                          f"its target now measures {want or 'all'}; search it again into a new results file")

@@ -26,7 +26,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from gen.table import conform
+from gen.ngsim.smooth import smooth_positions, track_ends, track_starts
+from gen.table import FRAME_DT_S, conform
 
 AXES = ("local_x_m", "local_y_m")
 """The axes the noise is measured and added on: lateral, longitudinal."""
@@ -71,26 +72,15 @@ NOISE_MODELS = {"ngsim": NGSIM_NOISE}
 """The models ``--observation-noise`` names."""
 
 
-def _tracks(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """(first row, row count) of each vehicle's run of rows in a conformed table."""
-    key = table.groupby(["location", "period", "vehicle_id"], observed=True, sort=False).ngroup().to_numpy()
-    start = np.r_[0, np.flatnonzero(key[1:] != key[:-1]) + 1] if len(key) else np.zeros(0, np.int64)
-    return start, np.diff(np.r_[start, len(key)])
-
-
 def residual_figures(table: pd.DataFrame, window_s: float = RESIDUAL_WINDOW_S) -> dict[str, dict[str, float]]:
     """Per axis, the residual of the positions about their moving average over ``window_s``: its
     spread (``sd``, m) and its correlation 1 and 2 frames apart within a vehicle (``r1``, ``r2``),
     over the rows whose whole window lies inside their track."""
-    from gen.ngsim.smooth import smooth_positions
-
     table = conform(table)
     smooth, _ = smooth_positions(table, window_s)
-    start, size = _tracks(table)
-    half = int(round(window_s / 0.1)) // 2
+    first, last = track_ends(*track_starts(table))
+    half = int(round(window_s / FRAME_DT_S)) // 2
     i = np.arange(len(table))
-    first = np.repeat(start, size)
-    last = first + np.repeat(size, size) - 1
     inner = (i - first >= half) & (last - i >= half)
     out = {}
     for col in AXES:
@@ -111,8 +101,7 @@ def band_noise(start: np.ndarray, size: np.ndarray, sd: float, width: int, z: np
     n = len(z)
     half = int(width) // 2
     i = np.arange(n)
-    first = np.repeat(start, size)
-    last = first + np.repeat(size, size) - 1
+    first, last = track_ends(start, size)
     lo, hi = np.maximum(i - half, first), np.minimum(i + half, last)
     cs = np.r_[0.0, np.cumsum(z)]
     k = hi - lo + 1
@@ -124,7 +113,7 @@ def add_noise(table: pd.DataFrame, noise: ObservationNoise, seed: int) -> pd.Dat
     generator seeded by ``seed`` in the table's row order: the same table and seed give the same
     values. The caller's table is not changed."""
     out = conform(table).copy()
-    start, size = _tracks(out)
+    start, size = track_starts(out)
     rng = np.random.default_rng([seed, 0x6E6F6973])  # "nois": apart from the simulation's own draws
     for col, sd, width in (("local_x_m", noise.sd_x_m, noise.width_x), ("local_y_m", noise.sd_y_m, noise.width_y)):
         z = rng.standard_normal(len(out))
@@ -163,7 +152,8 @@ def fit_noise(real: pd.DataFrame, clean: pd.DataFrame, seed: int = 0,
 def main(argv: list[str] | None = None) -> int:
     """``python -m gen.ngsim.noise REAL SIM``: the fit of a real metric subset file (its lanes 1-5,
     the rows the behaviour targets measure: each period's first half less 8 s, none a study tests
-    on) against a simulated trajectories parquet, and the residual figures of both."""
+    on) against a simulated trajectories parquet, the residual figures of both, and the fit held
+    to widths of 3, 5 and 9 frames."""
     from gen.calibration.objective import US101_MEASURED_SHARE, measured_real_rows
     from gen.ngsim.read import read_metric_subset
 
@@ -184,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"simulated residual: {residual_figures(sim)}")
     print(f"simulated + fit: {residual_figures(add_noise(sim, fit, 0))}")
     print(f"fit: {fit}")
+    for w in (3, 5, 9):  # the spread each other width would need for the same residual
+        print(f"fit at width {w}: {fit_noise(real, sim, widths=(w,))}")
     return 0
 
 

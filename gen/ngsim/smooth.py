@@ -9,6 +9,20 @@ import pandas as pd
 from gen.table import FRAME_DT_S, conform
 
 
+def track_starts(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """(first row, row count) of each vehicle's run of rows in a conformed table (rows sorted by
+    location, period, vehicle and frame)."""
+    key = table.groupby(["location", "period", "vehicle_id"], observed=True, sort=False).ngroup().to_numpy()
+    start = np.r_[0, np.flatnonzero(key[1:] != key[:-1]) + 1] if len(key) else np.zeros(0, np.int64)
+    return start, np.diff(np.r_[start, len(key)])
+
+
+def track_ends(start: np.ndarray, size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per row, the first and last row of its track, from :func:`track_starts`."""
+    first = np.repeat(start, size)
+    return first, first + np.repeat(size, size) - 1
+
+
 def smooth_positions(table: pd.DataFrame, window_s: float = 1.0) -> tuple[pd.DataFrame, str]:
     """Symmetric moving average of positions per vehicle: ``window_s`` wide, narrowing
     symmetrically at the track ends (so straight tracks are kept exactly), vectorised with one
@@ -17,13 +31,8 @@ def smooth_positions(table: pd.DataFrame, window_s: float = 1.0) -> tuple[pd.Dat
     half = int(round(window_s / FRAME_DT_S)) // 2
     w = 2 * half + 1
     out = conform(table).copy()  # sorted by vehicle and frame; a copy: the caller's table is never changed
-    key = out.groupby(["location", "period", "vehicle_id"], observed=True, sort=False).ngroup().to_numpy()
-    n = len(out)
-    start = np.r_[0, np.flatnonzero(key[1:] != key[:-1]) + 1]
-    size = np.diff(np.r_[start, n])
-    first = np.repeat(start, size)
-    last = first + np.repeat(size, size) - 1
-    i = np.arange(n)
+    first, last = track_ends(*track_starts(out))
+    i = np.arange(len(out))
     k = np.minimum(half, np.minimum(i - first, last - i))
     for col in ("local_x_m", "local_y_m"):
         v = out[col].to_numpy(np.float64)
