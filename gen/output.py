@@ -18,7 +18,6 @@ import platform
 import re
 import shutil
 import tempfile
-import zipfile
 from contextlib import contextmanager
 from importlib import metadata
 from pathlib import Path
@@ -462,18 +461,20 @@ def write_text_atomic(path: str | Path, text: str) -> None:
 
 
 def write_npz(path: str | Path, arrays: dict[str, np.ndarray]) -> None:
-    """``arrays`` as one ``.npz`` (deflated, members in name order, fixed timestamps, no pickles),
-    atomically: the same arrays give the same bytes."""
-    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(arrays):
-            arr = np.asarray(arrays[name])
-            if arr.dtype.kind == "O":
-                arr = arr.astype(str)
-            buf = io.BytesIO()
-            np.lib.format.write_array(buf, np.ascontiguousarray(arr) if arr.ndim else arr, allow_pickle=False)
-            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            zf.writestr(info, buf.getvalue(), compresslevel=1)
+    """``arrays`` as one ``.npz`` (deflated on every core by :func:`gen.deflate.write_zip`, members
+    in name order, fixed timestamps, no pickles), atomically: the same arrays give the same bytes."""
+    from gen.deflate import write_zip
+
+    members = []
+    for name in sorted(arrays):
+        arr = np.asarray(arrays[name])
+        if arr.dtype.kind == "O":
+            arr = arr.astype(str)
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.ascontiguousarray(arr) if arr.ndim else arr, allow_pickle=False)
+        members.append((f"{name}.npy", buf.getbuffer()))
+    with atomic_path(path) as tmp:
+        write_zip(tmp, members)
 
 
 def write_json(path: Path, obj: dict) -> None:

@@ -19,3 +19,17 @@ def test_configure_memory_turns_numpy_huge_pages_off(monkeypatch):
         assert memory.set_huge_pages(True) is True
     finally:
         memory.set_huge_pages(before)
+
+
+def test_keep_freed_memory_where_glibc_and_no_setting_of_its_own(monkeypatch):
+    import platform
+
+    for k in memory.MALLOC_ENV:
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.pthread.rseq=0")  # not a malloc setting
+    assert memory.keep_freed_memory() is (platform.libc_ver()[0] == "glibc")
+    monkeypatch.setenv("GLIBC_TUNABLES", "glibc.malloc.trim_threshold=131072")  # glibc's own setting rules
+    assert memory.keep_freed_memory() is False
+    monkeypatch.delenv("GLIBC_TUNABLES")
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
+    assert memory.keep_freed_memory() is False

@@ -57,6 +57,33 @@ def test_compressed_raw(tmp_path):
     assert set(a["period"]) == {"0750-0805", "0805-0820", "0820-0835"}
 
 
+def test_the_parser_reads_exactly_the_bytes_checked_through_a_private_copy(tmp_path, monkeypatch):
+    """Raw text is parsed by path from a private in-memory copy of the bytes read and checked
+    (pandas' parallel reader for local files runs on files from 5 MiB): the frame equals the
+    buffer parse's, LF and CRLF, and a plain file under a compressed file's name reads as text."""
+    import io
+
+    import gen.ngsim.read as R
+
+    rng = np.random.default_rng(0)
+    rows = np.column_stack([rng.integers(1, 3000, 70_000), rng.integers(1, 9000, 70_000),
+                            rng.normal(0, 500, (70_000, 16)).round(3)])
+    text = "\n".join(" ".join(f"{v:g}" for v in r) for r in rows).encode() + b"\n"
+    assert len(text) > 5 << 20
+    seen = []
+    real = R.pd.read_csv
+    monkeypatch.setattr(R.pd, "read_csv", lambda src, **kw: seen.append(str(src)[:14]) or real(src, **kw))
+    for data in (text, text.replace(b"\n", b"\r\n")):
+        got = R._read_text(data, sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c")
+        want = real(io.BytesIO(data), sep=r"\s+", header=None, names=RAW_COLUMNS, engine="c")
+        pd.testing.assert_frame_equal(got, want)
+    assert seen == ["/proc/self/fd/"] * 2
+    t = three_period_table()
+    write_raw(t, tmp_path / "trajectories-0400-0415.txt.gz")  # plain text, a gzip file's name
+    back, s = read_raw(tmp_path / "trajectories-0400-0415.txt.gz")
+    assert s.rows_read == len(t) and set(back["period"]) == {"0400-0415", "0500-0515", "0515-0530"}
+
+
 def write_export(tmp_path, lower=False, dup=True):
     i80 = three_period_table()
     us = three_period_table("us101", ("0750-0805", "0805-0820", "0820-0835"))
