@@ -19,10 +19,14 @@ domain BCE for the adapted model. Per model and size it prints
   in this script;
 - the rate of this tree's step with 2 torch threads against 1 (the studies run one thread per
   worker, two workers on two cores);
-- inference seconds for 300 scenes' egos (fp32).
+- inference seconds for 300 scenes' egos (fp32);
+- per size, the adapted GCN-Transformer's step at larger batches (``--batches``): scenes/s at each
+  batch size against batch 128's, alternated round by round. Where a step's cost were per-operation
+  overhead, doubling the batch would nearly double the scenes/s; where it is work on the data, the
+  rate stays flat.
 
     python bench/model_bench.py [RUN_DIR] [--sizes standard,paper] [--models ...] [--steps 2] [--rounds 3]
-        [--threads 1] [--ref REV]
+        [--threads 1] [--ref REV] [--batches 128,256,512]
 """
 
 from __future__ import annotations
@@ -156,6 +160,7 @@ def main(argv=None) -> int:
     p.add_argument("--models", default="const_vel,lstm,grip,cnn_lstm,transformer,gcn_transformer,gcn_transformer_da")
     p.add_argument("--threads", type=int, default=1, help="torch threads (the studies: one per worker)")
     p.add_argument("--ref", default=REF, help="git revision of the reference model package ('none': no reference)")
+    p.add_argument("--batches", default="128,256,512", help="batch sizes of the adapted model's batch-scaling line ('' for none)")
     a = p.parse_args(argv)
     from gen import load_scenes
     from model import registry
@@ -244,7 +249,36 @@ def main(argv=None) -> int:
                     m.predict_egos(inf_b)
                 di = (time.perf_counter() - t) / a.steps
             print(f"{name:20s} {nparam:10d} {cols} {di:13.3f}", flush=True)
+        if a.batches and "gcn_transformer_da" in a.models.split(","):
+            batch_scaling(size, precision, sc, norm, [int(b) for b in a.batches.split(",")], a.rounds, a.steps)
     return 0
+
+
+def batch_scaling(size: str, precision: str, sc, norm, batches: list[int], rounds: int, steps: int) -> None:
+    """The adapted GCN-Transformer's studies' step at each batch size, scenes/s, alternated."""
+    from model import registry
+    from model.batch import make_batch
+
+    torch.manual_seed(0)
+    m = registry.build("gcn_transformer_da", registry.make_config("gcn_transformer_da", registry.SIZES[size]["gcn_transformer_da"]))
+    m._bench_name = "gcn_transformer_da"
+    m.train()
+    rng = np.random.default_rng(1)
+    runs = {}
+    for b in batches:
+        batch = make_batch(sc.subset(rng.choice(len(sc), b, replace=len(sc) < b)), norm, domain=rng.integers(0, 2, b))
+        runs[b] = make_step(m, batch, precision)
+        runs[b]()
+    rates: dict[int, list[float]] = {b: [] for b in batches}
+    for _ in range(rounds):
+        for b, step in runs.items():
+            t = time.perf_counter()
+            for _ in range(steps):
+                step()
+            rates[b].append(b * steps / (time.perf_counter() - t))
+    base = float(np.median(rates[batches[0]]))
+    print(f"gcn_transformer_da step by batch ({size}): " + ", ".join(
+        f"{b}: {np.median(r):.1f} scenes/s = {np.median(r) / base:.2f} x" for b, r in rates.items()), flush=True)
 
 
 if __name__ == "__main__":
