@@ -180,7 +180,7 @@ def headline_lines(results: list[CellResult], js: dict) -> list[str]:
 def comparisons(js: dict) -> int:
     """The number of paired differences with intervals a page shows (:func:`render`)."""
     n = sum(len(PAIRED_ROWS) for _ in js.get("paired_adaptation", {}))
-    return n + sum(len(v) for v in js.get("effects", {}).values())
+    return n + sum(len(v) for v in js.get("effects", {}).values()) + len(js.get("unlabelled_target", {}))
 
 
 def batches_text(results: list[CellResult]) -> str:
@@ -477,6 +477,41 @@ def adaptation_lines(results: list[CellResult], labelled: list[float], js: dict)
     return md
 
 
+UNLABELLED = (("gcn_transformer_da", "the adapted GCN-Transformer, source+target labelled 0, minus the source-only GCN-Transformer"),
+              ("gcn_transformer", "the GCN-Transformer without adaptation, source+target labelled 0, minus the source-only GCN-Transformer"))
+"""The comparisons of :func:`unlabelled_lines`: (model at labelled 0, what it measures)."""
+
+
+def unlabelled_lines(results: list[CellResult], js: dict) -> list[str]:
+    """Where a run trained labelled share 0 and the source-only GCN-Transformer: each model at
+    labelled 0 against the source-only one (same seeds, so the same initial shared weights, same
+    test windows). At labelled 0 the target's windows carry no label: they reach only the adapted
+    model's domain classifier, yet they fill their share of every batch of both models, so the
+    regression sees fewer labelled windows per step than source-only's batches of source windows
+    alone; the second line measures what that costs the model without adaptation, the first what
+    the adapted model gains over training without the target at all."""
+    ref = _errors(results, "source-only", "gcn_transformer", None)
+    found = {m: paired_by_seed(_errors(results, "source+target", m, 0.0), ref) for m, _ in UNLABELLED} if ref else {}
+    found = {m: p for m, p in found.items() if p is not None}
+    if not found:
+        return []
+    js["unlabelled_target"] = {m: asdict(p) for m, p in found.items()}
+    share = next((r.train_data for r in results if r.cell.setting == "source+target" and r.cell.labelled == 0.0
+                  and r.train_data and r.train_data.get("target_windows")), None)
+    md = ["## The unlabelled target against no target: labelled 0 minus source-only, target test", "",
+          "Paired by seed on the same test windows; RMSE difference in metres (negative: training beside the unlabelled "
+          "target is better), 95 % interval as in the adaptation table. At labelled 0 the target's windows "
+          + (f"({share['target_windows']:,} of them) " if share else "")
+          + "take their share of every batch of both models but enter only the adapted model's domain loss.", ""]
+    for m, what in UNLABELLED:
+        if m in found:
+            p = found[m]
+            md.append(f"- {what[0].upper() + what[1:]}: 5 s {diff_text(p, '5s')}, Average {diff_text(p, 'average')} "
+                      f"({p.seeds} seeds; per seed " + ", ".join(_fmt(v) for v in p.per_seed_average)
+                      + f"), on the Average {p.verdict()}.")
+    return md + [""]
+
+
 def setting_effect_lines(results: list[CellResult], labelled: list[float], js: dict) -> list[str]:
     """The paired setting comparisons of :data:`EFFECTS` the run trained both settings of."""
     md = []
@@ -497,8 +532,9 @@ def comparison_lines(js: dict) -> list[str]:
     if not n_cmp:
         return []
     js["comparisons"] = n_cmp
+    extra = " and of each labelled-0 comparison" if js.get("unlabelled_target") else ""
     return [f"Comparisons: this page gives {n_cmp} paired differences (horizon rows x labelled shares of the "
-            "adaptation table, plus the Average of each setting comparison), each with its own 95 % interval and no "
+            f"adaptation table, plus the Average of each setting comparison{extra}), each with its own 95 % interval and no "
             "correction for multiplicity: about one in twenty may exclude 0 by chance.", ""]
 
 
@@ -536,6 +572,7 @@ def render(out: Path, summary: dict, results: list[CellResult]) -> dict:
         md += setting_table(out, summary, key, tabs[key], order, js)
     md += volume_lines(out, summary, results, tabs, js)
     md += adaptation_lines(results, summary["labelled"], js)
+    md += unlabelled_lines(results, js)
     md += setting_effect_lines(results, summary["labelled"], js)
     md += domain_lines(results, js)
     md += headline_lines(results, js)

@@ -118,6 +118,28 @@ def test_tables_markdown_csv_json_agree(cross_period):
 
 
 @pytest.mark.slow
+def test_labelled_0_is_compared_with_the_source_only_model(cross_period):
+    """Each model at labelled 0 minus the source-only GCN-Transformer, per seed the difference of
+    the cells' own target-test Averages, in the page and tables.json (counted as comparisons)."""
+    js = json.loads((cross_period / "tables.json").read_text())
+    md = (cross_period / "tables.md").read_text()
+    assert "## The unlabelled target against no target: labelled 0 minus source-only, target test" in md
+    cells = [json.loads(p.read_text()) for p in cross_period.glob("cells/**/result.json")]
+
+    def avg(setting, model, lab):
+        return {c["cell"]["seed"]: c["target_test"]["rmse_average"] for c in cells
+                if c["cell"]["setting"] == setting and c["cell"]["model"] == model and c["cell"]["labelled"] == lab}
+
+    ref = avg("source-only", "gcn_transformer", None)
+    for m in ("gcn_transformer_da", "gcn_transformer"):
+        mine = avg("source+target", m, 0.0)
+        want = [mine[k] - ref[k] for k in sorted(ref)]
+        assert js["unlabelled_target"][m]["per_seed_average"] == pytest.approx(want, abs=1e-6)  # sums kept at float32
+    n_paired = len(js["paired_adaptation"]) * len(__import__("study.paired", fromlist=["ROWS"]).ROWS)
+    assert js["comparisons"] == n_paired + sum(len(v) for v in js.get("effects", {}).values()) + 2
+
+
+@pytest.mark.slow
 def test_results_page_is_written_from_the_runs(cross_period, tmp_path):
     """study results: the page holds the run's own numbers, its command and figures, and the
     measured goal lines (learned vs constant velocity; the adaptation effect with its interval)."""
