@@ -633,3 +633,28 @@ def test_a_run_in_the_results_store_renders_the_same_page_and_resumes_without_tr
                                            store=fresh), progress=False)
     assert sorted(p.parent.relative_to(fresh) for p in fresh.rglob("result.json")) == stored
     assert (out / "tables.md").read_text().split("\nRun: ")[0] == (cross_period / "tables.md").read_text().split("\nRun: ")[0]
+
+
+@pytest.mark.slow
+def test_the_committed_results_page_re_renders_from_the_committed_store_byte_for_byte(tmp_path, monkeypatch):
+    """docs/results.md and its figures, as committed, are what the command the page names writes
+    from the committed results store (run in a copy of docs/ and results/, as a fresh clone would)."""
+    import re
+    import shlex
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    page = (repo / "docs" / "results.md").read_text()
+    cmd = shlex.split(re.search(r"Written by `study (results [^`]+)`", page).group(1))
+    assert cmd[0] == "results" and "--out" in cmd and cmd[cmd.index("--out") + 1] == "docs/results.md"
+    shutil.copytree(repo / "docs", tmp_path / "docs")
+    shutil.copytree(repo / "results", tmp_path / "results")
+    monkeypatch.chdir(tmp_path)
+    assert main(cmd) == 0
+
+    def files(root):
+        return {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+    got, want = files(tmp_path / "docs"), files(repo / "docs")
+    differ = sorted(str(k) for k in set(got) | set(want) if got.get(k) != want.get(k))
+    assert not differ, f"docs/ differs from a re-render ({differ}): run `study {' '.join(cmd)}` and commit docs/"
