@@ -482,27 +482,37 @@ UNLABELLED = (("gcn_transformer_da", "the adapted GCN-Transformer, source+target
 """The comparisons of :func:`unlabelled_lines`: (model at labelled 0, what it measures)."""
 
 
-def unlabelled_lines(results: list[CellResult], js: dict) -> list[str]:
+def unlabelled_lines(summary: dict, results: list[CellResult], js: dict) -> list[str]:
     """Where a run trained labelled share 0 and the source-only GCN-Transformer: each model at
-    labelled 0 against the source-only one (same seeds, so the same initial shared weights, same
-    test windows). At labelled 0 the target's windows carry no label: they reach only the adapted
-    model's domain classifier, yet they fill their share of every batch of both models, so the
-    regression sees fewer labelled windows per step than source-only's batches of source windows
-    alone; the second line measures what that costs the model without adaptation, the first what
-    the adapted model gains over training without the target at all."""
+    labelled 0 against the source-only one (same seeds, so the same initial shared weights, the
+    same selection on source validation, the same test windows). At labelled 0 the target's
+    windows carry no label, yet they are training windows of both models: batches are drawn from
+    all of them, so the regression (a mean over the batch's labelled windows) sees fewer labelled
+    windows per step than source-only's, and the input and output normaliser is fitted on them
+    too. The second line measures what that costs the model without adaptation; the first is the
+    adapted model against not using the target at all, net of the same cost (line 1 minus line 2
+    is the adaptation table's labelled-0 column)."""
     ref = _errors(results, "source-only", "gcn_transformer", None)
     found = {m: paired_by_seed(_errors(results, "source+target", m, 0.0), ref) for m, _ in UNLABELLED} if ref else {}
     found = {m: p for m, p in found.items() if p is not None}
     if not found:
         return []
     js["unlabelled_target"] = {m: asdict(p) for m, p in found.items()}
-    share = next((r.train_data for r in results if r.cell.setting == "source+target" and r.cell.labelled == 0.0
-                  and r.train_data and r.train_data.get("target_windows")), None)
+    info = next((r.train_data for r in results if r.cell.setting == "source+target" and r.cell.labelled == 0.0
+                 and r.train_data and r.train_data.get("target_windows")), None)
+    n_src = (summary.get("splits") or {}).get("source", {}).get("train", {}).get("windows")
+    batch = (summary.get("train_config") or {}).get("batch_size")
+    share = ""
+    if info and n_src and batch:
+        t = info["target_windows"] / (info["target_windows"] + n_src)
+        share = (f" ({info['target_windows']:,} of {info['target_windows'] + n_src:,} training windows, {100 * t:.0f} %: "
+                 f"in expectation {batch * (1 - t):.0f} labelled windows in each batch of {batch})")
     md = ["## The unlabelled target against no target: labelled 0 minus source-only, target test", "",
           "Paired by seed on the same test windows; RMSE difference in metres (negative: training beside the unlabelled "
-          "target is better), 95 % interval as in the adaptation table. At labelled 0 the target's windows "
-          + (f"({share['target_windows']:,} of them) " if share else "")
-          + "take their share of every batch of both models but enter only the adapted model's domain loss.", ""]
+          "target is better), 95 % interval as in the adaptation table. At labelled 0 the target's windows" + share
+          + " take their share of the batches of both models and of the fit of their normaliser, and enter only the adapted "
+          "model's domain loss; the adapted model's line is net of what that costs the model without adaptation "
+          "(the first line minus the second is the adaptation table's labelled-0 column).", ""]
     for m, what in UNLABELLED:
         if m in found:
             p = found[m]
@@ -572,7 +582,7 @@ def render(out: Path, summary: dict, results: list[CellResult]) -> dict:
         md += setting_table(out, summary, key, tabs[key], order, js)
     md += volume_lines(out, summary, results, tabs, js)
     md += adaptation_lines(results, summary["labelled"], js)
-    md += unlabelled_lines(results, js)
+    md += unlabelled_lines(summary, results, js)
     md += setting_effect_lines(results, summary["labelled"], js)
     md += domain_lines(results, js)
     md += headline_lines(results, js)

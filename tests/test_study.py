@@ -66,7 +66,7 @@ def test_cross_period_outputs(cross_period):
         assert 0.0 <= r["domain_probe"]["auc"] <= 1.0  # the probe, beside the model's own classifier
         assert (c.parent / "curve.csv").is_file()
     assert set(js["domain"]) >= {"source+target/1/gcn_transformer_da", "source+target/1/gcn_transformer"}
-    assert "picked on validation" in md and js["headline"] and js["comparisons"] == 2 * 7 + sum(map(len, js["effects"].values()))
+    assert "picked on validation" in md and js["headline"] and js["comparisons"] == 2 * 7 + sum(map(len, js["effects"].values())) + 2  # + the two labelled-0 lines
     assert (out / "curves.png").stat().st_size > 1000
     # the paired adaptation rows, one column per labelled share, with intervals
     pa = js["paired_adaptation"]
@@ -131,12 +131,20 @@ def test_labelled_0_is_compared_with_the_source_only_model(cross_period):
                 if c["cell"]["setting"] == setting and c["cell"]["model"] == model and c["cell"]["labelled"] == lab}
 
     ref = avg("source-only", "gcn_transformer", None)
-    for m in ("gcn_transformer_da", "gcn_transformer"):
+    from study.paired import PairedDifference
+    from study.tables import UNLABELLED, diff_text
+
+    for m, what in UNLABELLED:
         mine = avg("source+target", m, 0.0)
         want = [mine[k] - ref[k] for k in sorted(ref)]
-        assert js["unlabelled_target"][m]["per_seed_average"] == pytest.approx(want, abs=1e-6)  # sums kept at float32
-    n_paired = len(js["paired_adaptation"]) * len(__import__("study.paired", fromlist=["ROWS"]).ROWS)
-    assert js["comparisons"] == n_paired + sum(len(v) for v in js.get("effects", {}).values()) + 2
+        got = js["unlabelled_target"][m]
+        assert got["per_seed_average"] == pytest.approx(want, abs=1e-6)  # sums kept at float32
+        line = next(ln for ln in md.splitlines() if ln.startswith(f"- {what[0].upper() + what[1:]}:"))
+        assert f"Average {diff_text(PairedDifference(**got), 'average')}" in line  # its own model's numbers
+    # line 1 minus line 2 is the adaptation table's labelled-0 column: both subtract the same reference
+    da, no = js["unlabelled_target"]["gcn_transformer_da"], js["unlabelled_target"]["gcn_transformer"]
+    assert [a - b for a, b in zip(da["per_seed_average"], no["per_seed_average"])] == pytest.approx(
+        js["paired_adaptation"]["0"]["per_seed_average"], abs=1e-9)
 
 
 @pytest.mark.slow
@@ -637,24 +645,32 @@ def test_a_run_in_the_results_store_renders_the_same_page_and_resumes_without_tr
 
 @pytest.mark.slow
 def test_the_committed_results_page_re_renders_from_the_committed_store_byte_for_byte(tmp_path, monkeypatch):
-    """docs/results.md and its figures, as committed, are what the command the page names writes
-    from the committed results store (run in a copy of docs/ and results/, as a fresh clone would)."""
+    """docs/results.md and its figures, as committed (HEAD), are what the command the page names
+    writes from the committed results store, run in a copy of HEAD's docs/ and results/ as a fresh
+    clone has them."""
     import re
     import shlex
+    import subprocess
+    import tarfile
     from pathlib import Path
 
     repo = Path(__file__).resolve().parents[1]
-    page = (repo / "docs" / "results.md").read_text()
+    if shutil.which("git") is None or not (repo / ".git").exists():
+        pytest.skip("needs the git checkout: the committed docs/ and results/ are read from HEAD")
+    archive = tmp_path / "head.tar"
+    subprocess.run(["git", "-C", str(repo), "archive", "-o", str(archive), "HEAD", "docs", "results"], check=True)
+    with tarfile.open(archive) as tar:
+        tar.extractall(tmp_path / "head", filter="data")
+    page = (tmp_path / "head" / "docs" / "results.md").read_text()
     cmd = shlex.split(re.search(r"Written by `study (results [^`]+)`", page).group(1))
     assert cmd[0] == "results" and "--out" in cmd and cmd[cmd.index("--out") + 1] == "docs/results.md"
-    shutil.copytree(repo / "docs", tmp_path / "docs")
-    shutil.copytree(repo / "results", tmp_path / "results")
-    monkeypatch.chdir(tmp_path)
+    shutil.copytree(tmp_path / "head", tmp_path / "clone")
+    monkeypatch.chdir(tmp_path / "clone")
     assert main(cmd) == 0
 
     def files(root):
         return {p.relative_to(root): p.read_bytes() for p in root.rglob("*") if p.is_file()}
 
-    got, want = files(tmp_path / "docs"), files(repo / "docs")
+    got, want = files(tmp_path / "clone" / "docs"), files(tmp_path / "head" / "docs")
     differ = sorted(str(k) for k in set(got) | set(want) if got.get(k) != want.get(k))
     assert not differ, f"docs/ differs from a re-render ({differ}): run `study {' '.join(cmd)}` and commit docs/"
