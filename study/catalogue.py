@@ -116,6 +116,12 @@ class Preset:
     convergence; ``epochs`` x ``steps_per_epoch`` is then only a safety cap)."""
     min_epochs: int = 0
     """No stopping before this many evaluations (:attr:`model.train.TrainConfig.min_epochs`)."""
+    plateau_share: float = 0.2
+    """``stop = plateau``: the share of the evaluations so far that must bring a 1 % improvement
+    (:attr:`model.train.TrainConfig.plateau_share`)."""
+    grl_ramp_steps: int = 0
+    """Optimiser steps the adapted model's reversal weight ramps over (Ganin's schedule; 0: the
+    step cap, :attr:`model.train.TrainConfig.grl_ramp_steps`)."""
 
 
 def preset_train_config(preset: Preset, teacher_forcing: bool, precision: str, model: str | None = None) -> TrainConfig:
@@ -126,7 +132,8 @@ def preset_train_config(preset: Preset, teacher_forcing: bool, precision: str, m
                        clip_grad_norm=preset.clip_grad_norm,
                        steps_per_epoch=preset.steps_per_epoch, teacher_forcing=teacher_forcing, precision=precision,
                        grl_max=preset.grl_max, domain_weight=preset.domain_weight, stop=preset.stop,
-                       min_epochs=preset.min_epochs, domain_balance=True)
+                       min_epochs=preset.min_epochs, plateau_share=preset.plateau_share,
+                       grl_ramp_steps=preset.grl_ramp_steps, domain_balance=True)
 
 
 PRESETS = {
@@ -134,11 +141,14 @@ PRESETS = {
     "standard": Preset(minutes=15.0, warmup_s=300.0, stride_s=2.0, epochs=8, steps_per_epoch=50, lr=1e-3, schedule="cosine",
                          warmup_steps=40, clip_grad_norm=1.0, val_windows=2000, test_windows=20000, sizes="standard", precision="fp32"),
     # train to convergence: the standard data and sizes, a constant rate after the warm-up, an
-    # evaluation every 100 steps until the validation Average has not improved by 1 % over the last
-    # 20 % of evaluations (at least 10 of them); 6000 steps only a safety cap
+    # evaluation every 100 steps until the best validation Average of the last half of the
+    # evaluations is not 1 % below the best of the first half (at least 20 of them: the
+    # evaluations move by about 4 % from one to the next, so a shorter span stops on noise);
+    # the reversal weight at full strength by step 2000, before any stop; 6000 steps a safety cap
     "converged": Preset(minutes=15.0, warmup_s=300.0, stride_s=2.0, epochs=60, steps_per_epoch=100, lr=1e-3,
                         schedule="constant", warmup_steps=40, clip_grad_norm=1.0, val_windows=2000, test_windows=20000,
-                        sizes="standard", precision="fp32", stop="plateau", min_epochs=10),
+                        sizes="standard", precision="fp32", stop="plateau", min_epochs=20, plateau_share=0.5,
+                        grl_ramp_steps=2000),
     "quick": Preset(minutes=1.0, warmup_s=60.0, stride_s=2.0, epochs=4, steps_per_epoch=12, lr=1e-3, sizes="tiny", precision="fp32",
                     augment_minutes=0.5),
 }
@@ -187,10 +197,17 @@ def volume_of(setting: str) -> float | None:
     return None
 
 
+PRESET_KEY_OPTIONAL = {"plateau_share": 0.2, "grl_ramp_steps": 0}
+"""Preset settings left out of :func:`preset_key` at these values, so the keys of cells written
+before the setting existed still read as the same preset."""
+
+
 def preset_key(preset: Preset) -> dict:
     """The preset's part of a cell's key: its settings without the per-model rates, of which a
-    cell's own is in its training config (so setting another model's rate retrains nothing)."""
-    return {k: v for k, v in asdict(preset).items() if k != "model_lr"}
+    cell's own is in its training config (so setting another model's rate retrains nothing), and
+    without :data:`PRESET_KEY_OPTIONAL`'s at their defaults."""
+    return {k: v for k, v in asdict(preset).items()
+            if k != "model_lr" and not (k in PRESET_KEY_OPTIONAL and v == PRESET_KEY_OPTIONAL[k])}
 
 
 @dataclass

@@ -568,9 +568,12 @@ def test_the_converged_preset_trains_to_a_plateau_on_a_fixed_evaluation_schedule
 
     p = PRESETS["converged"]
     tc = preset_train_config(p, False, "fp32", "gcn_transformer_da")
-    assert (tc.stop, tc.plateau_share, tc.plateau_tol) == ("plateau", 0.2, 0.01)
-    assert tc.steps_per_epoch == 100 and tc.epochs * tc.steps_per_epoch == 6000 and tc.min_epochs == 10
-    assert tc.grl_ramp_steps == 0  # Ganin's p over the whole run (the cap)
+    assert (tc.stop, tc.plateau_share, tc.plateau_tol) == ("plateau", 0.5, 0.01)  # the last half against the first
+    assert tc.steps_per_epoch == 100 and tc.epochs * tc.steps_per_epoch == 6000 and tc.min_epochs == 20
+    assert tc.grl_ramp_steps == 2000 <= tc.min_epochs * tc.steps_per_epoch  # full reversal before any stop
+    from study.catalogue import preset_key
+
+    assert "plateau_share" in preset_key(p) and "plateau_share" not in preset_key(PRESETS["standard"])
     assert PRESETS["standard"].stop == "patience"  # the standard preset's cells keep their recipe
 
 
