@@ -256,9 +256,14 @@ def _stop_text(tc: dict) -> str:
 def _reversal_text(tc: dict) -> str:
     """The reversal schedule of a run's TrainConfig (as a dict), in words."""
     ramp = tc.get("grl_ramp_steps", 0) or tc["epochs"] * tc["steps_per_epoch"]
+    if tc.get("stop", "patience") == "plateau":  # the run's length is not known in advance
+        over = ("p held at 1 after that step" if tc.get("grl_ramp_steps", 0) else
+                "over the step cap, so a cell stopped earlier ends at a lower weight")
+        how = f"Ganin and Lempitsky's schedule, {over}"
+    else:
+        how = "Ganin and Lempitsky's schedule over the run"
     return (f"whose gradient reversal weighs {tc.get('grl_max', 1.0):g} x (2 / (1 + exp(-{tc.get('grl_gamma', 10.0):g} p)) - 1) "
-            f"with p = step / {ramp} (Ganin and Lempitsky's schedule over the run), the classifier's gradient clipped "
-            "apart from the predictor's")
+            f"with p = step / {ramp} ({how}), the classifier's gradient clipped apart from the predictor's")
 
 
 SELECTION_TEXT = {
