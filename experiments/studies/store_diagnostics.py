@@ -5,6 +5,7 @@ of a plateau-stopped run, from the committed cells alone.
 
 Prints, over the trained cells: evaluations run and how many stopped at the minimum, the kept
 evaluation, the evaluation-to-evaluation change of the validation Average (median and largest),
+training seconds per step and how many cells' training loss was still falling at the stop,
 the reversal weight at stop, per seed group whether its worst target-test seed is its
 shortest-trained, per DA / no-DA seed pair whether the longer-trained model is the better one,
 the adapted model's classifier AUC per cell, source + target minus target-only at labelled 1 for
@@ -43,6 +44,10 @@ def main(argv=None) -> int:
     print(f"{len(trained)} trained cells: {min(epochs)}-{max(epochs)} evaluations, {sum(e == min_epochs for e in epochs)} at the "
           f"minimum of {min_epochs}; kept evaluation {min(kept)}-{max(kept)}; validation Average from one evaluation to the next: "
           f"median {100 * np.median(jumps):.1f} %, largest {100 * max(jumps):.1f} %")
+    per_step = [r["train_wall_s"] / (r["epochs"] * r["log"][0]["steps"]) for r, _ in trained.values()]
+    falling = sum(r["log"][-1]["train_mse_m2"] < r["log"][-4]["train_mse_m2"] for r, _ in trained.values() if len(r["log"]) >= 4)
+    print(f"training seconds per step {min(per_step):.2f}-{max(per_step):.2f}; training loss at the last evaluation below "
+          f"its value three evaluations earlier in {falling} of {len(trained)} cells")
     lam = [r["log"][-1].get("grl_lambda") for k, (r, _) in trained.items() if k[1] == "gcn_transformer_da"]
     if lam:
         print(f"reversal weight at stop: {min(lam):.2f}-{max(lam):.2f}")
