@@ -142,11 +142,12 @@ def type_name(m) -> str:
     return getattr(m, "_bench_name")
 
 
-def rate(step, steps: int) -> float:
+def rate(step, steps: int, batch: int = 128) -> float:
+    """Scenes/s of ``steps`` calls of ``step`` on batches of ``batch``."""
     t = time.perf_counter()
     for _ in range(steps):
         step()
-    return 128 * steps / (time.perf_counter() - t)
+    return batch * steps / (time.perf_counter() - t)
 
 
 def main(argv=None) -> int:
@@ -272,10 +273,7 @@ def batch_scaling(size: str, precision: str, sc, norm, batches: list[int], round
     rates: dict[int, list[float]] = {b: [] for b in batches}
     for _ in range(rounds):
         for b, step in runs.items():
-            t = time.perf_counter()
-            for _ in range(steps):
-                step()
-            rates[b].append(b * steps / (time.perf_counter() - t))
+            rates[b].append(rate(step, steps, b))
     base = float(np.median(rates[batches[0]]))
     print(f"gcn_transformer_da step by batch ({size}): " + ", ".join(
         f"{b}: {np.median(r):.1f} scenes/s = {np.median(r) / base:.2f} x" for b, r in rates.items()), flush=True)

@@ -40,13 +40,6 @@ def _deflate(block: memoryview, last: bool) -> bytes:
     return c.compress(block) + c.flush(zlib.Z_FINISH if last else zlib.Z_SYNC_FLUSH)
 
 
-def _crc(data: memoryview) -> int:
-    crc = 0
-    for i in range(0, len(data), BLOCK):
-        crc = zlib.crc32(data[i:i + BLOCK], crc)
-    return crc
-
-
 def write_zip(path: str | Path, members: list[tuple[str, bytes]]) -> None:
     """Write ``members`` (name, content), in that order, as a zip archive of deflated members to
     ``path`` (a new file: the caller makes it atomic)."""
@@ -60,7 +53,7 @@ def write_zip(path: str | Path, members: list[tuple[str, bytes]]) -> None:
         for _, data in members:
             view = memoryview(data)
             blocks = [pool.submit(_deflate, view[s:s + BLOCK], s + BLOCK >= len(view)) for s in range(0, max(len(view), 1), BLOCK)]
-            jobs.append((pool.submit(_crc, view), blocks))
+            jobs.append((pool.submit(zlib.crc32, view), blocks))
         packed = [(crc.result(), [b.result() for b in blocks]) for crc, blocks in jobs]
     except BaseException:
         pool.shutdown(wait=True, cancel_futures=True)

@@ -309,10 +309,15 @@ def effect_lines(results: list[CellResult], setting: str, found: dict) -> list[s
         dens = (f"; the source kept {100 * info['thin_keep']:.1f} % of its vehicles as neighbours: "
                 f"{info['source_agents_per_scene']:.2f} vehicles per training scene against the target's "
                 f"{info['target_agents_per_scene']:.2f}" if setting == THINNED and info and "thin_keep" in info else "")
-        out.append(f"- {registry.REGISTRY[m].title}, labelled {f:g}: 5 s {diff_text(p, '5s')}, Average "
-                   f"{diff_text(p, 'average')} ({p.seeds} seeds; per seed "
-                   + ", ".join(_fmt(v) for v in p.per_seed_average) + f"), on the Average {p.verdict()}{dens}.")
+        out.append(diff_line(f"{registry.REGISTRY[m].title}, labelled {f:g}", p, dens))
     return out
+
+
+def diff_line(title: str, p, tail: str = "") -> str:
+    """One paired difference as a page's bullet: 5 s and Average with intervals, the per-seed
+    Averages and the verdict on the Average, then ``tail``."""
+    return (f"- {title}: 5 s {diff_text(p, '5s')}, Average {diff_text(p, 'average')} ({p.seeds} seeds; per seed "
+            + ", ".join(_fmt(v) for v in p.per_seed_average) + f"), on the Average {p.verdict()}{tail}.")
 
 
 def effect_name(setting: str, reference: str) -> str:
@@ -482,8 +487,8 @@ def adaptation_lines(results: list[CellResult], labelled: list[float], js: dict)
     return md
 
 
-UNLABELLED = (("gcn_transformer_da", "the adapted GCN-Transformer, source+target labelled 0, minus the source-only GCN-Transformer"),
-              ("gcn_transformer", "the GCN-Transformer without adaptation, source+target labelled 0, minus the source-only GCN-Transformer"))
+UNLABELLED = (("gcn_transformer_da", "The adapted GCN-Transformer, source+target labelled 0, minus the source-only GCN-Transformer"),
+              ("gcn_transformer", "The GCN-Transformer without adaptation, source+target labelled 0, minus the source-only GCN-Transformer"))
 """The comparisons of :func:`unlabelled_lines`: (model at labelled 0, what it measures)."""
 
 
@@ -518,12 +523,7 @@ def unlabelled_lines(summary: dict, results: list[CellResult], js: dict) -> list
           + " take their share of the batches of both models and of the fit of their normaliser, and enter only the adapted "
           "model's domain loss; the adapted model's line is net of what that costs the model without adaptation "
           "(the first line minus the second is the adaptation table's labelled-0 column).", ""]
-    for m, what in UNLABELLED:
-        if m in found:
-            p = found[m]
-            md.append(f"- {what[0].upper() + what[1:]}: 5 s {diff_text(p, '5s')}, Average {diff_text(p, 'average')} "
-                      f"({p.seeds} seeds; per seed " + ", ".join(_fmt(v) for v in p.per_seed_average)
-                      + f"), on the Average {p.verdict()}.")
+    md += [diff_line(what, found[m]) for m, what in UNLABELLED if m in found]
     return md + [""]
 
 
