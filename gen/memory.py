@@ -17,9 +17,8 @@ by page; on the machines measured that first touch costs as much as the work on 
 0.68-0.92 x the time, 0.87 x in the median of six pairs (``bench/window_bench.py`` times both
 settings in fresh processes, alternated; bench/records/window_bench.txt). The resident set stays
 near its peak instead of shrinking between allocations, and the peak is higher (1.26-1.57 GB
-against 1.03-1.07 GB in that benchmark). A training step is not changed by it (the adapted
-GCN-Transformer's standard-size step: 0.21-0.24 s either way in three alternated pairs of fresh
-processes), so only the console scripts' main processes set it, not their workers.
+against 1.03-1.07 GB in that benchmark). Only the console scripts' main processes set it, not
+their workers: no benchmark measures it on a training step.
 """
 
 from __future__ import annotations

@@ -154,8 +154,8 @@ def _memory_file(data: bytes) -> int | None:
 
 def _read_text(data: bytes, **kw) -> pd.DataFrame:
     """``pandas.read_csv`` of ``data``: by path from a private in-memory copy (:func:`_memory_file`),
-    where pandas' parallel reader for local files runs (on two cores, a 1.2 M-row file: 0.59 s
-    against 0.72 s from a buffer, medians of six alternated calls), else from a buffer. Either way exactly these bytes are parsed."""
+    where pandas' parallel reader for local files runs (on two cores, a 1.2 M-row file: 0.53 s
+    against 0.64 s from a buffer, ``bench/data_path_bench.py``), else from a buffer. Either way exactly these bytes are parsed."""
     fd = _memory_file(data)
     if fd is None:
         return pd.read_csv(io.BytesIO(data), **kw)
